@@ -1,0 +1,23 @@
+"""The typer application objects. Command modules in ``cellctl.commands`` attach to them.
+
+Heavy imports (numba, zenoh, asammdf) belong inside command functions, so that
+``cellctl --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="cellctl",
+    help="Test-cell automation for rapid observer-assisted dual-ramp eta_v characterisation.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+sim_app = typer.Typer(help="The simulated engine.", no_args_is_help=True)
+app.add_typer(sim_app, name="sim")
+
+bench_app = typer.Typer(help="Benchmarks: speed of the simulator, the analysis and the daemon.")
+app.add_typer(bench_app, name="bench")
