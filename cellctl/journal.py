@@ -1,0 +1,517 @@
+"""The campaign journal: one SQLite file (WAL mode) that survives ``kill -9`` at any moment.
+
+Everything the daemon knows about a campaign lives here: the campaign itself, every
+sweep with its status and attempt number, every attempt (kept, also the discarded
+ones), the analysis outbox, the analysis results and an append-only event log. Every
+state change is one transaction, so a crash leaves the journal either before or after
+a change, never half-way.
+
+Sweep life cycle::
+
+    pending --start_attempt--> running --finish_recorded--> recorded --store_result--> analysed
+                                  |  \\--discard_attempt (pause / fault mid-ramp)--> pending
+                                  |   \\--fail_sweep (limit trip, ...)-------------> failed
+    pending --skip_sweep--> skipped
+    running --(crash)--> recover() --> pending (attempt kept as 'interrupted')
+                              or --> recorded, if the attempt's recording was complete
+
+Recovery rules (:meth:`Journal.recover`, called by the daemon at start-up):
+
+* a sweep left ``running`` becomes ``pending``; its attempt is kept with outcome
+  ``interrupted`` and the next start is a new attempt number. If the attempt's
+  recording file is complete (the recorder renames ``.part`` only after fsync), it
+  is adopted instead: no recording is lost.
+* a ``recorded`` sweep without a result stays in the outbox and is re-offered.
+* results are keyed by sweep id: a second result for the same sweep is ignored
+  (:meth:`Journal.store_result` returns ``False``), so nothing counts twice.
+
+Read API (used by ``cellctl report``, ``cellctl status`` and the tests)::
+
+    j = Journal.open(state_dir, readonly=True)
+    j.campaign()  -> CampaignRow | None
+    j.sweeps()    -> list[SweepRow]        (in campaign order)
+    j.sweep(sweep_id) -> SweepRow
+    j.attempts(sweep_id=None) -> list[AttemptRow]
+    j.results()   -> list[ResultRow];  j.result(sweep_id) -> ResultRow | None
+    j.events(since_id=0, kind=None) -> list[EventRow]
+    j.counts()    -> dict[status, n]
+    j.outbox(pending_only=True) -> list[OutboxRow]
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from dataclasses import dataclass, fields
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from cellctl.errors import UserError
+
+JOURNAL_FILE = "journal.sqlite"
+SWEEP_STATUSES = ("pending", "running", "recorded", "analysed", "failed", "skipped")
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS campaign (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    name TEXT NOT NULL, cell_id TEXT NOT NULL, campaign_path TEXT NOT NULL,
+    campaign_sha256 TEXT NOT NULL, campaign_toml TEXT NOT NULL,
+    engine_name TEXT, engine_sha256 TEXT, software_version TEXT,
+    state TEXT NOT NULL, created_utc TEXT NOT NULL, updated_utc TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS sweeps (
+    sweep_id TEXT PRIMARY KEY, seq INTEGER NOT NULL,
+    speed_rpm REAL NOT NULL, ivo_deg REAL NOT NULL, evc_deg REAL NOT NULL,
+    p_min_pa REAL, p_max_pa REAL, t_ramp_s REAL, est_duration_s REAL,
+    definition_json TEXT NOT NULL,
+    status TEXT NOT NULL, attempt INTEGER NOT NULL DEFAULT 0, reason TEXT,
+    recording_path TEXT, result_path TEXT, started_utc TEXT, finished_utc TEXT,
+    parent_id TEXT, superseded_by TEXT, quality_ok INTEGER, quality_reason TEXT);
+CREATE TABLE IF NOT EXISTS attempts (
+    sweep_id TEXT NOT NULL, attempt INTEGER NOT NULL,
+    started_utc TEXT NOT NULL, finished_utc TEXT, outcome TEXT NOT NULL,
+    reason TEXT, recording_path TEXT,
+    PRIMARY KEY (sweep_id, attempt));
+CREATE TABLE IF NOT EXISTS outbox (
+    sweep_id TEXT PRIMARY KEY, attempt INTEGER NOT NULL, recording_path TEXT NOT NULL,
+    enqueued_utc TEXT NOT NULL, offers INTEGER NOT NULL DEFAULT 0, last_offer_utc TEXT,
+    acked_utc TEXT);
+CREATE TABLE IF NOT EXISTS results (
+    sweep_id TEXT PRIMARY KEY, attempt INTEGER NOT NULL, result_path TEXT,
+    summary_json TEXT NOT NULL, worker TEXT, received_utc TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, time_utc TEXT NOT NULL, kind TEXT NOT NULL,
+    sweep_id TEXT, message TEXT NOT NULL, data_json TEXT);
+"""
+
+
+def utc_now() -> str:
+    """Current time as ISO 8601 UTC with milliseconds."""
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+@dataclass(frozen=True)
+class CampaignRow:
+    name: str
+    cell_id: str
+    campaign_path: str
+    campaign_sha256: str
+    campaign_toml: str
+    engine_name: str | None
+    engine_sha256: str | None
+    software_version: str | None
+    state: str  # created, running, paused, done, aborted, failed
+    created_utc: str
+    updated_utc: str
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    """One planned sweep. ``definition`` is the full sweep definition (DualRampSweep fields)."""
+
+    sweep_id: str
+    seq: int
+    speed_rpm: float
+    ivo_deg: float
+    evc_deg: float
+    p_min_pa: float | None
+    p_max_pa: float | None
+    t_ramp_s: float | None
+    est_duration_s: float | None
+    definition: dict
+    status: str
+    attempt: int  # number of the latest attempt (0: never started)
+    reason: str | None  # why it failed / was skipped / was last discarded
+    recording_path: str | None  # the complete recording of the recorded attempt
+    result_path: str | None  # results/<sweep_id>.json once analysed
+    started_utc: str | None
+    finished_utc: str | None
+    parent_id: str | None  # quality-gate re-run: the sweep it repeats
+    superseded_by: str | None  # quality-gate re-run that replaces this sweep in the map
+    quality_ok: bool | None
+    quality_reason: str | None
+
+
+@dataclass(frozen=True)
+class AttemptRow:
+    sweep_id: str
+    attempt: int
+    started_utc: str
+    finished_utc: str | None
+    outcome: str  # running, recorded, discarded, failed, interrupted
+    reason: str | None
+    recording_path: str | None
+
+
+@dataclass(frozen=True)
+class OutboxRow:
+    sweep_id: str
+    attempt: int
+    recording_path: str
+    enqueued_utc: str
+    offers: int
+    last_offer_utc: str | None
+    acked_utc: str | None
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    sweep_id: str
+    attempt: int
+    result_path: str | None
+    summary: dict
+    worker: str | None
+    received_utc: str
+
+
+@dataclass(frozen=True)
+class EventRow:
+    id: int
+    time_utc: str
+    kind: str
+    sweep_id: str | None
+    message: str
+    data: dict | None
+
+
+def _row(cls, row: sqlite3.Row, json_cols: dict[str, str] | None = None):
+    json_cols = json_cols or {}
+    values: dict[str, Any] = {}
+    for f in fields(cls):
+        src = json_cols.get(f.name)
+        if src is not None:
+            raw = row[src]
+            values[f.name] = json.loads(raw) if raw is not None else None
+        elif f.name == "quality_ok":
+            values[f.name] = None if row[f.name] is None else bool(row[f.name])
+        else:
+            values[f.name] = row[f.name]
+    return cls(**values)
+
+
+class Journal:
+    """The durable state of one campaign, in ``<state_dir>/journal.sqlite``.
+
+    Thread-safe: one connection guarded by a lock (the executor, the bridge and the
+    status server share it). Other processes may read it at the same time (WAL).
+    """
+
+    def __init__(self, path: Path, readonly: bool = False):
+        self.path = Path(path)
+        self.readonly = readonly
+        self._lock = threading.RLock()
+        if readonly:
+            if not self.path.exists():
+                raise UserError(f"{self.path.parent}: no campaign journal ({JOURNAL_FILE}) there")
+            uri = f"file:{self.path}?mode=ro"
+            self._db = sqlite3.connect(uri, uri=True, check_same_thread=False, timeout=10.0)
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._db = sqlite3.connect(str(self.path), check_same_thread=False, timeout=10.0,
+                                       isolation_level=None)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            # FULL: a committed transaction survives power loss too, not only kill -9.
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.executescript(_SCHEMA)
+            self._db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
+                             (str(SCHEMA_VERSION),))
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA busy_timeout=10000")
+
+    @classmethod
+    def open(cls, state_dir: str | Path, readonly: bool = False) -> "Journal":
+        """Open (or, unless ``readonly``, create) the journal of a state directory."""
+        return cls(Path(state_dir) / JOURNAL_FILE, readonly=readonly)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def __enter__(self) -> "Journal":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- transactions ------------------------------------------------------------
+    def _tx(self):
+        journal = self
+
+        class _Tx:
+            def __enter__(self_inner):
+                journal._lock.acquire()
+                journal._db.execute("BEGIN IMMEDIATE")
+                return journal._db
+
+            def __exit__(self_inner, exc_type, exc, tb):
+                try:
+                    journal._db.execute("COMMIT" if exc_type is None else "ROLLBACK")
+                finally:
+                    journal._lock.release()
+                return False
+
+        return _Tx()
+
+    def _query(self, sql: str, args: tuple = ()) -> list[sqlite3.Row]:
+        with self._lock:
+            return self._db.execute(sql, args).fetchall()
+
+    @staticmethod
+    def _event(db, kind: str, message: str, sweep_id: str | None = None,
+               data: dict | None = None) -> int:
+        cur = db.execute(
+            "INSERT INTO events (time_utc, kind, sweep_id, message, data_json) VALUES (?,?,?,?,?)",
+            (utc_now(), kind, sweep_id, message, json.dumps(data) if data is not None else None))
+        return int(cur.lastrowid)
+
+    # -- read API ----------------------------------------------------------------
+    def campaign(self) -> CampaignRow | None:
+        rows = self._query("SELECT * FROM campaign WHERE id = 1")
+        return _row(CampaignRow, rows[0]) if rows else None
+
+    def sweeps(self) -> list[SweepRow]:
+        rows = self._query("SELECT * FROM sweeps ORDER BY seq")
+        return [_row(SweepRow, r, {"definition": "definition_json"}) for r in rows]
+
+    def sweep(self, sweep_id: str) -> SweepRow:
+        rows = self._query("SELECT * FROM sweeps WHERE sweep_id = ?", (sweep_id,))
+        if not rows:
+            raise KeyError(sweep_id)
+        return _row(SweepRow, rows[0], {"definition": "definition_json"})
+
+    def attempts(self, sweep_id: str | None = None) -> list[AttemptRow]:
+        if sweep_id is None:
+            rows = self._query("SELECT * FROM attempts ORDER BY started_utc, sweep_id, attempt")
+        else:
+            rows = self._query("SELECT * FROM attempts WHERE sweep_id = ? ORDER BY attempt",
+                               (sweep_id,))
+        return [_row(AttemptRow, r) for r in rows]
+
+    def outbox(self, pending_only: bool = True) -> list[OutboxRow]:
+        where = "WHERE acked_utc IS NULL" if pending_only else ""
+        rows = self._query(f"SELECT * FROM outbox {where} ORDER BY enqueued_utc")
+        return [_row(OutboxRow, r) for r in rows]
+
+    def results(self) -> list[ResultRow]:
+        rows = self._query("SELECT r.* FROM results r JOIN sweeps s USING (sweep_id) ORDER BY s.seq")
+        return [_row(ResultRow, r, {"summary": "summary_json"}) for r in rows]
+
+    def result(self, sweep_id: str) -> ResultRow | None:
+        rows = self._query("SELECT * FROM results WHERE sweep_id = ?", (sweep_id,))
+        return _row(ResultRow, rows[0], {"summary": "summary_json"}) if rows else None
+
+    def events(self, since_id: int = 0, kind: str | None = None) -> list[EventRow]:
+        if kind is None:
+            rows = self._query("SELECT * FROM events WHERE id > ? ORDER BY id", (since_id,))
+        else:
+            rows = self._query("SELECT * FROM events WHERE id > ? AND kind = ? ORDER BY id",
+                               (since_id, kind))
+        return [_row(EventRow, r, {"data": "data_json"}) for r in rows]
+
+    def counts(self) -> dict[str, int]:
+        out = {s: 0 for s in SWEEP_STATUSES}
+        for r in self._query("SELECT status, COUNT(*) AS n FROM sweeps GROUP BY status"):
+            out[r["status"]] = int(r["n"])
+        return out
+
+    def next_pending(self) -> SweepRow | None:
+        rows = self._query("SELECT * FROM sweeps WHERE status = 'pending' ORDER BY seq LIMIT 1")
+        return _row(SweepRow, rows[0], {"definition": "definition_json"}) if rows else None
+
+    # -- campaign ----------------------------------------------------------------
+    def init_campaign(self, *, name: str, cell_id: str, campaign_path: str, campaign_sha256: str,
+                      campaign_toml: str, engine_name: str | None, engine_sha256: str | None,
+                      software_version: str, sweeps: list[dict]) -> bool:
+        """Record a new campaign and its planned sweeps; ``False`` if it is already there.
+
+        A state directory belongs to one campaign: resuming with a different campaign
+        file is refused (an edited plan must not silently mix with recorded sweeps).
+        """
+        with self._tx() as db:
+            row = db.execute("SELECT campaign_sha256, campaign_path FROM campaign").fetchone()
+            if row is not None:
+                if row["campaign_sha256"] != campaign_sha256:
+                    raise UserError(
+                        f"{self.path.parent}: state directory holds campaign {row['campaign_path']}"
+                        " with different content; use a new --state-dir for a changed campaign")
+                return False
+            now = utc_now()
+            db.execute("INSERT INTO campaign VALUES (1,?,?,?,?,?,?,?,?,?,?,?)",
+                       (name, cell_id, campaign_path, campaign_sha256, campaign_toml, engine_name,
+                        engine_sha256, software_version, "created", now, now))
+            for s in sweeps:
+                self._insert_sweep(db, s)
+            self._event(db, "campaign_created", f"campaign {name}: {len(sweeps)} sweeps planned",
+                        data={"n_sweeps": len(sweeps)})
+            return True
+
+    @staticmethod
+    def _insert_sweep(db, s: dict) -> None:
+        d = s["definition"]
+        db.execute(
+            "INSERT INTO sweeps (sweep_id, seq, speed_rpm, ivo_deg, evc_deg, p_min_pa, p_max_pa,"
+            " t_ramp_s, est_duration_s, definition_json, status, attempt, parent_id)"
+            " VALUES (?,?,?,?,?,?,?,?,?,?,'pending',0,?)",
+            (s["sweep_id"], s["seq"], d["speed_rpm"], d["ivo_deg"], d["evc_deg"], d.get("p_min_pa"),
+             d.get("p_max_pa"), d.get("t_ramp_s"), s.get("est_duration_s"), json.dumps(d),
+             s.get("parent_id")))
+
+    def set_campaign_state(self, state: str, message: str | None = None) -> None:
+        with self._tx() as db:
+            db.execute("UPDATE campaign SET state = ?, updated_utc = ?", (state, utc_now()))
+            self._event(db, "campaign_state", message or f"campaign {state}", data={"state": state})
+
+    def add_event(self, kind: str, message: str, sweep_id: str | None = None,
+                  data: dict | None = None) -> int:
+        with self._tx() as db:
+            return self._event(db, kind, message, sweep_id, data)
+
+    # -- recovery ----------------------------------------------------------------
+    def recover(self) -> list[str]:
+        """Repair the state a crash left behind; returns what was done, one line each."""
+        done: list[str] = []
+        with self._tx() as db:
+            for r in db.execute("SELECT * FROM sweeps WHERE status = 'running'").fetchall():
+                sid, n = r["sweep_id"], r["attempt"]
+                a = db.execute("SELECT recording_path FROM attempts WHERE sweep_id=? AND attempt=?",
+                               (sid, n)).fetchone()
+                rec = a["recording_path"] if a is not None else None
+                if rec and Path(rec).is_file():
+                    self._record(db, sid, n, rec, "adopted after restart")
+                    done.append(f"{sid}: attempt {n} adopted (its recording is complete)")
+                    continue
+                db.execute("UPDATE attempts SET outcome='interrupted', finished_utc=?, reason=?"
+                           " WHERE sweep_id=? AND attempt=?",
+                           (utc_now(), "daemon stopped during the sweep", sid, n))
+                db.execute("UPDATE sweeps SET status='pending', reason=? WHERE sweep_id=?",
+                           (f"attempt {n} interrupted by a daemon restart", sid))
+                self._event(db, "sweep_interrupted", f"{sid}: attempt {n} interrupted; re-run",
+                            sid, {"attempt": n})
+                done.append(f"{sid}: attempt {n} interrupted, will be re-run as attempt {n + 1}")
+        return done
+
+    # -- sweep transitions ---------------------------------------------------------
+    def start_attempt(self, sweep_id: str, recording_path_for) -> tuple[int, str]:
+        """Mark a pending sweep running as a new attempt.
+
+        ``recording_path_for(attempt) -> str`` names the attempt's recording file.
+        Returns ``(attempt, recording_path)``.
+        """
+        with self._tx() as db:
+            r = db.execute("SELECT status, attempt FROM sweeps WHERE sweep_id=?", (sweep_id,)).fetchone()
+            if r is None or r["status"] != "pending":
+                raise RuntimeError(f"{sweep_id}: cannot start, status is {r and r['status']}")
+            n = int(r["attempt"]) + 1
+            rec = str(recording_path_for(n))
+            now = utc_now()
+            db.execute("UPDATE sweeps SET status='running', attempt=?, started_utc=?, "
+                       "finished_utc=NULL WHERE sweep_id=?", (n, now, sweep_id))
+            db.execute("INSERT INTO attempts VALUES (?,?,?,NULL,'running',NULL,?)",
+                       (sweep_id, n, now, rec))
+            self._event(db, "sweep_started", f"{sweep_id}: attempt {n} started", sweep_id,
+                        {"attempt": n})
+            return n, rec
+
+    def _record(self, db, sweep_id: str, attempt: int, recording_path: str, note: str) -> None:
+        now = utc_now()
+        db.execute("UPDATE attempts SET outcome='recorded', finished_utc=?, recording_path=?"
+                   " WHERE sweep_id=? AND attempt=?", (now, recording_path, sweep_id, attempt))
+        db.execute("UPDATE sweeps SET status='recorded', recording_path=?, finished_utc=?, reason=NULL"
+                   " WHERE sweep_id=?", (recording_path, now, sweep_id))
+        db.execute("INSERT OR IGNORE INTO outbox (sweep_id, attempt, recording_path, enqueued_utc)"
+                   " VALUES (?,?,?,?)", (sweep_id, attempt, recording_path, now))
+        self._event(db, "sweep_recorded", f"{sweep_id}: attempt {attempt} recorded ({note})",
+                    sweep_id, {"attempt": attempt, "recording_path": recording_path})
+
+    def finish_recorded(self, sweep_id: str, attempt: int, recording_path: str) -> None:
+        """The attempt's recording is complete: sweep -> recorded, and into the outbox."""
+        with self._tx() as db:
+            self._record(db, sweep_id, attempt, str(recording_path), "complete")
+
+    def discard_attempt(self, sweep_id: str, attempt: int, reason: str) -> None:
+        """A ramp is atomic: an interrupted attempt is kept as 'discarded', the sweep re-runs."""
+        with self._tx() as db:
+            db.execute("UPDATE attempts SET outcome='discarded', finished_utc=?, reason=?"
+                       " WHERE sweep_id=? AND attempt=?", (utc_now(), reason, sweep_id, attempt))
+            db.execute("UPDATE sweeps SET status='pending', reason=? WHERE sweep_id=?",
+                       (f"attempt {attempt} discarded: {reason}", sweep_id))
+            self._event(db, "sweep_discarded", f"{sweep_id}: attempt {attempt} discarded ({reason})",
+                        sweep_id, {"attempt": attempt, "reason": reason})
+
+    def fail_sweep(self, sweep_id: str, attempt: int, reason: str) -> None:
+        with self._tx() as db:
+            now = utc_now()
+            db.execute("UPDATE attempts SET outcome='failed', finished_utc=?, reason=?"
+                       " WHERE sweep_id=? AND attempt=?", (now, reason, sweep_id, attempt))
+            db.execute("UPDATE sweeps SET status='failed', reason=?, finished_utc=? WHERE sweep_id=?",
+                       (reason, now, sweep_id))
+            self._event(db, "sweep_failed", f"{sweep_id}: failed: {reason}", sweep_id,
+                        {"attempt": attempt, "reason": reason})
+
+    def skip_sweep(self, sweep_id: str, reason: str) -> None:
+        with self._tx() as db:
+            r = db.execute("SELECT status FROM sweeps WHERE sweep_id=?", (sweep_id,)).fetchone()
+            if r is None or r["status"] not in ("pending", "running"):
+                return
+            db.execute("UPDATE attempts SET outcome='discarded', finished_utc=?, reason=?"
+                       " WHERE sweep_id=? AND outcome='running'", (utc_now(), reason, sweep_id))
+            db.execute("UPDATE sweeps SET status='skipped', reason=? WHERE sweep_id=?",
+                       (reason, sweep_id))
+            self._event(db, "sweep_skipped", f"{sweep_id}: skipped ({reason})", sweep_id)
+
+    # -- outbox and results -------------------------------------------------------------
+    def mark_offered(self, sweep_id: str) -> None:
+        with self._tx() as db:
+            db.execute("UPDATE outbox SET offers = offers + 1, last_offer_utc = ? WHERE sweep_id=?",
+                       (utc_now(), sweep_id))
+
+    def store_result(self, sweep_id: str, attempt: int, summary: dict, result_path: str | None,
+                     worker: str | None, quality_ok: bool | None = None,
+                     quality_reason: str | None = None) -> bool:
+        """Store an analysis result; idempotent per sweep id (``False``: already stored)."""
+        with self._tx() as db:
+            r = db.execute("SELECT status, attempt FROM sweeps WHERE sweep_id=?", (sweep_id,)).fetchone()
+            if r is None:
+                return False
+            cur = db.execute("INSERT OR IGNORE INTO results VALUES (?,?,?,?,?,?)",
+                             (sweep_id, attempt, result_path, json.dumps(summary), worker, utc_now()))
+            if cur.rowcount == 0:
+                return False
+            db.execute("UPDATE outbox SET acked_utc = ? WHERE sweep_id = ?", (utc_now(), sweep_id))
+            db.execute("UPDATE sweeps SET status='analysed', result_path=?, quality_ok=?, "
+                       "quality_reason=? WHERE sweep_id=?",
+                       (result_path, None if quality_ok is None else int(quality_ok),
+                        quality_reason, sweep_id))
+            self._event(db, "sweep_analysed", f"{sweep_id}: analysed by {worker}", sweep_id,
+                        {"attempt": attempt, "summary": summary})
+            return True
+
+    def store_analysis_failure(self, sweep_id: str, reason: str, worker: str | None) -> bool:
+        """The analysis itself failed (bad recording): the sweep fails, the outbox entry is acked."""
+        with self._tx() as db:
+            r = db.execute("SELECT status FROM sweeps WHERE sweep_id=?", (sweep_id,)).fetchone()
+            if r is None or r["status"] != "recorded":
+                return False
+            db.execute("UPDATE outbox SET acked_utc = ? WHERE sweep_id = ?", (utc_now(), sweep_id))
+            db.execute("UPDATE sweeps SET status='failed', reason=? WHERE sweep_id=?",
+                       (f"analysis failed: {reason}", sweep_id))
+            self._event(db, "analysis_failed", f"{sweep_id}: analysis failed on {worker}: {reason}",
+                        sweep_id, {"reason": reason})
+            return True
+
+    def add_rerun(self, parent_id: str, sweep_id: str, definition: dict, est_duration_s: float,
+                  reason: str) -> None:
+        """Queue a quality-gate re-run right after its parent; the parent is superseded."""
+        with self._tx() as db:
+            p = db.execute("SELECT seq FROM sweeps WHERE sweep_id=?", (parent_id,)).fetchone()
+            # Insert right behind the parent: shift the later sweeps up by one.
+            db.execute("UPDATE sweeps SET seq = seq + 1 WHERE seq > ?", (p["seq"],))
+            self._insert_sweep(db, {"sweep_id": sweep_id, "seq": p["seq"] + 1,
+                                    "definition": definition, "est_duration_s": est_duration_s,
+                                    "parent_id": parent_id})
+            db.execute("UPDATE sweeps SET superseded_by=? WHERE sweep_id=?", (sweep_id, parent_id))
+            self._event(db, "quality_rerun", f"{parent_id}: re-queued as {sweep_id} ({reason})",
+                        parent_id, {"rerun_id": sweep_id, "reason": reason})
