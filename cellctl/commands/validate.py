@@ -1,0 +1,165 @@
+"""``cellctl validate``: the methodology validation study; bare ``cellctl bench``: every benchmark.
+
+The study itself is :mod:`cellctl.validation`; the benchmarks :mod:`cellctl.benchmarks`.
+Progress goes to stderr, so ``--json`` output on stdout stays machine-readable.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cellctl.cli_app import app, bench_app
+from cellctl.errors import UserError
+
+
+def _floats(values: Optional[list[str]], name: str, default: tuple[float, ...]) -> tuple[float, ...]:
+    """``--speeds 1000,2000 --speeds 3000`` -> (1000.0, 2000.0, 3000.0)."""
+    if not values:
+        return default
+    out: list[float] = []
+    for v in values:
+        for part in v.replace(" ", ",").split(","):
+            if not part:
+                continue
+            try:
+                out.append(float(part))
+            except ValueError:
+                raise UserError(f"--{name}: {part!r} is not a number") from None
+    if not out:
+        raise UserError(f"--{name}: no values given")
+    return tuple(dict.fromkeys(out))  # de-duplicated, order kept
+
+
+def _check_args(speeds, ramps, smoothings, workers) -> None:
+    for n in speeds:
+        if not 0 < n <= 20000:
+            raise UserError(f"--speeds: {n:g} rpm is not a valid engine speed")
+    for r in ramps:
+        if not 0 < r <= 3600:
+            raise UserError(f"--ramps: {r:g} s is not a valid ramp time (0 < ramp <= 3600 s)")
+    for f in smoothings:
+        if not 0 <= f <= 1:
+            raise UserError(f"--smoothing: {f:g} is outside [0, 1]")
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers: {workers} must be at least 1")
+
+
+@app.command()
+def validate(
+    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine definition TOML (default: the shipped 1.0 l GTDI)."),
+    speeds: Optional[list[str]] = typer.Option(None, "--speeds", help="Speeds [rpm], comma-separated (default 1000,2000,3000,4500,6000)."),
+    ramps: Optional[list[str]] = typer.Option(None, "--ramps", help="Ramp times [s], comma-separated (default 3,10,30,60,120)."),
+    smoothing: Optional[list[str]] = typer.Option(None, "--smoothing", help="Smoothing factors of the grid (default 0.2)."),
+    extras: bool = typer.Option(True, "--extras/--no-extras", help="Also run the smoothing study (0, 0.2, 0.5) and the asymmetric case."),
+    extend_max: float = typer.Option(480.0, "--extend-max", help="Where no ramp passes for the observer, double the longest ramp up to this [s]; 0: off."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes (default: one per core)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the full result as JSON."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json and ramp_times.toml here."),
+) -> None:
+    """Validate the method on the simulated engine: errors per speed x ramp time, recommended ramp times."""
+    from cellctl.validation import study as st
+
+    sp = _floats(speeds, "speeds", st.DEFAULT_SPEEDS_RPM)
+    rp = _floats(ramps, "ramps", st.DEFAULT_RAMPS_S)
+    sm = _floats(smoothing, "smoothing", st.DEFAULT_SMOOTHING)
+    _check_args(sp, rp, sm, workers)
+    if extend_max < 0:
+        raise UserError(f"--extend-max: {extend_max:g} s must be >= 0")
+    if engine is not None and not engine.is_file():
+        raise UserError(f"--engine: {engine}: no such file")
+    cfg = st.StudyConfig(speeds_rpm=sp, ramps_s=rp, smoothings=sm,
+                         engine_path=None if engine is None else str(engine),
+                         smoothing_study=extras, asymmetric=extras, extend_max_s=extend_max,
+                         workers=workers)
+    from cellctl.validation._case import preflight
+
+    preflight(cfg)  # bad engine file or sweep definition -> one line, exit 2, before any work
+    report = _run_with_progress(cfg)
+    d = report.to_dict()
+    d["command"] = "cellctl validate " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    if out is not None:
+        _write_outputs(report, d, out)
+    if json_out:
+        typer.echo(json.dumps(d, indent=1))
+    else:
+        from cellctl.validation.tables import print_report
+
+        print_report(d, out)
+    if report.failures and len(report.failures) == len(report.results):
+        raise typer.Exit(1)
+
+
+def _run_with_progress(cfg):
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from cellctl.validation.study import run_study
+
+    console = Console(stderr=True)
+    with Progress(TextColumn("[bold]validate[/]"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), TextColumn("{task.description}"), console=console,
+                  transient=False) as progress:
+        task = progress.add_task("planning", total=0)
+
+        def planned(n: int) -> None:
+            progress.update(task, total=(progress.tasks[0].total or 0) + n)
+
+        def done(res) -> None:
+            tag = "[red]failed[/]" if res.failure else f"{res.wall_s:.1f} s"
+            progress.update(task, advance=1, description=f"{res.case.label()} ({tag})")
+
+        return run_study(cfg, on_planned=planned, on_done=done)
+
+
+def _write_outputs(report, d: dict, out: Path) -> None:
+    from cellctl.validation.plots import plot_study
+    from cellctl.validation.recommend import campaign_snippet, recommend
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out: cannot create {out}: {exc.strerror}") from None
+    (out / "validation.json").write_text(json.dumps(d, indent=1))
+    recs = recommend(report.rows, smoothing=report.config.recommend_smoothing())
+    (out / "ramp_times.toml").write_text(
+        campaign_snippet(recs, engine=report.engine_name, command=d.get("command", "")))
+    d["figures"] = [str(p) for p in plot_study(report.rows, out,
+                                               smoothing=report.config.recommend_smoothing(),
+                                               engine=report.engine_name)]
+
+
+@bench_app.callback(invoke_without_command=True)
+def bench(
+    ctx: typer.Context,
+    json_out: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
+    only: Optional[list[str]] = typer.Option(None, "--only", help="Run only these benchmarks (comma-separated)."),
+) -> None:
+    """Run every benchmark (or one: `cellctl bench sim`, `cellctl bench analysis`)."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from rich.console import Console
+
+    from cellctl import benchmarks
+
+    names = None
+    if only:
+        names = [n for v in only for n in v.split(",") if n]
+        unknown = [n for n in names if n not in benchmarks.BENCHMARKS]
+        if unknown:
+            raise UserError(f"--only: unknown benchmark {unknown[0]!r} "
+                            f"(one of {', '.join(benchmarks.BENCHMARKS)})")
+    console = Console(stderr=True)
+    with console.status("benchmarks") as status:
+        res = benchmarks.run_all(names, on_start=lambda n: status.update(f"bench: {n} ..."))
+    if json_out:
+        typer.echo(json.dumps(res, indent=1))
+    else:
+        from cellctl.validation.tables import print_bench
+
+        print_bench(res)

@@ -1,0 +1,187 @@
+"""From the study's error rows to ramp times a campaign can use, and what they save.
+
+Per speed and method (``observer``: the AEKF chain; ``maf``: MAF-only DRA), the
+recommended ramp time is the shortest tested ramp time whose dual-ramp-averaged
+eta_v meets the measure of success (RMSE < 1 %, MAE < 2 %, method.md 5) **and from
+which on every longer tested ramp time meets it too**. The second condition keeps a
+lucky short ramp (a pass between two failures) from being recommended: the error
+falls with ramp time, so a failure above a pass means the pass was noise.
+
+The saving of a sweep at that ramp time is counted as in method.md 6 (9.1)-(9.6),
+against steady-state testing (60 points x 120 s) and against dual and single slow
+ramps (20 min ramps), with the thesis's holds t_low = t_high = 10 s.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+
+from cellctl.validation.study import T_HIGH_S, T_LOW_S
+
+#: steady-state reference of the accounting: points per curve and time per point [s]
+STEADY_POINTS = 60
+STEADY_POINT_S = 120.0
+#: ramp time of a quasi-steady slow ramp [s] (method.md 6: t_ramp,SDS = 20 min)
+SLOW_RAMP_S = 1200.0
+#: the campaign file's table of ramp time per speed [s], keyed by speed [rpm]
+#: (``SweepsSection.ramp_per_speed`` of cellctl/campaign.py)
+CAMPAIGN_TABLE = "sweeps.ramp_per_speed"
+
+
+@dataclass
+class Recommendation:
+    """The shortest robustly passing ramp time of one method at one speed.
+
+    Attributes
+    ----------
+    speed_rpm : float
+    method : str
+        ``observer`` or ``maf`` (errors of the dual-ramp average).
+    smoothing : float
+    ramp_s : float or None
+        Recommended ramp time [s]; ``None`` when no tested ramp time qualifies.
+    rmse_pct, mae_pct : float or None
+        Errors of the DRA curve at ``ramp_s``.
+    tested_ramps_s : list of float
+    passing_ramps_s : list of float
+        Tested ramp times that meet the measure of success on their own.
+    sweep_s : float or None
+        Duration of one sweep at ``ramp_s`` (9.3) [s].
+    savings : dict
+        Per reference (``steady_state``, ``slow_dual``, ``slow_single``):
+        ``{"t_ref_s", "t_save_s", "saving_pct"}``.
+    note : str
+    """
+
+    speed_rpm: float
+    method: str
+    smoothing: float
+    ramp_s: float | None
+    rmse_pct: float | None = None
+    mae_pct: float | None = None
+    tested_ramps_s: list[float] = field(default_factory=list)
+    passing_ramps_s: list[float] = field(default_factory=list)
+    sweep_s: float | None = None
+    savings: dict[str, dict[str, float]] = field(default_factory=dict)
+    note: str = ""
+
+
+def passes(rmse_pct: float | None, mae_pct: float | None) -> bool:
+    """The measure of success of method.md 5 (missing figures fail)."""
+    if rmse_pct is None or mae_pct is None or rmse_pct != rmse_pct or mae_pct != mae_pct:
+        return False
+    from sweeps.metrics import meets_success
+
+    return bool(meets_success(rmse_pct, mae_pct))
+
+
+def recommend(
+    rows: Iterable[Mapping],
+    *,
+    smoothing: float = 0.2,
+    methods: Sequence[str] = ("observer", "maf"),
+    ramp: str = "dra",
+) -> dict[float, dict[str, Recommendation]]:
+    """Per speed and method, the recommended ramp time (see the module docstring).
+
+    Only symmetric sweeps of the grid and the extension rounds at ``smoothing``
+    count; the smoothing study and the asymmetric case are reported on their own.
+
+    Returns
+    -------
+    dict
+        ``{speed_rpm: {method: Recommendation}}``, speeds ascending.
+    """
+    by: dict[tuple[float, str], dict[float, tuple]] = defaultdict(dict)
+    for r in rows:
+        if (r["ramp"] != ramp or r["method"] not in methods or r.get("ramp_down_s") is not None
+                or r.get("kind", "grid") not in ("grid", "extension")
+                or abs(float(r["smoothing"]) - smoothing) > 1e-9):
+            continue
+        by[(float(r["speed_rpm"]), r["method"])][float(r["ramp_s"])] = (r["rmse_pct"], r["mae_pct"])
+    out: dict[float, dict[str, Recommendation]] = {}
+    for (speed, method), per_ramp in sorted(by.items()):
+        out.setdefault(speed, {})[method] = _recommend_one(speed, method, smoothing, per_ramp)
+    return out
+
+
+def _recommend_one(speed: float, method: str, smoothing: float,
+                   per_ramp: dict[float, tuple]) -> Recommendation:
+    ramps = sorted(per_ramp)
+    ok = [passes(*per_ramp[r]) for r in ramps]
+    passing = [r for r, p in zip(ramps, ok) if p]
+    chosen = None
+    for i in range(len(ramps)):
+        if all(ok[i:]):
+            chosen = ramps[i]
+            break
+    rec = Recommendation(speed, method, smoothing, chosen, tested_ramps_s=ramps,
+                         passing_ramps_s=passing)
+    if chosen is None:
+        rec.note = (f"no tested ramp time up to {ramps[-1]:g} s meets RMSE < 1 %, MAE < 2 %"
+                    if ramps else "no results")
+        return rec
+    rec.rmse_pct, rec.mae_pct = per_ramp[chosen]
+    rec.sweep_s = sweep_duration_s(chosen)
+    rec.savings = savings(rec.sweep_s)
+    if passing and passing[0] < chosen:
+        rec.note = (f"{passing[0]:g} s passed but a longer ramp failed; "
+                    f"recommending {chosen:g} s, from which on every ramp passes")
+    return rec
+
+
+def sweep_duration_s(ramp_s: float, t_low_s: float = T_LOW_S, t_high_s: float = T_HIGH_S) -> float:
+    """One symmetric dual-ramp sweep (9.3) [s]."""
+    from sweeps import accounting
+
+    return float(accounting.dual_ramp_sweep_time_s(t_low_s, t_high_s, ramp_s))
+
+
+def savings(sweep_s: float, t_low_s: float = T_LOW_S, t_high_s: float = T_HIGH_S) -> dict:
+    """Time saved by one sweep against the three references of method.md 6 (9.1)-(9.6)."""
+    from sweeps import accounting
+
+    refs = {
+        "steady_state": accounting.steady_state_time_s(STEADY_POINTS, STEADY_POINT_S),
+        "slow_dual": accounting.dual_ramp_sweep_time_s(t_low_s, t_high_s, SLOW_RAMP_S),
+        "slow_single": accounting.single_slow_ramp_time_s(t_low_s, t_high_s, SLOW_RAMP_S),
+    }
+    out = {}
+    for name, t_ref in refs.items():
+        t_save, pct = accounting.time_saving(float(t_ref), float(sweep_s))
+        out[name] = {"t_ref_s": float(t_ref), "t_save_s": float(t_save), "saving_pct": float(pct)}
+    return out
+
+
+def recommendations_to_dict(recs: Mapping[float, Mapping[str, Recommendation]]) -> list[dict]:
+    """JSON: one object per speed, ``{"speed_rpm", "observer": {...}, "maf": {...}}``."""
+    return [{"speed_rpm": speed, **{m: asdict(r) for m, r in by.items()}}
+            for speed, by in sorted(recs.items())]
+
+
+def campaign_snippet(recs: Mapping[float, Mapping[str, Recommendation]], *,
+                     method: str = "observer", engine: str = "", command: str = "") -> str:
+    """A TOML table of ramp time per speed, ready to paste into a campaign file.
+
+    Speeds without a qualifying ramp time are left out, with a comment saying so,
+    so that a campaign never silently runs a ramp the study did not validate.
+    """
+    lines = [f"# recommended {method} ramp times: shortest ramp meeting RMSE < 1 %, MAE < 2 %"]
+    if engine:
+        lines.append(f"# engine: {engine}")
+    if command:
+        lines.append(f"# produced by: {command}")
+    speeds = [f"{n:g}" for n, by in sorted(recs.items()) if by.get(method) and by[method].ramp_s]
+    lines.append(f"# every speed below must also be in [sweeps] speeds_rpm: [{', '.join(speeds)}]")
+    lines.append(f"[{CAMPAIGN_TABLE}]")
+    for speed, by in sorted(recs.items()):
+        r = by.get(method)
+        if r is None:
+            continue
+        if r.ramp_s is None:
+            lines.append(f"# {speed:g} rpm: {r.note}")
+        else:
+            lines.append(f'"{speed:g}" = {r.ramp_s:g}')
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,448 @@
+"""The validation study: closed-loop dual-ramp sweeps on the simulated engine, scored
+against the simulator's steady-state reference (the thesis's chapter 8 as one command).
+
+A *case* is one sweep: (speed, ramp time, smoothing[, a different down-ramp time]).
+Its outcome is the error table of :func:`sweeps.analysis.analyze_sweep`,
+``errors[method][ramp] = {"rmse_pct", "mae_pct"}`` (method.md Sec. 5, (8.5)-(8.7)),
+for the four estimates ``actual | observer | observer_uie | maf`` on ``up | down | dra``.
+
+The study is
+
+* the **grid**: speeds x ramp times x smoothing factors;
+* the **smoothing study**: smoothing 0, 0.2, 0.5 at one speed over the short ramps,
+  where the corners of an unsmoothed target excite the gas dynamics (thesis 8.3.5);
+* the **asymmetric case**: up- and down-ramp at different rates
+  (``DualRampSweep.t_ramp_down_s``). The MAF-based estimate's filling error is
+  proportional to the ramp rate, so with unequal rates the up- and down-ramp errors
+  no longer cancel in the dual-ramp average; the observer removes the filling
+  itself and holds (method.md 4.4, last point);
+* **extensions**: at a speed where no tested ramp time passes for the observer, the
+  ramp time is doubled (up to ``extend_max_s``) until one does, so the study says
+  what that speed needs instead of "more than 120 s".
+
+Cases run in parallel in worker processes (one per core). Each worker builds its own
+simulator; numba's on-disk cache (``cache=True``) shares the compiled code. The
+per-case function is injectable (``case_fn``) so the aggregation and the
+recommendation logic can be exercised on hand-made outcomes.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+METHODS: tuple[str, ...] = ("actual", "observer", "observer_uie", "maf")
+RAMPS: tuple[str, ...] = ("up", "down", "dra")
+KINDS: tuple[str, ...] = ("grid", "smoothing", "asymmetric", "extension")
+
+DEFAULT_SPEEDS_RPM: tuple[float, ...] = (1000.0, 2000.0, 3000.0, 4500.0, 6000.0)
+DEFAULT_RAMPS_S: tuple[float, ...] = (3.0, 10.0, 30.0, 60.0, 120.0)
+DEFAULT_SMOOTHING: tuple[float, ...] = (0.2,)
+#: smoothing factors of the smoothing study (thesis 8.3.5 used 0 .. 1 at 2000 rpm)
+SMOOTHING_STUDY: tuple[float, ...] = (0.0, 0.2, 0.5)
+SMOOTHING_STUDY_RAMPS_S: tuple[float, ...] = (3.0, 10.0, 30.0)
+SMOOTHING_STUDY_SPEED_RPM = 2000.0
+#: (up-ramp, down-ramp) times [s] of the asymmetric case, and its speed
+ASYMMETRIC_RAMPS_S: tuple[tuple[float, float], ...] = ((30.0, 10.0),)
+ASYMMETRIC_SPEED_RPM = 3000.0
+#: holds of every sweep [s]; t_low = t_high = 10 s as in the thesis's case study (9.x)
+T_LOW_S = 10.0
+T_HIGH_S = 10.0
+
+
+@dataclass(frozen=True)
+class StudyCase:
+    """One closed-loop dual-ramp sweep of the study.
+
+    Attributes
+    ----------
+    speed_rpm : float
+        Engine speed [rpm].
+    ramp_s : float
+        Up-ramp time [s] (also the down-ramp time unless ``ramp_down_s`` is set).
+    smoothing : float
+        Smoothing factor f of the target (6.8), 0 .. 1.
+    ramp_down_s : float or None
+        Down-ramp time [s] of an asymmetric sweep; ``None``: symmetric.
+    kind : str
+        Which part of the study the case belongs to (``KINDS``).
+    engine_path : str or None
+        Engine definition file; ``None``: the default engine.
+    seed : int
+        Sensor-noise seed of the simulator.
+    """
+
+    speed_rpm: float
+    ramp_s: float
+    smoothing: float
+    ramp_down_s: float | None = None
+    kind: str = "grid"
+    engine_path: str | None = None
+    seed: int = 0
+
+    @property
+    def key(self) -> tuple:
+        """What makes two cases the same sweep (the kind does not)."""
+        return (float(self.speed_rpm), float(self.ramp_s), float(self.smoothing),
+                None if self.ramp_down_s is None else float(self.ramp_down_s))
+
+    @property
+    def sweep_s(self) -> float:
+        """Scheduled sweep duration (9.3) [s]: 2 t_low + t_high + up-ramp + down-ramp."""
+        down = self.ramp_s if self.ramp_down_s is None else self.ramp_down_s
+        return 2.0 * T_LOW_S + T_HIGH_S + self.ramp_s + down
+
+    def label(self) -> str:
+        down = "" if self.ramp_down_s is None else f"/{self.ramp_down_s:g}"
+        return f"{self.speed_rpm:g} rpm, {self.ramp_s:g}{down} s, f={self.smoothing:g}"
+
+
+@dataclass
+class CaseResult:
+    """The outcome of one case.
+
+    Attributes
+    ----------
+    case : StudyCase
+    errors : dict
+        ``errors[method][ramp] = {"rmse_pct": x, "mae_pct": y}`` against the
+        steady-state reference; methods and ramps as in ``METHODS``, ``RAMPS``.
+    wall_s : float
+        Wall-clock time of the case in its worker [s].
+    simulated_s : float
+        Simulated time of the case [s].
+    extra : dict
+        Anything else worth reporting (tracking figures of the controller).
+    failure : str or None
+        One-line reason when the case could not be run or analysed.
+    """
+
+    case: StudyCase
+    errors: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    wall_s: float = float("nan")
+    simulated_s: float = float("nan")
+    extra: dict[str, Any] = field(default_factory=dict)
+    failure: str | None = None
+
+    def error(self, method: str, ramp: str, measure: str) -> float:
+        """One figure, NaN when absent."""
+        try:
+            v = self.errors[method][ramp][measure]
+        except KeyError:
+            return float("nan")
+        return float("nan") if v is None else float(v)
+
+
+CaseFn = Callable[[StudyCase], CaseResult]
+
+
+# --------------------------------------------------------------------------- planning
+def plan_cases(
+    speeds_rpm: Sequence[float] = DEFAULT_SPEEDS_RPM,
+    ramps_s: Sequence[float] = DEFAULT_RAMPS_S,
+    smoothings: Sequence[float] = DEFAULT_SMOOTHING,
+    *,
+    engine_path: str | None = None,
+    smoothing_study: bool = True,
+    asymmetric: bool = True,
+    seed: int = 0,
+) -> list[StudyCase]:
+    """The cases of the study, without duplicates, grid first.
+
+    The smoothing study runs at ``SMOOTHING_STUDY_SPEED_RPM`` if that speed is in the
+    grid, else at the grid speed closest to it, over the grid's ramps that are at
+    most 30 s (the short ramps, where smoothing matters). The asymmetric case runs at
+    the grid speed closest to ``ASYMMETRIC_SPEED_RPM``, and its symmetric twin
+    (same speed, the up-ramp time, first smoothing) is added when the grid lacks it.
+    """
+    if not speeds_rpm or not ramps_s or not smoothings:
+        raise ValueError("the study needs at least one speed, one ramp time and one smoothing")
+    cases: dict[tuple, StudyCase] = {}
+
+    def add(c: StudyCase) -> None:
+        cases.setdefault(c.key, c)
+
+    common = dict(engine_path=engine_path, seed=seed)
+    for n in speeds_rpm:
+        for f in smoothings:
+            for r in ramps_s:
+                add(StudyCase(float(n), float(r), float(f), kind="grid", **common))
+    if smoothing_study:
+        n = _closest(speeds_rpm, SMOOTHING_STUDY_SPEED_RPM)
+        short = [r for r in ramps_s if r <= 30.0] or [min(ramps_s)]
+        for f in SMOOTHING_STUDY:
+            for r in short:
+                add(StudyCase(n, float(r), f, kind="smoothing", **common))
+    if asymmetric:
+        n = _closest(speeds_rpm, ASYMMETRIC_SPEED_RPM)
+        f = float(smoothings[0])
+        for up, down in ASYMMETRIC_RAMPS_S:
+            add(StudyCase(n, up, f, ramp_down_s=down, kind="asymmetric", **common))
+            add(StudyCase(n, up, f, kind="grid", **common))
+    return list(cases.values())
+
+
+def _closest(values: Iterable[float], target: float) -> float:
+    return float(min(values, key=lambda v: (abs(float(v) - target), float(v))))
+
+
+# --------------------------------------------------------------------------- running
+def run_cases(
+    cases: Sequence[StudyCase],
+    case_fn: CaseFn | None = None,
+    *,
+    workers: int | None = None,
+    on_done: Callable[[CaseResult], None] | None = None,
+) -> list[CaseResult]:
+    """Run every case, in parallel when ``workers > 1``; results in the order of ``cases``.
+
+    Longest sweeps are submitted first, so the last worker to finish is not stuck
+    with a 120 s ramp while the other idles. A case that raises becomes a
+    ``CaseResult`` with ``failure`` set; the study goes on.
+    """
+    case_fn = case_fn or simulate_case
+    workers = default_workers() if workers is None else max(1, int(workers))
+    order = sorted(range(len(cases)), key=lambda i: -cases[i].sweep_s)
+    results: list[CaseResult | None] = [None] * len(cases)
+    if workers == 1 or len(cases) <= 1:
+        for i in order:
+            results[i] = _guarded(case_fn, cases[i])
+            if on_done:
+                on_done(results[i])
+        return results  # type: ignore[return-value]
+    import multiprocessing
+
+    # spawn, not fork: the parent may hold numba/zenoh threads that fork would copy mid-state.
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_guarded, case_fn, cases[i]): i for i in order}
+        try:
+            for fut in as_completed(futures):
+                i = futures[fut]
+                try:
+                    results[i] = fut.result()
+                except Exception as exc:  # worker died (BrokenProcessPool, pickling)
+                    results[i] = CaseResult(cases[i], failure=f"worker failed: {exc!r}")
+                if on_done:
+                    on_done(results[i])
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    return results  # type: ignore[return-value]
+
+
+def default_workers() -> int:
+    """One worker per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _guarded(case_fn: CaseFn, case: StudyCase) -> CaseResult:
+    t0 = time.perf_counter()
+    try:
+        res = case_fn(case)
+    except Exception as exc:  # one bad case must not lose the other results
+        last = traceback.extract_tb(exc.__traceback__)[-1]
+        where = f"{os.path.basename(last.filename)}:{last.lineno}"
+        return CaseResult(case, wall_s=time.perf_counter() - t0,
+                          failure=f"{type(exc).__name__}: {exc} ({where})".replace("\n", " "))
+    if not isinstance(res, CaseResult):
+        raise TypeError(f"case function returned {type(res).__name__}, not CaseResult")
+    if res.wall_s != res.wall_s:  # NaN: the case function did not time itself
+        res.wall_s = time.perf_counter() - t0
+    return res
+
+
+# --------------------------------------------------------------------------- rows
+def rows_from(results: Iterable[CaseResult]) -> list[dict]:
+    """The study's JSON rows: one per (case, method, ramp) that has a figure.
+
+    Keys: ``speed_rpm, ramp_s, smoothing, method, ramp, rmse_pct, mae_pct``, plus
+    ``ramp_down_s`` (``None`` for a symmetric sweep) and ``kind``.
+    """
+    rows = []
+    for res in results:
+        c = res.case
+        for method in METHODS:
+            for ramp in RAMPS:
+                e = res.errors.get(method, {}).get(ramp)
+                if e is None:
+                    continue
+                rows.append({
+                    "speed_rpm": c.speed_rpm,
+                    "ramp_s": c.ramp_s,
+                    "smoothing": c.smoothing,
+                    "method": method,
+                    "ramp": ramp,
+                    "rmse_pct": _num(e.get("rmse_pct")),
+                    "mae_pct": _num(e.get("mae_pct")),
+                    "ramp_down_s": c.ramp_down_s,
+                    "kind": c.kind,
+                })
+    return rows
+
+
+def _num(x: Any) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if x == x and abs(x) != float("inf") else None
+
+
+# --------------------------------------------------------------------------- the study
+@dataclass
+class StudyConfig:
+    """What ``cellctl validate`` runs. Defaults: the thesis-sized study."""
+
+    speeds_rpm: tuple[float, ...] = DEFAULT_SPEEDS_RPM
+    ramps_s: tuple[float, ...] = DEFAULT_RAMPS_S
+    smoothings: tuple[float, ...] = DEFAULT_SMOOTHING
+    engine_path: str | None = None
+    smoothing_study: bool = True
+    asymmetric: bool = True
+    #: longest ramp time [s] tried by the extension rounds; 0 disables them
+    extend_max_s: float = 480.0
+    workers: int | None = None
+    seed: int = 0
+
+    def recommend_smoothing(self) -> float:
+        """The smoothing whose grid the recommendation uses: 0.2 if run, else the first."""
+        return 0.2 if 0.2 in self.smoothings else float(self.smoothings[0])
+
+
+@dataclass
+class StudyReport:
+    config: StudyConfig
+    results: list[CaseResult]
+    wall_s: float
+    engine_name: str = ""
+    workers: int = 1
+
+    @property
+    def rows(self) -> list[dict]:
+        return rows_from(self.results)
+
+    @property
+    def failures(self) -> list[CaseResult]:
+        return [r for r in self.results if r.failure]
+
+    def to_dict(self) -> dict:
+        from cellctl.validation.recommend import recommend, recommendations_to_dict
+
+        recs = recommend(self.rows, smoothing=self.config.recommend_smoothing())
+        cfg = asdict(self.config)
+        return {
+            "engine": self.engine_name,
+            "config": cfg,
+            "rows": self.rows,
+            "recommended": recommendations_to_dict(recs),
+            "asymmetric": asymmetric_summary(self.results),
+            "cases": [{"case": asdict(r.case), "wall_s": r.wall_s, "simulated_s": r.simulated_s,
+                       "extra": r.extra, "failure": r.failure} for r in self.results],
+            "wall_s": self.wall_s,
+            "workers": self.workers,
+        }
+
+
+def run_study(
+    config: StudyConfig,
+    case_fn: CaseFn | None = None,
+    *,
+    on_planned: Callable[[int], None] | None = None,
+    on_done: Callable[[CaseResult], None] | None = None,
+) -> StudyReport:
+    """Plan and run the study, then the extension rounds for speeds still unresolved.
+
+    ``on_planned(n)`` is told how many more cases are about to run (once for the
+    grid, once per extension round), ``on_done`` about every finished case.
+    """
+    from cellctl.validation.recommend import recommend
+
+    t0 = time.perf_counter()
+    workers = default_workers() if config.workers is None else max(1, config.workers)
+    cases = plan_cases(config.speeds_rpm, config.ramps_s, config.smoothings,
+                       engine_path=config.engine_path, smoothing_study=config.smoothing_study,
+                       asymmetric=config.asymmetric, seed=config.seed)
+    if on_planned:
+        on_planned(len(cases))
+    results = run_cases(cases, case_fn, workers=workers, on_done=on_done)
+    f = config.recommend_smoothing()
+    ramp = max(config.ramps_s)
+    while config.extend_max_s and ramp * 2.0 <= config.extend_max_s:
+        recs = recommend(rows_from(results), smoothing=f, methods=("observer",))
+        unresolved = [n for n in config.speeds_rpm if recs.get(float(n), {}).get("observer") is None
+                      or recs[float(n)]["observer"].ramp_s is None]
+        # a speed whose every case failed cannot be helped by a longer ramp
+        unresolved = [n for n in unresolved if _has_rows(results, n)]
+        if not unresolved:
+            break
+        ramp *= 2.0
+        more = [StudyCase(float(n), ramp, f, kind="extension", engine_path=config.engine_path,
+                          seed=config.seed) for n in unresolved]
+        if on_planned:
+            on_planned(len(more))
+        results += run_cases(more, case_fn, workers=workers, on_done=on_done)
+    return StudyReport(config, results, time.perf_counter() - t0,
+                       engine_name=_engine_name(config.engine_path), workers=workers)
+
+
+def _has_rows(results: list[CaseResult], speed_rpm: float) -> bool:
+    return any(r.errors for r in results if r.case.speed_rpm == float(speed_rpm))
+
+
+def _engine_name(engine_path: str | None) -> str:
+    try:
+        from simulator import load_engine
+
+        return str(load_engine(engine_path).name)
+    except Exception:  # the name is cosmetic; a bad file is reported by the cases
+        return os.path.basename(engine_path) if engine_path else "default"
+
+
+def asymmetric_summary(results: Sequence[CaseResult]) -> list[dict]:
+    """Each asymmetric case beside its symmetric twin: DRA errors of observer and MAF.
+
+    ``degradation`` is asymmetric / symmetric DRA MAE per method (> 1: worse).
+    """
+    by_key = {r.case.key: r for r in results}
+    out = []
+    for r in results:
+        c = r.case
+        if c.ramp_down_s is None or r.failure:
+            continue
+        twin = by_key.get(replace(c, ramp_down_s=None).key)
+        entry: dict[str, Any] = {"speed_rpm": c.speed_rpm, "ramp_up_s": c.ramp_s,
+                                 "ramp_down_s": c.ramp_down_s, "smoothing": c.smoothing}
+        for method in ("observer", "maf"):
+            asym = {m: _num(r.error(method, "dra", m)) for m in ("rmse_pct", "mae_pct")}
+            sym = ({m: _num(twin.error(method, "dra", m)) for m in ("rmse_pct", "mae_pct")}
+                   if twin is not None and not twin.failure else None)
+            ratio = None
+            if sym and sym["mae_pct"] and asym["mae_pct"] is not None:
+                ratio = asym["mae_pct"] / sym["mae_pct"]
+            entry[method] = {"asymmetric": asym, "symmetric": sym, "degradation": ratio}
+        out.append(entry)
+    return out
+
+
+# --------------------------------------------------------------------------- the real case
+def simulate_case(case: StudyCase) -> CaseResult:
+    """One closed-loop sweep on the simulated engine, analysed against steady state.
+
+    Runs in a worker process: builds its own engine and simulator, drives the sweep
+    through :func:`cellctl.sweep_runner.run_sweep` with the closed-loop controller on
+    the SimAdapter (pace: as fast as possible), analyses the recording with
+    :func:`sweeps.analysis.analyze_sweep`, and scores it against
+    :func:`simulator.steady_curve` at the same speed, cams and throttle reserve.
+    """
+    from cellctl.validation._case import run_simulated_case
+
+    return run_simulated_case(case)

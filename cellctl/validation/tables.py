@@ -1,0 +1,134 @@
+"""Terminal tables of the validation study and the benchmarks (rich)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+
+def _f(x, fmt: str = "{:.2f}") -> str:
+    return "-" if x is None else fmt.format(x)
+
+
+def index_rows(rows) -> dict[tuple, dict]:
+    """``{(speed, ramp_s, smoothing, ramp_down_s, method, ramp): row}``."""
+    return {(float(r["speed_rpm"]), float(r["ramp_s"]), float(r["smoothing"]), r.get("ramp_down_s"),
+             r["method"], r["ramp"]): r for r in rows}
+
+
+def single_ramp_mae(idx, speed, ramp_s, f, method, down=None):
+    """Worse of the up- and down-ramp MAE [%] (``None`` if either is missing)."""
+    v = [idx.get((speed, ramp_s, f, down, method, r), {}).get("mae_pct") for r in ("up", "down")]
+    return None if any(x is None for x in v) else max(v)
+
+
+def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from cellctl.validation.recommend import passes
+
+    console = console or Console()
+    f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
+    idx = index_rows(d["rows"])
+    grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
+                   if r.get("ramp_down_s") is None and r.get("kind") in ("grid", "extension")
+                   and float(r["smoothing"]) == f})
+    t = Table(title=f"Validation, {d['engine']}, smoothing {f:g}: error of eta_v vs steady state [%] "
+                    "(DRA unless marked 'single': worse of up/down)")
+    for col in ("speed rpm", "ramp s", "actual RMSE", "actual MAE", "observer RMSE", "observer MAE",
+                "UIE MAE", "MAF RMSE", "MAF MAE", "obs single MAE", "MAF single MAE", "observer"):
+        t.add_column(col, justify="right")
+    for speed, ramp in grid:
+        g = lambda m, meas, rr="dra": idx.get((speed, ramp, f, None, m, rr), {}).get(meas)  # noqa: E731
+        ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"))
+        t.add_row(f"{speed:g}", f"{ramp:g}", _f(g("actual", "rmse_pct")), _f(g("actual", "mae_pct")),
+                  _f(g("observer", "rmse_pct")), _f(g("observer", "mae_pct")),
+                  _f(g("observer_uie", "mae_pct")), _f(g("maf", "rmse_pct")), _f(g("maf", "mae_pct")),
+                  _f(single_ramp_mae(idx, speed, ramp, f, "observer")),
+                  _f(single_ramp_mae(idx, speed, ramp, f, "maf")),
+                  "[green]pass[/]" if ok else "[red]fail[/]")
+    console.print(t)
+
+    t = Table(title="Recommended ramp time (RMSE < 1 %, MAE < 2 %, DRA) and the time one sweep saves")
+    for col in ("speed rpm", "observer ramp s", "sweep s", "vs steady state", "vs slow dual",
+                "vs slow single", "MAF-only ramp s", "note"):
+        t.add_column(col, justify="right")
+    for rec in d["recommended"]:
+        o, m = rec.get("observer") or {}, rec.get("maf") or {}
+        s = o.get("savings") or {}
+        pct = lambda k: (f"{s[k]['saving_pct']:.1f} % ({s[k]['t_save_s'] / 60:.0f} min)"  # noqa: E731
+                         if k in s else "-")
+        t.add_row(f"{rec['speed_rpm']:g}", _f(o.get("ramp_s"), "{:g}"), _f(o.get("sweep_s"), "{:g}"),
+                  pct("steady_state"), pct("slow_dual"), pct("slow_single"),
+                  _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None
+                  else f"> {max(m.get('tested_ramps_s') or [0]):g}",
+                  o.get("note", ""))
+    console.print(t)
+
+    smooth = [r for r in d["rows"] if r.get("kind") == "smoothing" or
+              (r.get("ramp_down_s") is None and r["ramp"] == "dra")]
+    study = {(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"] if r.get("kind") == "smoothing"}
+    if study:
+        fs = sorted({float(r["smoothing"]) for r in smooth
+                     if (float(r["speed_rpm"]), float(r["ramp_s"])) in study})
+        t = Table(title="Smoothing study: DRA MAE [%] (observer / MAF)")
+        t.add_column("speed rpm", justify="right")
+        t.add_column("ramp s", justify="right")
+        for fv in fs:
+            t.add_column(f"f = {fv:g}", justify="right")
+        for speed, ramp in sorted(study):
+            cells = []
+            for fv in fs:
+                o = idx.get((speed, ramp, fv, None, "observer", "dra"), {}).get("mae_pct")
+                m = idx.get((speed, ramp, fv, None, "maf", "dra"), {}).get("mae_pct")
+                cells.append(f"{_f(o)} / {_f(m)}")
+            t.add_row(f"{speed:g}", f"{ramp:g}", *cells)
+        console.print(t)
+
+    if d.get("asymmetric"):
+        t = Table(title="Asymmetric ramps: DRA error [%], asymmetric vs symmetric twin")
+        for col in ("speed rpm", "up/down s", "observer RMSE", "observer MAE", "obs sym MAE",
+                    "MAF RMSE", "MAF MAE", "MAF sym MAE"):
+            t.add_column(col, justify="right")
+        for a in d["asymmetric"]:
+            o, m = a["observer"], a["maf"]
+            t.add_row(f"{a['speed_rpm']:g}", f"{a['ramp_up_s']:g}/{a['ramp_down_s']:g}",
+                      _f(o["asymmetric"]["rmse_pct"]), _f(o["asymmetric"]["mae_pct"]),
+                      _f((o["symmetric"] or {}).get("mae_pct")),
+                      _f(m["asymmetric"]["rmse_pct"]), _f(m["asymmetric"]["mae_pct"]),
+                      _f((m["symmetric"] or {}).get("mae_pct")))
+        console.print(t)
+
+    failed = [c for c in d["cases"] if c["failure"]]
+    for c in failed:
+        cs = c["case"]
+        console.print(f"[red]case failed[/]: {cs['speed_rpm']:g} rpm, {cs['ramp_s']:g} s, "
+                      f"f={cs['smoothing']:g}: {c['failure']}")
+    sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] == c["simulated_s"])
+    console.print(f"{len(d['cases'])} sweeps ({sim / 60:.0f} min simulated) in {d['wall_s']:.0f} s "
+                  f"wall on {d['workers']} worker(s); {len(failed)} failed.")
+    if out is not None:
+        console.print(f"figures, validation.json and ramp_times.toml (campaign snippet) in {out}")
+
+
+def print_bench(res: Mapping, console=None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console or Console()
+    m = res.get("machine", {})
+    t = Table(title=f"cellctl bench on {m.get('cpus')} CPU(s), {m.get('cpu', '')}, Python {m.get('python')}")
+    t.add_column("benchmark")
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    for name, figs in res.items():
+        if name == "machine":
+            continue
+        for k, v in figs.items():
+            if k == "bench_wall_s":
+                continue
+            val = f"{v:.4g}" if isinstance(v, float) else str(v)
+            t.add_row(name, k, val)
+            name = ""
+    console.print(t)
