@@ -61,3 +61,65 @@ def gappy_map():
     """Cam 0: 1000 rpm cannot reach the top 4 pressures; cam 1: the 3000 rpm sweep failed."""
     return make_map(SPEEDS, P_GRID, CAMS, smooth_eta,
                     gaps=[(0, 0, slice(-4, None)), (1, 2, slice(None))])
+
+
+def synthetic_sweep(sweep_id="s001", speed_rpm=3000.0, hysteresis=0.02, seed=0):
+    """A recording DataFrame and a SweepResult shaped like analyze_sweep's output.
+
+    Built from closed-form curves (no simulation): the up-ramp reads ``hysteresis``
+    low, the down-ramp as much high, the MAF-based loop three times wider.
+    """
+    import pandas as pd
+
+    from sweeps.analysis import InnovationStats, ReferenceCurve, SweepQuality, SweepResult
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 80.0, 0.05)
+    bp = [0.0, 10.0, 0.0, 40.0, 40.0, 0.0, 70.0, 80.0]
+    p_lo, p_hi = 40e3, 180e3
+    target = np.interp(t, [0, 10, 40, 40.0001, 70, 80], [p_lo, p_lo, p_hi, p_hi, p_lo, p_lo])
+    p_im = target + rng.normal(0, 500, t.size)
+    rec = pd.DataFrame({
+        "time_s": t, "p_im_pa": p_im, "p_im_target_pa": target,
+        "p_boost_target_pa": np.maximum(target + 20e3, 101e3), "p2_pa": np.maximum(target + 20e3, 101e3) + 800,
+        "p_amb_pa": np.full(t.size, 101e3), "throttle_deg": np.clip((target - 30e3) / 1e3, 0, 90),
+        "wastegate": np.clip(1 - (target - 101e3) / 80e3, 0, 1), "speed_rpm": speed_rpm + rng.normal(0, 3, t.size),
+        "speed_demand_rpm": np.full(t.size, speed_rpm)})
+    rec.attrs["metadata"] = {"sweep_id": sweep_id, "sweep": {"speed_rpm": speed_rpm, "ivo_deg": 20.0,
+                                                             "evc_deg": 10.0, "breakpoints_s": bp}}
+    grid = np.arange(p_lo, p_hi + 1, 2e3)
+    ss = 0.8 + 0.08 * np.tanh((grid - 1e5) / 6e4)
+    curves = {
+        "observer": {"up": ss * (1 - hysteresis), "down": ss * (1 + hysteresis), "dra": ss * (1 + 0.001)},
+        "maf": {"up": ss * (1 - 3 * hysteresis), "down": ss * (1 + 3 * hysteresis), "dra": ss * 1.004},
+        "actual": {"up": ss, "down": ss, "dra": ss},
+    }
+    ramp = np.where(t <= 40.0, 1.0, -1.0)
+    ss_t = 0.8 + 0.08 * np.tanh((p_im - 1e5) / 6e4)
+    traces = pd.DataFrame({"time_s": t, "p_im_pa": p_im, "ramp": ramp,
+                           "eta_v_observer": ss_t * (1 - ramp * hysteresis),
+                           "eta_v_maf": ss_t * (1 - 3 * ramp * hysteresis), "eta_v_actual": ss_t})
+    quality = SweepQuality(hysteresis_rms_pct=200 * hysteresis, hysteresis_max_pct=210 * hysteresis,
+                           hysteresis_uie_rms_pct=250 * hysteresis, hysteresis_maf_rms_pct=600 * hysteresis,
+                           dra_coverage_fraction=0.97,
+                           innovations={f: InnovationStats(0.05, 1.1, 0.2, 300.0)
+                                        for f in ("intake_pipe", "boost_volume", "manifold")},
+                           n_samples=t.size, duration_s=80.0, t_split_s=40.0, p_im_min_pa=p_lo,
+                           p_im_max_pa=p_hi)
+    errors = {m: {r: {"rmse_pct": 100 * float(np.sqrt(np.mean((c / ss - 1) ** 2))),
+                      "mae_pct": 100 * float(np.max(np.abs(c / ss - 1)))} for r, c in by.items()}
+              for m, by in curves.items()}
+    res = SweepResult(sweep_id=sweep_id, speed_rpm=speed_rpm, ivo_deg=20.0, evc_deg=10.0, p_im_pa=grid,
+                      curves=curves, coverage={"up": np.full(grid.size, 20.0), "down": np.full(grid.size, 20.0),
+                                               "dra": np.full(grid.size, 20.0)},
+                      quality=quality, errors=errors,
+                      reference=ReferenceCurve(grid[::5], ss[::5], "steady state (simulator)"),
+                      metadata=rec.attrs["metadata"], traces=traces)
+    return rec, res
+
+
+def is_png(path) -> bool:
+    from pathlib import Path
+
+    data = Path(path).read_bytes()
+    return data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
