@@ -143,9 +143,9 @@ class AnalysisConfig:
     """
 
     filter_cutoff_hz: float | None = 5.0
-    p_grid_step_pa: float = 2000.0
+    p_grid_step_pa: float = 5000.0
     p_grid_pa: np.ndarray | None = None
-    min_bin_samples: int = 1
+    min_bin_samples: int = 3
     displacement_m3: float | None = None
     volumes_m3: tuple[float, float, float] | None = None
     gas_constant_j_kg_k: float | None = None
@@ -155,7 +155,7 @@ class AnalysisConfig:
     thermocouple_mdot_ref_kg_s: float = 0.05
     thermocouple_flow_exponent: float = 0.5
     aekf_q_mass: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    aekf_q_theta: tuple[float, float, float] = (1e-8, 1e-12, 1e-7)
+    aekf_q_theta: tuple[float, float, float] = (1e-8, 1e-10, 1e-6)
     aekf_r_pa2: tuple[float, float, float] | None = None
     reference: ReferenceCurve | None = None
     trim_edges_s: float = 1.0
@@ -373,6 +373,200 @@ class SweepResult:
         )
 
 
+# --------------------------------------------------------------------------- analysis
+def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[float, tuple, float, float]:
+    """(V_d, (V1, V2, V3), R, Ts) from the config, else the recording metadata."""
+    from sweeps.errors import RecordingError
+
+    def pick(name):
+        v = getattr(config, name)
+        if v is None:
+            v = meta.get(name)
+        return v
+
+    vd = pick("displacement_m3")
+    vols = pick("volumes_m3")
+    gas_r = pick("gas_constant_j_kg_k")
+    fs = pick("sample_rate_hz")
+    for name, v in (("displacement_m3", vd), ("volumes_m3", vols)):
+        if v is None:
+            raise RecordingError(f"recording metadata has no {name!r}; set it in AnalysisConfig")
+    if gas_r is None:
+        gas_r = 287.05
+    vols = tuple(float(v) for v in vols)
+    if len(vols) != 3 or not all(v > 0 for v in vols) or not float(vd) > 0:
+        raise RecordingError(f"recording geometry invalid: displacement_m3={vd!r}, volumes_m3={vols!r}")
+    ts_data = float(np.median(np.diff(t_s)))
+    ts = 1.0 / float(fs) if fs else ts_data
+    if abs(ts - ts_data) > 0.01 * ts:
+        raise RecordingError(f"sample_rate_hz={fs!r} does not match the time base (median step {ts_data:g} s)")
+    return float(vd), vols, float(gas_r), ts
+
+
+def _noise_variance(y: np.ndarray) -> float:
+    """White-noise variance of a smooth signal from its first differences (robust MAD)."""
+    d = np.diff(y[:: max(1, y.size // 20000)] if y.size > 400000 else y)
+    mad = float(np.median(np.abs(d - np.median(d))))
+    return (1.4826 * mad) ** 2 / 2.0
+
+
 def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResult:
-    """Analyse one recorded dual-ramp sweep (see the module docstring)."""
-    raise NotImplementedError("analyze_sweep lands in the next commit; the dataclasses are final")
+    """Analyse one recorded dual-ramp MAP sweep: filter, observe, split, DRA, score.
+
+    Parameters
+    ----------
+    recording : pandas.DataFrame or path
+        DataFrame with ``attrs["metadata"]`` or an MDF4 file (``sweeps.recording_io``).
+    config : AnalysisConfig, optional
+        Defaults work out of the box.
+
+    Returns
+    -------
+    SweepResult
+
+    Raises
+    ------
+    sweeps.errors.RecordingError
+        Unreadable file, missing / non-finite required channel, bad geometry.
+    """
+    import pandas as pd
+
+    from sweeps import dra, metrics
+    from sweeps.filters import lowpass_coefficient, zero_phase_lowpass
+    from sweeps.observers.aekf import AekfTuning, aekf_chain, innovation_statistics
+    from sweeps.observers.mass_uie import eta_v_from_cylinder_flow, mass_uie_chain
+    from sweeps.observers.thermocouple import reconstruct_gas_temperature_offline, thermocouple_time_constant
+    from sweeps.recording_io import read_recording
+    from sweeps.errors import RecordingError
+
+    cfg = config or AnalysisConfig()
+    df, meta = read_recording(recording)
+    t = df["time_s"].to_numpy(dtype=float)
+    vd, vols, gas_r, ts = _geometry(cfg, meta, t)
+
+    names = ("speed_rpm", "mdot_maf_kg_s", "p1_pa", "t1_k", "p2_pa", "t2_k", "p_im_pa", "t_im_k")
+    raw = {k: df[k].to_numpy(dtype=float) for k in names}
+    # 1. zero-phase low pass (6.23)-(6.25)
+    if cfg.filter_cutoff_hz:
+        sig = {k: zero_phase_lowpass(v, ts, cfg.filter_cutoff_hz) for k, v in raw.items()}
+    else:
+        sig = dict(raw)
+    maf, n_rpm, p_im = sig["mdot_maf_kg_s"], sig["speed_rpm"], sig["p_im_pa"]
+    if np.any(n_rpm <= 0):
+        raise RecordingError("channel 'speed_rpm' is not positive throughout: the engine must run")
+    if np.any(p_im <= 0) or np.any(sig["p1_pa"] <= 0) or np.any(sig["p2_pa"] <= 0):
+        raise RecordingError("pressure channels must be absolute and positive [Pa]")
+    # 2. gas temperatures from the thermocouples (5.21), tau from the flow
+    temps = {}
+    for k, tau_ref in zip(("t1_k", "t2_k", "t_im_k"), cfg.thermocouple_tau_s):
+        if cfg.reconstruct_temperatures and tau_ref > 0:
+            tau = thermocouple_time_constant(maf, tau_ref, cfg.thermocouple_mdot_ref_kg_s,
+                                             cfg.thermocouple_flow_exponent)
+            temps[k] = reconstruct_gas_temperature_offline(sig[k], tau, ts)
+        else:
+            temps[k] = sig[k]
+    t1, t2, t_im = temps["t1_k"], temps["t2_k"], temps["t_im_k"]
+    p1, p2 = sig["p1_pa"], sig["p2_pa"]
+
+    # 3. observers
+    uie = mass_uie_chain(maf, p1, t1, p2, t2, p_im, t_im, vols, gas_r, ts)  # (5.7)-(5.12)
+    if cfg.aekf_r_pa2 is not None:
+        r_pa2 = tuple(float(v) for v in cfg.aekf_r_pa2)
+    else:
+        # residual noise left after the filter: raw white-noise variance times the
+        # variance gain a/(2-a) of one first-order pass (floor 1 Pa^2 for clean data)
+        gain = 1.0
+        if cfg.filter_cutoff_hz:
+            a = lowpass_coefficient(ts, cfg.filter_cutoff_hz)
+            gain = a / (2.0 - a)
+        r_pa2 = tuple(max(_noise_variance(raw[k]) * gain, 1.0) for k in ("p1_pa", "p2_pa", "p_im_pa"))
+    tuning = tuple(AekfTuning(q_m, q_th, r) for q_m, q_th, r in zip(cfg.aekf_q_mass, cfg.aekf_q_theta, r_pa2))
+    chain = aekf_chain(maf, p1, t1, p2, t2, p_im, t_im, n_rpm, vols, vd, gas_r, ts, tuning)
+
+    eta = {
+        "observer": chain.eta_v,  # theta3 of (5.18)
+        "observer_uie": eta_v_from_cylinder_flow(uie.mdot_cyl_kg_s, p_im, t_im, n_rpm, vd, gas_r),  # (5.13)
+        "maf": eta_v_from_cylinder_flow(maf, p_im, t_im, n_rpm, vd, gas_r),  # (8.4)
+    }
+    if "true_eta_v" in df.columns:
+        eta["actual"] = df["true_eta_v"].to_numpy(dtype=float)
+    elif "true_mdot_cyl_kg_s" in df.columns:  # (8.1) from the true flow
+        eta["actual"] = eta_v_from_cylinder_flow(df["true_mdot_cyl_kg_s"].to_numpy(dtype=float), p_im, t_im,
+                                                 n_rpm, vd, gas_r)
+
+    # 4. split at max p_im, DRA on one grid (Sec. 6.7)
+    trim = int(round(cfg.trim_edges_s / ts))
+    lo, hi = (trim, t.size - trim) if t.size > 4 * trim + 10 else (0, t.size)
+    p_an = p_im[lo:hi]
+    k_split = dra.split_at_peak(p_an)
+    if k_split < 2 or k_split > p_an.size - 3:
+        raise RecordingError("recording is not a dual-ramp sweep: the maximum of p_im is at one end")
+    if cfg.p_grid_pa is not None:
+        grid = np.asarray(cfg.p_grid_pa, dtype=float)
+    else:
+        grid = dra.p_im_grid(float(p_an.min()), float(p_an.max()), cfg.p_grid_step_pa)
+        if grid.size < 2:
+            raise RecordingError(f"p_im range {p_an.min():.0f}-{p_an.max():.0f} Pa is narrower than "
+                                 f"two grid steps of {cfg.p_grid_step_pa:g} Pa")
+    p_up, p_dn = p_an[: k_split + 1], p_an[k_split:]
+    curves: dict[str, dict[str, np.ndarray]] = {}
+    coverage: dict[str, np.ndarray] = {}
+    dra_curves = {}
+    for m in METHODS:
+        if m not in eta:
+            continue
+        e = eta[m][lo:hi]
+        c = dra.dual_ramp_average(p_up, e[: k_split + 1], p_dn, e[k_split:], grid,
+                                  min_coverage=cfg.min_bin_samples)
+        dra_curves[m] = c
+        curves[m] = {"up": c.up, "down": c.down, "dra": c.dra}
+        if not coverage:
+            coverage = {"up": c.coverage_up.astype(float), "down": c.coverage_down.astype(float),
+                        "dra": np.minimum(c.coverage_up, c.coverage_down).astype(float)}
+
+    # 5. quality
+    def hysteresis(m):
+        c = dra_curves[m]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            h = np.abs(c.up - c.down) / c.dra * 100.0
+        h = h[np.isfinite(h)]
+        return (float(np.sqrt(np.mean(h * h))), float(h.max())) if h.size else (float("nan"),) * 2
+
+    h_rms, h_max = hysteresis("observer")
+    innov = {}
+    for name in FILTERS:
+        mean, var, rho, rms = innovation_statistics(chain.innovation[name][lo:hi], chain.innovation_var[name][lo:hi])
+        innov[name] = InnovationStats(mean, var, rho, rms)
+    quality = SweepQuality(
+        hysteresis_rms_pct=h_rms, hysteresis_max_pct=h_max,
+        hysteresis_uie_rms_pct=hysteresis("observer_uie")[0], hysteresis_maf_rms_pct=hysteresis("maf")[0],
+        dra_coverage_fraction=float(dra_curves["observer"].valid.mean()),
+        innovations=innov, n_samples=int(hi - lo), duration_s=float(t[hi - 1] - t[lo]),
+        t_split_s=float(t[lo + k_split]), p_im_min_pa=float(p_an.min()), p_im_max_pa=float(p_an.max()))
+
+    # 6. errors against the reference (8.5)-(8.7)
+    errors: dict[str, dict[str, dict[str, float]]] = {}
+    ref_on_grid = None
+    if cfg.reference is not None:
+        ref = cfg.reference.at(grid)
+        ref_on_grid = ReferenceCurve(grid.copy(), ref, cfg.reference.label)
+        for m, by_ramp in curves.items():
+            errors[m] = {r: {"rmse_pct": metrics.rmse_pct(v, ref), "mae_pct": metrics.mae_pct(v, ref)}
+                         for r, v in by_ramp.items()}
+
+    ramp_flag = np.zeros(t.size, dtype=float)
+    ramp_flag[lo: lo + k_split + 1] = 1.0
+    ramp_flag[lo + k_split + 1: hi] = -1.0
+    traces = pd.DataFrame({"time_s": t, "p_im_pa": p_im, "ramp": ramp_flag,
+                           **{f"eta_v_{m}": v for m, v in eta.items()}})
+    used = AnalysisConfig.to_dict(cfg)
+    used.update(displacement_m3=vd, volumes_m3=list(vols), gas_constant_j_kg_k=gas_r,
+                sample_rate_hz=1.0 / ts, aekf_r_pa2=list(r_pa2))
+    sweep = meta.get("sweep") or {}
+    return SweepResult(
+        sweep_id=meta.get("sweep_id"),
+        speed_rpm=float(np.mean(n_rpm)),
+        ivo_deg=float(np.mean(df["ivo_deg"].to_numpy(dtype=float))) if "ivo_deg" in df else _float(sweep.get("ivo_deg")),
+        evc_deg=float(np.mean(df["evc_deg"].to_numpy(dtype=float))) if "evc_deg" in df else _float(sweep.get("evc_deg")),
+        p_im_pa=grid, curves=curves, coverage=coverage, quality=quality, errors=errors,
+        reference=ref_on_grid, metadata=meta, config=used, traces=traces)

@@ -1,0 +1,293 @@
+"""Augmented extended Kalman filters (AEKF): joint state and parameter estimation.
+
+Every filter here has the same two-state structure (thesis Sec. 4.3.3): the state
+x = [m, theta] is a mass-like state ``m`` plus an unknown parameter ``theta`` that
+follows a random walk, and the measurement is linear in ``m``: y = H0 * m (H0 = R*T/V
+for a volume, i.e. y is the pressure). The state transition is
+
+    m[k]     = f(m[k-1], theta[k-1], u[k-1])         F = [[df/dm, df/dtheta],
+    theta[k] = theta[k-1] + w_theta                        [0,     1       ]]
+
+so one scalar kernel, :func:`aekf_step`, carries the Kalman recursion (4.18) with
+Q = diag(q_m, q_theta) (4.19) for all of them, and each filter is a short numba loop
+that only supplies f and its Jacobian. Scalar form (no small-matrix numpy calls)
+because a 1 kHz sweep has ~3e5 samples per filter.
+
+Filters:
+
+* :func:`aekf_case_study` - the chapter-4 example x' = x*theta + u (4.23);
+* :func:`aekf_intake_pipe` - volume 1, theta1 = compressor flow (5.14)-(5.15);
+* :func:`aekf_boost_volume` - volume 2, theta2 = Cd*A_th (5.16)-(5.17), Psi (3.3)-(3.4);
+* :func:`aekf_manifold` - volume 3, theta3 = eta_v (5.18)-(5.19);
+* :func:`aekf_chain` - the three in series, each one's outflow the next one's inflow.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+GAMMA_AIR = 1.4
+
+
+# --------------------------------------------------------------------------- kernel
+@njit(cache=True, inline="always")
+def aekf_step(m_pred, theta, p00, p01, p11, f00, f01, q_m, q_theta, y, h0, r):
+    """One AEKF predict/update of a 2-state [m, theta] filter, eq. (4.18)-(4.19).
+
+    Parameters
+    ----------
+    m_pred : float
+        Predicted mass-like state f(x[k-1|k-1], u[k-1]).
+    theta : float
+        theta[k-1|k-1] (random walk: its prediction is itself).
+    p00, p01, p11 : float
+        Covariance P[k-1|k-1] (symmetric; p10 = p01).
+    f00, f01 : float
+        Jacobian entries df/dm and df/dtheta at x[k-1|k-1]; row 2 of F is [0, 1].
+    q_m, q_theta : float
+        Process variances Q = diag(q_m, q_theta) (4.19).
+    y : float
+        Measurement at k.
+    h0 : float
+        Measurement matrix H = [h0, 0] (y = h0 * m).
+    r : float
+        Measurement variance R.
+
+    Returns
+    -------
+    m, theta, p00, p01, p11, nu, s : float
+        Updated state and covariance P[k|k], the innovation nu = y - h0*m_pred and
+        its variance s = H P[k|k-1] H' + R.
+    """
+    # P[k|k-1] = F P F' + Q
+    a00 = f00 * p00 + f01 * p01
+    a01 = f00 * p01 + f01 * p11
+    pp00 = a00 * f00 + a01 * f01 + q_m
+    pp01 = a01
+    pp11 = p11 + q_theta
+    nu = y - h0 * m_pred
+    s = h0 * h0 * pp00 + r
+    if not s > 0.0:  # degenerate (noise-free data, zero gradient): predict only
+        return m_pred, theta, pp00, pp01, pp11, nu, s
+    # K = P H' / S
+    k0 = pp00 * h0 / s
+    k1 = pp01 * h0 / s
+    # P[k|k] = (I - K H) P[k|k-1]
+    c = 1.0 - k0 * h0
+    return (m_pred + k0 * nu, theta + k1 * nu,
+            c * pp00, c * pp01, pp11 - k1 * h0 * pp01, nu, s)
+
+
+@njit(cache=True, inline="always")
+def compressible_flow_function(pr, gamma):
+    """Psi(pr) of the compressible restriction flow, eq. (3.3)-(3.4).
+
+    mdot = Cd*A * p_in / sqrt(R*T_in) * Psi(p_out/p_in); choked below the critical
+    pressure ratio. Reverse flow (pr > 1) is treated as zero flow.
+    """
+    pr_crit = (2.0 / (gamma + 1.0)) ** (gamma / (gamma - 1.0))
+    if pr <= pr_crit:
+        return math.sqrt(gamma) * (2.0 / (gamma + 1.0)) ** ((gamma + 1.0) / (2.0 * (gamma - 1.0)))
+    if pr >= 1.0:
+        return 0.0
+    return pr ** (1.0 / gamma) * math.sqrt(2.0 * gamma / (gamma - 1.0) * (1.0 - pr ** ((gamma - 1.0) / gamma)))
+
+
+def psi(pr: np.ndarray, gamma: float = GAMMA_AIR) -> np.ndarray:
+    """Vectorised :func:`compressible_flow_function` (3.3)-(3.4) for arrays of pr."""
+    pr = np.asarray(pr, dtype=float)
+    pr_crit = (2.0 / (gamma + 1.0)) ** (gamma / (gamma - 1.0))
+    prc = np.clip(pr, pr_crit, 1.0)
+    sub = prc ** (1.0 / gamma) * np.sqrt(2.0 * gamma / (gamma - 1.0) * (1.0 - prc ** ((gamma - 1.0) / gamma)))
+    return np.where(pr >= 1.0, 0.0, sub)
+
+
+# --------------------------------------------------------------------------- filters
+@dataclass(frozen=True)
+class AekfTuning:
+    """Covariances of one 2-state filter: Q = diag(q_m, q_theta) (4.19), R, and P0."""
+
+    q_m: float
+    q_theta: float
+    r: float
+    p0_m: float = 0.0
+    p0_theta: float = 1.0
+
+
+@njit(cache=True)
+def aekf_case_study(u, y, ts, q_x, q_theta, r, x0, theta0, p0_theta):
+    """AEKF of the chapter-4 example x' = x*theta + u, eq. (4.23) with (4.18).
+
+    x[k] = x[k-1] + Ts*(x[k-1]*theta[k-1] + u[k-1]),  theta a random walk, y = x.
+    Returns (x_hat, theta_hat, nu, s).
+    """
+    n = y.shape[0]
+    xs = np.empty(n)
+    th = np.empty(n)
+    nus = np.zeros(n)
+    ss = np.zeros(n)
+    x, t = x0, theta0
+    p00, p01, p11 = 0.0, 0.0, p0_theta
+    xs[0], th[0] = x, t
+    for k in range(1, n):
+        m_pred = x + ts * (x * t + u[k - 1])
+        x, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
+            m_pred, t, p00, p01, p11, 1.0 + ts * t, ts * x, q_x, q_theta, y[k], 1.0, r)
+        xs[k], th[k] = x, t
+    return xs, th, nus, ss
+
+
+@njit(cache=True)
+def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta):
+    """Intake-pipe AEKF (5.14)-(5.15): theta1 = compressor flow mdot_c [kg/s].
+
+    m1[k] = m1[k-1] + Ts*(mdot_MAF[k-1] - theta1[k-1]),  y = p1 = m1*R*T1/V1.
+    Returns (m1_hat, theta1_hat = mdot_c, nu, s).
+    """
+    n = p1.shape[0]
+    ms = np.empty(n)
+    th = np.empty(n)
+    nus = np.zeros(n)
+    ss = np.zeros(n)
+    m = p1[0] * v1 / (gas_r * t1[0])
+    t = mdot_maf[0]  # start from steady state: outflow = inflow
+    p00, p01, p11 = 0.0, 0.0, p0_theta
+    ms[0], th[0] = m, t
+    for k in range(1, n):
+        m_pred = m + ts * (mdot_maf[k - 1] - t)
+        m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
+            m_pred, t, p00, p01, p11, 1.0, -ts, q_m, q_theta, p1[k], gas_r * t1[k] / v1, r)
+        ms[k], th[k] = m, t
+    return ms, th, nus, ss
+
+
+@njit(cache=True)
+def aekf_boost_volume(mdot_c, p2, t2, p3, v2, gas_r, ts, q_m, q_theta, r, p0_theta, gamma):
+    """Boost-volume AEKF (5.16)-(5.17): theta2 = effective throttle area Cd*A_th [m^2].
+
+    m2[k] = m2[k-1] + Ts*(mdot_c[k-1] - theta2[k-1] * p2[k]/sqrt(R*T2[k]) * Psi(p3[k]/p2[k])),
+    y = p2 = m2*R*T2/V2. ``mdot_c`` is the intake-pipe filter's theta1.
+    Returns (m2_hat, theta2_hat, mdot_th_hat, nu, s); mdot_th_hat = theta2 * g[k].
+    """
+    n = p2.shape[0]
+    ms = np.empty(n)
+    th = np.empty(n)
+    flow = np.empty(n)
+    nus = np.zeros(n)
+    ss = np.zeros(n)
+    m = p2[0] * v2 / (gas_r * t2[0])
+    g = p2[0] / math.sqrt(gas_r * t2[0]) * compressible_flow_function(p3[0] / p2[0], gamma)
+    t = mdot_c[0] / g if g > 0.0 else 0.0
+    p00, p01, p11 = 0.0, 0.0, p0_theta
+    ms[0], th[0], flow[0] = m, t, t * g
+    for k in range(1, n):
+        g = p2[k] / math.sqrt(gas_r * t2[k]) * compressible_flow_function(p3[k] / p2[k], gamma)
+        m_pred = m + ts * (mdot_c[k - 1] - t * g)
+        m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
+            m_pred, t, p00, p01, p11, 1.0, -ts * g, q_m, q_theta, p2[k], gas_r * t2[k] / v2, r)
+        ms[k], th[k], flow[k] = m, t, t * g
+    return ms, th, flow, nus, ss
+
+
+@njit(cache=True)
+def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, r, p0_theta):
+    """Manifold AEKF (5.18)-(5.19): theta3 = volumetric efficiency eta_v [-].
+
+    m3[k] = m3[k-1] + Ts*(mdot_th[k-1] - eta_v[k-1] * m3[k-1] * V_d*n[k-1]/(120*V3)),
+    y = p3 = m3*R*T3/V3. ``mdot_th`` is the boost-volume filter's throttle flow.
+    Returns (m3_hat, eta_v_hat, mdot_cyl_hat, nu, s); mdot_cyl_hat is (3.43) with
+    the filtered mass, eta_v * m3 * V_d * n / (120 * V3).
+    """
+    n = p3.shape[0]
+    ms = np.empty(n)
+    th = np.empty(n)
+    flow = np.empty(n)
+    nus = np.zeros(n)
+    ss = np.zeros(n)
+    m = p3[0] * v3 / (gas_r * t3[0])
+    c = v_d * speed_rpm[0] / (120.0 * v3)
+    t = mdot_th[0] / (m * c) if m * c > 0.0 else 0.0
+    p00, p01, p11 = 0.0, 0.0, p0_theta
+    ms[0], th[0], flow[0] = m, t, t * m * c
+    for k in range(1, n):
+        c = v_d * speed_rpm[k - 1] / (120.0 * v3)
+        m_pred = m + ts * (mdot_th[k - 1] - t * m * c)
+        m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
+            m_pred, t, p00, p01, p11, 1.0 - ts * t * c, -ts * m * c, q_m, q_theta,
+            p3[k], gas_r * t3[k] / v3, r)
+        c = v_d * speed_rpm[k] / (120.0 * v3)
+        ms[k], th[k], flow[k] = m, t, t * m * c
+    return ms, th, flow, nus, ss
+
+
+# --------------------------------------------------------------------------- the chain
+@dataclass
+class AekfChainResult:
+    """Outputs of :func:`aekf_chain`: the three filters in series.
+
+    ``innovation_*`` are nu[k] (Pa), ``innovation_var_*`` their predicted variance
+    s[k] (Pa^2); sample 0 carries no innovation (nu = s = 0).
+    """
+
+    mdot_c_kg_s: np.ndarray
+    throttle_area_m2: np.ndarray
+    mdot_th_kg_s: np.ndarray
+    eta_v: np.ndarray
+    mdot_cyl_kg_s: np.ndarray
+    m_kg: tuple[np.ndarray, np.ndarray, np.ndarray]
+    innovation: dict[str, np.ndarray]
+    innovation_var: dict[str, np.ndarray]
+
+
+def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_rpm,
+               volumes_m3, displacement_m3, gas_constant_j_kg_k, sample_time_s,
+               tuning: tuple[AekfTuning, AekfTuning, AekfTuning],
+               gamma: float = GAMMA_AIR) -> AekfChainResult:
+    """The online air-path observer (5.14)-(5.19): three AEKFs in series.
+
+    Intake pipe -> boost volume -> manifold; the estimated outflow of each is the
+    inflow of the next. Each filter has its own ``AekfTuning`` (Q, R, P0).
+
+    Parameters
+    ----------
+    mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_rpm : array_like
+        Sampled signals (gas temperatures, i.e. after thermocouple reconstruction).
+    volumes_m3 : (V1, V2, V3)
+    displacement_m3, gas_constant_j_kg_k, sample_time_s : float
+    tuning : three AekfTuning, in chain order
+    """
+    f = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    maf, p1, t1, p2, t2, p3, t3, n = map(f, (mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k,
+                                             p_im_pa, t_im_k, speed_rpm))
+    v1, v2, v3 = (float(v) for v in volumes_m3)
+    gr, ts = float(gas_constant_j_kg_k), float(sample_time_s)
+    a, b, c = tuning
+    m1, mdot_c, nu1, s1 = aekf_intake_pipe(maf, p1, t1, v1, gr, ts, a.q_m, a.q_theta, a.r, a.p0_theta)
+    m2, area, mdot_th, nu2, s2 = aekf_boost_volume(mdot_c, p2, t2, p3, v2, gr, ts, b.q_m, b.q_theta,
+                                                   b.r, b.p0_theta, float(gamma))
+    m3, eta, mdot_cyl, nu3, s3 = aekf_manifold(mdot_th, p3, t3, n, v3, float(displacement_m3), gr, ts,
+                                               c.q_m, c.q_theta, c.r, c.p0_theta)
+    names = ("intake_pipe", "boost_volume", "manifold")
+    return AekfChainResult(mdot_c, area, mdot_th, eta, mdot_cyl, (m1, m2, m3),
+                           dict(zip(names, (nu1, nu2, nu3))), dict(zip(names, (s1, s2, s3))))
+
+
+def innovation_statistics(nu: np.ndarray, s: np.ndarray, skip: int = 1) -> tuple[float, float, float, float]:
+    """Mean, variance and lag-1 autocorrelation of z = nu/sqrt(s), and RMS of nu.
+
+    A consistent filter has white normalised innovations: mean ~0, variance ~1,
+    lag-1 autocorrelation ~0 (the usual chi-square / whiteness checks).
+    """
+    nu, s = np.asarray(nu)[skip:], np.asarray(s)[skip:]
+    ok = s > 0
+    if ok.sum() < 3:
+        return (float("nan"),) * 4
+    z = nu[ok] / np.sqrt(s[ok])
+    zc = z - z.mean()
+    den = float(np.dot(zc, zc))
+    rho = float(np.dot(zc[1:], zc[:-1]) / den) if den > 0 else float("nan")
+    return float(z.mean()), float(z.var()), rho, float(np.sqrt(np.mean(nu[ok] ** 2)))

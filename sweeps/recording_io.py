@@ -1,0 +1,164 @@
+"""Read a recorded sweep, from memory or from an MDF4 file, and check it can be analysed.
+
+Layout (docs/architecture.md, "MDF4 layout"): asammdf MDF 4.10, one channel group,
+master channel = time [s], one signal per schema channel, metadata as
+``json.dumps(metadata)`` in the header comment (read back wrapped in
+``<HDcomment><TX>..</TX></HDcomment>``). In memory: a DataFrame with a ``time_s``
+column and ``df.attrs["metadata"]``.
+
+Every user mistake becomes :class:`sweeps.errors.RecordingError` with one line
+naming the file or the channel.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sweeps import schema
+from sweeps.errors import RecordingError
+
+
+def parse_metadata_comment(comment: str | None) -> dict:
+    """Metadata dict from an MDF header comment: plain JSON or ``<HDcomment><TX>json</TX>``."""
+    if not comment:
+        return {}
+    text = comment.strip()
+    if text.startswith("<"):
+        try:
+            tx = ET.fromstring(text).find(".//TX")
+        except ET.ParseError as exc:
+            raise RecordingError(f"recording metadata: header comment is not valid XML ({exc})") from None
+        text = (tx.text or "").strip() if tx is not None else ""
+    if not text:
+        return {}
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError:
+        return {"comment": text}  # a foreign MDF with a free-text comment: keep it, no metadata
+    return meta if isinstance(meta, dict) else {"comment": meta}
+
+
+def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
+    if not path.exists():
+        raise RecordingError(f"recording not found: {path}")
+    if path.is_dir():
+        raise RecordingError(f"recording is a directory, not an MDF4 file: {path}")
+    from asammdf import MDF  # heavy import, only for files
+
+    try:
+        mdf = MDF(str(path))
+    except Exception as exc:  # asammdf raises many types for a non-MDF file
+        raise RecordingError(f"not a readable MDF4 recording: {path} ({type(exc).__name__})") from None
+    try:
+        meta = parse_metadata_comment(mdf.header.comment)
+        wanted: list[tuple[str, int, int]] = []
+        seen: set[str] = set()
+        for gi, group in enumerate(mdf.groups):
+            master = mdf.masters_db.get(gi)
+            for ci, ch in enumerate(group.channels):
+                if ci != master and ch.name not in seen and ch.name != schema.TIME:
+                    seen.add(ch.name)
+                    wanted.append((ch.name, gi, ci))
+        if not wanted:
+            raise RecordingError(f"recording {path} has no channels")
+        signals = mdf.select([(None, gi, ci) for _, gi, ci in wanted])  # one pass: much faster than get()
+        time = np.asarray(signals[0].timestamps, dtype=float)
+        columns: dict[str, np.ndarray] = {}
+        for (name, _, _), sig in zip(wanted, signals):
+            if len(sig.timestamps) != len(time):
+                raise RecordingError(f"recording {path}: channel {name!r} has {len(sig.timestamps)} "
+                                     f"samples, expected {len(time)} (one raster per recording)")
+            columns[name] = np.asarray(sig.samples, dtype=float)
+    finally:
+        mdf.close()
+    df = pd.DataFrame({schema.TIME: time, **columns})
+    df.attrs["metadata"] = meta
+    return df, meta
+
+
+def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQUIRED,
+                       source: str = "recording") -> None:
+    """Raise RecordingError if a required channel is missing or has a non-finite sample."""
+    if schema.TIME not in df.columns:
+        raise RecordingError(f"{source}: missing time channel {schema.TIME!r}")
+    if len(df) < 10:
+        raise RecordingError(f"{source}: only {len(df)} samples, too short to analyse")
+    for name in (schema.TIME, *required):
+        if name not in df.columns:
+            raise RecordingError(f"{source}: missing required channel {name!r} "
+                                 f"[{schema.unit_of(name)}]")
+        values = df[name].to_numpy(dtype=float)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise RecordingError(f"{source}: channel {name!r} has {int(bad.sum())} non-finite "
+                                 f"sample(s), first at t = {float(df[schema.TIME].iloc[k]):.3f} s")
+    t = df[schema.TIME].to_numpy(dtype=float)
+    if not np.all(np.diff(t) > 0):
+        raise RecordingError(f"{source}: {schema.TIME!r} is not strictly increasing")
+
+
+def read_recording(recording, validate: bool = True) -> tuple[pd.DataFrame, dict]:
+    """A recorded sweep as ``(DataFrame, metadata)``.
+
+    Parameters
+    ----------
+    recording : str, os.PathLike or pandas.DataFrame
+        An MDF4 file (``.mf4``) or a DataFrame with ``attrs["metadata"]``.
+    validate : bool
+        Check the time base and the required channels (``schema.REQUIRED``).
+
+    Raises
+    ------
+    RecordingError
+        Missing file, not an MDF, or a missing / non-finite required channel (the
+        message names it).
+    """
+    if isinstance(recording, pd.DataFrame):
+        df, source = recording, "recording"
+        meta = dict(df.attrs.get("metadata") or {})
+    elif isinstance(recording, (str, os.PathLike)):
+        path = Path(recording)
+        df, meta = _read_mdf(path)
+        source = str(path)
+    else:
+        raise RecordingError(f"recording must be an MDF4 path or a DataFrame, not {type(recording).__name__}")
+    if validate:
+        validate_recording(df, source=source)
+    return df, meta
+
+
+def write_recording_mdf(df: pd.DataFrame, path, metadata: dict | None = None) -> Path:
+    """Write a recording DataFrame as MDF4 in the documented layout (atomic rename).
+
+    For tests, tools and benchmarks; the daemon's recorder (``cellctl/recorder.py``)
+    writes the same layout while recording.
+    """
+    from asammdf import MDF, Signal
+
+    path = Path(path)
+    meta = dict(df.attrs.get("metadata") or {}) if metadata is None else metadata
+    t = df[schema.TIME].to_numpy(dtype=float)
+    sigs = []
+    for name in df.columns:
+        if name == schema.TIME:
+            continue
+        ch = schema.CHANNELS.get(name)
+        sigs.append(Signal(df[name].to_numpy(dtype=float), t, name=name,
+                           unit=ch.unit if ch else "", comment=ch.description if ch else ""))
+    mdf = MDF(version="4.10")
+    mdf.append(sigs, common_timebase=True)
+    mdf.header.comment = json.dumps(meta)
+    # asammdf insists on an .mf4 suffix, so the temporary name is NAME.part.mf4
+    part = Path(mdf.save(str(path.with_name(path.stem + ".part.mf4")), overwrite=True))
+    mdf.close()
+    with open(part, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(part, path)
+    return path
