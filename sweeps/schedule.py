@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
+from functools import cached_property
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -124,6 +125,13 @@ class DualRampSweep:
             if t_ramp < window_s + self.sample_time_s:
                 raise bad(name, f"is shorter than the smoothing window ({window_s:g} s) "
                                 f"plus one sample at sample_time_s={self.sample_time_s!r}")
+
+    @cached_property
+    def _smoothing_params(self) -> tuple[float, float, float, float, int, int]:
+        # (t1s, t3s, t4s, t6s, N_up, N_down): derived once; target_at runs per control step
+        ts = self.sample_time_s
+        return (*shifted_breakpoints(self), smoothing_half_width(self.t_ramp_s, self.smoothing, ts),
+                smoothing_half_width(self.t_down_s, self.smoothing, ts))
 
     @property
     def t_down_s(self) -> float:
@@ -263,6 +271,17 @@ def _ramp_moving_average(t: np.ndarray, ta: float, tb: float, n: int, ts: float)
     return np.clip((linear + ones) / (2 * n + 1), 0.0, 1.0)
 
 
+def _ramp_moving_average_scalar(t: float, ta: float, tb: float, n: int, ts: float) -> float:
+    """Scalar twin of :func:`_ramp_moving_average` (a control loop calls it per step)."""
+    if n == 0:
+        return min(1.0, max(0.0, (t - ta) / (tb - ta)))
+    j_a = min(max(math.floor((ta - t) / ts) + 1, -n), n + 1)
+    j_b = max(min(max(math.ceil((tb - t) / ts), -n), n + 1), j_a)
+    count_lin = j_b - j_a
+    linear = (count_lin * (t - ta) + ts * count_lin * (j_a + j_b - 1) / 2.0) / (tb - ta)
+    return min(1.0, max(0.0, (linear + (n + 1) - j_b) / (2 * n + 1)))
+
+
 def target_at(sweep: DualRampSweep, t_s: np.ndarray | float) -> np.ndarray | float:
     """Smoothed manifold pressure target at arbitrary times (6.7)-(6.16) [Pa].
 
@@ -274,15 +293,20 @@ def target_at(sweep: DualRampSweep, t_s: np.ndarray | float) -> np.ndarray | flo
     The moving average is linear, so each ramp is averaged separately with its own N
     (6.8)-(6.9). On the sweep's sample grid this equals (6.7) applied to the sampled
     (6.14) with the ends padded by the hold values. Times outside [t0, t7] give p_min.
+    A scalar ``t_s`` returns a float (fast path, a few microseconds).
     """
-    t = np.asarray(t_s, dtype=float)
     ts = sweep.sample_time_s
-    t1s, t3s, t4s, t6s = shifted_breakpoints(sweep)
-    n_up = smoothing_half_width(sweep.t_ramp_s, sweep.smoothing, ts)
-    n_dn = smoothing_half_width(sweep.t_down_s, sweep.smoothing, ts)
+    t1s, t3s, t4s, t6s, n_up, n_dn = sweep._smoothing_params
+    dp = sweep.p_max_pa - sweep.p_min_pa
+    if isinstance(t_s, (int, float, np.floating)):
+        t = float(t_s)
+        p = sweep.p_min_pa + dp * (_ramp_moving_average_scalar(t, t1s, t3s, n_up, ts)
+                                   - _ramp_moving_average_scalar(t, t4s, t6s, n_dn, ts))
+        return min(max(p, sweep.p_min_pa), sweep.p_max_pa)
+    t = np.asarray(t_s, dtype=float)
     up = _ramp_moving_average(t, t1s, t3s, n_up, ts)
     down = _ramp_moving_average(t, t4s, t6s, n_dn, ts)
-    p = sweep.p_min_pa + (sweep.p_max_pa - sweep.p_min_pa) * (up - down)
+    p = sweep.p_min_pa + dp * (up - down)
     # Rounding can leave p a few ulp outside the limits; the limits are hard.
     p = np.clip(p, sweep.p_min_pa, sweep.p_max_pa)
     return float(p) if p.ndim == 0 else p
@@ -310,7 +334,7 @@ def dual_ramp_target(sweep: DualRampSweep) -> tuple[np.ndarray, np.ndarray]:
     return t, np.asarray(target_at(sweep, t))
 
 
-def _crossing(sweep: DualRampSweep, ta: float, tb: float, rising: bool) -> float | None:
+def _crossing(sweep: DualRampSweep, ta: float, tb: float) -> float | None:
     p_amb = sweep.p_ambient_pa
     if not sweep.p_min_pa < p_amb < sweep.p_max_pa:
         return None
@@ -329,8 +353,8 @@ def breakpoints(sweep: DualRampSweep) -> Breakpoints:
     down (throttled <-> boosted); ``None`` if the sweep never crosses ambient.
     """
     t0, t1, t3, t4, t6, t7 = _linear_breakpoints(sweep)
-    t2 = _crossing(sweep, t1, t3, rising=True)
-    t5 = _crossing(sweep, t4, t6, rising=False)
+    t2 = _crossing(sweep, t1, t3)
+    t5 = _crossing(sweep, t4, t6)
     t_sweep = sweep_time_s(sweep.t_low_s, sweep.t_high_s, sweep.t_ramp_s, sweep.t_ramp_down_s)
     return Breakpoints(t0, t1, t2, t3, t4, t5, t6, t7, t_sweep)
 

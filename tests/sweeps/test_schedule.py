@@ -165,7 +165,7 @@ def test_property_time_reversal_symmetric(s, u):
     """Equal ramps: p(t_c + x) == p(t_c - x) about the middle of the high hold."""
     bp = breakpoints(s)
     t_c = (bp.t3 + bp.t4) / 2
-    x = np.linspace(0.0, t_c, 501) * u + np.linspace(0.0, t_c, 501) * (1 - u) * 0.5
+    x = np.linspace(0.0, t_c, 501) + u * s.sample_time_s  # on and off the sample grid
     assert np.allclose(target_at(s, t_c + x), target_at(s, t_c - x), atol=1e-6 * s.p_max_pa)
 
 
@@ -220,3 +220,11 @@ def test_expand_campaign_errors(kw, match):
     args.update(kw)
     with pytest.raises(SweepDefinitionError, match=match):
         expand_campaign([1000.0, 3000.0], [(0.0, 0.0)], **args)
+
+
+def test_scalar_fast_path_equals_vector_path():
+    s = make(t_ramp_s=30.0, t_ramp_down_s=17.0, sample_time_s=0.013, smoothing=0.7)
+    t = np.concatenate([np.random.default_rng(0).uniform(-5, 100, 2000), dual_ramp_target(s)[0]])
+    vec = target_at(s, t)
+    sca = np.array([target_at(s, float(x)) for x in t])
+    assert np.max(np.abs(vec - sca)) < 1e-6
