@@ -92,9 +92,10 @@ class LimitConfig(BaseModel):
         """Pressure, turbo-speed and exhaust-temperature limits from an engine definition.
 
         Reads ``engine.limits`` where it has the fields (``p_im_max_pa``,
-        ``p_boost_max_pa``/``p2_max_pa``, ``n_tc_max_rpm``, ``t_em_max_k``): the abort
-        limit is the engine's limit, the warning 4 % below it; anything else keeps the
-        default. Keyword overrides win.
+        ``boost_max_pa``, ``turbo_speed_max_rpm``, ``t_exhaust_max_k`` of the engine
+        file): the abort limit is the engine's limit, the warning 4 % below it, for the
+        pressures a stop-campaign limit 12 % above it; anything else keeps the default.
+        Keyword overrides win.
         """
         lim = getattr(engine, "limits", None)
         fields: dict = {}
@@ -107,9 +108,9 @@ class LimitConfig(BaseModel):
             return None
 
         for key, names, stop in (("p_im_max_pa", ("p_im_max_pa",), 1.12),
-                                 ("p_boost_max_pa", ("p_boost_max_pa", "p2_max_pa"), 1.12),
-                                 ("n_tc_max_rpm", ("n_tc_max_rpm", "turbo_speed_max_rpm"), None),
-                                 ("t_em_max_k", ("t_em_max_k", "exhaust_temp_max_k"), None)):
+                                 ("p_boost_max_pa", ("boost_max_pa", "p_boost_max_pa", "p2_max_pa"), 1.12),
+                                 ("n_tc_max_rpm", ("turbo_speed_max_rpm", "n_tc_max_rpm"), None),
+                                 ("t_em_max_k", ("t_exhaust_max_k", "t_em_max_k"), None)):
             v = pick(*names) if lim is not None else None
             if v is not None:
                 fields[key] = Threshold(warn=0.96 * v, abort_sweep=v,

@@ -1,0 +1,219 @@
+"""``cellctl sweep``: one dual-ramp sweep end to end on a cell; ``cellctl sweep-tune``: tune the PIDs.
+
+Heavy imports (simulator, adapters, asammdf) happen inside the command functions.
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cellctl.cli_app import app
+from cellctl.errors import UserError
+
+
+def _positive(name: str, value: float) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise UserError(f"--{name} must be a positive number, not {value}")
+    return value
+
+
+def _fault_spec(text: str):
+    """``KIND[:CHANNEL]@START_S`` -> simulator.FaultSpec (sim adapter only)."""
+    from simulator import FaultSpec
+
+    try:
+        head, start = text.split("@") if "@" in text else (text, "0")
+        kind, _, channel = head.partition(":")
+        kw = {"kind": kind, "start_s": float(start)}
+        if channel:
+            kw["channel"] = channel
+        return FaultSpec(**kw)
+    except Exception as exc:  # noqa: BLE001 - any parse problem is the user's
+        raise UserError(f"--fault {text!r}: expected KIND[:CHANNEL]@START_S ({exc})") from None
+
+
+def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, speed_rpm: float,
+                  p_im_pa: float, faults: tuple, endpoint: Optional[str], can_channel: Optional[str]):
+    from adapters.base import make_adapter
+
+    if kind == "sim":
+        return make_adapter("sim", engine=None if engine_path is None else str(engine_path), pace=pace,
+                            seed=seed, speed_rpm=speed_rpm, p_im_pa=p_im_pa, faults=faults), None
+    if faults:
+        raise UserError("--fault works with --adapter sim only (inject faults at the gateway otherwise)")
+    if kind == "can":
+        return _open_can(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel)
+    if kind == "zenoh":
+        return make_adapter("zenoh", **({"endpoint": endpoint} if endpoint else {})), None
+    raise UserError(f"--adapter must be sim, can or zenoh, not {kind!r}")
+
+
+def _open_can(engine_path, seed, speed_rpm, p_im_pa, pace, channel):
+    """A CAN cell on python-can's in-process ``virtual`` bus, served by the simulated-ECU
+    gateway (adapters.can.CanGateway) in this process: the whole CAN path end to end."""
+    from adapters.base import make_adapter
+    from adapters.can import CanGateway
+    from adapters.sim import build_simulator
+
+    channel = channel or f"cellctl-sweep-{id(object())}"
+    _, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
+    sim.reset(speed_rpm=speed_rpm, p_im_pa=p_im_pa)
+    gateway = CanGateway(sim, interface="virtual", channel=channel).start()
+    try:
+        cell = make_adapter("can", interface="virtual", channel=channel, pace=pace, metadata=sim.metadata())
+    except BaseException:
+        gateway.stop()
+        raise
+    return cell, gateway.stop
+
+
+@app.command("sweep")
+def sweep_command(
+    speed: float = typer.Option(3000.0, "--speed", help="engine speed, rpm"),
+    ramp: float = typer.Option(30.0, "--ramp", help="ramp time, s (up and down)"),
+    smoothing: float = typer.Option(0.2, "--smoothing", help="smoothing factor f, 0..1 (6.8)"),
+    out: Path = typer.Option(Path("recordings"), "--out", help="output directory of the MDF4 file"),
+    adapter: str = typer.Option("sim", "--adapter", help="cell: sim | can | zenoh"),
+    controller: str = typer.Option("closed", "--controller", help="closed (PID + feed-forward) | open (6.17)-(6.20)"),
+    engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped 1.0 l GTDI)"),
+    pace: str = typer.Option("max", "--pace", help="max | realtime | xN (simulated cells)"),
+    p_min_kpa: float = typer.Option(30.0, "--p-min", help="low manifold pressure, kPa abs"),
+    p_max_kpa: Optional[float] = typer.Option(None, "--p-max", help="high manifold pressure, kPa abs (default: engine limit rule)"),
+    dp_th_kpa: float = typer.Option(10.0, "--dp-th", help="throttle pressure reserve, kPa (6.21)"),
+    hold: float = typer.Option(10.0, "--hold", help="hold time at p_min and p_max, s"),
+    ivo: Optional[float] = typer.Option(None, "--ivo", help="IVO, deg (default: engine default)"),
+    evc: Optional[float] = typer.Option(None, "--evc", help="EVC, deg (default: engine default)"),
+    gains: Optional[Path] = typer.Option(None, "--gains", help="PID gains JSON (default: the tuned gains)"),
+    feedforward: Optional[Path] = typer.Option(None, "--ff", help="feed-forward map JSON (default: from the engine's steady state)"),
+    fault: list[str] = typer.Option([], "--fault", help="sim only: inject KIND[:CHANNEL]@START_S, e.g. wastegate_stuck_closed@30"),
+    seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
+    endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448)"),
+    can_channel: Optional[str] = typer.Option(None, "--can-channel", help="can: python-can channel of the virtual bus"),
+) -> None:
+    """Run one smoothed dual-ramp MAP sweep under control, record it to MDF4, print the tracking."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+
+    from cellctl.control.limits import LimitConfig
+    from cellctl.sweep_runner import run_sweep
+    from sweeps.errors import SweepDefinitionError
+    from sweeps.schedule import DualRampSweep
+
+    console = Console(stderr=True)
+    if controller not in ("closed", "open"):
+        raise UserError(f"--controller must be open or closed, not {controller!r}")
+    if adapter not in ("sim", "can", "zenoh"):
+        raise UserError(f"--adapter must be sim, can or zenoh, not {adapter!r}")
+    _positive("speed", speed)
+    _positive("ramp", ramp)
+    _positive("p-min", p_min_kpa)
+    if hold < 0:
+        raise UserError(f"--hold must be >= 0, not {hold}")
+    if engine is not None and not engine.is_file():
+        raise UserError(f"--engine {engine}: no such file")
+    from adapters.base import AdapterError, parse_pace
+
+    try:
+        parse_pace(pace)
+    except AdapterError as exc:
+        raise UserError(f"--pace: {exc}") from None
+
+    from simulator import load_engine
+
+    eng = load_engine(None if engine is None else engine)
+    lim = getattr(eng, "limits", None)
+    speed_max = getattr(lim, "speed_max_rpm", None)
+    speed_min = getattr(lim, "speed_min_rpm", None)
+    if speed_max is not None and speed > speed_max:
+        raise UserError(f"--speed {speed:g} rpm exceeds the engine limit {speed_max:g} rpm")
+    if speed_min is not None and speed < speed_min:
+        raise UserError(f"--speed {speed:g} rpm is below the engine's lowest sweep speed {speed_min:g} rpm")
+    p_amb_pa = float(getattr(getattr(eng, "ambient", None), "p_amb_pa", 101325.0))
+    limits = LimitConfig.for_engine(eng)
+    if p_max_kpa is None:
+        p_max_pa = default_p_max_pa(eng, speed, limits)
+    else:
+        p_max_pa = 1e3 * _positive("p-max", p_max_kpa)
+    try:
+        sweep = DualRampSweep(p_min_pa=1e3 * p_min_kpa, p_max_pa=p_max_pa, t_ramp_s=ramp,
+                              speed_rpm=speed, t_low_s=hold, t_high_s=hold, smoothing=smoothing,
+                              dp_th_pa=1e3 * dp_th_kpa, ivo_deg=ivo, evc_deg=evc, p_ambient_pa=p_amb_pa)
+    except SweepDefinitionError as exc:
+        raise UserError(str(exc)) from None
+    faults = tuple(_fault_spec(f) for f in fault)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    out_path = out / f"sweep_{speed:.0f}rpm_{ramp:g}s_{controller}_{adapter}_{stamp}.mf4"
+
+    try:
+        cell, closer = _open_adapter(adapter, engine, pace, seed, speed, sweep.p_min_pa, faults,
+                                     endpoint, can_channel)
+    except AdapterError as exc:
+        raise UserError(str(exc)) from None
+    try:
+        with cell, Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                            TextColumn("{task.percentage:>5.1f} %"), TimeElapsedColumn(),
+                            console=console, transient=True) as bar:
+            task = bar.add_task("approach", total=1.0)
+
+            def on_progress(frac: float, phase: str) -> None:
+                bar.update(task, completed=frac, description=phase)
+
+            try:
+                outcome = run_sweep(cell, sweep, controller=controller, limits=limits, out_path=out_path,
+                                    metadata={"command": "cellctl sweep"}, on_progress=on_progress,
+                                    feedforward=feedforward, gains=gains, engine=eng)
+            except ValueError as exc:
+                raise UserError(str(exc)) from None
+    except AdapterError as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        if closer is not None:
+            closer()
+
+    tr = outcome.tracking
+    table = Table(title=f"sweep {speed:.0f} rpm, {ramp:g} s ramps, f={smoothing:g}, {controller} loop, {adapter}")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+
+    def fmt(key: str, scale: float = 1.0, unit: str = "", digits: int = 2) -> str:
+        v = tr.get(key)
+        return "-" if v is None or not math.isfinite(v) else f"{v * scale:.{digits}f}{unit}"
+
+    table.add_row("status", outcome.status + (f": {outcome.reason}" if outcome.reason else ""))
+    table.add_row("p_im range [kPa]", f"{sweep.p_min_pa / 1e3:.0f} .. {sweep.p_max_pa / 1e3:.0f}")
+    table.add_row("RMS tracking error [% of range]", fmt("rms_error_pct"))
+    table.add_row("max tracking error [% of range]", fmt("max_error_pct"))
+    table.add_row("up-ramp rate [kPa/s] (target)", f"{fmt('rate_up_pa_s', 1e-3)} ({fmt('target_rate_up_pa_s', 1e-3)})")
+    table.add_row("down-ramp rate [kPa/s] (target)", f"{fmt('rate_down_pa_s', 1e-3)} ({fmt('target_rate_down_pa_s', 1e-3)})")
+    table.add_row("up/down rate asymmetry [%]", fmt("rate_asymmetry_pct"))
+    table.add_row("throttled->boosted stall [% of sweep time]", fmt("transition_time_frac", 100.0, digits=1))
+    if outcome.stability:
+        table.add_row("stable after [s]", f"{outcome.stability.get('after_s', float('nan')):.1f}")
+    table.add_row("limit events", str(len(outcome.trips)) + "".join(
+        f"\n{e.reaction.value} at {e.time_s:.2f} s: {e.reason}" for e in outcome.trips[:5]))
+    Console().print(table)
+    print(outcome.recording_path if outcome.recording_path else "no recording written")
+    if outcome.status != "recorded":
+        raise typer.Exit(1)
+
+
+def default_p_max_pa(engine, speed_rpm: float, limits) -> float:
+    """High pressure of a sweep when none is given: the engine's full-load curve at this
+    speed, kept 15 kPa below the manifold-pressure abort limit."""
+    import numpy as np
+
+    lim = getattr(engine, "limits", None)
+    p = 2.0e5
+    fl = getattr(lim, "full_load", None)
+    if fl is not None:
+        p = float(np.interp(speed_rpm, fl.speed_rpm, fl.p_im_max_pa))
+    if limits.p_im_max_pa.abort_sweep is not None:
+        p = min(p, limits.p_im_max_pa.abort_sweep - 15e3)
+    return p

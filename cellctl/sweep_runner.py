@@ -1,0 +1,414 @@
+"""One dual-ramp sweep end to end on any cell adapter: the seam the daemon calls.
+
+:func:`run_sweep` is a small state machine over the adapter's control loop
+(``apply -> wait_next -> read``, one pass per control period):
+
+1. **approach**: demand the sweep's speed and cams and hold the manifold at ``p_min``
+   under the chosen controller;
+2. **stabilise**: CyFlex-style stability criteria over a sliding window (range of
+   speed, deviation of speed and p_im from their targets, standard deviation of p_im,
+   cam deviation), with a timeout; the verdict is stored in the metadata;
+3. **sweep**: follow the smoothed dual-ramp target (6.4)-(6.16) and the boost target
+   (6.22), recording every measured channel plus the targets at the control rate;
+4. **write**: the MDF4 file (:mod:`cellctl.recorder`), tracking figures in the metadata.
+
+Every period, in every phase, before any command is computed: the limit monitor
+checks the measurement, and ``should_abort()`` is polled. A severe trip (abort_sweep
+or stop_campaign) sends the safe state *in the same period* and ends the attempt as
+``"failed"``; a reason from ``should_abort`` sends the safe state and ends it as
+``"aborted"`` (the daemon re-runs it). Only a complete sweep is written to
+``out_path``; a failed or aborted attempt's partial data go to
+``<stem>.failed.mf4`` / ``<stem>.aborted.mf4`` beside it, so a file at ``out_path``
+always means a complete recording.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cellctl.control.limits import LimitConfig, LimitEvent, LimitMonitor, Reaction
+from sweeps import schema
+from sweeps.schedule import DualRampSweep, boost_target, breakpoints, target_at
+
+RECORDED = "recorded"
+ABORTED = "aborted"
+FAILED = "failed"
+PROGRESS_EVERY_S = 0.5  # of cell time
+
+
+@dataclass(frozen=True)
+class StabilityCriteria:
+    """When the operating point counts as stable (all over the last ``window_s``).
+
+    Attributes
+    ----------
+    window_s : sliding window [s].
+    speed_range_rpm : max - min of measured speed in the window.
+    speed_tolerance_rpm : |mean speed - sweep speed|.
+    p_im_tolerance_pct : |mean p_im - p_min| in % of the swept range (at least
+        ``p_im_tolerance_min_pa``).
+    p_im_std_pct : standard deviation of p_im in % of the swept range (at least
+        ``p_im_std_min_pa``; sensor noise alone must pass).
+    cam_tolerance_deg : |mean cam - demanded cam| for IVO and EVC.
+    min_time_s : never declare stability earlier than this after the approach starts.
+    timeout_s : give up (sweep failed) after this long [s of cell time].
+    """
+
+    window_s: float = 2.0
+    speed_range_rpm: float = 40.0
+    speed_tolerance_rpm: float = 25.0
+    p_im_tolerance_pct: float = 1.0
+    p_im_tolerance_min_pa: float = 800.0
+    p_im_std_pct: float = 0.5
+    p_im_std_min_pa: float = 500.0
+    cam_tolerance_deg: float = 1.0
+    min_time_s: float = 2.0
+    timeout_s: float = 60.0
+
+
+@dataclass
+class SweepOutcome:
+    """What became of one sweep attempt.
+
+    Attributes
+    ----------
+    status : ``"recorded"`` | ``"aborted"`` | ``"failed"``.
+    reason : one line; empty when recorded.
+    recording_path : the MDF4 file written (partial for aborted/failed), or None.
+    tracking : figures of :func:`cellctl.control.tracking.tracking_metrics` (recorded
+        sweeps; partial ones get the figures of what was recorded when possible).
+    trips : every limit event of the attempt (warnings too), oldest first.
+    stop_campaign : a stop_campaign-grade limit tripped: the daemon must stop.
+    stability : the stability verdict of the operating point.
+    """
+
+    status: str
+    reason: str = ""
+    recording_path: Path | None = None
+    tracking: dict = field(default_factory=dict)
+    trips: list[LimitEvent] = field(default_factory=list)
+    stop_campaign: bool = False
+    stability: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "reason": self.reason,
+                "recording_path": None if self.recording_path is None else str(self.recording_path),
+                "tracking": self.tracking, "trips": [e.to_dict() for e in self.trips],
+                "stop_campaign": self.stop_campaign, "stability": self.stability}
+
+
+class _Stop(Exception):
+    def __init__(self, status: str, reason: str):
+        super().__init__(reason)
+        self.status, self.reason = status, reason
+
+
+class _Stability:
+    def __init__(self, crit: StabilityCriteria, sweep: DualRampSweep, dt: float):
+        self.c, self.s = crit, sweep
+        n = max(2, int(round(crit.window_s / dt)))
+        self.speed, self.p_im = deque(maxlen=n), deque(maxlen=n)
+        self.ivo, self.evc = deque(maxlen=n), deque(maxlen=n)
+        rng = sweep.p_max_pa - sweep.p_min_pa
+        self.p_tol = max(crit.p_im_tolerance_pct / 100 * rng, crit.p_im_tolerance_min_pa)
+        self.p_std = max(crit.p_im_std_pct / 100 * rng, crit.p_im_std_min_pa)
+        self.last: dict = {}
+
+    def add(self, v) -> None:
+        for dq, ch in ((self.speed, "speed_rpm"), (self.p_im, "p_im_pa"), (self.ivo, "ivo_deg"),
+                       (self.evc, "evc_deg")):
+            dq.append(v.get(ch, math.nan))
+
+    def stable(self) -> bool:
+        c, s = self.c, self.s
+        if len(self.speed) < self.speed.maxlen:
+            return False
+        sp, p = np.asarray(self.speed), np.asarray(self.p_im)
+        if not (np.isfinite(sp).all() and np.isfinite(p).all()):
+            return False
+        d = {"speed_range_rpm": float(sp.max() - sp.min()),
+             "speed_error_rpm": float(abs(sp.mean() - s.speed_rpm)),
+             "p_im_error_pa": float(abs(p.mean() - s.p_min_pa)), "p_im_std_pa": float(p.std())}
+        ok = (d["speed_range_rpm"] <= c.speed_range_rpm and d["speed_error_rpm"] <= c.speed_tolerance_rpm
+              and d["p_im_error_pa"] <= self.p_tol and d["p_im_std_pa"] <= self.p_std)
+        for dq, want, key in ((self.ivo, s.ivo_deg, "ivo_error_deg"), (self.evc, s.evc_deg, "evc_error_deg")):
+            if want is not None:
+                err = float(abs(np.nanmean(np.asarray(dq)) - want))
+                d[key] = err
+                ok = ok and err <= c.cam_tolerance_deg
+        self.last = d
+        return ok
+
+
+def _recording_channels(values) -> list[str]:
+    measured = [c for c in schema.SENSORS + schema.ACTUATORS]
+    truth = [c for c in schema.TRUTH if c in values]
+    return measured + ["p_im_target_pa", "p_boost_target_pa"] + truth
+
+
+def _side_path(out_path: Path, status: str) -> Path:
+    return out_path.with_name(f"{out_path.stem}.{status}{out_path.suffix}")
+
+
+def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limits: LimitConfig,
+              out_path, metadata: dict | None = None,
+              should_abort: Callable[[], str | None] = lambda: None,
+              on_progress: Callable[[float, str], None] | None = None,
+              feedforward=None, gains=None, engine=None,
+              stability: StabilityCriteria = StabilityCriteria()) -> SweepOutcome:
+    """Run one dual-ramp sweep on an open adapter and record it (see the module docstring).
+
+    Parameters
+    ----------
+    adapter : adapters.base.CellAdapter, open.
+    sweep : the sweep definition; its ``sample_time_s`` must equal the adapter's
+        control period (one recorded sample per period).
+    controller : ``"closed"`` (PID + feed-forward, the default) or ``"open"``.
+    limits : the limit configuration (the plan cannot change it).
+    out_path : destination ``.mf4`` of the complete recording.
+    metadata : recording metadata from the caller (campaign, sweep_id, attempt...);
+        merged over the adapter's metadata.
+    should_abort : polled every period; a returned reason ends the attempt as aborted.
+    on_progress : called with (fraction of the sweep 0..1, phase) about every 0.5 s of
+        cell time; phases ``approach``, ``sweep``, ``write``.
+    feedforward : FeedForwardMaps, a path to a saved map, or None: built from
+        ``engine`` (or the adapter's engine, for a simulated cell) at this sweep's
+        speed, cams and dp_th.
+    gains : AirPathGains, a gains-file path, or None for the tuned defaults.
+    engine : engine definition or path used to build the feed-forward maps.
+    stability : the stability criteria of the operating point.
+
+    Returns
+    -------
+    SweepOutcome
+    """
+    from cellctl.control.airpath import load_gains
+
+    out_path = Path(out_path)
+    if controller not in ("closed", "open"):
+        raise ValueError(f"controller must be 'closed' or 'open', not {controller!r}")
+    dt = float(getattr(adapter, "control_period_s", sweep.sample_time_s))
+    if abs(dt - sweep.sample_time_s) > 1e-9:
+        raise ValueError(f"sweep sample_time_s {sweep.sample_time_s} s differs from the adapter's "
+                         f"control period {dt} s")
+    if gains is None or isinstance(gains, (str, Path)):
+        gains = load_gains(gains)
+    ff = _resolve_feedforward(feedforward, engine, adapter, sweep)
+    monitor = LimitMonitor(limits)
+    started_utc = datetime.now(timezone.utc).isoformat()
+    wall0 = time.monotonic()
+    bp = breakpoints(sweep)
+    t_total = bp.t_sweep
+    phase = "approach"
+    buf = None
+    stab = _Stability(stability, sweep, dt)
+    stab_info: dict = {}
+    ctrl = None
+    p_amb = sweep.p_ambient_pa
+    status, reason = RECORDED, ""
+
+    def progress(frac: float, ph: str) -> None:
+        if on_progress is not None:
+            on_progress(frac, ph)
+
+    def guard(m) -> None:
+        """Limits and operator first, every period: react before computing any command."""
+        monitor.check(m)
+        if monitor.tripped is not None and monitor.tripped.reaction is not Reaction.WARN:
+            adapter.safe_state()
+            raise _Stop(FAILED, f"limit trip: {monitor.tripped.reason}")
+        why = should_abort()
+        if why:
+            adapter.safe_state()
+            raise _Stop(ABORTED, str(why))
+
+    try:
+        m = adapter.read()
+        t_start = m.time_s
+        ctrl = _make_controller(controller, sweep, ff, gains, p_amb)
+        next_progress = 0.0
+        # ---------------------------------------------------------------- approach
+        progress(0.0, phase)
+        while True:
+            guard(m)
+            v = m.values
+            stab.add(v)
+            t_rel = m.time_s - t_start
+            if t_rel >= stability.min_time_s and stab.stable():
+                break
+            if t_rel > stability.timeout_s:
+                adapter.safe_state()
+                stab_info = {"stable": False, "after_s": t_rel, **stab.last}
+                raise _Stop(FAILED, f"operating point not stable within {stability.timeout_s:.0f} s "
+                                    f"({_describe(stab.last)})")
+            amb = v.get("p_amb_pa", math.nan)
+            if math.isfinite(amb):
+                p_amb = amb  # (6.22) is about the real ambient, not a nominal one
+            _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt)
+            if t_rel >= next_progress:
+                progress(0.0, phase)
+                next_progress += PROGRESS_EVERY_S
+            adapter.wait_next()
+            m = adapter.read()
+        stab_info = {"stable": True, "after_s": m.time_s - t_start, **stab.last}
+        if controller == "open":  # the law's ambient is the measured one
+            ctrl = _make_controller(controller, sweep, ff, gains, p_amb)
+        # ---------------------------------------------------------------- sweep
+        phase = "sweep"
+        buf_channels = _recording_channels(m.values)
+        from cellctl.recorder import RecordingBuffer
+
+        buf = RecordingBuffer(buf_channels, capacity=int(t_total / dt) + 8)
+        t0 = m.time_s
+        next_progress = 0.0
+        while True:
+            guard(m)
+            v = m.values
+            t_rel = m.time_s - t0
+            p_tgt, p_boost = _apply(adapter, ctrl, sweep, float(target_at(sweep, t_rel)), p_amb, v, dt)
+            row = dict(v)
+            row["p_im_target_pa"], row["p_boost_target_pa"] = p_tgt, p_boost
+            buf.append(t_rel, row)
+            if t_rel >= t_total - 0.5 * dt:
+                break
+            if t_rel >= next_progress:
+                progress(min(t_rel / t_total, 1.0), phase)
+                next_progress += PROGRESS_EVERY_S
+            adapter.wait_next()
+            m = adapter.read()
+    except _Stop as stop:
+        status, reason = stop.status, stop.reason
+    except Exception as exc:  # a dead link or a cell fault: go safe, keep the data
+        status, reason = FAILED, f"{phase}: {type(exc).__name__}: {exc}"
+        try:
+            adapter.safe_state()
+        except Exception as exc2:  # noqa: BLE001 - report both, raise neither
+            reason += f" (safe state failed too: {exc2})"
+    except BaseException:  # KeyboardInterrupt: safe first, then let it propagate
+        try:
+            adapter.safe_state()
+        finally:
+            raise
+
+    # -------------------------------------------------------------------- write
+    from cellctl.control.tracking import tracking_metrics
+
+    tracking: dict = {}
+    if buf is not None and len(buf) > 10:
+        try:
+            tracking = tracking_metrics(buf.column("time_s"), buf.column("p_im_pa"),
+                                        buf.column("p_im_target_pa"), sweep, p_amb)
+        except Exception:  # partial data: figures are a courtesy
+            tracking = {}
+    if status == RECORDED:
+        if not stab_info:
+            stab_info = {"stable": True}
+    outcome = SweepOutcome(status=status, reason=reason, tracking=tracking, trips=list(monitor.events),
+                           stop_campaign=monitor.stop_campaign, stability=stab_info)
+    if buf is not None and len(buf) > 0:
+        progress(1.0, "write")
+        md = _metadata(adapter, sweep, metadata, dt, ctrl, outcome, started_utc, wall0, p_amb)
+        from cellctl.recorder import write_recording
+
+        path = out_path if status == RECORDED else _side_path(out_path, status)
+        try:
+            outcome.recording_path = write_recording(buf.to_frame(md), path, md)
+        except OSError as exc:
+            outcome.status = FAILED
+            outcome.reason = (reason + "; " if reason else "") + f"recording not written: {exc}"
+    return outcome
+
+
+def _apply(adapter, ctrl, sweep, p_tgt: float, p_amb: float, values, dt: float) -> tuple[float, float]:
+    from adapters.base import ActuatorCommand
+
+    p_boost = float(boost_target(p_tgt, sweep.dp_th_pa, p_amb))
+    th, wg = ctrl.step(p_tgt, p_boost, sweep.speed_rpm, values, dt)
+    adapter.apply(ActuatorCommand(speed_demand_rpm=sweep.speed_rpm, throttle_deg=th, wastegate=wg,
+                                  ivo_deg=sweep.ivo_deg, evc_deg=sweep.evc_deg))
+    return p_tgt, p_boost
+
+
+def _describe(d: dict) -> str:
+    return ", ".join(f"{k} {v:.4g}" for k, v in d.items()) or "no complete window"
+
+
+def _make_controller(kind: str, sweep, ff, gains, p_amb: float):
+    from cellctl.control.airpath import ClosedLoopController, OpenLoopController, open_loop_law_for
+
+    if kind == "closed":
+        return ClosedLoopController(gains, ff)
+    if ff is None:
+        raise ValueError("the open-loop law needs steady-state data for its end points: "
+                         "give feedforward= or engine=")
+    return OpenLoopController(open_loop_law_for(sweep, ff, p_amb))
+
+
+_FF_CACHE: dict[tuple, Any] = {}
+
+
+def _resolve_feedforward(feedforward, engine, adapter, sweep):
+    """FeedForwardMaps from the argument, a file, or the engine's steady state (cached)."""
+    from cellctl.control.feedforward import FeedForwardMaps
+
+    if isinstance(feedforward, FeedForwardMaps):
+        return feedforward
+    if isinstance(feedforward, (str, Path)):
+        return FeedForwardMaps.load(feedforward)
+    if engine is None:
+        engine = getattr(adapter, "engine", None) or getattr(getattr(adapter, "simulator", None), "engine", None)
+    if engine is None:
+        return None
+    if isinstance(engine, (str, Path)):
+        from simulator import load_engine
+
+        engine = load_engine(engine)
+    return feedforward_for_sweep(engine, sweep)
+
+
+def feedforward_for_sweep(engine, sweep, n_pressures: int = 24):
+    """Feed-forward maps for one sweep from the engine's steady state (cached per point).
+
+    Three speed rows (the sweep speed and +-5 %) over the sweep's pressure range plus
+    margin, solved at the sweep's throttle reserve, cams and ambient.
+    """
+    from cellctl.control.feedforward import maps_from_steady_state
+
+    key = (getattr(engine, "name", id(engine)), id(engine), sweep.speed_rpm, sweep.ivo_deg,
+           sweep.evc_deg, sweep.dp_th_pa, sweep.p_min_pa, sweep.p_max_pa)
+    if key not in _FF_CACHE:
+        rng = sweep.p_max_pa - sweep.p_min_pa
+        p = np.linspace(max(sweep.p_min_pa - 0.05 * rng, 0.5 * sweep.p_min_pa),
+                        sweep.p_max_pa + 0.05 * rng, n_pressures)
+        speeds = [0.95 * sweep.speed_rpm, sweep.speed_rpm, 1.05 * sweep.speed_rpm]
+        _FF_CACHE[key] = maps_from_steady_state(engine, speeds, p, dp_th_pa=sweep.dp_th_pa,
+                                                ivo_deg=sweep.ivo_deg, evc_deg=sweep.evc_deg)
+    return _FF_CACHE[key]
+
+
+def _metadata(adapter, sweep, metadata, dt, ctrl, outcome, started_utc, wall0, p_amb) -> dict:
+    import cellctl
+
+    md: dict = {}
+    try:
+        md.update(adapter.metadata())
+    except Exception:  # noqa: BLE001 - metadata must not lose the recording
+        pass
+    md.update({"schema_version": schema.SCHEMA_VERSION, "sample_rate_hz": 1.0 / dt,
+               "sweep": sweep.to_dict(), "software_version": cellctl.__version__,
+               "start_time_utc": started_utc, "end_time_utc": datetime.now(timezone.utc).isoformat(),
+               "wall_time_s": time.monotonic() - wall0, "p_ambient_measured_pa": p_amb})
+    md["control"] = ctrl.describe() if ctrl is not None else {}
+    md.update({"status": outcome.status, "reason": outcome.reason, "tracking": outcome.tracking,
+               "trips": [e.to_dict() for e in outcome.trips], "stability": outcome.stability})
+    md.update(metadata or {})
+    return md
