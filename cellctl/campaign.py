@@ -1,0 +1,382 @@
+"""The campaign file: what an overnight run characterises, and how (TOML, validated by pydantic).
+
+A campaign is a grid of smoothed dual-ramp MAP sweeps, one per (speed, cam point),
+plus everything the daemon needs to run it unattended: the adapter and its
+connection, the controller, the limits, the suspenders, the quality gate, the
+operator interface (zenoh endpoints and credential) and where the state lives.
+
+Every table rejects unknown keys (a typo is an error, not a silently ignored
+setting) and every error names the field and the value, e.g.
+``demo.toml: sweeps.speeds_rpm[3]: 9000 rpm exceeds engine limit 6500``; they are
+raised as :class:`cellctl.errors.UserError` (one line, exit code 2).
+Relative paths in the file are relative to the file's directory.
+
+Minimal file (everything else has a working default)::
+
+    name = "gtdi-baseline"
+    [sweeps]
+    speeds_rpm = [1500, 3000, 4500]
+    cam_points = [[20.0, 10.0]]      # (IVO, EVC) [deg]
+"""
+
+from __future__ import annotations
+
+import hashlib
+import ipaddress
+import os
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from cellctl.errors import UserError
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CamPoint(_Strict):
+    """One cam phasing: intake valve opening and exhaust valve closing [crank deg]."""
+
+    ivo_deg: float
+    evc_deg: float
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_pair(cls, v: Any) -> Any:
+        if isinstance(v, (list, tuple)):
+            if len(v) != 2:
+                raise ValueError(f"a cam point is [IVO, EVC], got {list(v)}")
+            return {"ivo_deg": v[0], "evc_deg": v[1]}
+        return v
+
+
+class PressureRange(_Strict):
+    p_min_pa: float = Field(gt=0)
+    p_max_pa: float = Field(gt=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "PressureRange":
+        if self.p_min_pa >= self.p_max_pa:
+            raise ValueError(f"p_min_pa {self.p_min_pa:g} must be below p_max_pa {self.p_max_pa:g}")
+        return self
+
+
+class RampRule(_Strict):
+    """``ramp_s`` for every speed below ``below_rpm`` (the first matching rule wins)."""
+
+    below_rpm: float = Field(gt=0)
+    ramp_s: float = Field(gt=0)
+
+
+class EngineSection(_Strict):
+    file: str | None = None  # engine definition TOML (simulator); None: the default engine
+
+
+class AdapterSection(_Strict):
+    kind: Literal["sim", "can", "zenoh"] = "sim"
+    pace: str = "max"  # sim only: max | realtime | xN
+    options: dict[str, Any] = Field(default_factory=dict)  # passed to adapters.make_adapter
+
+    @field_validator("pace")
+    @classmethod
+    def _pace(cls, v: str) -> str:
+        parse_pace(v)
+        return v
+
+
+class SweepsSection(_Strict):
+    speeds_rpm: list[float] = Field(min_length=1)
+    cam_points: list[CamPoint] = Field(default_factory=list)  # empty: the engine's default cams
+    p_min_pa: float | None = Field(default=None, gt=0)  # None: from the engine's limits
+    p_max_pa: float | None = Field(default=None, gt=0)
+    pressure_per_speed: dict[str, PressureRange] = Field(default_factory=dict)  # key: speed [rpm]
+    ramp_s: float = Field(default=30.0, gt=0)
+    ramp_per_speed: dict[str, float] = Field(default_factory=dict)  # key: speed [rpm]
+    ramp_rules: list[RampRule] = Field(default_factory=list)
+    smoothing: float = Field(default=0.2, ge=0.0, le=1.0)
+    t_low_s: float = Field(default=5.0, ge=0)
+    t_high_s: float = Field(default=5.0, ge=0)
+    dp_th_pa: float = Field(default=10000.0, ge=0)
+    sample_rate_hz: float = Field(default=100.0, gt=0)
+    p_ambient_pa: float = Field(default=101325.0, gt=0)
+
+    @field_validator("speeds_rpm")
+    @classmethod
+    def _speeds(cls, v: list[float]) -> list[float]:
+        for i, s in enumerate(v):
+            if s <= 0:
+                raise ValueError(f"speeds_rpm[{i}]: {s:g} rpm must be positive")
+        seen: set[float] = set()
+        for i, s in enumerate(v):
+            if s in seen:
+                raise ValueError(f"speeds_rpm[{i}]: {s:g} rpm is listed twice")
+            seen.add(s)
+        return v
+
+    @field_validator("pressure_per_speed", "ramp_per_speed")
+    @classmethod
+    def _speed_keys(cls, v: dict) -> dict:
+        for k in v:
+            try:
+                float(k)
+            except ValueError:
+                raise ValueError(f"key {k!r} is not a speed in rpm") from None
+        return v
+
+    @model_validator(mode="after")
+    def _checks(self) -> "SweepsSection":
+        if self.p_min_pa is not None and self.p_max_pa is not None and self.p_min_pa >= self.p_max_pa:
+            raise ValueError(f"p_min_pa {self.p_min_pa:g} must be below p_max_pa {self.p_max_pa:g}")
+        speeds = set(self.speeds_rpm)
+        for table in ("pressure_per_speed", "ramp_per_speed"):
+            for k in getattr(self, table):
+                if float(k) not in speeds:
+                    raise ValueError(f"{table}[{k}]: {k} rpm is not in speeds_rpm")
+        for k, r in self.ramp_per_speed.items():
+            if r <= 0:
+                raise ValueError(f"ramp_per_speed[{k}]: {r:g} s must be positive")
+        return self
+
+    def ramp_for(self, speed_rpm: float) -> float:
+        """Ramp time [s] at a speed: explicit per-speed value, else the first rule, else ramp_s."""
+        for k, r in self.ramp_per_speed.items():
+            if float(k) == speed_rpm:
+                return r
+        for rule in sorted(self.ramp_rules, key=lambda r: r.below_rpm):
+            if speed_rpm < rule.below_rpm:
+                return rule.ramp_s
+        return self.ramp_s
+
+    def pressure_for(self, speed_rpm: float) -> tuple[float | None, float | None]:
+        for k, pr in self.pressure_per_speed.items():
+            if float(k) == speed_rpm:
+                return pr.p_min_pa, pr.p_max_pa
+        return self.p_min_pa, self.p_max_pa
+
+
+class ControlSection(_Strict):
+    mode: Literal["closed", "open"] = "closed"
+    settle_s: float = Field(default=2.0, ge=0)  # stabilise at the operating point before a ramp
+
+
+class LimitsSection(_Strict):
+    """Limits enforced by the limit monitor; ``None``: the engine file's limit."""
+
+    speed_max_rpm: float | None = Field(default=None, gt=0)
+    p_im_max_pa: float | None = Field(default=None, gt=0)
+    p_im_min_pa: float | None = Field(default=None, gt=0)
+    p2_max_pa: float | None = Field(default=None, gt=0)
+    n_tc_max_rpm: float | None = Field(default=None, gt=0)
+    t_em_max_k: float | None = Field(default=None, gt=0)
+    stale_timeout_s: float | None = Field(default=None, gt=0)
+    on_trip: Literal["next_sweep", "stop_campaign"] = "next_sweep"
+
+
+class SuspendersSection(_Strict):
+    """Conditions that pause the campaign and resume it once cleared (see cellctl.suspenders)."""
+
+    sensor_stale: bool = True
+    adapter_link: bool = True
+    operator_lock: bool = True  # STATE_DIR/operator.lock present -> paused
+    limit_warning_fraction: float | None = Field(default=0.95, gt=0, le=1.0)  # of each limit
+    hysteresis_fraction: float = Field(default=0.03, ge=0, lt=0.5)
+    settle_s: float = Field(default=5.0, ge=0)  # clear this long before resuming
+    poll_s: float = Field(default=0.1, gt=0)
+
+
+class QualitySection(_Strict):
+    """Quality gate: re-run a sweep with a longer ramp when its analysis misses a criterion."""
+
+    max_hysteresis_rms_pct: float | None = Field(default=None, gt=0)
+    min_dra_coverage: float | None = Field(default=None, gt=0, le=1.0)
+    rerun_budget: int = Field(default=0, ge=0)  # extra sweeps allowed in the whole campaign
+    max_reruns_per_sweep: int = Field(default=1, ge=0)
+    ramp_factor: float = Field(default=2.0, gt=1.0)
+    max_ramp_s: float = Field(default=600.0, gt=0)
+
+
+class OperatorSection(_Strict):
+    endpoints: list[str] = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    credential: str | None = None  # the secret itself (prefer credential_file or credential_env)
+    credential_file: str | None = None
+    credential_env: str | None = None  # name of an environment variable holding it
+    status_period_s: float = Field(default=1.0, gt=0)
+    allow_remote: bool = False  # listen on non-loopback endpoints
+
+    @model_validator(mode="after")
+    def _loopback(self) -> "OperatorSection":
+        for i, ep in enumerate(self.endpoints):
+            m = re.fullmatch(r"(tcp|udp|tls|quic)/(\[[^\]]+\]|[^:]+):(\d+)", ep)
+            if not m:
+                raise ValueError(f"endpoints[{i}]: {ep!r} is not like tcp/127.0.0.1:7447")
+            host = m.group(2).strip("[]")
+            if not self.allow_remote and not _is_loopback(host):
+                raise ValueError(f"endpoints[{i}]: {ep!r} is not loopback; set allow_remote = true "
+                                 "to let other machines connect")
+        if self.credential is not None and len(self.credential) < 8:
+            raise ValueError("credential: must be at least 8 characters")
+        return self
+
+
+class AnalysisSection(_Strict):
+    options: dict[str, Any] = Field(default_factory=dict)  # sweeps.analysis.AnalysisConfig fields
+    sim_reference: bool = True  # sim adapter: errors against the simulator's steady state
+
+
+class BridgeSection(_Strict):
+    in_process_worker: bool = True  # False: analysis only by `cellctl worker` processes
+    reoffer_s: float = Field(default=15.0, gt=0)  # re-publish unacknowledged sweeps this often
+
+
+class Campaign(_Strict):
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    cell_id: str = Field(default="cell1", pattern=r"^[A-Za-z0-9_-]+$")
+    description: str = ""
+    state_dir: str | None = None  # None: ./cellctl-state/<name>
+    engine: EngineSection = Field(default_factory=EngineSection)
+    adapter: AdapterSection = Field(default_factory=AdapterSection)
+    sweeps: SweepsSection
+    control: ControlSection = Field(default_factory=ControlSection)
+    limits: LimitsSection = Field(default_factory=LimitsSection)
+    suspenders: SuspendersSection = Field(default_factory=SuspendersSection)
+    quality: QualitySection = Field(default_factory=QualitySection)
+    operator: OperatorSection = Field(default_factory=OperatorSection)
+    analysis: AnalysisSection = Field(default_factory=AnalysisSection)
+    bridge: BridgeSection = Field(default_factory=BridgeSection)
+
+    # Where the file came from (set by load_campaign, not part of the TOML).
+    source_path: str | None = Field(default=None, exclude=True)
+    source_text: str = Field(default="", exclude=True)
+
+    @property
+    def base_dir(self) -> Path:
+        return Path(self.source_path).parent if self.source_path else Path.cwd()
+
+    def resolve(self, p: str | None) -> Path | None:
+        if p is None:
+            return None
+        q = Path(os.path.expanduser(p))
+        return q if q.is_absolute() else self.base_dir / q
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.source_text.encode()).hexdigest()
+
+    def state_path(self, override: str | Path | None = None) -> Path:
+        if override is not None:
+            return Path(override)
+        if self.state_dir is not None:
+            return self.resolve(self.state_dir)
+        return Path.cwd() / "cellctl-state" / self.name
+
+    def engine_path(self) -> Path | None:
+        return self.resolve(self.engine.file)
+
+    def configured_credential(self) -> str | None:
+        """The operator credential from the file, a file it names, or an env variable."""
+        op = self.operator
+        if op.credential is not None:
+            return op.credential
+        if op.credential_file is not None:
+            path = self.resolve(op.credential_file)
+            try:
+                return path.read_text().strip()
+            except OSError as exc:
+                raise UserError(f"operator.credential_file: cannot read {path}: {exc.strerror}") from None
+        if op.credential_env is not None:
+            val = os.environ.get(op.credential_env)
+            if not val:
+                raise UserError(f"operator.credential_env: environment variable {op.credential_env} "
+                                "is not set")
+            return val
+        return None
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def parse_pace(pace: str) -> float | None:
+    """``max`` -> None (as fast as possible), ``realtime`` -> 1.0, ``x10`` -> 10.0."""
+    if pace == "max":
+        return None
+    if pace == "realtime":
+        return 1.0
+    m = re.fullmatch(r"x(\d+(?:\.\d+)?)", pace)
+    if m and float(m.group(1)) > 0:
+        return float(m.group(1))
+    raise ValueError(f"pace {pace!r}: use max, realtime or xN (e.g. x10)")
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def format_validation_error(source: str, exc: ValidationError) -> str:
+    """One line: ``file: field.path[i]: message (got value)`` for the first error."""
+    err = exc.errors()[0]
+    where = _loc(tuple(p for p in err["loc"] if p not in ("function-after", "function-before")))
+    msg = err["msg"].removeprefix("Value error, ")
+    # Our own validators already name the sub-field ("speeds_rpm[3]: ..."): join, not repeat.
+    m = re.match(r"([A-Za-z_]+)(\[[^\]]*\])?: ", msg)
+    if m:
+        parent = where
+        if where.rsplit(".", 1)[-1] == m.group(1):
+            parent = where.rsplit(".", 1)[0] if "." in where else ""
+        return f"{source}: {parent + '.' if parent else ''}{msg}"
+    got = ""
+    if err["type"] == "extra_forbidden":
+        msg = "unknown setting"
+    elif err["type"] == "missing":
+        msg = "required setting is missing"
+    elif "input" in err and not isinstance(err["input"], (dict, list)):
+        got = f" (got {err['input']!r})"
+    prefix = f"{where}: " if where else ""
+    return f"{source}: {prefix}{msg}{got}"
+
+
+def parse_campaign(text: str, source: str = "<campaign>", path: str | None = None) -> Campaign:
+    """Parse and validate campaign TOML text; ``UserError`` naming the field on failure."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        camp = Campaign.model_validate(data)
+    except ValidationError as exc:
+        raise UserError(format_validation_error(source, exc)) from None
+    return camp.model_copy(update={"source_path": path, "source_text": text})
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Read and validate a campaign file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise UserError(f"{p}: campaign file not found") from None
+    except OSError as exc:
+        raise UserError(f"{p}: cannot read campaign file: {exc.strerror}") from None
+    return parse_campaign(text, source=p.name, path=str(p.resolve()))
+
+
+def demo_campaign_path() -> Path:
+    """The shipped demo campaign (``cellctl/campaigns/demo.toml``)."""
+    return Path(__file__).parent / "campaigns" / "demo.toml"

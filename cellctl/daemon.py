@@ -1,0 +1,424 @@
+"""The daemon runtime: one campaign, unattended, from pre-flight to the last analysed sweep.
+
+Assembles the parts, each in its own module: pre-flight (:mod:`cellctl.preflight`),
+the journal (:mod:`cellctl.journal`), the executor and its suspenders
+(:mod:`cellctl.executor`, :mod:`cellctl.suspenders`), the analysis bridge
+(:mod:`cellctl.bridge`), the operator interface (:mod:`cellctl.status`) and the
+quality gate (:mod:`cellctl.quality_gate`). ``cellctl run`` and ``cellctl demo``
+are thin wrappers around :class:`Daemon`.
+
+Start-up is recovery: the journal repairs what a crash left (an interrupted sweep
+becomes a new attempt, a complete recording is adopted), recorded-but-unanalysed
+sweeps are offered again, and quality-gate re-runs lost in a crash are re-queued.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from datetime import datetime, timedelta, timezone
+from pathlib import Path
+
+from cellctl import __version__
+from cellctl.bridge import Outbox, Worker
+from cellctl.campaign import Campaign, parse_pace
+from cellctl.errors import UserError
+from cellctl.executor import AttemptOutcome, Executor, State
+from cellctl.journal import Journal
+from cellctl.preflight import Plan, build_plan, limit_config_for
+from cellctl.quality_gate import maybe_requeue, requeue_missed, verdict
+from cellctl.suspenders import Observation, SensorStale, SuspenderSet, suspenders_for
+
+log = logging.getLogger("cellctl.daemon")
+
+# Event kinds the journal already logs inside its own transactions.
+_JOURNALED = {"sweep_started", "sweep_recorded", "sweep_discarded", "sweep_failed", "sweep_skipped",
+              "sweep_analysed", "analysis_failed"}
+DONE_STATUSES = ("recorded", "analysed", "failed", "skipped")
+
+
+def ensure_credential(campaign: Campaign, state_dir: Path) -> str:
+    """The configured credential, else the state directory's own (created once, mode 0600)."""
+    cred = campaign.configured_credential()
+    if cred:
+        return cred
+    path = Path(state_dir) / "credential"
+    if path.exists():
+        return path.read_text().strip()
+    tmp = path.with_suffix(".part")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(secrets.token_urlsafe(24) + "\n")
+    os.replace(tmp, path)
+    return path.read_text().strip()
+
+
+def connect_endpoint(listen_endpoint: str) -> str:
+    """Where a local client reaches a listening endpoint (0.0.0.0 / [::] -> loopback)."""
+    return listen_endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".part")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+class Daemon:
+    """Runs one campaign.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    state_dir, adapter_kind, pace, listen : overrides of the campaign file.
+    run_attempt, probe : inject a fake cell (tests of the state machine only); default:
+        the real adapter and ``cellctl.sweep_runner.run_sweep``.
+    analyze : inject a fake analysis into the in-process worker (tests only).
+    on_update : callable(kind, message, data), e.g. a progress display.
+    """
+
+    def __init__(self, campaign: Campaign, *, state_dir: str | Path | None = None,
+                 adapter_kind: str | None = None, pace: str | None = None,
+                 listen: list[str] | None = None, run_attempt=None,
+                 probe: Callable[[], Observation] | None = None, analyze=None,
+                 in_process_worker: bool | None = None, drain_timeout_s: float = 900.0,
+                 on_update: Callable[[str, str, dict], None] | None = None,
+                 report: bool = False):
+        self.campaign = campaign
+        self.state_dir = campaign.state_path(state_dir).resolve()
+        self.adapter_kind = adapter_kind or campaign.adapter.kind
+        self.pace = pace or campaign.adapter.pace
+        try:
+            self.pace_factor = parse_pace(self.pace)
+        except ValueError as exc:
+            raise UserError(f"--pace: {exc}") from None
+        self.listen = list(listen or campaign.operator.endpoints)
+        self._fake_run_attempt = run_attempt
+        self._fake_probe = probe
+        self.analyze = analyze
+        self.in_process_worker = campaign.bridge.in_process_worker if in_process_worker is None \
+            else in_process_worker
+        self.drain_timeout_s = drain_timeout_s
+        self.on_update = on_update or (lambda kind, msg, data: None)
+        self.want_report = report
+        self.phase = "starting"
+        self.last_result: dict | None = None
+        self._changes = 0
+        self._abort_drain = False
+        self._lock = threading.Lock()
+        self.executor: Executor | None = None
+        self.status = None
+        self.journal: Journal | None = None
+        self.plan: Plan | None = None
+        self._wall0 = time.monotonic()
+        self._cell_done_at_start = 0.0
+        self.report_path: Path | None = None
+
+    # -- preparation -----------------------------------------------------------------
+    def prepare(self) -> list[str]:
+        """Pre-flight, state directory, journal, recovery. Returns recovery notes."""
+        self.plan = build_plan(self.campaign)
+        self.plan.check()
+        sd = self.state_dir
+        (sd / "recordings").mkdir(parents=True, exist_ok=True)
+        (sd / "results").mkdir(parents=True, exist_ok=True)
+        self.journal = Journal.open(sd)
+        c = self.campaign
+        created = self.journal.init_campaign(
+            name=c.name, cell_id=c.cell_id, campaign_path=c.source_path or "<memory>",
+            campaign_sha256=c.sha256, campaign_toml=c.source_text, engine_name=self.plan.engine_name,
+            engine_sha256=self.plan.engine_sha256, software_version=__version__,
+            sweeps=[{"sweep_id": s.sweep_id, "seq": s.seq, "definition": s.definition,
+                     "est_duration_s": s.est_duration_s} for s in self.plan.sweeps])
+        if created and c.source_text:
+            (sd / "campaign.toml").write_text(c.source_text)
+        notes = self.journal.recover()
+        for n in notes:
+            self.journal.add_event("recovery", n)
+        notes += [f"re-queued lost quality re-run {r}" for r in requeue_missed(self.journal, c.quality)]
+        self.credential = ensure_credential(c, sd)
+        return notes
+
+    # -- events and status -----------------------------------------------------------------
+    def publish(self, kind: str, message: str, data: dict | None = None) -> None:
+        data = data or {}
+        if kind not in _JOURNALED and self.journal is not None:
+            try:
+                self.journal.add_event(kind, message, data.get("sweep_id"), data)
+            except Exception as exc:  # the journal is closed during shutdown
+                log.debug("event not journaled: %s", exc)
+        with self._lock:
+            self._changes += 1
+        if self.status is not None:
+            self.status.publish_event(kind, message, data)
+        log.info("%s: %s", kind, message)
+        self.on_update(kind, message, data)
+
+    def snapshot(self) -> dict:
+        """The status document (see :mod:`cellctl.status`)."""
+        j, ex = self.journal, self.executor
+        rows = j.sweeps()
+        counts = {s: 0 for s in ("pending", "running", "recorded", "analysed", "failed", "skipped")}
+        for r in rows:
+            counts[r.status] = counts.get(r.status, 0) + 1
+        total = sum(r.est_duration_s or 0.0 for r in rows) or 1.0
+        done = sum(r.est_duration_s or 0.0 for r in rows if r.status in DONE_STATUSES)
+        cur = {}
+        cur_s = 0.0
+        if ex is not None and ex.progress.sweep_id is not None:
+            p = ex.progress
+            est = next((r.est_duration_s or 0.0 for r in rows if r.sweep_id == p.sweep_id), 0.0)
+            cur_s = p.fraction * est
+            cur = {"sweep_id": p.sweep_id, "attempt": p.attempt, "phase": p.phase,
+                   "progress_pct": round(100.0 * p.fraction, 1)}
+        remaining = max(total - done - cur_s, 0.0)
+        elapsed = time.monotonic() - self._wall0
+        done_here = done + cur_s - self._cell_done_at_start
+        if done_here > 1.0 and elapsed > 1.0:
+            rate = elapsed / done_here  # measured wall seconds per cell second
+        else:
+            rate = 1.0 / self.pace_factor if self.pace_factor else None
+        eta_s = remaining * rate if rate is not None else None
+        c = j.campaign()
+        with self._lock:
+            change = self._changes + (ex.change_counter if ex is not None else 0)
+        return {
+            "cell_id": self.campaign.cell_id, "campaign": self.campaign.name,
+            "state": ex.state.value if ex is not None else "idle", "phase": self.phase,
+            "campaign_state": c.state if c is not None else None,
+            "current": cur, "progress_pct": round(100.0 * (done + cur_s) / total, 1),
+            "eta_s": None if eta_s is None else round(eta_s, 1),
+            "eta_utc": None if eta_s is None else
+            (datetime.now(timezone.utc) + timedelta(seconds=eta_s)).isoformat(timespec="seconds"),
+            "counts": counts, "done": counts["recorded"] + counts["analysed"],
+            "failed": counts["failed"], "pending": counts["pending"] + counts["running"],
+            "pause_reasons": list(ex.pause_reasons) if ex is not None else [],
+            "outbox_pending": len(j.outbox(pending_only=True)),
+            "last_result": self.last_result, "change": change,
+            "time_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        }
+
+    def command(self, name: str, reason: str) -> tuple[bool, str]:
+        ex = self.executor
+        if ex is None:
+            return False, f"daemon is {self.phase}; try again in a moment"
+        if name == "abort" and self.phase == "waiting for analysis":
+            self._abort_drain = True
+            return True, "stop waiting for analysis; unanalysed sweeps stay in the outbox"
+        return {"pause": ex.request_pause, "resume": lambda r: ex.request_resume(),
+                "abort": ex.request_abort, "skip": ex.request_skip}[name](reason)
+
+    # -- the bridge's hooks ------------------------------------------------------------------
+    def _request_for(self, row) -> dict:
+        req: dict = {"analysis": dict(self.campaign.analysis.options), "reference": None}
+        if self.adapter_kind == "sim" and self.campaign.analysis.sim_reference:
+            d = row.definition
+            engine = self.campaign.engine_path()
+            req["reference"] = {"engine_file": str(engine) if engine else None,
+                                "speed_rpm": d["speed_rpm"], "ivo_deg": d["ivo_deg"],
+                                "evc_deg": d["evc_deg"], "dp_th_pa": d["dp_th_pa"],
+                                "p_min_pa": d["p_min_pa"], "p_max_pa": d["p_max_pa"]}
+        return req
+
+    def _on_result(self, row, summary: dict):
+        return verdict(summary, self.campaign.quality)
+
+    def _on_stored(self, sweep_id: str, summary: dict) -> None:
+        self.last_result = {"sweep_id": sweep_id, **summary}
+        row = self.journal.sweep(sweep_id)
+        rerun = maybe_requeue(self.journal, row, row.quality_ok, row.quality_reason, self.campaign.quality)
+        if rerun:
+            self.publish("quality_rerun", f"{sweep_id}: {row.quality_reason}; re-queued as {rerun}",
+                         {"sweep_id": sweep_id, "rerun_id": rerun})
+
+    # -- the cell ------------------------------------------------------------------------
+    def _open_adapter(self):
+        from adapters.base import AdapterError, make_adapter
+
+        opts = dict(self.campaign.adapter.options)
+        if self.adapter_kind == "sim":
+            engine = self.campaign.engine_path()
+            opts.setdefault("engine", str(engine) if engine else None)
+            opts.setdefault("pace", self.pace)
+            opts.setdefault("truth", True)
+            first = self.journal.next_pending()
+            if first is not None:
+                opts.setdefault("speed_rpm", first.speed_rpm)
+        opts.setdefault("control_period_s", 1.0 / self.campaign.sweeps.sample_rate_hz)
+        try:
+            return make_adapter(self.adapter_kind, **opts).open()
+        except AdapterError as exc:
+            raise UserError(f"adapter {self.adapter_kind}: {exc}") from None
+
+    def _real_run_attempt(self, adapter, engine, limits):
+        from cellctl.sweep_runner import run_sweep
+        from sweeps.schedule import DualRampSweep
+
+        def run_attempt(task, should_abort, on_progress) -> AttemptOutcome:
+            sweep = DualRampSweep.from_dict(task.definition)
+            md = {"campaign": self.campaign.name, "cell_id": self.campaign.cell_id,
+                  "sweep_id": task.sweep_id, "attempt": task.attempt, "software_version": __version__}
+            out = run_sweep(adapter, sweep, controller=self.campaign.control.mode, limits=limits,
+                            out_path=task.recording_path, metadata=md, should_abort=should_abort,
+                            on_progress=on_progress, engine=engine)
+            for e in out.trips:
+                d = e.to_dict()
+                self.publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}",
+                             {"sweep_id": task.sweep_id, **d})
+            rec = str(out.recording_path) if out.recording_path is not None else None
+            return AttemptOutcome(out.status, out.reason or None, rec if out.status == "recorded" else None,
+                                  bool(out.stop_campaign))
+        return run_attempt
+
+    @staticmethod
+    def _real_probe(adapter, advance_s: float, channels):
+        n = max(1, int(round(advance_s / adapter.control_period_s)))
+
+        def probe() -> Observation:
+            for _ in range(n):
+                adapter.wait_next()
+            m = adapter.read()
+            h = adapter.health()
+            q = {k: getattr(v, "value", str(v)) for k, v in m.quality.items() if k in channels}
+            return Observation(m.time_s, dict(m.values), q, bool(h.link_ok))
+        return probe
+
+    # -- run -------------------------------------------------------------------------------
+    def run(self) -> str:
+        """Run the campaign to its end; returns completed | aborted | failed."""
+        from adapters.zenoh_session import open_session
+
+        if self.journal is None:
+            self.prepare()
+        sd = self.state_dir
+        c = self.campaign
+        session = worker = worker_session = outbox = adapter = None
+        try:
+            try:
+                session = open_session(listen=self.listen)
+            except Exception as exc:
+                raise UserError(f"operator.endpoints: cannot listen on {', '.join(self.listen)}: {exc}") \
+                    from None
+            from cellctl.status import StatusServer
+
+            _write_json(sd / "daemon.json", {"pid": os.getpid(), "cell_id": c.cell_id,
+                                             "endpoints": self.listen, "campaign": c.name,
+                                             "started_utc": datetime.now(timezone.utc).isoformat()})
+            self.status = StatusServer(session, c.cell_id, self.snapshot, self.command, self.credential,
+                                       log_event=lambda k, m, d: self.journal.add_event(k, m, data=d),
+                                       period_s=c.operator.status_period_s).start()
+            outbox = Outbox(session, self.journal, c.cell_id, sd / "results",
+                            request_for=self._request_for, on_result=self._on_result,
+                            on_stored=self._on_stored, reoffer_s=c.bridge.reoffer_s,
+                            publish=self.publish).start()
+            if self.in_process_worker:
+                worker_session = open_session(connect=[connect_endpoint(self.listen[0])])
+                worker = Worker(worker_session, c.cell_id, f"daemon-{os.getpid()}",
+                                analyze=self.analyze).start()
+            if self._fake_run_attempt is not None:
+                run_attempt, probe = self._fake_run_attempt, self._fake_probe
+                on_pause = on_resume = None
+                limit_map = self.plan.limits
+                stale_channels = None
+            else:
+                from cellctl.preflight import load_engine_for
+
+                engine = load_engine_for(c)
+                limits = limit_config_for(c, engine)
+                adapter = self._open_adapter()
+                run_attempt = self._real_run_attempt(adapter, engine if self.adapter_kind == "sim" else None,
+                                                     limits)
+                stale_channels = tuple(limits.stale_channels)
+                probe = self._real_probe(adapter, 0.1, stale_channels)
+                on_pause = adapter.safe_state
+                on_resume = getattr(adapter, "resume", None)
+                limit_map = self.plan.limits
+            sus = suspenders_for(c, limit_map, sd)
+            if stale_channels is not None:
+                sus = [SensorStale(stale_channels) if isinstance(s, SensorStale) else s for s in sus]
+            self.executor = Executor(
+                self.journal, run_attempt, probe=probe,
+                suspenders=SuspenderSet(sus, c.suspenders.settle_s, publish=self.publish),
+                on_recorded=lambda sid: outbox.kick(), publish=self.publish, on_pause=on_pause,
+                on_resume=on_resume, paused_poll_s=c.suspenders.poll_s,
+                recording_path_for=lambda sid, n: str(sd / "recordings" / f"{sid}.a{n}.mf4"))
+            self._wall0 = time.monotonic()
+            self._cell_done_at_start = sum(r.est_duration_s or 0.0 for r in self.journal.sweeps()
+                                           if r.status in DONE_STATUSES)
+            outcome = self._loop(outbox)
+            return outcome
+        finally:
+            self.phase = "stopping"
+            for part in (worker, outbox):
+                if part is not None:
+                    part.stop()
+            if adapter is not None:
+                try:
+                    adapter.close()  # drives the cell to the safe state first
+                except Exception as exc:
+                    log.warning("adapter close failed: %s", exc)
+            if self.status is not None:
+                self.status.stop()
+            for s in (worker_session, session):
+                if s is not None:
+                    try:
+                        s.close()
+                    except Exception:
+                        pass
+            try:
+                (sd / "daemon.json").unlink()
+            except FileNotFoundError:
+                pass
+
+    def _loop(self, outbox: Outbox) -> str:
+        ex = self.executor
+        while True:
+            self.phase = "sweeping"
+            outcome = ex.run()
+            if outcome != "completed":
+                break
+            self.phase = "waiting for analysis"
+            self.publish("phase", f"all sweeps run; waiting for {outbox.pending()} analyses",
+                         {"pending": outbox.pending()})
+            drained = outbox.wait_drained(self.drain_timeout_s,
+                                          should_stop=lambda: self._abort_drain)
+            if not drained:
+                self.publish("phase", f"{outbox.pending()} sweeps still wait for analysis; they are "
+                             "offered again when the daemon runs on this state directory", {})
+                break
+            if self.journal.next_pending() is None:
+                break  # no quality-gate re-runs queued meanwhile
+        self.phase = "finished"
+        self.publish("finished", f"campaign {outcome}", {"outcome": outcome,
+                                                          "counts": self.journal.counts()})
+        if self.want_report:
+            self.report_path = build_report_if_available(self.state_dir, self.publish)
+        return outcome
+
+
+def build_report_if_available(state_dir: Path, publish=None) -> Path | None:
+    """The campaign report (issue 6) when that package is installed; a clear note if not."""
+    try:
+        from cellctl.report import build_report
+    except ImportError:
+        if publish:
+            publish("report", "campaign report not available (cellctl.report is not installed)", {})
+        return None
+    try:
+        path = Path(build_report(state_dir))
+    except Exception as exc:  # the report must never cost the campaign its exit status
+        if publish:
+            publish("report", f"campaign report failed: {type(exc).__name__}: {exc}", {})
+        return None
+    if publish:
+        publish("report", f"campaign report: {path}", {"path": str(path)})
+    return path
+
+
+def executor_state(d: Daemon) -> State | None:
+    return d.executor.state if d.executor is not None else None

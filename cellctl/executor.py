@@ -1,0 +1,310 @@
+"""The campaign executor: a small RunEngine-like state machine over the journal's sweeps.
+
+States (bluesky's RunEngine, reduced to what a test cell needs)::
+
+    idle --run()--> running --pause / suspender--> pausing --> paused --resume / cleared--> running
+                    running --abort--> stopping --> done (campaign "aborted")
+                    running --all sweeps finished--> done (campaign "completed")
+                    running --limit trip with on_trip = stop_campaign--> failed
+
+Sweep boundaries are the checkpoints: suspenders and operator requests are acted on
+there. A dual ramp is atomic: a pause, suspender, skip or abort *during* a sweep stops
+that attempt (``should_abort`` is polled by the sweep runner every control period),
+the attempt is kept in the journal as ``discarded`` and the sweep is re-run from the
+start on resume (skip: marked skipped instead).
+
+The executor knows nothing of adapters or analysis. It is given
+
+* ``run_attempt(task, should_abort, on_progress) -> AttemptOutcome``: run one attempt
+  of one sweep (the daemon wires this to ``cellctl.sweep_runner.run_sweep``);
+  ``should_abort() -> str | None`` and ``on_progress(fraction, phase)`` as there;
+* ``probe() -> Observation``: one look at the cell while not sweeping (for the
+  suspenders; on a simulated cell it also advances the virtual clock);
+* ``on_recorded(sweep_id)``: a sweep was recorded (the bridge offers it at once);
+* ``publish(kind, message, data)``: events for the status server.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+
+from cellctl.journal import Journal, SweepRow
+from cellctl.suspenders import Observation, SuspenderSet
+
+
+class State(str, Enum):
+    IDLE = "idle"
+    RUNNING = "running"
+    PAUSING = "pausing"
+    PAUSED = "paused"
+    STOPPING = "stopping"
+    DONE = "done"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class SweepTask:
+    """One attempt of one sweep, as handed to ``run_attempt``."""
+
+    sweep_id: str
+    attempt: int
+    definition: dict  # DualRampSweep fields
+    recording_path: str  # where the attempt's MDF4 file must end up (complete files only)
+
+
+@dataclass(frozen=True)
+class AttemptOutcome:
+    """How an attempt ended: ``recorded`` (complete file at recording_path), ``aborted``
+    (should_abort said stop; discarded) or ``failed`` (limit trip, adapter fault)."""
+
+    status: str  # recorded | aborted | failed
+    reason: str | None = None
+    recording_path: str | None = None
+    stop_campaign: bool = False  # a limit reaction that stops the whole campaign
+
+
+@dataclass
+class Progress:
+    sweep_id: str | None = None
+    attempt: int = 0
+    phase: str = ""
+    fraction: float = 0.0  # of the current sweep
+    started_monotonic: float = 0.0
+
+
+@dataclass
+class _Requests:
+    pause: str | None = None  # reason of an operator pause
+    abort: str | None = None
+    skip: str | None = None
+    events: list = field(default_factory=list)
+
+
+Publish = Callable[[str, str, dict], None]
+
+
+class Executor:
+    """Runs the pending sweeps of a journal, one attempt at a time, with checkpoints."""
+
+    def __init__(self, journal: Journal, run_attempt, *, probe: Callable[[], Observation] | None = None,
+                 suspenders: SuspenderSet | None = None, on_recorded: Callable[[str], None] | None = None,
+                 publish: Publish | None = None, on_pause: Callable[[], None] | None = None,
+                 on_resume: Callable[[], None] | None = None, paused_poll_s: float = 0.05,
+                 after_sweep: Callable[[SweepRow], None] | None = None,
+                 recording_path_for: Callable[[str, int], str] | None = None):
+        self.journal = journal
+        self.run_attempt = run_attempt
+        self.probe = probe
+        self.suspenders = suspenders or SuspenderSet([])
+        self.on_recorded = on_recorded or (lambda sid: None)
+        self._publish = publish or (lambda kind, msg, data: None)
+        self.on_pause = on_pause or (lambda: None)
+        self.on_resume = on_resume or (lambda: None)
+        self.paused_poll_s = paused_poll_s
+        self.after_sweep = after_sweep or (lambda row: None)
+        self.recording_path_for = recording_path_for or (lambda sid, n: f"{sid}.a{n}.mf4")
+        self._lock = threading.RLock()
+        self._req = _Requests()
+        self._state = State.IDLE
+        self.outcome: str | None = None  # completed | aborted | failed, once finished
+        self.progress = Progress()
+        self.pause_reasons: list[str] = []
+        self.change_counter = 0
+
+    # -- state ---------------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        return self._state
+
+    def _set_state(self, state: State, message: str, **data) -> None:
+        with self._lock:
+            if state is self._state:
+                return
+            old, self._state = self._state, state
+            self.change_counter += 1
+        self._publish("state", message, {"from": old.value, "to": state.value, **data})
+
+    def _bump(self) -> None:
+        with self._lock:
+            self.change_counter += 1
+
+    # -- operator requests (thread-safe; called by the status server) --------------------
+    def request_pause(self, reason: str = "operator") -> tuple[bool, str]:
+        with self._lock:
+            if self._state in (State.DONE, State.FAILED, State.STOPPING):
+                return False, f"cannot pause: campaign is {self._state.value}"
+            if self._req.pause is not None:
+                return True, "already paused"
+            self._req.pause = reason
+            if self._state is State.RUNNING:
+                self._set_state(State.PAUSING, f"pausing ({reason})", reason=reason)
+            self._bump()
+            return True, "pause requested: the current sweep attempt stops and re-runs on resume"
+
+    def request_resume(self) -> tuple[bool, str]:
+        with self._lock:
+            if self._req.pause is None:
+                if self.suspenders.suspended:
+                    return False, "not paused by an operator; suspended by: " + "; ".join(
+                        self.suspenders.reasons)
+                return False, f"not paused (campaign is {self._state.value})"
+            self._req.pause = None
+            self._bump()
+            if self.suspenders.suspended:
+                return True, "operator pause lifted; still suspended by: " + "; ".join(
+                    self.suspenders.reasons)
+            return True, "resuming"
+
+    def request_abort(self, reason: str = "operator") -> tuple[bool, str]:
+        with self._lock:
+            if self._state in (State.DONE, State.FAILED):
+                return False, f"campaign already {self._state.value}"
+            self._req.abort = reason
+            self._set_state(State.STOPPING, f"stopping ({reason})", reason=reason)
+            return True, "abort requested: the current attempt is discarded, the campaign stops"
+
+    def request_skip(self, reason: str = "operator") -> tuple[bool, str]:
+        with self._lock:
+            if self.progress.sweep_id is None or self._state not in (State.RUNNING, State.PAUSING):
+                nxt = self.journal.next_pending()
+                if nxt is None:
+                    return False, "no sweep to skip"
+                self.journal.skip_sweep(nxt.sweep_id, f"skipped by {reason}")
+                self._publish("sweep_skipped", f"{nxt.sweep_id} skipped", {"sweep_id": nxt.sweep_id})
+                self._bump()
+                return True, f"skipped {nxt.sweep_id}"
+            self._req.skip = reason
+            self._bump()
+            return True, f"skipping {self.progress.sweep_id}"
+
+    def should_abort(self) -> str | None:
+        """Polled by the sweep runner every control period: a reason to stop the attempt, or None."""
+        r = self._req
+        if r.abort is not None:
+            return f"campaign aborted ({r.abort})"
+        if r.skip is not None:
+            return f"sweep skipped ({r.skip})"
+        if r.pause is not None:
+            return f"paused by operator ({r.pause})"
+        if self.suspenders.suspended:
+            return "suspended: " + "; ".join(self.suspenders.reasons)
+        return None
+
+    def _on_progress(self, fraction: float | None = None, phase: str | None = None) -> None:
+        """``on_progress(fraction, phase)`` of the sweep runner."""
+        if phase is not None:
+            self.progress.phase = str(phase)
+        if fraction is not None:
+            self.progress.fraction = float(fraction)
+
+    # -- main loop -------------------------------------------------------------------
+    def run(self) -> str:
+        """Run until every sweep is finished, the campaign is aborted or fails; returns the outcome."""
+        self._set_state(State.RUNNING, "campaign running")
+        self.journal.set_campaign_state("running")
+        self._observe()  # install-time check: a condition that is already true counts
+        while True:
+            if self._req.abort is not None:
+                return self._finish("aborted", State.DONE, f"aborted ({self._req.abort})")
+            if not self._checkpoint():
+                continue
+            row = self.journal.next_pending()
+            if row is None:
+                return self._finish("completed", State.DONE, "all sweeps finished")
+            outcome = self._run_one(row)
+            if outcome is not None and outcome.stop_campaign:
+                return self._finish("failed", State.FAILED, f"stopped by {row.sweep_id}: {outcome.reason}")
+
+    def _finish(self, outcome: str, state: State, message: str) -> str:
+        self.outcome = outcome
+        self.progress = Progress()
+        self.journal.set_campaign_state(outcome, message)
+        self._set_state(state, message, outcome=outcome)
+        return outcome
+
+    def _observe(self) -> bool:
+        if self.probe is None:
+            return self.suspenders.suspended
+        try:
+            obs = self.probe()
+        except Exception as exc:  # a probe that raises means the link is gone
+            obs = Observation(time_s=time.monotonic(), link_ok=False)
+            self._publish("probe_error", f"adapter probe failed: {exc}", {})
+        return self.suspenders.update(obs)
+
+    def _checkpoint(self) -> bool:
+        """At a sweep boundary: True to go on, False after a pause (loop re-checks)."""
+        suspended = self._observe()
+        if self._req.pause is None and not suspended:
+            if self._state is not State.RUNNING:
+                self._set_state(State.RUNNING, "campaign running")
+            return True
+        reasons = ([f"operator: {self._req.pause}"] if self._req.pause is not None else []) + \
+            self.suspenders.reasons
+        self.pause_reasons = reasons
+        self._set_state(State.PAUSED, "paused: " + "; ".join(reasons), reasons=reasons)
+        self.journal.set_campaign_state("paused", "paused: " + "; ".join(reasons))
+        self.on_pause()
+        while self._req.abort is None:
+            suspended = self._observe()
+            reasons = ([f"operator: {self._req.pause}"] if self._req.pause is not None else []) + \
+                self.suspenders.reasons
+            if reasons != self.pause_reasons:
+                self.pause_reasons = reasons
+                self._bump()
+            if self._req.pause is None and not suspended:
+                break
+            time.sleep(self.paused_poll_s)
+        self.pause_reasons = []
+        if self._req.abort is not None:
+            return False
+        self.on_resume()  # bluesky users' bug: devices were never told about the resume
+        self.journal.set_campaign_state("running", "resumed")
+        self._set_state(State.RUNNING, "resumed")
+        return False
+
+    def _run_one(self, row: SweepRow) -> AttemptOutcome | None:
+        attempt, rec = self.journal.start_attempt(
+            row.sweep_id, lambda n: self.recording_path_for(row.sweep_id, n))
+        self.progress = Progress(row.sweep_id, attempt, "starting", 0.0, time.monotonic())
+        self._bump()
+        self._publish("sweep_started", f"{row.sweep_id}: attempt {attempt} started",
+                      {"sweep_id": row.sweep_id, "attempt": attempt})
+        task = SweepTask(row.sweep_id, attempt, row.definition, rec)
+        try:
+            outcome = self.run_attempt(task, self.should_abort, self._on_progress)
+        except Exception as exc:  # an unexpected error fails this sweep, not the daemon
+            outcome = AttemptOutcome("failed", f"{type(exc).__name__}: {exc}")
+        self.progress = Progress()
+        self._bump()
+        if outcome.status == "recorded":
+            path = outcome.recording_path or rec
+            self.journal.finish_recorded(row.sweep_id, attempt, path)
+            self._publish("sweep_recorded", f"{row.sweep_id}: recorded", {"sweep_id": row.sweep_id,
+                          "attempt": attempt, "recording_path": path})
+            self.on_recorded(row.sweep_id)
+            self.after_sweep(self.journal.sweep(row.sweep_id))
+        elif outcome.status == "aborted":
+            with self._lock:
+                skip, self._req.skip = self._req.skip, None
+            if skip is not None:
+                self.journal.skip_sweep(row.sweep_id, f"skipped by {skip}")
+                self._publish("sweep_skipped", f"{row.sweep_id}: skipped", {"sweep_id": row.sweep_id})
+            else:
+                why = self._abort_reason()
+                self.journal.discard_attempt(row.sweep_id, attempt, why)
+                self._publish("sweep_discarded", f"{row.sweep_id}: attempt {attempt} discarded ({why})",
+                              {"sweep_id": row.sweep_id, "attempt": attempt, "reason": why})
+        else:
+            reason = outcome.reason or "failed"
+            self.journal.fail_sweep(row.sweep_id, attempt, reason)
+            self._publish("sweep_failed", f"{row.sweep_id}: failed: {reason}",
+                          {"sweep_id": row.sweep_id, "attempt": attempt, "reason": reason})
+        return outcome
+
+    def _abort_reason(self) -> str:
+        return self.should_abort() or "stopped by the sweep runner"

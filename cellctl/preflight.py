@@ -1,0 +1,227 @@
+"""Pre-flight: expand a campaign into its ordered sweeps and check every target against the limits.
+
+``cellctl plan CAMPAIGN.toml`` prints the result; ``cellctl run`` refuses a campaign
+with any violation (a dry run before anything moves, as bluesky users expect).
+
+Checks, each naming the field and the value:
+
+* speeds within the engine's ``[speed_min_rpm, speed_max_rpm]``
+  (``sweeps.speeds_rpm[3]: 9000 rpm exceeds engine limit 6500``);
+* cam points within the phaser ranges;
+* each sweep's pressure range within ``[p_im_min_pa, full-load p_im at that speed]``
+  and below the limit monitor's abort threshold, and its boost target (6.22) below the
+  boost limit;
+* the schedule itself (``sweeps.schedule.DualRampSweep`` validation: ramps longer
+  than the smoothing window, ...).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta, timezone
+from pathlib import Path
+
+from cellctl.campaign import Campaign
+from cellctl.errors import UserError
+
+MOVE_TIME_S = 5.0  # estimated time to reach a new operating point (speed, cams) [s]
+
+
+@dataclass(frozen=True)
+class PlannedSweep:
+    sweep_id: str
+    seq: int
+    definition: dict  # DualRampSweep.to_dict() without breakpoints
+    duration_s: float  # schedule time (9.3)
+    est_duration_s: float  # plus settle and move time
+
+
+@dataclass
+class Plan:
+    campaign: Campaign
+    engine_name: str
+    engine_sha256: str | None
+    sweeps: list[PlannedSweep]
+    violations: list[str] = field(default_factory=list)
+    limits: dict = field(default_factory=dict)  # channel -> abort limit, for the suspenders
+
+    @property
+    def total_s(self) -> float:
+        return sum(s.est_duration_s for s in self.sweeps)
+
+    def check(self) -> None:
+        """Raise UserError with the first violation (and how many more)."""
+        if self.violations:
+            more = f" (and {len(self.violations) - 1} more: see `cellctl plan`)" \
+                if len(self.violations) > 1 else ""
+            raise UserError(f"pre-flight failed: {self.violations[0]}{more}")
+
+
+def sweep_id_for(speed_rpm: float, ivo_deg: float, evc_deg: float) -> str:
+    """Stable id from the operating point: a resumed campaign finds its sweeps again."""
+    def f(x: float) -> str:
+        return f"{x:g}".replace("-", "m").replace(".", "p")
+    return f"n{f(speed_rpm)}_ivo{f(ivo_deg)}_evc{f(evc_deg)}"
+
+
+def _interp(x: float, xs: list[float], ys: list[float]) -> float:
+    import numpy as np
+
+    return float(np.interp(x, xs, ys))
+
+
+def load_engine_for(campaign: Campaign):
+    try:
+        from simulator import load_engine
+    except ImportError:  # the package's public names are not exported yet
+        from simulator.engine_file import load_engine
+
+    path = campaign.engine_path()
+    if path is not None and not path.is_file():
+        raise UserError(f"engine.file: {path} not found")
+    return load_engine(path)
+
+
+def limit_config_for(campaign: Campaign, engine):
+    """The limit monitor's configuration: engine limits, then the campaign's overrides."""
+    from cellctl.control.limits import LimitConfig, Threshold
+
+    lim = campaign.limits
+    over = {}
+    if lim.p_im_max_pa is not None:
+        over["p_im_max_pa"] = Threshold(warn=0.96 * lim.p_im_max_pa, abort_sweep=lim.p_im_max_pa,
+                                        stop_campaign=1.12 * lim.p_im_max_pa)
+    if lim.p2_max_pa is not None:
+        over["p_boost_max_pa"] = Threshold(warn=0.96 * lim.p2_max_pa, abort_sweep=lim.p2_max_pa,
+                                           stop_campaign=1.12 * lim.p2_max_pa)
+    if lim.n_tc_max_rpm is not None:
+        over["n_tc_max_rpm"] = Threshold(warn=0.96 * lim.n_tc_max_rpm, abort_sweep=lim.n_tc_max_rpm)
+    if lim.t_em_max_k is not None:
+        over["t_em_max_k"] = Threshold(warn=0.96 * lim.t_em_max_k, abort_sweep=lim.t_em_max_k)
+    if lim.stale_timeout_s is not None:
+        over["stale_s"] = Threshold(warn=0.2 * lim.stale_timeout_s, abort_sweep=lim.stale_timeout_s)
+    return LimitConfig.for_engine(engine, **over)
+
+
+def build_plan(campaign: Campaign, engine=None) -> Plan:
+    """Expand the campaign (``sweeps.schedule.expand_campaign``) and check it against the limits."""
+    from sweeps.errors import SweepDefinitionError
+    from sweeps.schedule import boost_target, expand_campaign, sweep_time_s
+
+    eng = engine if engine is not None else load_engine_for(campaign)
+    el = eng.limits
+    sw = campaign.sweeps
+    bad: list[str] = []
+    speed_max = min(el.speed_max_rpm, campaign.limits.speed_max_rpm or el.speed_max_rpm)
+    for i, n in enumerate(sw.speeds_rpm):
+        if n > speed_max:
+            which = "engine" if speed_max == el.speed_max_rpm else "campaign"
+            bad.append(f"sweeps.speeds_rpm[{i}]: {n:g} rpm exceeds {which} limit {speed_max:g}")
+        elif n < el.speed_min_rpm:
+            bad.append(f"sweeps.speeds_rpm[{i}]: {n:g} rpm is below the engine's lowest sweep "
+                       f"speed {el.speed_min_rpm:g}")
+    cams = [(c.ivo_deg, c.evc_deg) for c in sw.cam_points] or \
+        [(eng.cams.ivo_default_deg, eng.cams.evc_default_deg)]
+    for i, (ivo, evc) in enumerate(cams):
+        if not eng.cams.ivo_min_deg <= ivo <= eng.cams.ivo_max_deg:
+            bad.append(f"sweeps.cam_points[{i}]: IVO {ivo:g} deg outside the phaser range "
+                       f"[{eng.cams.ivo_min_deg:g}, {eng.cams.ivo_max_deg:g}]")
+        if not eng.cams.evc_min_deg <= evc <= eng.cams.evc_max_deg:
+            bad.append(f"sweeps.cam_points[{i}]: EVC {evc:g} deg outside the phaser range "
+                       f"[{eng.cams.evc_min_deg:g}, {eng.cams.evc_max_deg:g}]")
+
+    limits = limit_config_for(campaign, eng)
+    p_abort = limits.p_im_max_pa.abort_sweep or el.p_im_max_pa
+    p2_abort = min(limits.p_boost_max_pa.abort_sweep or el.boost_max_pa, el.boost_max_pa)
+    p_floor = max(el.p_im_min_pa, campaign.limits.p_im_min_pa or 0.0)
+    full_load = el.full_load
+
+    def p_max_allowed(n: float) -> float:
+        return min(_interp(n, full_load.speed_rpm, full_load.p_im_max_pa), p_abort, el.p_im_max_pa)
+
+    p_min_of: dict[float, float] = {}
+    p_max_of: dict[float, float] = {}
+    for i, n in enumerate(sw.speeds_rpm):
+        lo, hi = sw.pressure_for(n)
+        k = next((k for k in sw.pressure_per_speed if float(k) == n), None)
+        where = f"sweeps.pressure_per_speed[{k}]" if k is not None else "sweeps"
+        # Defaults from the engine: 5 % inside its range, so the limit monitor never trips on them.
+        lo = lo if lo is not None else max(p_floor * 1.05, 30e3)
+        hi = hi if hi is not None else 0.95 * p_max_allowed(n)
+        if lo < p_floor:
+            bad.append(f"{where}.p_min_pa: {lo:g} Pa at {n:g} rpm is below the limit {p_floor:g} Pa")
+        if hi > p_max_allowed(n):
+            bad.append(f"{where}.p_max_pa: {hi:g} Pa at {n:g} rpm exceeds the limit "
+                       f"{p_max_allowed(n):g} Pa (full load / p_im limit)")
+        boost = float(boost_target(hi, sw.dp_th_pa, sw.p_ambient_pa))
+        if boost > p2_abort:
+            bad.append(f"{where}.p_max_pa: boost target {boost:g} Pa at {n:g} rpm exceeds the boost "
+                       f"limit {p2_abort:g} Pa (p_max + dp_th {sw.dp_th_pa:g})")
+        p_min_of[n], p_max_of[n] = lo, hi
+
+    try:
+        sweeps = expand_campaign(
+            sw.speeds_rpm, cams, p_min_pa=p_min_of, p_max_pa=p_max_of,
+            t_ramp_s={n: sw.ramp_for(n) for n in sw.speeds_rpm}, t_low_s=sw.t_low_s,
+            t_high_s=sw.t_high_s, smoothing=sw.smoothing, sample_time_s=1.0 / sw.sample_rate_hz,
+            p_ambient_pa=sw.p_ambient_pa, dp_th_pa=sw.dp_th_pa)
+    except SweepDefinitionError as exc:
+        bad.append(f"sweeps: {exc}")
+        sweeps = []
+    planned = []
+    for seq, s in enumerate(sweeps):
+        d = s.to_dict()
+        d.pop("breakpoints_s", None)
+        t = sweep_time_s(s.t_low_s, s.t_high_s, s.t_ramp_s, s.t_ramp_down_s)
+        planned.append(PlannedSweep(sweep_id_for(s.speed_rpm, s.ivo_deg, s.evc_deg), seq, d, t,
+                                    t + campaign.control.settle_s + MOVE_TIME_S))
+    lim_map = {"p_im_pa": p_abort, "p2_pa": p2_abort}
+    if limits.n_tc_max_rpm.abort_sweep is not None:
+        lim_map["n_tc_rpm"] = limits.n_tc_max_rpm.abort_sweep
+    if limits.t_em_max_k.abort_sweep is not None:
+        lim_map["t_em_k"] = limits.t_em_max_k.abort_sweep
+    return Plan(campaign, eng.name, getattr(eng, "sha256", None), planned, bad, lim_map)
+
+
+def format_duration(s: float) -> str:
+    s = int(round(s))
+    h, rem = divmod(s, 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h}:{m:02d}:{sec:02d}"
+
+
+def print_plan(plan: Plan, console, pace: float | None = None, start: datetime | None = None) -> None:
+    """The ordered sweep list, durations and finish time, as a rich table."""
+    from rich.table import Table
+
+    start = start or datetime.now(timezone.utc)
+    t = Table(title=f"campaign {plan.campaign.name}: {len(plan.sweeps)} sweeps on {plan.engine_name}")
+    for col in ("#", "sweep id", "speed [rpm]", "IVO/EVC [deg]", "p_im [kPa]", "ramp [s]", "sweep [s]",
+                "starts (cell time)"):
+        t.add_column(col, justify="right" if col not in ("sweep id",) else "left")
+    clock = 0.0
+    for s in plan.sweeps:
+        d = s.definition
+        t.add_row(str(s.seq + 1), s.sweep_id, f"{d['speed_rpm']:g}", f"{d['ivo_deg']:g}/{d['evc_deg']:g}",
+                  f"{d['p_min_pa'] / 1e3:.0f}-{d['p_max_pa'] / 1e3:.0f}", f"{d['t_ramp_s']:g}",
+                  f"{s.duration_s:.0f}", f"+{format_duration(clock)}")
+        clock += s.est_duration_s
+    console.print(t)
+    wall = plan.total_s / pace if pace else None
+    console.print(f"estimated cell time {format_duration(plan.total_s)} (schedules, settle and moves)")
+    if wall is not None:
+        finish = start + timedelta(seconds=wall)
+        console.print(f"at pace x{pace:g}: finishes around {finish:%Y-%m-%d %H:%M} UTC "
+                      f"({format_duration(wall)} from now)")
+    if plan.violations:
+        console.print(f"[red]pre-flight FAILED: {len(plan.violations)} violation(s)[/red]")
+        for v in plan.violations:
+            console.print(f"  [red]- {v}[/red]")
+    else:
+        console.print("[green]pre-flight passed: every target within the limits[/green]")
+
+
+def plan_campaign_file(path: str | Path) -> Plan:
+    from cellctl.campaign import load_campaign
+
+    return build_plan(load_campaign(path))

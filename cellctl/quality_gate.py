@@ -1,0 +1,89 @@
+"""Quality gate (beyond the thesis): re-run a sweep whose analysis misses the campaign's criterion.
+
+A dual-ramp sweep that is too fast for the engine shows it in its own data: the
+observer's up- and down-ramp curves disagree (hysteresis), or the two ramps cover
+too little common pressure range for dual-ramp averaging. The campaign's
+``[quality]`` table sets the criteria; a sweep that misses one is re-queued right
+after itself with a ramp ``ramp_factor`` times longer (up to ``max_ramp_s``), as long
+as the campaign's ``rerun_budget`` (extra sweeps in total) and ``max_reruns_per_sweep``
+allow. The re-run gets its own sweep id (``<id>_q<k>``) and supersedes its parent in
+the map; the parent's recording and result stay in the journal.
+"""
+
+from __future__ import annotations
+
+from cellctl.campaign import QualitySection
+from cellctl.journal import Journal, SweepRow
+
+
+def verdict(summary: dict, q: QualitySection) -> tuple[bool | None, str | None]:
+    """(passed, reason) of one analysed sweep; ``(None, None)`` when no criterion is set."""
+    if q.max_hysteresis_rms_pct is None and q.min_dra_coverage is None:
+        return None, None
+    problems = []
+    h = summary.get("hysteresis_rms_pct")
+    if q.max_hysteresis_rms_pct is not None:
+        if h is None:
+            problems.append("hysteresis not available")
+        elif h > q.max_hysteresis_rms_pct:
+            problems.append(f"up/down hysteresis {h:.2f} % RMS > {q.max_hysteresis_rms_pct:g} %")
+    c = summary.get("dra_coverage_fraction")
+    if q.min_dra_coverage is not None:
+        if c is None:
+            problems.append("DRA coverage not available")
+        elif c < q.min_dra_coverage:
+            problems.append(f"DRA coverage {c:.0%} < {q.min_dra_coverage:.0%}")
+    return (not problems), ("; ".join(problems) or None)
+
+
+def _generation(sweep_id: str) -> tuple[str, int]:
+    base, sep, k = sweep_id.rpartition("_q")
+    if sep and k.isdigit():
+        return base, int(k)
+    return sweep_id, 0
+
+
+def reruns_used(journal: Journal) -> int:
+    return sum(1 for s in journal.sweeps() if s.parent_id is not None)
+
+
+def maybe_requeue(journal: Journal, row: SweepRow, passed: bool | None, reason: str | None,
+                  q: QualitySection, est_extra_s: float = 0.0) -> str | None:
+    """Queue a longer-ramp re-run of a failed sweep if the budget allows; returns its id."""
+    if passed is not False or row.superseded_by is not None:
+        return None
+    base, k = _generation(row.sweep_id)
+    if k >= q.max_reruns_per_sweep:
+        journal.add_event("quality_gate", f"{row.sweep_id}: {reason}; no re-run left for this sweep",
+                          row.sweep_id)
+        return None
+    if reruns_used(journal) >= q.rerun_budget:
+        journal.add_event("quality_gate", f"{row.sweep_id}: {reason}; campaign re-run budget "
+                          f"({q.rerun_budget}) used up", row.sweep_id)
+        return None
+    d = dict(row.definition)
+    old = float(d["t_ramp_s"])
+    new = min(old * q.ramp_factor, q.max_ramp_s)
+    if new <= old:
+        journal.add_event("quality_gate", f"{row.sweep_id}: {reason}; ramp already at max_ramp_s "
+                          f"{q.max_ramp_s:g} s", row.sweep_id)
+        return None
+    d["t_ramp_s"] = new
+    if d.get("t_ramp_down_s") is not None:
+        d["t_ramp_down_s"] = float(d["t_ramp_down_s"]) * new / old
+    new_id = f"{base}_q{k + 1}"
+    est = (row.est_duration_s or 0.0) + 2.0 * (new - old) + est_extra_s
+    journal.add_rerun(row.sweep_id, new_id, d, est,
+                      f"{reason}; ramp {old:g} s -> {new:g} s")
+    return new_id
+
+
+def requeue_missed(journal: Journal, q: QualitySection) -> list[str]:
+    """After a restart: queue re-runs a crash may have lost (failed verdict, no re-run yet)."""
+    out = []
+    for s in journal.sweeps():
+        if s.status == "analysed" and s.quality_ok is False and s.superseded_by is None:
+            rid = maybe_requeue(journal, s, False, s.quality_reason, q)
+            if rid:
+                out.append(rid)
+    return out
