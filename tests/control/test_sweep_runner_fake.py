@@ -1,0 +1,183 @@
+"""run_sweep's state machine on the adapters' fake simulator (fast, no numba):
+reaction within the period, abort/fail bookkeeping, what is written where."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from adapters.sim import SimAdapter
+from cellctl.control.limits import LimitConfig, Threshold
+from cellctl.recorder import read_metadata
+from cellctl.sweep_runner import StabilityCriteria, run_sweep
+from sweeps import schema
+from sweeps.schedule import DualRampSweep
+from tests.adapters.fake_sim import FakeFault, FakeSimulator
+
+SWEEP = DualRampSweep(p_min_pa=40e3, p_max_pa=150e3, t_ramp_s=5.0, speed_rpm=2000.0, t_low_s=1.0,
+                      t_high_s=1.0, p_ambient_pa=100e3)
+QUICK = StabilityCriteria(window_s=0.5, min_time_s=0.5, p_im_std_min_pa=1000.0, timeout_s=20.0)
+
+
+class Spy:
+    """Wraps an adapter and logs the order of calls."""
+
+    def __init__(self, inner, fail_after_reads: int | None = None):
+        self.inner = inner
+        self.log: list[tuple] = []
+        self.fail_after_reads = fail_after_reads
+        self.reads = 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def read(self):
+        self.reads += 1
+        if self.fail_after_reads is not None and self.reads > self.fail_after_reads:
+            raise ConnectionError("link lost")
+        m = self.inner.read()
+        self.log.append(("read", m))
+        return m
+
+    def apply(self, cmd):
+        self.log.append(("apply", cmd))
+        self.inner.apply(cmd)
+
+    def safe_state(self):
+        self.log.append(("safe",))
+        self.inner.safe_state()
+
+    def wait_next(self):
+        self.log.append(("wait",))
+        self.inner.wait_next()
+
+
+def fake_cell(faults=()):
+    sim = FakeSimulator(seed=3)
+    for f in faults:
+        sim.inject(f)
+    return SimAdapter(simulator=sim, actuators_factory=lambda c: c, speed_rpm=1500.0, p_im_pa=45e3)
+
+
+def go(tmp_path, cell, **kw):
+    kw.setdefault("limits", LimitConfig())
+    kw.setdefault("stability", QUICK)
+    with cell:
+        spy = Spy(cell, kw.pop("fail_after_reads", None))
+        out = run_sweep(spy, kw.pop("sweep", SWEEP), out_path=tmp_path / "s.mf4",
+                        metadata={"sweep_id": "t1"}, **kw)
+    return out, spy
+
+
+def test_complete_sweep_is_recorded_with_every_channel(tmp_path):
+    from sweeps.recording_io import read_recording
+
+    out, spy = go(tmp_path, fake_cell())
+    assert out.status == "recorded", out.reason
+    assert out.recording_path == tmp_path / "s.mf4"
+    df, md = read_recording(out.recording_path)
+    want = set(schema.SENSORS + schema.ACTUATORS + schema.TRUTH) | {"p_im_target_pa", "p_boost_target_pa"}
+    assert want <= set(df.columns)
+    n_expected = int(round(SWEEP.t_low_s * 2 + SWEEP.t_high_s + 2 * SWEEP.t_ramp_s) / 0.01) + 1
+    assert len(df) == n_expected
+    assert np.allclose(np.diff(df["time_s"]), 0.01)
+    assert df["p_im_target_pa"].iloc[0] == pytest.approx(40e3) and df["p_im_target_pa"].max() == pytest.approx(150e3)
+    assert md["sweep_id"] == "t1" and md["status"] == "recorded" and md["sample_rate_hz"] == pytest.approx(100)
+    assert md["sweep"]["p_max_pa"] == 150e3 and md["stability"]["stable"] is True
+    assert md["control"]["controller"] == "closed"
+    assert {"rms_error_pct", "rate_asymmetry_pct", "transition_time_frac"} <= set(out.tracking)
+    # the loop is apply -> wait -> read, never two applies without a wait
+    kinds = [e[0] for e in spy.log]
+    assert "safe" not in kinds
+    assert all(not (a == "apply" and b == "apply") for a, b in zip(kinds, kinds[1:]))
+
+
+def test_limit_trip_goes_safe_in_the_same_period_and_fails_the_sweep(tmp_path):
+    limits = LimitConfig(p_boost_max_pa=Threshold(warn=1.15e5, abort_sweep=1.2e5))
+    out, spy = go(tmp_path, fake_cell(), limits=limits)
+    assert out.status == "failed"
+    assert "p_boost_max_pa" in out.reason and "p2_pa" in out.reason
+    assert [e.reaction.value for e in out.trips] == ["warn", "abort_sweep"]
+    # the measurement that tripped is the last read; the very next call is the safe state
+    i_safe = next(i for i, e in enumerate(spy.log) if e[0] == "safe")
+    last_read = max(i for i, e in enumerate(spy.log[:i_safe]) if e[0] == "read")
+    assert spy.log[last_read][1].values["p2_pa"] > 1.2e5
+    assert all(e[0] != "wait" for e in spy.log[last_read:i_safe])
+    assert all(e[0] == "read" and e[1].values["p2_pa"] <= 1.2e5
+               for e in spy.log[:last_read] if e[0] == "read")
+    assert not any(e[0] == "apply" for e in spy.log[i_safe:])
+    assert not (tmp_path / "s.mf4").exists()
+    assert out.recording_path == tmp_path / "s.failed.mf4"
+    md = read_metadata(out.recording_path)
+    assert md["status"] == "failed" and md["trips"][-1]["reaction"] == "abort_sweep"
+
+
+def test_plan_cannot_override_the_limits(tmp_path):
+    """A sweep that asks for more than the p_im limit is stopped by the monitor."""
+    sweep = DualRampSweep(p_min_pa=40e3, p_max_pa=150e3, t_ramp_s=5.0, speed_rpm=2000.0, t_low_s=1.0,
+                          t_high_s=1.0, p_ambient_pa=100e3)
+    out, _ = go(tmp_path, fake_cell(), sweep=sweep,
+                limits=LimitConfig(p_im_max_pa=Threshold(abort_sweep=1.3e5)))
+    assert out.status == "failed" and "p_im_max_pa" in out.reason
+
+
+def test_stop_campaign_grade_is_reported(tmp_path):
+    limits = LimitConfig(p_im_max_pa=Threshold(stop_campaign=1.2e5))
+    out, _ = go(tmp_path, fake_cell(), limits=limits)
+    assert out.status == "failed" and out.stop_campaign
+
+
+def test_should_abort_discards_the_attempt(tmp_path):
+    calls = {"n": 0}
+
+    def should_abort():
+        calls["n"] += 1
+        return "operator pause" if calls["n"] > 400 else None
+
+    out, spy = go(tmp_path, fake_cell(), should_abort=should_abort)
+    assert out.status == "aborted" and out.reason == "operator pause"
+    assert spy.log[-1] == ("safe",)
+    assert not (tmp_path / "s.mf4").exists() and out.recording_path == tmp_path / "s.aborted.mf4"
+    assert calls["n"] == 401  # polled every period, stopped at once
+
+
+@pytest.mark.parametrize("kind", ["dropout", "freeze"])
+def test_dropped_or_frozen_sensor_trips(tmp_path, kind):
+    out, _ = go(tmp_path, fake_cell([FakeFault(kind, "p_im_pa", start_s=4.0)]))
+    assert out.status == "failed"
+    assert ("stale_s" in out.reason or "frozen_s" in out.reason) and "p_im_pa" in out.reason
+    trip = [e for e in out.trips if e.reaction.value == "abort_sweep"][0]
+    assert 4.0 < trip.time_s < 4.0 + 0.6 + 0.02
+
+
+def test_unstable_operating_point_times_out(tmp_path):
+    crit = StabilityCriteria(window_s=0.5, min_time_s=0.5, speed_range_rpm=1e-9, timeout_s=2.0)
+    out, spy = go(tmp_path, fake_cell(), stability=crit)
+    assert out.status == "failed" and "not stable within 2 s" in out.reason
+    assert out.stability["stable"] is False
+    assert spy.log[-1] == ("safe",) and out.recording_path is None
+
+
+def test_link_loss_fails_the_sweep_safely_and_keeps_the_data(tmp_path):
+    out, spy = go(tmp_path, fake_cell(), fail_after_reads=600)
+    assert out.status == "failed" and "link lost" in out.reason
+    assert spy.log[-1] == ("safe",)
+    assert out.recording_path == tmp_path / "s.failed.mf4" and out.recording_path.exists()
+
+
+def test_mismatched_sample_time_is_refused(tmp_path):
+    sweep = DualRampSweep(p_min_pa=40e3, p_max_pa=150e3, t_ramp_s=5.0, speed_rpm=2000.0,
+                          sample_time_s=0.02)
+    with pytest.raises(ValueError, match="control period"):
+        go(tmp_path, fake_cell(), sweep=sweep)
+
+
+def test_progress_reported_in_phases(tmp_path):
+    seen = []
+    out, _ = go(tmp_path, fake_cell(), on_progress=lambda f, ph: seen.append((f, ph)))
+    phases = [p for _, p in seen]
+    assert phases[0] == "approach" and "sweep" in phases and phases[-1] == "write"
+    fr = [f for f, p in seen if p == "sweep"]
+    assert fr == sorted(fr) and 0.9 < max(fr) <= 1.0 and not any(math.isnan(f) for f in fr)
