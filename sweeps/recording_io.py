@@ -132,33 +132,3 @@ def read_recording(recording, validate: bool = True) -> tuple[pd.DataFrame, dict
     if validate:
         validate_recording(df, source=source)
     return df, meta
-
-
-def write_recording_mdf(df: pd.DataFrame, path, metadata: dict | None = None) -> Path:
-    """Write a recording DataFrame as MDF4 in the documented layout (atomic rename).
-
-    For tests, tools and benchmarks; the daemon's recorder (``cellctl/recorder.py``)
-    writes the same layout while recording.
-    """
-    from asammdf import MDF, Signal
-
-    path = Path(path)
-    meta = dict(df.attrs.get("metadata") or {}) if metadata is None else metadata
-    t = df[schema.TIME].to_numpy(dtype=float)
-    sigs = []
-    for name in df.columns:
-        if name == schema.TIME:
-            continue
-        ch = schema.CHANNELS.get(name)
-        sigs.append(Signal(df[name].to_numpy(dtype=float), t, name=name,
-                           unit=ch.unit if ch else "", comment=ch.description if ch else ""))
-    mdf = MDF(version="4.10")
-    mdf.append(sigs, common_timebase=True)
-    mdf.header.comment = json.dumps(meta)
-    # asammdf insists on an .mf4 suffix, so the temporary name is NAME.part.mf4
-    part = Path(mdf.save(str(path.with_name(path.stem + ".part.mf4")), overwrite=True))
-    mdf.close()
-    with open(part, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(part, path)
-    return path

@@ -68,7 +68,8 @@ def tune_q_theta(run_filter: Callable[[float], np.ndarray], desired_variance: fl
         slope through the origin: s^2 grows sub-linearly in q_theta, so this gain
         is conservative above q_theta0 and the iteration does not overshoot there.
     threshold : float, optional
-        Convergence threshold on |q[j] - q[j-1]|; default 1e-3 * q_theta0.
+        Convergence threshold on |q[j] - q[j-1]|; default ``1e-3 * q[j]`` (relative,
+        since q_theta spans orders of magnitude between filters).
     max_iter : int
         Iterations before giving up (``converged=False``).
     discard : int
@@ -81,8 +82,6 @@ def tune_q_theta(run_filter: Callable[[float], np.ndarray], desired_variance: fl
     history = [(q, s2)]
     if k_cov is None:
         k_cov = q / s2 if s2 > 0 else 1.0
-    if threshold is None:
-        threshold = 1e-3 * q_theta0
     for _ in range(max_iter):
         q_new = q + k_cov * (desired_variance - s2)  # (6.3)
         if q_new <= 0.0:  # (6.3) can step below zero far above the target: halve instead
@@ -91,6 +90,6 @@ def tune_q_theta(run_filter: Callable[[float], np.ndarray], desired_variance: fl
         q = q_new
         s2 = parameter_sample_variance(run_filter(q)[discard:])
         history.append((q, s2))
-        if step <= threshold:
+        if step <= (threshold if threshold is not None else 1e-3 * q):
             return TuningResult(q, s2, True, history)
     return TuningResult(q, s2, False, history)

@@ -1,0 +1,71 @@
+"""Offline mass-based UIE (5.7)-(5.13) and the isothermal variant (5.2)-(5.3)."""
+
+import numpy as np
+import pytest
+
+from sweeps.observers.isothermal import isothermal_error, isothermal_uie_chain
+from sweeps.observers.lumped_model import lumped_sweep_recording
+from sweeps.observers.mass_uie import (cylinder_flow_speed_density, eta_v_from_cylinder_flow,
+                                       mass_uie_chain, volume_mass)
+from sweeps.observers.unknown_input import backward_difference
+
+
+@pytest.fixture(scope="module")
+def fast_sweep():
+    # 5 s ramps: strong filling and emptying, boost temperature changing quickly
+    return lumped_sweep_recording(t_ramp_s=5.0, t_low_s=2.0, t_high_s=2.0, t_corner_s=1.0)
+
+
+def _cols(df):
+    m = df.attrs["metadata"]
+    c = {k: df[k].to_numpy() for k in df.columns}
+    return c, m["volumes_m3"], m["gas_constant_j_kg_k"], 1.0 / m["sample_rate_hz"], m["displacement_m3"]
+
+
+def test_backward_difference_is_exact_on_a_line_and_keeps_length():
+    y = 3.0 + 2.5 * np.arange(10) * 0.1
+    d = backward_difference(y, 0.1)
+    assert d.shape == y.shape
+    np.testing.assert_allclose(d, 2.5)
+
+
+def test_eta_v_and_speed_density_are_inverse():
+    # 1.0 l engine at 3000 rpm, 1 bar, 300 K, eta_v 0.9: 0.9*1e5*1e-3*3000/(120*287*300) kg/s
+    mdot = cylinder_flow_speed_density(0.9, 1e5, 300.0, 3000.0, 1e-3, 287.0)
+    assert mdot == pytest.approx(0.9 * 1e5 * 1e-3 * 3000 / (120 * 287 * 300))
+    assert eta_v_from_cylinder_flow(mdot, 1e5, 300.0, 3000.0, 1e-3, 287.0) == pytest.approx(0.9)
+
+
+def test_mass_uie_recovers_every_flow_of_its_own_model(fast_sweep):
+    c, vols, r, ts, vd = _cols(fast_sweep)
+    fl = mass_uie_chain(c["mdot_maf_kg_s"], c["p1_pa"], c["t1_k"], c["p2_pa"], c["t2_k"], c["p_im_pa"],
+                        c["t_im_k"], vols, r, ts)
+    for est, true in ((fl.mdot_c_kg_s, "true_mdot_c_kg_s"), (fl.mdot_th_kg_s, "true_mdot_th_kg_s"),
+                      (fl.mdot_cyl_kg_s, "true_mdot_cyl_kg_s")):
+        err = np.abs(est[2:] / c[true][2:] - 1)
+        assert err.max() < 2e-3, (true, err.max())
+    np.testing.assert_allclose(fl.m_kg[2], c["true_m3_kg"], rtol=1e-12)
+    # and the MAF flow is far from the cylinder flow on such a ramp: the observer matters
+    assert np.max(np.abs(c["mdot_maf_kg_s"] / c["true_mdot_cyl_kg_s"] - 1)) > 0.05
+    eta = eta_v_from_cylinder_flow(fl.mdot_cyl_kg_s, c["p_im_pa"], c["t_im_k"], c["speed_rpm"], vd, r)
+    assert np.max(np.abs(eta[2:] / c["true_eta_v"][2:] - 1)) < 2e-3
+
+
+def test_isothermal_observer_errs_by_eq_5_3_where_temperature_changes(fast_sweep):
+    c, vols, r, ts, vd = _cols(fast_sweep)
+    args = (c["mdot_maf_kg_s"], c["p1_pa"], c["t1_k"], c["p2_pa"], c["t2_k"], c["p_im_pa"], c["t_im_k"], vols, r, ts)
+    mass, iso = mass_uie_chain(*args), isothermal_uie_chain(*args)
+    true = c["true_mdot_th_kg_s"]
+    err_mass = np.abs(mass.mdot_th_kg_s[2:] / true[2:] - 1).max()
+    err_iso = np.abs(iso.mdot_th_kg_s[2:] / true[2:] - 1).max()
+    assert err_iso > 5 * err_mass
+    # the difference in the boost volume's outflow is the isothermal error (5.3), to first order
+    e_iso_boost = isothermal_error(c["p2_pa"], c["t2_k"], vols[1], r, ts)
+    diff = (iso.mdot_th_kg_s - iso.mdot_c_kg_s) - (mass.mdot_th_kg_s - mass.mdot_c_kg_s)
+    scale = np.abs(e_iso_boost).max()
+    assert scale > 1e-4
+    assert np.abs(diff[2:] - e_iso_boost[2:]).max() < 0.02 * scale
+
+
+def test_volume_mass_is_the_ideal_gas_law():
+    assert volume_mass(1e5, 300.0, 1e-3, 287.0) == pytest.approx(1e5 * 1e-3 / (287 * 300))
