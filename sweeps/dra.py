@@ -106,10 +106,11 @@ def split_at_peak(p_im_pa: np.ndarray, smooth_samples: int | None = None) -> int
     if smooth_samples is None:
         smooth_samples = max(1, p.size // 100)
     finite = np.isfinite(p)
-    if not finite.any():
-        raise ValueError("split_at_peak: p_im_pa has no finite sample")
-    filled = np.where(finite, p, np.interp(np.arange(p.size), np.flatnonzero(finite), p[finite]))
-    smooth = _moving_average(filled, int(smooth_samples))
+    if not finite.all():
+        if not finite.any():
+            raise ValueError("split_at_peak: p_im_pa has no finite sample")
+        p = np.where(finite, p, np.interp(np.arange(p.size), np.flatnonzero(finite), p[finite]))
+    smooth = _moving_average(p, int(smooth_samples))
     return int(np.argmax(smooth))
 
 
@@ -146,8 +147,14 @@ def bin_on_grid(p_pa: np.ndarray, y: np.ndarray, p_grid_pa: np.ndarray,
     g = np.asarray(p_grid_pa, dtype=float)
     edges = bin_edges(g)
     ok = np.isfinite(p) & np.isfinite(v) & (p >= edges[0]) & (p < edges[-1])
-    p, v = p[ok], v[ok]
-    idx = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, g.size - 1)
+    if not ok.all():
+        p, v = p[ok], v[ok]
+    widths = np.diff(edges)
+    if np.allclose(widths, widths[0], rtol=1e-9, atol=0):
+        # regular grid: the bin index is arithmetic (several times faster than a search)
+        idx = np.minimum(((p - edges[0]) * (1.0 / widths[0])).astype(np.intp), g.size - 1)
+    else:
+        idx = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, g.size - 1)
     n = np.bincount(idx, minlength=g.size).astype(float)
     sy = np.bincount(idx, weights=v, minlength=g.size)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -155,7 +162,7 @@ def bin_on_grid(p_pa: np.ndarray, y: np.ndarray, p_grid_pa: np.ndarray,
         if local_fit:
             # Centre on the grid point and scale to O(1) so the normal equations stay
             # well conditioned for pressures in pascal.
-            scale = np.diff(edges)[idx]
+            scale = widths[idx]
             d = (p - g[idx]) / scale
             s1 = np.bincount(idx, weights=d, minlength=g.size)
             s2 = np.bincount(idx, weights=d * d, minlength=g.size)

@@ -131,3 +131,11 @@ def test_min_coverage_marks_sparse_points_nan():
     assert c.dra[1] == 2.0 and np.isnan(c.up[0])
     d = c.to_dict()
     assert d["dra"][0] is None and d["coverage_up"] == [1, 2, 3]
+
+
+def test_irregular_grid_uses_midpoint_edges():
+    g = np.array([100.0, 200.0, 400.0])  # edges 50, 150, 300, 500
+    p = np.array([149.0, 151.0, 299.0, 301.0, 499.0, 501.0])
+    v, n = bin_on_grid(p, np.arange(6.0), g)
+    assert n.tolist() == [1, 2, 2]
+    assert v.tolist() == [0.0, 1.5, 3.5]
