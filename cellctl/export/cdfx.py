@@ -28,6 +28,7 @@ Empty cells: see :mod:`cellctl.export.common`.
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from datetime import datetime, timezone
 from pathlib import Path
@@ -57,6 +58,9 @@ def cdfx_tree(grid: ExportGrid, prefix: str = DEFAULT_PREFIX, pressure_unit: str
               name: str = "cellctl_eta_v", remarks: dict[str, str] | None = None) -> ET.ElementTree:
     """The CDF 2.0 document for ``grid`` (raises EmptyCellsError if cells are empty)."""
     require_no_empty(grid, "CDFX")
+    name = re.sub(r"[^A-Za-z0-9_]", "_", name) or "cellctl_eta_v"  # SHORT-NAME is an identifier
+    if not (name[0].isalpha() or name[0] == "_"):
+        name = f"_{name}"
     now = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     root = ET.Element("MSRSW")
     _text(root, "SHORT-NAME", name)

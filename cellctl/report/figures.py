@@ -196,9 +196,7 @@ def fig_residuals(result, path: Path) -> Path:
         ax.legend(loc="upper right", fontsize=8)
         ax.set_title(f"eta_v residual against {against}", fontsize=10)
     else:
-        ax.text(0.5, 0.5, "no time-domain traces in this result", ha="center", va="center",
-                transform=ax.transAxes)
-        ax.set_axis_off()
+        _residuals_over_p(ax, result)
     ax.grid(alpha=0.3)
     inn = result.quality.innovations or {}
     names = list(inn)
@@ -218,6 +216,34 @@ def fig_residuals(result, path: Path) -> Path:
         ax_i.set_axis_off()
     fig.suptitle(f"Observer residuals, {_sweep_title(result)}", fontsize=10)
     return _save(fig, path)
+
+
+def _residuals_over_p(ax, result) -> None:
+    """Residual curves over p_im when the result carries no time-domain traces.
+
+    Against the reference when there is one, else against the observer's DRA curve
+    (then the single ramps show what DRA cancelled).
+    """
+    p = np.asarray(result.p_im_pa, dtype=float)
+    if result.reference is not None and np.any(np.isfinite(result.reference.eta_v)):
+        base, against = result.reference.at(p), result.reference.label
+    else:
+        base = result.curves.get("observer", {}).get("dra", np.full(p.size, np.nan))
+        against = "dual-ramp average of the observer"
+    for method, colour in (("maf", "tab:orange"), ("observer", "black")):
+        for ramp in ("up", "down", "dra"):
+            y = result.curves.get(method, {}).get(ramp)
+            if y is None or (ramp == "dra" and method == "observer" and base is y):
+                continue
+            style = dict(RAMP_STYLE[ramp], color=colour)
+            style["label"] = f"{METHOD_TITLE.get(method, method)}, {RAMP_STYLE[ramp]['label']}"
+            ax.plot(p / 1e3, (np.asarray(y) - base) / base * 100.0, **style)
+    ax.axhline(0, color="0.4", lw=0.7)
+    ax.set_xlabel("p_im [kPa]")
+    ax.set_ylabel("residual [%]")
+    ax.set_ylim(*_robust_limits(ax))
+    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    ax.set_title(f"eta_v residual against {against} (no time traces stored)", fontsize=10)
 
 
 def _robust_limits(ax) -> tuple[float, float]:

@@ -123,3 +123,69 @@ def is_png(path) -> bool:
 
     data = Path(path).read_bytes()
     return data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+
+
+def _definition(speed_rpm, t_ramp_s=30.0, ivo=20.0, evc=10.0):
+    return {"speed_rpm": speed_rpm, "ivo_deg": ivo, "evc_deg": evc, "p_min_pa": 40e3, "p_max_pa": 180e3,
+            "t_low_s": 10.0, "t_high_s": 0.0, "t_ramp_s": t_ramp_s, "smoothing": 0.2, "dp_th_pa": 20e3}
+
+
+def build_state_dir(root, with_recordings=True):
+    """A small finished campaign, written through the journal's own write API.
+
+    Sweeps at 20/10 degCA: s1000 good (its first attempt discarded by a suspender),
+    s2000 bad quality and re-run by the quality gate as s2000r (good), s3000 failed on
+    a limit trip, s4000 good without a recording file (figures from the result only).
+    """
+    import json
+    from pathlib import Path
+
+    from cellctl.journal import Journal
+
+    root = Path(root)
+    plan = [("s1000", 1000.0), ("s2000", 2000.0), ("s3000", 3000.0), ("s4000", 4000.0)]
+    j = Journal.open(root)
+    j.init_campaign(name="night shift", cell_id="cell-t", campaign_path="campaign.toml",
+                    campaign_sha256="0" * 64, campaign_toml="name = 'night shift'\n",
+                    engine_name="gtdi_1l0", engine_sha256="1" * 64, software_version="0.1.0",
+                    sweeps=[{"sweep_id": sid, "seq": i, "definition": _definition(n), "est_duration_s": 80.0}
+                            for i, (sid, n) in enumerate(plan)])
+    j.set_campaign_state("running")
+
+    def rec_path(sid):
+        return lambda n: root / "recordings" / f"{sid}.a{n}.mf4"
+
+    def record_and_analyse(sid, speed, hysteresis, quality_ok, reason, write_rec=True, seed=0):
+        from cellctl.recorder import write_recording
+
+        n, rec = j.start_attempt(sid, rec_path(sid))
+        df, res = synthetic_sweep(sid, speed, hysteresis, seed)
+        if write_rec:
+            write_recording(df, rec)
+        j.finish_recorded(sid, n, rec)
+        out = root / "results" / f"{sid}.json"
+        out.parent.mkdir(exist_ok=True)
+        out.write_text(json.dumps(res.to_dict()))
+        j.store_result(sid, n, {"hysteresis_rms_pct": res.quality.hysteresis_rms_pct}, str(out), "w1",
+                       quality_ok, reason)
+
+    n, _ = j.start_attempt("s1000", rec_path("s1000"))
+    j.add_event("suspender", "paused: p_im_pa stale for 0.5 s", "s1000", {"state": "tripped"})
+    j.discard_attempt("s1000", n, "suspender tripped mid-ramp")
+    j.add_event("suspender", "resumed: p_im_pa fresh again for 5 s", "s1000", {"state": "cleared"})
+    record_and_analyse("s1000", 1000.0, 0.002, True, None, with_recordings)
+    record_and_analyse("s2000", 2000.0, 0.05, False, "observer hysteresis 10.0 % > 3 %", with_recordings)
+    j.add_rerun("s2000", "s2000r", _definition(2000.0, t_ramp_s=60.0), 140.0, "hysteresis too large")
+    record_and_analyse("s2000r", 2000.0, 0.003, True, None, with_recordings, seed=1)
+    n, _ = j.start_attempt("s3000", rec_path("s3000"))
+    j.add_event("limit_trip", "p2_pa 262 kPa above limit 250 kPa", "s3000", {"channel": "p2_pa"})
+    j.fail_sweep("s3000", n, "limit trip: p2_pa 262 kPa above 250 kPa")
+    record_and_analyse("s4000", 4000.0, 0.004, True, None, write_rec=False)
+    j.set_campaign_state("done")
+    j.close()
+    return root
+
+
+@pytest.fixture(scope="module")
+def state_dir(tmp_path_factory):
+    return build_state_dir(tmp_path_factory.mktemp("state"))

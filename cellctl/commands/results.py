@@ -1,0 +1,98 @@
+"""``cellctl report`` (the campaign's HTML report) and ``cellctl export`` (the eta_v map for
+calibration tools: CSV, DCM, CDFX). Both read a state directory; neither changes it,
+except ``report`` writing into ``STATE_DIR/report/``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cellctl.cli_app import app
+from cellctl.errors import UserError
+
+
+@app.command("report")
+def report_cmd(
+    state_dir: Path = typer.Argument(..., help="The campaign's state directory (holds journal.sqlite)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="HTML file to write "
+                                       "[default: STATE_DIR/report/index.html]; figures go beside it."),
+    embed: bool = typer.Option(False, "--embed", help="Embed every figure (one portable HTML file)."),
+    method: str = typer.Option("observer", "--method", help="eta_v estimate of the map: observer | maf."),
+) -> None:
+    """Build the campaign's HTML report (summary, eta_v map, sweep table, events, figures)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from cellctl.report import build_report
+
+    _check_method(method)
+    with Progress(TextColumn("figures"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
+                  transient=True) as bar:
+        task = bar.add_task("", total=None)
+
+        def progress(done, total, sweep_id):
+            bar.update(task, completed=done, total=total, description=sweep_id or "")
+
+        path = build_report(state_dir, out=out, progress=progress, embed=embed, method=method)
+    typer.echo(str(path))
+
+
+def _check_method(method: str) -> None:
+    if method not in ("observer", "maf", "observer_uie", "actual"):
+        raise UserError(f"--method: {method!r} unknown; choose observer or maf "
+                        "(observer_uie and actual where the results have them)")
+
+
+@app.command("export")
+def export_cmd(
+    state_dir: Path = typer.Argument(..., help="The campaign's state directory (holds journal.sqlite)."),
+    fmt: str = typer.Option("csv", "--format", "-f", help="csv | dcm | cdfx."),
+    out: Optional[Path] = typer.Option(None, "--out", help="File to write [default: "
+                                       "STATE_DIR/export/eta_v_<method>.<ext>]."),
+    speeds: Optional[str] = typer.Option(None, "--speeds", help="Speed breakpoints [rpm]: "
+                                         "1000,2000,3000 or start:stop:step [default: the measured speeds]."),
+    p_im: Optional[str] = typer.Option(None, "--p-im", help="Manifold-pressure breakpoints [kPa absolute]: "
+                                       "30,50,80 or 30:230:10 [default: the analysis grid]."),
+    method: str = typer.Option("observer", "--method", help="eta_v estimate: observer | maf."),
+    fill: Optional[str] = typer.Option(None, "--fill", help="nearest-p: hold the nearest measured p_im of "
+                                       "the same speed curve in empty cells (named in the file). Default: "
+                                       "DCM/CDFX refuse empty cells; CSV flags them."),
+    prefix: str = typer.Option("ETAV", "--prefix", help="Map name prefix: <prefix>_IVO<ivo>_EVC<evc>."),
+    pressure_unit: str = typer.Option("kPa", "--pressure-unit", help="Unit of the DCM/CDFX pressure "
+                                      "axis: Pa | hPa | kPa | bar."),
+) -> None:
+    """Export the eta_v map, one table per cam point, for calibration tools."""
+    from cellctl.export import FILL_POLICIES, FORMATS, export_grid, parse_axis, resample_map
+    from cellctl.export.common import pressure_scale
+    from cellctl.report.state import campaign_map, load_state
+
+    if fmt not in FORMATS:
+        raise UserError(f"--format: {fmt!r} unknown; choose one of {', '.join(FORMATS)}")
+    if fill is not None and fill not in FILL_POLICIES:
+        raise UserError(f"--fill: {fill!r} unknown; choose {', '.join(FILL_POLICIES)}")
+    _check_method(method)
+    pressure_scale(pressure_unit)
+    try:
+        speed_axis = parse_axis(speeds, "--speeds")
+        p_axis = parse_axis(p_im, "--p-im", scale=1e3)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if p_axis is not None and p_axis.max() > 1e6:
+        raise UserError(f"--p-im: {p_axis.max() / 1e3:g} kPa is not a manifold pressure; "
+                        "--p-im takes kPa (e.g. 30:230:10)")
+    state = load_state(state_dir)
+    eta_map = campaign_map(state, method)
+    grid = resample_map(eta_map, speeds_rpm=speed_axis, p_im_pa=p_axis, fill=fill)
+    header = {"campaign": state.name, "state_dir": str(state.state_dir),
+              "sweeps_in_map": str(sum(1 for e in state.entries if e.in_map)),
+              "empty_cells": str(int((grid.flag == "empty").sum())),
+              "filled_cells": str(int((grid.flag == "filled").sum()))}
+    path = out or Path(state_dir) / "export" / f"eta_v_{method}{FORMATS[fmt]}"
+    written = export_grid(grid, fmt, path, prefix=prefix, pressure_unit=pressure_unit, header=header)
+    n_empty = int((grid.flag == "empty").sum())
+    if n_empty:
+        typer.echo(f"cellctl: {n_empty} cells without data, flagged 'empty': {grid.describe('empty')}",
+                   err=True)
+    typer.echo(str(written))

@@ -1,0 +1,342 @@
+"""The campaign report: one static HTML file a calibration engineer opens the morning after.
+
+``build_report(state_dir) -> Path`` writes ``STATE_DIR/report/index.html`` and the
+per-sweep PNGs beside it in ``STATE_DIR/report/figures/`` (``embed=True`` puts every
+image into the HTML as base64 instead: one portable file). The map figures are
+always embedded. No external assets: the CSS and the few lines of JavaScript that
+sort the sweep table are inline, so the file renders offline in any browser.
+
+Sections: summary (sweeps done / failed / re-run, test time used and its
+steady-state equivalent per method.md 6), the eta_v map per cam point (gaps hatched
+and named), the sortable sweep table with quality figures and links to each sweep's
+figures (colour and badge from the verdict of :mod:`cellctl.report.state`), the limit
+trips, suspender and other notable events, and one section per sweep with its figures.
+
+Figures are cached: a sweep's PNGs are redrawn only when its result or recording is
+newer, so re-running the report on a finished campaign is quick.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+
+from cellctl.report.state import (BAD, FAILED, GOOD, NOTABLE_EVENTS, SUPERSEDED, CampaignState,
+                                  campaign_map, load_state)
+
+#: accounting assumptions for the steady-state equivalent (thesis case study, method.md 6)
+SS_POINTS_PER_CURVE = 60
+SS_SECONDS_PER_POINT = 120.0
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:1.5em;color:#222}
+h1{margin-bottom:.2em} h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
+.meta{color:#555;font-size:.9em}
+.cards{display:flex;flex-wrap:wrap;gap:.8em;margin:1em 0}
+.card{border:1px solid #ddd;border-radius:6px;padding:.6em 1em;min-width:9em;background:#fafafa}
+.card .v{font-size:1.5em;font-weight:600} .card .k{font-size:.8em;color:#555}
+table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
+th,td{border:1px solid #ddd;padding:.25em .5em;text-align:right;white-space:nowrap}
+td.l,th.l{text-align:left;white-space:normal}
+th{background:#f0f0f0;cursor:pointer;user-select:none} th:after{content:" \\2195";color:#aaa}
+.badge{display:inline-block;border-radius:3px;padding:0 .45em;color:#fff;font-weight:600;font-size:.85em}
+.b-good{background:#2e7d32} .b-bad{background:#e65100} .b-failed{background:#c62828}
+.b-superseded{background:#8d6e63} .b-unrated,.b-pending,.b-running,.b-recorded,.b-skipped{background:#757575}
+tr.v-good td{background:#f1f8f1} tr.v-bad td{background:#fff3e0} tr.v-failed td{background:#ffebee}
+tr.v-superseded td{color:#777}
+tr.e-limit_trip td,tr.e-sweep_failed td,tr.e-analysis_failed td{background:#ffebee}
+tr.e-suspender td{background:#fffde7}
+.gap{color:#c62828;font-weight:600}
+img{max-width:100%;border:1px solid #eee} .figs img{max-width:48%;margin:.2em}
+.sweep{border-left:4px solid #ccc;padding-left:.8em;margin:1.2em 0}
+.sweep.v-good{border-color:#2e7d32} .sweep.v-bad{border-color:#e65100} .sweep.v-failed{border-color:#c62828}
+code{background:#f4f4f4;padding:0 .2em}
+"""
+
+_JS = """
+document.querySelectorAll('table.sortable th').forEach(function(th, col){
+  th.addEventListener('click', function(){
+    var tb = th.closest('table').tBodies[0], rows = Array.from(tb.rows);
+    var asc = th.dataset.asc !== '1'; th.dataset.asc = asc ? '1' : '0';
+    rows.sort(function(a, b){
+      var x = a.cells[col].dataset.v !== undefined ? a.cells[col].dataset.v : a.cells[col].textContent;
+      var y = b.cells[col].dataset.v !== undefined ? b.cells[col].dataset.v : b.cells[col].textContent;
+      var nx = parseFloat(x), ny = parseFloat(y);
+      var c = (!isNaN(nx) && !isNaN(ny)) ? nx - ny : (isNaN(nx) - isNaN(ny)) || x.localeCompare(y);
+      return asc ? c : -c;
+    });
+    rows.forEach(function(r){ tb.appendChild(r); });
+  });
+});
+"""
+
+
+def _e(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _num(x, fmt="{:.2f}") -> tuple[str, str]:
+    """(cell text, sort key) of a number; NaN/None -> ("-", "")."""
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-", ""
+    return fmt.format(x), repr(float(x))
+
+
+def _img_src(path: Path, base: Path, embed: bool) -> str:
+    if embed:
+        return "data:image/png;base64," + base64.b64encode(Path(path).read_bytes()).decode()
+    return Path(path).relative_to(base).as_posix()
+
+
+def _hms(seconds: float | None) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "-"
+    s = int(round(seconds))
+    return f"{s // 3600} h {s % 3600 // 60:02d} min" if s >= 3600 else f"{s // 60} min {s % 60:02d} s"
+
+
+def _sweep_time_s(definition: dict) -> float | None:
+    from sweeps.accounting import dual_ramp_sweep_time_s
+
+    try:
+        return dual_ramp_sweep_time_s(float(definition["t_low_s"]), float(definition["t_high_s"]),
+                                      float(definition["t_ramp_s"]), definition.get("t_ramp_down_s"))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def accounting(state: CampaignState) -> dict:
+    """Test time used and its steady-state equivalent (method.md 6, (9.1)-(9.4)).
+
+    ``cell_time_s``: schedule time (9.3) of every recorded attempt, the bad and
+    superseded ones included, since they used the cell too. ``ss_equivalent_s``: the
+    conventional steady-state time (9.4) of the curves the map holds,
+    ``SS_POINTS_PER_CURVE x SS_SECONDS_PER_POINT`` each (the thesis's case study).
+    """
+    from sweeps.accounting import steady_state_time_s, time_saving_pct
+
+    cell = 0.0
+    for e in state.entries:
+        t = _sweep_time_s(e.row.definition)
+        n_rec = sum(1 for a in e.attempts if a.outcome == "recorded")
+        if t is not None:
+            cell += t * n_rec
+    n_curves = sum(1 for e in state.entries if e.in_map)
+    ss = n_curves * steady_state_time_s(SS_POINTS_PER_CURVE, SS_SECONDS_PER_POINT)
+    lost = sum(1 for e in state.entries for a in e.attempts
+               if a.outcome in ("discarded", "interrupted", "failed"))
+    wall = None
+    if state.campaign is not None:
+        from cellctl.report.state import seconds_between
+
+        wall = seconds_between(state.campaign.created_utc, state.campaign.updated_utc)
+    return {"cell_time_s": cell, "ss_equivalent_s": ss, "n_curves": n_curves,
+            "saving_pct": time_saving_pct(ss, cell) if ss > 0 else None,
+            "attempts_not_kept": lost, "wall_s": wall}
+
+
+def _sweep_figures(state: CampaignState, fig_dir: Path, progress=None) -> dict[str, dict[str, Path]]:
+    """Draw (or reuse) every analysed sweep's figures; sweep_id -> kind -> path."""
+    from cellctl.report.figures import sweep_figures
+
+    todo = [e for e in state.entries if e.result is not None]
+    out: dict[str, dict[str, Path]] = {}
+    for i, e in enumerate(todo):
+        if progress is not None:
+            progress(i, len(todo), e.sweep_id)
+        kinds = ["hysteresis", "residuals"]
+        rec = e.recording if e.recording is not None and e.recording.is_file() else None
+        if rec is not None:
+            kinds = ["tracking", "actuators"] + kinds
+        paths = {k: fig_dir / f"{e.sweep_id}_{k}.png" for k in kinds}
+        src = state.state_dir / "results" / f"{e.sweep_id}.json"
+        newest = max([p.stat().st_mtime for p in (src, rec) if p is not None and p.is_file()] or [0])
+        if all(p.is_file() and p.stat().st_mtime >= newest for p in paths.values()):
+            out[e.sweep_id] = paths
+            continue
+        df = None
+        if rec is not None:
+            from sweeps.recording_io import read_recording
+
+            try:
+                df, meta = read_recording(rec, validate=False)
+                df.attrs.setdefault("metadata", meta)
+            except ValueError:  # RecordingError: draw what the result alone allows
+                df = None
+        out[e.sweep_id] = sweep_figures(df, e.result, fig_dir, stem=e.sweep_id)
+    if progress is not None:
+        progress(len(todo), len(todo), None)
+    return out
+
+
+def _map_section(state: CampaignState, fig_dir: Path, method: str) -> tuple[str, list[Path]]:
+    from cellctl.report.figures import map_figures
+
+    if not state.map_results():
+        return "<p class='gap'>No analysed sweep yet: no map.</p>", []
+    eta_map = campaign_map(state, method)
+    failed = state.failed_speeds()
+    notes = {c: failed.get(tuple(map(float, cp)), {}) for c, cp in enumerate(eta_map.cam_points)}
+    paths = map_figures(eta_map, fig_dir, notes=notes, stem=f"map_{method}")
+    parts = []
+    for c, (cp, path) in enumerate(zip(eta_map.cam_points, paths)):
+        gaps = [f"{s:g} rpm: {why}" for s, why in sorted(notes.get(c, {}).items())]
+        gap_html = (f"<p class='gap'>Gaps: {_e('; '.join(gaps))}</p>" if gaps else "")
+        parts.append(f"<h3>IVO {cp[0]:g} / EVC {cp[1]:g} degCA</h3>{gap_html}"
+                     f"<img alt='eta_v map IVO {cp[0]:g} EVC {cp[1]:g}' src='{_img_src(path, fig_dir, True)}'>")
+    sd = _e(state.state_dir)
+    parts.append("<p>Export for calibration tools: <code>cellctl export " + sd + " --format dcm</code>, "
+                 "<code>--format cdfx</code> or <code>--format csv</code> (empty cells are flagged in "
+                 "the CSV and refused in DCM/CDFX unless <code>--fill nearest-p</code>).</p>")
+    return "\n".join(parts), paths
+
+
+def _summary(state: CampaignState, acc: dict) -> str:
+    verdicts = [e.verdict for e in state.entries]
+    reruns = sum(1 for e in state.entries if e.row.parent_id)
+    cards = [("sweeps planned", len(state.entries)), ("good", verdicts.count(GOOD)),
+             ("bad quality", verdicts.count(BAD)), ("failed", verdicts.count(FAILED)),
+             ("re-run (quality gate)", reruns), ("in the map", acc["n_curves"]),
+             ("cell time used", _hms(acc["cell_time_s"])),
+             ("steady-state equivalent", _hms(acc["ss_equivalent_s"])),
+             ("time saved", "-" if acc["saving_pct"] is None else f"{acc['saving_pct']:.0f} %"),
+             ("attempts discarded / interrupted", acc["attempts_not_kept"]),
+             ("wall-clock", _hms(acc["wall_s"]))]
+    html_cards = "".join(f"<div class='card'><div class='v'>{_e(v)}</div><div class='k'>{_e(k)}</div></div>"
+                         for k, v in cards)
+    note = (f"<p class='meta'>Cell time: schedule time (9.3) of every recorded attempt. Steady-state "
+            f"equivalent: {SS_POINTS_PER_CURVE} points x {SS_SECONDS_PER_POINT:.0f} s (9.4) per curve in "
+            f"the map (method.md 6). Verdicts: the daemon's quality gate, else RMSE &lt; 1 % and "
+            f"MAE &lt; 2 % of the observer's dual-ramp average against the reference.</p>")
+    return f"<div class='cards'>{html_cards}</div>{note}"
+
+
+_COLUMNS = ("#", "sweep", "speed [rpm]", "IVO", "EVC", "t_ramp [s]", "attempts", "verdict", "why",
+            "hyst. obs. RMS [%]", "hyst. MAF RMS [%]", "DRA coverage [%]", "obs. DRA RMSE [%]",
+            "obs. DRA MAE [%]", "MAF DRA RMSE [%]", "figures")
+
+
+def _table(state: CampaignState, figs: dict[str, dict[str, Path]], fig_dir: Path) -> str:
+    head = "".join(f"<th class='{'l' if c in ('sweep', 'why', 'verdict', 'figures') else ''}'>{_e(c)}</th>"
+                   for c in _COLUMNS)
+    rows = []
+    for e in state.entries:
+        r, res = e.row, e.result
+        q = res.quality if res is not None else None
+        err = (res.errors or {}) if res is not None else {}
+        od = err.get("observer", {}).get("dra", {})
+        md = err.get("maf", {}).get("dra", {})
+        cells = [_num(r.seq, "{:d}"), (r.sweep_id, r.sweep_id), _num(r.speed_rpm, "{:.0f}"),
+                 _num(r.ivo_deg, "{:g}"), _num(r.evc_deg, "{:g}"), _num(r.t_ramp_s, "{:.0f}"),
+                 _num(r.attempt, "{:d}")]
+        tds = [f"<td data-v='{_e(k)}'>{_e(t)}</td>" for t, k in cells]
+        tds[1] = f"<td class='l' data-v='{_e(r.sweep_id)}'><a href='#sw-{_e(r.sweep_id)}'>{_e(r.sweep_id)}</a></td>"
+        tds.append(f"<td class='l' data-v='{_e(e.verdict)}'><span class='badge b-{_e(e.verdict)}'>"
+                   f"{_e(e.verdict)}</span></td>")
+        tds.append(f"<td class='l'>{_e(e.reason)}</td>")
+        nums = [q.hysteresis_rms_pct if q else None, q.hysteresis_maf_rms_pct if q else None,
+                100 * q.dra_coverage_fraction if q else None, od.get("rmse_pct"), od.get("mae_pct"),
+                md.get("rmse_pct")]
+        for x in nums:
+            t, k = _num(x)
+            tds.append(f"<td data-v='{k}'>{t}</td>")
+        links = " ".join(f"<a href='{_e(_img_src(p, fig_dir.parent, False))}'>{_e(kind)}</a>"
+                         for kind, p in figs.get(r.sweep_id, {}).items())
+        tds.append(f"<td class='l'>{links or '-'}</td>")
+        rows.append(f"<tr class='v-{_e(e.verdict)}'>{''.join(tds)}</tr>")
+    return (f"<table class='sortable' id='sweeps'><thead><tr>{head}</tr></thead>"
+            f"<tbody>{''.join(rows)}</tbody></table>")
+
+
+def _events(state: CampaignState) -> str:
+    ev = [e for e in state.events if e.kind in NOTABLE_EVENTS]
+    n_trips = sum(1 for e in ev if e.kind == "limit_trip")
+    n_susp = sum(1 for e in ev if e.kind == "suspender")
+    if not ev:
+        return "<p>No limit trips, suspender transitions or failures.</p>"
+    rows = "".join(f"<tr class='e-{_e(e.kind)}'><td class='l'>{_e(e.time_utc)}</td><td class='l'>{_e(e.kind)}"
+                   f"</td><td class='l'>{_e(e.sweep_id or '')}</td><td class='l'>{_e(e.message)}</td></tr>"
+                   for e in ev)
+    return (f"<p>{n_trips} limit trip(s), {n_susp} suspender transition(s).</p>"
+            "<table class='sortable' id='events'><thead><tr><th class='l'>time (UTC)</th><th class='l'>kind"
+            "</th><th class='l'>sweep</th><th class='l'>message</th></tr></thead>"
+            f"<tbody>{rows}</tbody></table>")
+
+
+def _sweep_sections(state: CampaignState, figs, fig_dir: Path, embed: bool) -> str:
+    out = []
+    for e in state.entries:
+        imgs = "".join(f"<a href='{_e(_img_src(p, fig_dir.parent, False))}'><img loading='lazy' alt='{_e(k)}' "
+                       f"src='{_e(_img_src(p, fig_dir.parent, embed))}'></a>"
+                       for k, p in figs.get(e.sweep_id, {}).items())
+        atts = "; ".join(f"attempt {a.attempt}: {a.outcome}" + (f" ({a.reason})" if a.reason else "")
+                         for a in e.attempts)
+        out.append(f"<div class='sweep v-{_e(e.verdict)}' id='sw-{_e(e.sweep_id)}'><h3>{_e(e.sweep_id)} "
+                   f"<span class='badge b-{_e(e.verdict)}'>{_e(e.verdict)}</span></h3>"
+                   f"<p class='meta'>{e.row.speed_rpm:.0f} rpm, IVO {e.row.ivo_deg:g} / EVC {e.row.evc_deg:g} "
+                   f"degCA; {_e(e.reason)}<br>{_e(atts or 'never started')}</p>"
+                   f"<div class='figs'>{imgs or '<em>no figures (no result)</em>'}</div></div>")
+    return "\n".join(out)
+
+
+def build_report(state_dir, out: str | Path | None = None, progress=None, embed: bool = False,
+                 method: str = "observer") -> Path:
+    """Write the campaign report of ``state_dir``; returns the HTML path.
+
+    Parameters
+    ----------
+    state_dir : path
+        The campaign's state directory (journal + results + recordings).
+    out : path, optional
+        HTML file to write; default ``STATE_DIR/report/index.html``. Figures go into
+        ``figures/`` beside it.
+    progress : callable(done, total, sweep_id) or None
+        Called while the sweep figures are drawn.
+    embed : bool
+        Embed every figure as base64 (one portable file) instead of linking the PNGs.
+    method : str
+        eta_v estimate of the map ("observer" or "maf").
+    """
+    state = load_state(state_dir)
+    html_path = Path(out) if out is not None else Path(state_dir) / "report" / "index.html"
+    if html_path.suffix.lower() not in (".html", ".htm"):
+        html_path = html_path / "index.html" if html_path.is_dir() or not html_path.suffix else html_path
+    fig_dir = html_path.parent / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    figs = _sweep_figures(state, fig_dir, progress)
+    map_html, _ = _map_section(state, fig_dir, method)
+    acc = accounting(state)
+    c = state.campaign
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    meta = (f"campaign state <b>{_e(c.state)}</b>; engine {_e(c.engine_name or '-')}; cellctl "
+            f"{_e(c.software_version or '-')}; started {_e(c.created_utc)}" if c is not None else "")
+    body = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>cellctl report: {_e(state.name)}</title>
+<style>{_CSS}</style></head><body>
+<h1>Campaign {_e(state.name)}</h1>
+<p class="meta">{meta}<br>state directory <code>{_e(state.state_dir)}</code>; report generated {when}</p>
+<h2 id="summary">Summary</h2>
+{_summary(state, acc)}
+<h2 id="map">eta_v map ({_e(method)}, dual-ramp averaged)</h2>
+{map_html}
+<h2 id="sweeps-h">Sweeps</h2>
+<p class="meta">Click a column header to sort. Badges: <span class="badge b-good">good</span>
+<span class="badge b-bad">bad</span> <span class="badge b-failed">failed</span>
+<span class="badge b-superseded">superseded</span> (re-run by the quality gate).</p>
+{_table(state, figs, fig_dir)}
+<h2 id="events-h">Limit trips, suspenders and other events</h2>
+{_events(state)}
+<h2 id="details">Sweep details</h2>
+{_sweep_sections(state, figs, fig_dir, embed)}
+<script>{_JS}</script>
+</body></html>
+"""
+    from cellctl.export.common import atomic_write_text
+
+    return atomic_write_text(html_path, body)
+
+
+__all__ = ["build_report", "accounting", "load_state", "SUPERSEDED"]

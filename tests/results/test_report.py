@@ -1,0 +1,105 @@
+"""The campaign HTML report over a state directory built through the journal's write API."""
+
+from __future__ import annotations
+
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+from cellctl.errors import UserError
+from cellctl.report import build_report
+from cellctl.report.html import accounting
+from cellctl.report.state import load_state
+from tests.results.conftest import is_png
+
+
+class _Collect(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.imgs, self.links, self.rows, self._row = [], [], [], None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.imgs.append(a.get("src", ""))
+        elif tag == "a":
+            self.links.append(a.get("href", ""))
+        elif tag == "tr":
+            self._row = a.get("class", "")
+        elif tag == "span" and self._row is not None and "badge" in (a.get("class") or ""):
+            self.rows.append((self._row, a["class"]))
+
+
+@pytest.fixture(scope="module")
+def report(state_dir):
+    path = build_report(state_dir)
+    parser = _Collect()
+    parser.feed(path.read_text())
+    return path, path.read_text(), parser
+
+
+def test_report_embeds_or_links_every_figure_and_each_exists(report):
+    path, text, p = report
+    figs = sorted((path.parent / "figures").glob("*.png"))
+    sweep_figs = [f for f in figs if not f.name.startswith("map_")]
+    # 3 sweeps with recordings x 4 figures + 1 without recording x 2; the failed one has none
+    assert len(sweep_figs) == 3 * 4 + 2
+    for f in sweep_figs:
+        assert f"figures/{f.name}" in p.imgs and f"figures/{f.name}" in p.links
+        assert is_png(f)
+    embedded = [s for s in p.imgs if s.startswith("data:image/png;base64,")]
+    assert len(embedded) == 1  # the map of the one cam point
+
+
+def test_table_and_badges_tell_good_from_bad_at_a_glance(report):
+    _, text, p = report
+    assert "<table class='sortable' id='sweeps'>" in text and "<script>" in text
+    verdicts = {m.group(1): m.group(2) for m in re.finditer(
+        r"<a href='#sw-(\w+)'>\1</a></td>.*?badge b-(\w+)", text)}
+    assert verdicts == {"s1000": "good", "s2000": "superseded", "s2000r": "good", "s3000": "failed",
+                        "s4000": "good"}
+    for row_class, badge_class in p.rows:
+        if row_class.startswith("v-"):
+            assert badge_class.endswith(row_class[2:])
+    assert "limit trip: p2_pa 262 kPa above 250 kPa" in text
+    assert "http" not in text.replace("http://", "").split("<body>")[0]  # no external assets
+
+
+def test_failed_sweep_is_an_explicit_gap_in_the_report(report):
+    _, text, _ = report
+    assert "Gaps: 3000 rpm: sweep failed" in text
+
+
+def test_limit_trips_and_suspender_events_are_listed(report):
+    _, text, _ = report
+    assert "1 limit trip(s), 2 suspender transition(s)" in text
+    assert "paused: p_im_pa stale for 0.5 s" in text and "resumed: p_im_pa fresh again" in text
+
+
+def test_accounting_counts_recorded_attempts_and_map_curves(state_dir):
+    st = load_state(state_dir)
+    acc = accounting(st)
+    # recorded attempts: s1000, s2000, s2000r (60 s ramps), s4000; (9.3) = 2 t_low + t_high + 2 t_ramp
+    assert acc["cell_time_s"] == pytest.approx(3 * (20 + 60) + (20 + 120))
+    assert acc["n_curves"] == 3 and acc["ss_equivalent_s"] == pytest.approx(3 * 60 * 120.0)
+    assert acc["attempts_not_kept"] == 2  # s1000 discarded, s3000 failed
+    assert acc["saving_pct"] == pytest.approx((21600 - 380) / 21600 * 100)
+
+
+def test_embed_makes_one_portable_file(state_dir, tmp_path):
+    out = build_report(state_dir, out=tmp_path / "one.html", embed=True)
+    text = out.read_text()
+    assert "src='figures/" not in text
+    assert text.count("data:image/png;base64,") == 1 + 3 * 4 + 2
+
+
+def test_not_a_state_directory_is_a_user_error(tmp_path):
+    with pytest.raises(UserError, match="no such state directory"):
+        build_report(tmp_path / "nope")
+    with pytest.raises(UserError, match="not a cellctl state directory"):
+        build_report(tmp_path)
+    (tmp_path / "journal.sqlite").write_text("garbage, not sqlite")
+    with pytest.raises(UserError, match="cannot read the journal"):
+        build_report(tmp_path)
