@@ -12,7 +12,7 @@ from typing import Optional
 
 import typer
 
-from cellctl.cli_app import app
+from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
 
 
@@ -217,3 +217,125 @@ def default_p_max_pa(engine, speed_rpm: float, limits) -> float:
     if limits.p_im_max_pa.abort_sweep is not None:
         p = min(p, limits.p_im_max_pa.abort_sweep - 15e3)
     return p
+
+
+def _bench_sweep(eng, speed: float, ramp: float, controller: str, hold: float, seed: int = 0) -> dict:
+    import tempfile
+
+    from adapters.base import make_adapter
+    from cellctl.control.limits import LimitConfig
+    from cellctl.sweep_runner import run_sweep
+    from sweeps.schedule import DualRampSweep
+
+    limits = LimitConfig.for_engine(eng)
+    sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=default_p_max_pa(eng, speed, limits), t_ramp_s=ramp,
+                          speed_rpm=speed, t_low_s=hold, t_high_s=hold, smoothing=0.2,
+                          dp_th_pa=float(eng.control.dp_th_default_pa),
+                          p_ambient_pa=float(eng.ambient.p_amb_pa))
+    with tempfile.TemporaryDirectory() as tmp:
+        with make_adapter("sim", engine=eng, pace="max", seed=seed, speed_rpm=speed,
+                          p_im_pa=sweep.p_min_pa) as cell:
+            out = run_sweep(cell, sweep, controller=controller, limits=limits,
+                            out_path=Path(tmp) / "b.mf4", metadata={}, engine=eng)
+    return {"speed": speed, "ramp": ramp, "controller": controller, "status": out.status,
+            "reason": out.reason, "p_max_pa": sweep.p_max_pa, **out.tracking}
+
+
+@bench_app.command("control")
+def bench_control(
+    engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped 1.0 l GTDI)"),
+    speeds: str = typer.Option("2000,4000", "--speeds", help="comma-separated speeds, rpm"),
+    ramps: str = typer.Option("30,3", "--ramps", help="comma-separated ramp times, s"),
+    open_loop: bool = typer.Option(True, "--open-loop/--no-open-loop", help="also run the open-loop law at each speed (30 s ramps)"),
+    json_out: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
+) -> None:
+    """Air-path controller figures on the simulated engine: tracking error, ramp symmetry, transition stall."""
+    import json as _json
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from simulator import load_engine
+
+    try:
+        sp = [float(s) for s in speeds.split(",") if s.strip()]
+        rp = [float(r) for r in ramps.split(",") if r.strip()]
+    except ValueError:
+        raise UserError(f"--speeds/--ramps must be comma-separated numbers, not {speeds!r} / {ramps!r}") from None
+    if not sp or not rp or min(sp) <= 0 or min(rp) <= 0:
+        raise UserError("--speeds and --ramps need at least one positive value each")
+    if engine is not None and not engine.is_file():
+        raise UserError(f"--engine {engine}: no such file")
+    eng = load_engine(engine)
+    runs = [(s, r, "closed") for s in sp for r in rp]
+    if open_loop:
+        runs += [(s, 30.0, "open") for s in sp]
+    console = Console(stderr=True)
+    rows = []
+    with console.status("running sweeps on the simulated engine") as st:
+        for i, (s, r, c) in enumerate(runs):
+            st.update(f"sweep {i + 1}/{len(runs)}: {s:.0f} rpm, {r:g} s ramps, {c} loop")
+            rows.append(_bench_sweep(eng, s, r, c, hold=min(10.0, max(2.0, r / 3))))
+    if json_out:
+        print(_json.dumps(rows, indent=1))
+        return
+    t = Table(title=f"air-path control on {eng.name}: smoothing 0.2, p_im 30 kPa .. full load, pace max")
+    for col in ("speed rpm", "ramp s", "loop", "status", "RMS err % range", "max err % range",
+                "up kPa/s", "down kPa/s", "asym %", "stall % sweep"):
+        t.add_column(col, justify="right")
+
+    def f(v, scale=1.0, d=2):
+        return "-" if v is None or not math.isfinite(v) else f"{v * scale:.{d}f}"
+
+    for r in rows:
+        t.add_row(f"{r['speed']:.0f}", f"{r['ramp']:g}", r["controller"], r["status"],
+                  f(r.get("rms_error_pct")), f(r.get("max_error_pct")), f(r.get("rate_up_pa_s"), 1e-3, 1),
+                  f(r.get("rate_down_pa_s"), 1e-3, 1), f(r.get("rate_asymmetry_pct")),
+                  f(r.get("transition_time_frac"), 100.0, 1))
+    Console().print(t)
+
+
+@app.command("sweep-tune")
+def sweep_tune(
+    engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped 1.0 l GTDI)"),
+    speeds: str = typer.Option("2000,4000", "--speeds", help="comma-separated tuning speeds, rpm"),
+    ramp: float = typer.Option(5.0, "--ramp", help="ramp time of the tuning sweeps, s"),
+    budget: int = typer.Option(30, "--budget", help="maximum number of gain evaluations"),
+    out: Optional[Path] = typer.Option(None, "--out", help="gains JSON to write (default: the controller's gains file)"),
+) -> None:
+    """Tune the air-path PID gains on the simulated engine (pattern search) and save them."""
+    from rich.console import Console
+
+    from adapters.base import make_adapter
+    from cellctl.control.airpath import GAINS_FILE
+    from cellctl.control.limits import LimitConfig
+    from cellctl.control.tuning import default_tuning_sweeps, save_gains, tune_gains
+    from simulator import load_engine
+
+    if budget < 1:
+        raise UserError(f"--budget must be >= 1, not {budget}")
+    _positive("ramp", ramp)
+    try:
+        sp = [float(s) for s in speeds.split(",") if s.strip()]
+    except ValueError:
+        raise UserError(f"--speeds must be comma-separated numbers, not {speeds!r}") from None
+    if engine is not None and not engine.is_file():
+        raise UserError(f"--engine {engine}: no such file")
+    eng = load_engine(engine)
+    sweeps = default_tuning_sweeps(eng, sp, ramp)
+    console = Console(stderr=True)
+
+    def make_cell(sw):
+        return make_adapter("sim", engine=eng, pace="max", seed=0, speed_rpm=sw.speed_rpm, p_im_pa=sw.p_min_pa)
+
+    def progress(n, cost, g):
+        console.print(f"eval {n:3d}: cost {cost:.3f}  throttle kp {g.throttle.kp:.4g} ki {g.throttle.ki:.4g}"
+                      f"  wastegate kp {g.wastegate.kp:.4g} ki {g.wastegate.ki:.4g}")
+
+    res = tune_gains(make_cell, sweeps, limits=LimitConfig.for_engine(eng), engine=eng, budget=budget,
+                     progress=progress)
+    path = save_gains(res, out or GAINS_FILE, provenance={
+        "tuned_on": {"engine": eng.name, "speeds_rpm": sp, "t_ramp_s": ramp, "budget": budget},
+        "command": f"cellctl sweep-tune --speeds {speeds} --ramp {ramp:g} --budget {budget}"})
+    console.print(f"cost {res.start_cost:.3f} -> {res.cost:.3f} in {res.evaluations} evaluations")
+    print(path)
