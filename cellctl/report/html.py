@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import base64
 import html
+import logging
 import math
 from datetime import datetime, timezone
 from pathlib import Path
 
 from cellctl.report.state import (BAD, FAILED, GOOD, NOTABLE_EVENTS, SUPERSEDED, CampaignState,
                                   campaign_map, load_state)
+
+log = logging.getLogger("cellctl.report")
 
 #: accounting assumptions for the steady-state equivalent (thesis case study, method.md 6)
 SS_POINTS_PER_CURVE = 60
@@ -164,9 +167,15 @@ def _sweep_figures(state: CampaignState, fig_dir: Path, progress=None) -> dict[s
             try:
                 df, meta = read_recording(rec, validate=False)
                 df.attrs.setdefault("metadata", meta)
-            except ValueError:  # RecordingError: draw what the result alone allows
+            except (ValueError, OSError) as exc:  # RecordingError: draw what the result allows
+                e.reason = f"{e.reason}; recording unreadable ({exc})".lstrip("; ")
                 df = None
-        out[e.sweep_id] = sweep_figures(df, e.result, fig_dir, stem=e.sweep_id)
+        try:
+            out[e.sweep_id] = sweep_figures(df, e.result, fig_dir, stem=e.sweep_id)
+        except Exception as exc:  # noqa: BLE001 - one odd sweep must not cost the whole report
+            log.warning("figures of %s failed: %s", e.sweep_id, exc)
+            e.reason = f"{e.reason}; figures failed ({type(exc).__name__}: {exc})".lstrip("; ")
+            out[e.sweep_id] = {k: p for k, p in paths.items() if p.is_file()}
     if progress is not None:
         progress(len(todo), len(todo), None)
     return out
@@ -197,13 +206,17 @@ def _map_section(state: CampaignState, fig_dir: Path, method: str) -> tuple[str,
 def _summary(state: CampaignState, acc: dict) -> str:
     verdicts = [e.verdict for e in state.entries]
     reruns = sum(1 for e in state.entries if e.row.parent_id)
-    cards = [("sweeps planned", len(state.entries)), ("good", verdicts.count(GOOD)),
+    analysed = sum(1 for e in state.entries if e.row.status == "analysed")
+    cards = [("sweeps (incl. re-runs)", len(state.entries)), ("analysed", analysed),
+             ("good", verdicts.count(GOOD)),
              ("bad quality", verdicts.count(BAD)), ("failed", verdicts.count(FAILED)),
-             ("re-run (quality gate)", reruns), ("in the map", acc["n_curves"]),
+             ("re-run (quality gate)", reruns),
+             ("not analysed yet / skipped", sum(1 for v in verdicts
+                                                 if v in ("pending", "running", "recorded", "skipped"))), ("in the map", acc["n_curves"]),
              ("cell time used", _hms(acc["cell_time_s"])),
              ("steady-state equivalent", _hms(acc["ss_equivalent_s"])),
              ("time saved", "-" if acc["saving_pct"] is None else f"{acc['saving_pct']:.0f} %"),
-             ("attempts discarded / interrupted", acc["attempts_not_kept"]),
+             ("attempts not kept (discarded / interrupted / failed)", acc["attempts_not_kept"]),
              ("wall-clock", _hms(acc["wall_s"]))]
     html_cards = "".join(f"<div class='card'><div class='v'>{_e(v)}</div><div class='k'>{_e(k)}</div></div>"
                          for k, v in cards)
