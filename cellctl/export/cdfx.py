@@ -95,7 +95,8 @@ def cdfx_tree(grid: ExportGrid, prefix: str = DEFAULT_PREFIX, pressure_unit: str
             _values(ax, "SW-VALUES-PHYS", [fmt_axis(x) for x in pts])
         entry = ET.SubElement(ET.SubElement(inst, "SW-CS-HISTORY"), "CS-ENTRY")
         note = filled_note(grid, c)
-        _text(entry, "STATE", "preliminary" if note else "measured")
+        # A measured map is preliminary until an engineer has reviewed it in the tool.
+        _text(entry, "STATE", "prelimcalibrated")
         _text(entry, "DATE", now)
         _text(entry, "CSUS", "cellctl")
         remark = ET.SubElement(entry, "REMARK")
