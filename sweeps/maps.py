@@ -14,6 +14,10 @@ Replacement rule (per (speed, IVO, EVC), curves taken in the order given):
   reason. Nothing is averaged across sweeps silently.
 * One sweep id at two different operating points is an error.
 
+Operating points match within ``speed_tol_rpm`` / ``cam_tol_deg`` (defaults 5 rpm,
+0.5 deg): curves built from measured means (2999.8 rpm) land on the same point as
+nominal ones (3000 rpm); the first curve seen names the point.
+
 Cells without data stay NaN with coverage 0 and provenance ``""``; ``EtaVMap.missing``
 flags them (and ``to_frame()`` carries ``has_data``).
 """
@@ -27,7 +31,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-_KEY_DECIMALS = 3  # operating points equal to 0.001 rpm / 0.001 deg are the same point
+_KEY_DECIMALS = 3
+SPEED_TOL_RPM = 5.0
+CAM_TOL_DEG = 0.5
 
 
 @dataclass(frozen=True)
@@ -77,10 +83,20 @@ class MapCurve:
 
 def curve_from_result(result: Any, method: str = "observer", ramp: str = "dra",
                       supersedes: str | None = None) -> MapCurve:
-    """A :class:`MapCurve` from a ``sweeps.analysis.SweepResult`` (duck-typed)."""
+    """A :class:`MapCurve` from a ``sweeps.analysis.SweepResult`` (duck-typed).
+
+    The operating point is the sweep's nominal one (``metadata["sweep"]``) where the
+    recording carries it, else the measured means of the result.
+    """
     cov = result.coverage.get(ramp) if getattr(result, "coverage", None) else None
-    return MapCurve(sweep_id=str(result.sweep_id or ""), speed_rpm=result.speed_rpm,
-                    ivo_deg=result.ivo_deg, evc_deg=result.evc_deg, method=method,
+    nominal = (getattr(result, "metadata", None) or {}).get("sweep") or {}
+
+    def pick(name: str) -> float:
+        v = nominal.get(name)
+        return float(v) if v is not None else getattr(result, name)
+
+    return MapCurve(sweep_id=str(result.sweep_id or ""), speed_rpm=pick("speed_rpm"),
+                    ivo_deg=pick("ivo_deg"), evc_deg=pick("evc_deg"), method=method,
                     p_im_pa=result.p_im_pa, eta_v=result.curves[method][ramp],
                     coverage=cov, supersedes=supersedes)
 
@@ -205,27 +221,45 @@ class EtaVMap:
                    ignored=list(d.get("ignored", [])))
 
 
-def _resolve(curves: Sequence[MapCurve]) -> tuple[dict, list[dict[str, str]]]:
+def _resolve(curves: Sequence[MapCurve], speed_tol_rpm: float,
+             cam_tol_deg: float) -> tuple[dict, list[dict[str, str]]]:
     """Apply the replacement rule of the module docstring; returns (key -> curve, ignored)."""
     held: dict[tuple[float, float, float], MapCurve] = {}
     where: dict[str, tuple[float, float, float]] = {}
     ignored: list[dict[str, str]] = []
+    speeds: list[float] = []
+    cams: list[tuple[float, float]] = []
+
+    def point_of(c: MapCurve) -> tuple[float, float, float]:
+        # speeds and cam points are matched separately, so the map axes stay shared
+        n = next((v for v in speeds if abs(v - c.key[0]) <= speed_tol_rpm), None)
+        if n is None:
+            n = c.key[0]
+            speeds.append(n)
+        cam = next((v for v in cams if abs(v[0] - c.key[1]) <= cam_tol_deg
+                    and abs(v[1] - c.key[2]) <= cam_tol_deg), None)
+        if cam is None:
+            cam = (c.key[1], c.key[2])
+            cams.append(cam)
+        return (n, *cam)
+
     for c in curves:
-        if c.sweep_id in where and where[c.sweep_id] != c.key:
+        key = point_of(c)
+        if c.sweep_id in where and where[c.sweep_id] != key:
             raise ValueError(f"sweep id {c.sweep_id!r} appears at two operating points "
-                             f"{where[c.sweep_id]} and {c.key} (speed, ivo, evc)")
-        holder = held.get(c.key)
+                             f"{where[c.sweep_id]} and {key} (speed, ivo, evc)")
+        holder = held.get(key)
         if holder is None or holder.sweep_id == c.sweep_id or \
                 (c.supersedes is not None and c.supersedes == holder.sweep_id):
             if holder is not None and holder.sweep_id != c.sweep_id:
                 ignored.append({"sweep_id": holder.sweep_id,
                                 "reason": f"superseded by {c.sweep_id!r}"})
                 where.pop(holder.sweep_id, None)
-            held[c.key] = c
-            where[c.sweep_id] = c.key
+            held[key] = c
+            where[c.sweep_id] = key
         else:
             ignored.append({"sweep_id": c.sweep_id, "reason":
-                            f"(speed, ivo, evc) {c.key} already holds sweep {holder.sweep_id!r}; "
+                            f"(speed, ivo, evc) {key} already holds sweep {holder.sweep_id!r}; "
                             f"set supersedes={holder.sweep_id!r} to replace it"})
     return held, ignored
 
@@ -263,7 +297,8 @@ def _on_grid(c: MapCurve, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def assemble_map(curves: Iterable[MapCurve], p_grid_pa: np.ndarray | None = None,
-                 method: str | None = None) -> EtaVMap:
+                 method: str | None = None, *, speed_tol_rpm: float = SPEED_TOL_RPM,
+                 cam_tol_deg: float = CAM_TOL_DEG) -> EtaVMap:
     """Assemble per-sweep eta_v curves into an :class:`EtaVMap`.
 
     Parameters
@@ -275,6 +310,8 @@ def assemble_map(curves: Iterable[MapCurve], p_grid_pa: np.ndarray | None = None
         joint range (curves from :func:`sweeps.dra.p_im_grid` share the points).
     method : str or None
         Keep only curves of this method; ``None`` requires all curves to share one.
+    speed_tol_rpm, cam_tol_deg : float
+        Curves closer than this in speed / in both cam angles share an operating point.
 
     Returns
     -------
@@ -291,7 +328,7 @@ def assemble_map(curves: Iterable[MapCurve], p_grid_pa: np.ndarray | None = None
     if p_grid_pa is None and not curves:
         raise ValueError(f"assemble_map: no {method!r} curves and no p_grid_pa to build an empty map on")
     g = _infer_grid(curves) if p_grid_pa is None else np.asarray(p_grid_pa, dtype=float)
-    held, ignored = _resolve(curves)
+    held, ignored = _resolve(curves, speed_tol_rpm, cam_tol_deg)
     speeds = np.array(sorted({k[0] for k in held}), dtype=float)
     cams = sorted({(k[1], k[2]) for k in held})
     shape = (len(cams), speeds.size, g.size)

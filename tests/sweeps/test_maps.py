@@ -121,3 +121,26 @@ def test_curve_from_result_duck_typed():
     assert c.sweep_id == "s7" and c.coverage[0] == 12.0
     m = assemble_map([c])
     assert m.provenance[0, 0, 3] == "s7"
+
+
+def test_measured_operating_points_share_axes():
+    # measured means scatter around the nominal point; the map must not split the axes
+    m = assemble_map([curve("a", 3000.0, ivo=10.0), curve("b", 2999.2, ivo=30.1),
+                      curve("c", 2000.4, ivo=10.2), curve("d", 3000.9, ivo=10.1, supersedes="a")])
+    assert m.speeds_rpm.tolist() == [2000.4, 3000.0]
+    assert m.cam_points == [(10.0, 5.0), (30.1, 5.0)]
+    assert set(m.provenance[0, 1]) == {"d"}  # same point as "a", explicitly superseding it
+    m2 = assemble_map([curve("a", 3000.0), curve("b", 3010.0)], speed_tol_rpm=5.0)
+    assert m2.speeds_rpm.tolist() == [3000.0, 3010.0]
+
+
+def test_curve_from_result_prefers_nominal_operating_point():
+    class R:
+        sweep_id, speed_rpm, ivo_deg, evc_deg = "s8", 2999.7, 19.96, 10.02
+        p_im_pa = GRID
+        curves = {"observer": {"dra": eta(3000, 20, GRID)}}
+        coverage = {"dra": np.full(GRID.size, 12.0)}
+        metadata = {"sweep": {"speed_rpm": 3000.0, "ivo_deg": 20.0, "evc_deg": None}}
+
+    c = curve_from_result(R())
+    assert (c.speed_rpm, c.ivo_deg, c.evc_deg) == (3000.0, 20.0, 10.02)
