@@ -404,10 +404,41 @@ def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[floa
 
 
 def _noise_variance(y: np.ndarray) -> float:
-    """White-noise variance of a smooth signal from its first differences (robust MAD)."""
-    d = np.diff(y[:: max(1, y.size // 20000)] if y.size > 400000 else y)
+    """White-noise variance of a smooth signal from its first differences (robust MAD).
+
+    var(y[k] - y[k-1]) = 2 sigma^2 for white noise on a signal that changes little
+    per sample; the median absolute deviation ignores spikes. Every 8th difference is
+    enough for the estimate and keeps it cheap on 1 kHz records.
+    """
+    d = np.diff(y)[::8]
     mad = float(np.median(np.abs(d - np.median(d))))
     return (1.4826 * mad) ** 2 / 2.0
+
+
+def errors_against(curves: dict[str, dict[str, np.ndarray]], p_im_pa: np.ndarray,
+                   reference: ReferenceCurve) -> dict[str, dict[str, dict[str, float]]]:
+    """RMSE (8.6) and MAE (8.7, the maximum) of every curve against a reference [%].
+
+    ``errors[method][ramp] = {"rmse_pct", "mae_pct"}``; the reference is interpolated
+    onto ``p_im_pa`` and points outside it (or without data) are left out.
+    """
+    from sweeps import metrics
+
+    ref = reference.at(np.asarray(p_im_pa, dtype=float))
+    return {m: {r: {"rmse_pct": metrics.rmse_pct(v, ref), "mae_pct": metrics.mae_pct(v, ref)}
+                for r, v in by_ramp.items()} for m, by_ramp in curves.items()}
+
+
+def with_reference(result: SweepResult, reference: ReferenceCurve) -> SweepResult:
+    """``result`` with ``errors`` and ``reference`` (re)computed against ``reference``.
+
+    For a reference that needs the result's grid first (e.g. the simulator's
+    steady-state curve computed at exactly ``result.p_im_pa``).
+    """
+    from dataclasses import replace
+
+    on_grid = ReferenceCurve(result.p_im_pa.copy(), reference.at(result.p_im_pa), reference.label)
+    return replace(result, errors=errors_against(result.curves, result.p_im_pa, on_grid), reference=on_grid)
 
 
 def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResult:
@@ -431,7 +462,7 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
     """
     import pandas as pd
 
-    from sweeps import dra, metrics
+    from sweeps import dra
     from sweeps.filters import lowpass_coefficient, zero_phase_lowpass
     from sweeps.observers.aekf import AekfTuning, aekf_chain, innovation_statistics
     from sweeps.observers.mass_uie import eta_v_from_cylinder_flow, mass_uie_chain
@@ -548,11 +579,8 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
     errors: dict[str, dict[str, dict[str, float]]] = {}
     ref_on_grid = None
     if cfg.reference is not None:
-        ref = cfg.reference.at(grid)
-        ref_on_grid = ReferenceCurve(grid.copy(), ref, cfg.reference.label)
-        for m, by_ramp in curves.items():
-            errors[m] = {r: {"rmse_pct": metrics.rmse_pct(v, ref), "mae_pct": metrics.mae_pct(v, ref)}
-                         for r, v in by_ramp.items()}
+        ref_on_grid = ReferenceCurve(grid.copy(), cfg.reference.at(grid), cfg.reference.label)
+        errors = errors_against(curves, grid, ref_on_grid)
 
     ramp_flag = np.zeros(t.size, dtype=float)
     ramp_flag[lo: lo + k_split + 1] = 1.0

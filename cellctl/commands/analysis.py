@@ -1,0 +1,206 @@
+"""``cellctl analyze RECORDING.mf4``: analyse one recorded sweep; ``cellctl bench analysis``.
+
+``analyze`` runs :func:`sweeps.analysis.analyze_sweep` on one MDF4 recording and prints
+the eta_v errors per method and ramp. When the recording came from the simulated
+engine (metadata ``producer`` names the simulator), the simulator's own steady-state
+curve at the recording's speed and cams is the reference, as in the thesis's
+simulation study (Sec. 8.1.1).
+
+``bench analysis`` times ``analyze_sweep`` on a 1 kHz recording of a sweep with two
+120 s ramps and 10 s holds, and the same manifold AEKF written plainly with filterpy.
+Heavy imports stay inside the functions so ``cellctl --help`` is fast.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cellctl.cli_app import app, bench_app
+from cellctl.errors import UserError
+
+METHOD_LABELS = {"observer": "observer (AEKF)", "observer_uie": "observer (UIE)", "maf": "MAF-based",
+                 "actual": "actual (truth)"}
+
+
+# --------------------------------------------------------------------------- reference
+def is_simulated(meta: dict) -> bool:
+    """Did the simulated engine produce this recording (metadata ``producer``)?"""
+    prod = str(meta.get("producer", "")).lower()
+    return "simulator" in prod or prod.startswith("sim")
+
+
+def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: float, p_im_pa,
+                        engine_path: Optional[Path] = None):
+    """The simulator's steady-state eta_v at the recording's operating point, or ``None``.
+
+    Returns ``(ReferenceCurve, note)``; ``note`` says why there is no reference or
+    warns when the engine file's hash differs from the one recorded.
+    """
+    import numpy as np
+
+    from simulator import load_engine, steady_curve
+    from sweeps.analysis import ReferenceCurve
+
+    eng = load_engine(engine_path)
+    note = ""
+    recorded = meta.get("engine_file_sha256")
+    current = getattr(eng, "file_sha256", None) or getattr(eng, "sha256", None)
+    if recorded and current and recorded != current:
+        note = "engine file differs from the one recorded (hash mismatch); reference may not match"
+    sweep = meta.get("sweep") or {}
+    kw = {}
+    if sweep.get("dp_th_pa") is not None:
+        kw["dp_th_pa"] = float(sweep["dp_th_pa"])
+    p = np.asarray(p_im_pa, dtype=float)
+    curve = steady_curve(eng, float(speed_rpm), p, ivo_deg=float(ivo_deg), evc_deg=float(evc_deg), **kw)
+    ok = np.isfinite(curve["eta_v"].to_numpy(dtype=float))
+    if ok.sum() < 2:
+        return None, "simulator steady state failed on the sweep's p_im range"
+    return ReferenceCurve(curve["p_im_pa"].to_numpy(dtype=float)[ok], curve["eta_v"].to_numpy(dtype=float)[ok],
+                          f"steady state ({eng.name}, simulator)"), note
+
+
+# --------------------------------------------------------------------------- output
+def result_json(result) -> dict:
+    """The JSON of ``cellctl analyze --json``: errors, curves, coverage, quality, sweep."""
+    d = result.to_dict()
+    return {
+        "sweep": {"sweep_id": d["sweep_id"], "speed_rpm": d["speed_rpm"], "ivo_deg": d["ivo_deg"],
+                  "evc_deg": d["evc_deg"], "producer": result.metadata.get("producer")},
+        "errors": d["errors"],
+        "curves": {"p_im_pa": d["p_im_pa"], **d["curves"]},
+        "coverage": d["coverage"],
+        "reference": d["reference"],
+        "quality": d["quality"],
+    }
+
+
+def _fmt(v: float, spec: str = ".2f") -> str:
+    import math
+
+    return "-" if v is None or not math.isfinite(v) else format(v, spec)
+
+
+def print_result(result, path: Path, note: str = "") -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from sweeps.metrics import meets_success
+
+    con = Console()
+    q = result.quality
+    con.print(f"[bold]{path.name}[/bold]: {result.speed_rpm:.0f} rpm, IVO {result.ivo_deg:.1f} deg, "
+              f"EVC {result.evc_deg:.1f} deg, p_im {q.p_im_min_pa / 1e3:.1f}-{q.p_im_max_pa / 1e3:.1f} kPa, "
+              f"{q.duration_s:.1f} s, split at {q.t_split_s:.1f} s")
+    if result.errors:
+        t = Table(title=f"eta_v error against {result.reference.label} \\[%] (MAE = max |e|, (8.7))")
+        t.add_column("method")
+        for r in ("up", "down", "dra"):
+            t.add_column(f"{r} RMSE", justify="right")
+            t.add_column(f"{r} MAE", justify="right")
+        t.add_column("DRA pass", justify="center")
+        for m in result.methods:
+            e = result.errors[m]
+            ok = meets_success(e["dra"]["rmse_pct"], e["dra"]["mae_pct"])
+            t.add_row(METHOD_LABELS.get(m, m), *[_fmt(e[r][k]) for r in ("up", "down", "dra")
+                                                 for k in ("rmse_pct", "mae_pct")],
+                      "[green]yes[/green]" if ok else "[red]no[/red]")
+        con.print(t)
+    else:
+        con.print("no reference: errors not computed (pass a simulator recording, or use the API "
+                  "with AnalysisConfig.reference)")
+    t = Table(title="quality")
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    t.add_row("hysteresis after observer, RMS / max \\[%]", f"{_fmt(q.hysteresis_rms_pct)} / {_fmt(q.hysteresis_max_pct)}")
+    t.add_row("hysteresis UIE / MAF-based, RMS \\[%]", f"{_fmt(q.hysteresis_uie_rms_pct)} / {_fmt(q.hysteresis_maf_rms_pct)}")
+    t.add_row("DRA coverage of the grid", f"{_fmt(100 * q.dra_coverage_fraction, '.0f')} %")
+    for name, s in q.innovations.items():
+        t.add_row(f"AEKF {name}: innovation mean / var / lag-1 (normalised)",
+                  f"{_fmt(s.mean, '.3f')} / {_fmt(s.variance, '.2f')} / {_fmt(s.lag1_autocorr, '.2f')}")
+    con.print(t)
+    if note:
+        con.print(f"[yellow]note:[/yellow] {note}")
+
+
+# --------------------------------------------------------------------------- commands
+@app.command("analyze")
+def analyze(
+    recording: Path = typer.Argument(..., help="Recorded sweep, MDF4 (.mf4)."),
+    json_out: bool = typer.Option(False, "--json", help="Print errors, curves and quality as JSON."),
+    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML of a simulated recording (default: shipped)."),
+    cutoff_hz: float = typer.Option(5.0, "--cutoff-hz", help="Zero-phase low-pass cut-off (6.23)-(6.25) [Hz]."),
+    grid_step_kpa: float = typer.Option(5.0, "--grid-step-kpa", help="p_im grid step for DRA [kPa]."),
+) -> None:
+    """Analyse one recorded sweep: filter, observe, dual-ramp average, eta_v errors per method."""
+    from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
+
+    if not cutoff_hz > 0:
+        raise UserError(f"--cutoff-hz: {cutoff_hz:g} must be > 0")
+    if not grid_step_kpa > 0:
+        raise UserError(f"--grid-step-kpa: {grid_step_kpa:g} must be > 0")
+    if engine is not None and not engine.is_file():
+        raise UserError(f"--engine: {engine}: no such file")
+    cfg = AnalysisConfig(filter_cutoff_hz=cutoff_hz, p_grid_step_pa=grid_step_kpa * 1e3)
+    result = analyze_sweep(recording, cfg)  # RecordingError -> one line, exit 2 (cli.main)
+    note = ""
+    if is_simulated(result.metadata):
+        ref, note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg, result.evc_deg,
+                                        result.p_im_pa, engine)
+        if ref is not None:
+            result = with_reference(result, ref)
+    if json_out:
+        d = result_json(result)
+        if note:
+            d["note"] = note
+        typer.echo(json.dumps(d, indent=1))
+    else:
+        print_result(result, recording, note)
+
+
+@bench_app.command("analysis")
+def bench_analysis_cmd(
+    json_out: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
+    repeats: int = typer.Option(5, "--repeats", help="Timed runs after the warm-up (median reported)."),
+    ramp_s: float = typer.Option(120.0, "--ramp-s", help="Ramp time of the benchmark sweep [s]."),
+) -> None:
+    """Wall time of analyze_sweep on a 1 kHz sweep (2 x 120 s ramps, 10 s holds) vs real time; filterpy reference."""
+    from rich.console import Console
+
+    if repeats < 1:
+        raise UserError(f"--repeats: {repeats} must be >= 1")
+    if not 1.0 <= ramp_s <= 3600.0:
+        raise UserError(f"--ramp-s: {ramp_s:g} must be within 1..3600 s")
+    from cellctl.analysis_bench import bench_analysis
+
+    console = Console(stderr=True)
+    with console.status("bench analysis: building the recording ...") as status:
+        res = bench_analysis(repeats=repeats, ramp_s=ramp_s, on_progress=status.update)
+    if json_out:
+        typer.echo(json.dumps(res, indent=1))
+        return
+    from rich.table import Table
+
+    t = Table(title=f"analyze_sweep on a {res['duration_s']:.0f} s, {res['sample_rate_hz']:.0f} Hz recording "
+                    f"({res['n_samples']} samples x {res['n_channels']} channels, {res['recording_source']})")
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    t.add_row("analyze_sweep wall time, median \\[s]", f"{res['analyze_s_median']:.3f}")
+    t.add_row("  min / max \\[s]", f"{res['analyze_s_min']:.3f} / {res['analyze_s_max']:.3f}")
+    t.add_row("real-time factor (sweep duration / wall time)", f"{res['realtime_factor']:.0f}x")
+    t.add_row("target >= 1000x (<= 0.25 s per sweep)", "[green]met[/green]" if res["meets_target"] else "[red]missed[/red]")
+    t.add_row("MDF4 read of the same recording \\[s]", f"{res['mdf_read_s']:.3f}")
+    for k, v in res["stages_s"].items():
+        t.add_row(f"  stage: {k} \\[s]", f"{v:.4f}")
+    t.add_row("manifold AEKF, numba \\[us/sample]", f"{res['manifold_numba_us_per_sample']:.3f}")
+    t.add_row("manifold AEKF, plain filterpy \\[us/sample]", f"{res['manifold_filterpy_us_per_sample']:.1f}")
+    t.add_row("speed-up over filterpy", f"{res['filterpy_ratio']:.0f}x")
+    t.add_row("max |eta_v numba - eta_v filterpy|", f"{res['filterpy_max_abs_diff']:.2e}")
+    Console().print(t)
+    print(f"command: cellctl bench analysis --repeats {repeats}", file=sys.stderr)
