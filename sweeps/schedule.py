@@ -185,7 +185,9 @@ def smoothing_half_width(t_ramp_s: float, smoothing: float, sample_time_s: float
     .. math:: N = \\frac{1}{2}\\left(\\frac{t_{smooth}}{T_s} - 1\\right), \\; N \\ge 0
     """
     n = 0.5 * (smoothing_window_s(t_ramp_s, smoothing) / sample_time_s - 1.0)
-    return max(0, int(round(n)))
+    # round half up (not Python's half-to-even): 149.5 -> 150, 150.5 -> 151; the
+    # 1e-9 absorbs binary noise in t_smooth/Ts so exact halves are not rounded down
+    return max(0, int(math.floor(n + 0.5 + 1e-9)))
 
 
 def sweep_time_s(t_low_s: float, t_high_s: float, t_ramp_s: float,

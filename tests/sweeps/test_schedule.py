@@ -102,10 +102,13 @@ def test_matches_literal_moving_average_of_shifted_signal():
 
 
 def test_smoothing_half_width_eq_6_9():
-    # t_smooth = 0.2 * 30 / 2 = 3 s; N = (3 / 0.01 - 1) / 2 = 149.5 -> 150 (round half even)
+    # t_smooth = 0.2 * 30 / 2 = 3 s; N = (3 / 0.01 - 1) / 2 = 149.5 -> 150 (round half up)
     assert smoothing_half_width(30.0, 0.2, 0.01) == 150
     assert smoothing_half_width(30.0, 0.0, 0.01) == 0
     assert smoothing_half_width(100.0, 1.0, 0.1) == 250  # (50 / 0.1 - 1) / 2 = 249.5
+    assert smoothing_half_width(30.2, 0.2, 0.01) == 151  # (302 - 1) / 2 = 150.5
+    assert smoothing_half_width(30.4, 0.2, 0.01) == 152  # 151.5
+    assert smoothing_half_width(30.1, 0.2, 0.01) == 150  # 150.0
 
 
 def test_unsmoothed_target_is_the_linear_schedule():
