@@ -189,6 +189,16 @@ class SafeState:
                                wastegate=1.0)
 
 
+@dataclass
+class _Run:
+    """A run of identical values of one channel (frozen-sensor detection)."""
+
+    value: float
+    since_s: float
+    last_s: float
+    reads: int
+
+
 class CellAdapter(ABC):
     """A test cell: actuators in, measured channels out. Subclasses implement the ``_`` hooks.
 
@@ -214,7 +224,7 @@ class CellAdapter(ABC):
         self._safe: SafeState = safe or SafeState()
         self._is_open = False
         self._last_cmd: ActuatorCommand | None = None
-        self._frozen_since: dict[str, tuple[float, float]] = {}  # name -> (value, since_s)
+        self._frozen_since: dict[str, _Run] = {}
         self._last_values: Mapping[str, float] = {}
 
     # ---- lifecycle -------------------------------------------------------------------
@@ -333,13 +343,19 @@ class CellAdapter(ABC):
                                pick("ivo_deg", cmd.ivo_deg), pick("evc_deg", cmd.evc_deg))
 
     def _frozen(self, name: str, value: float, time_s: float) -> bool:
+        """Bit-identical for freeze_timeout_s of cell time, seen in at least half of the periods
+        in between (two sparse reads that happen to agree are not a frozen sensor)."""
         if self.freeze_timeout_s is None or name not in schema.SENSORS:
             return False
-        held = self._frozen_since.get(name)
-        if held is None or held[0] != value or time_s < held[1]:
-            self._frozen_since[name] = (value, time_s)
+        run = self._frozen_since.get(name)
+        if run is None or run.value != value or time_s < run.last_s:
+            self._frozen_since[name] = _Run(value, time_s, time_s, 1)
             return False
-        return time_s - held[1] >= self.freeze_timeout_s
+        if time_s > run.last_s:
+            run.reads += 1
+            run.last_s = time_s
+        min_reads = max(3, math.ceil(0.5 * self.freeze_timeout_s / self.control_period_s))
+        return time_s - run.since_s >= self.freeze_timeout_s and run.reads >= min_reads
 
     # ---- hooks for back ends -----------------------------------------------------------
     @abstractmethod

@@ -9,6 +9,7 @@ at a known operating point; ``inject(fault)`` passes a fault to the simulator be
 from __future__ import annotations
 
 import contextlib
+import uuid
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -17,7 +18,7 @@ import pytest
 from adapters.base import CellAdapter, make_adapter
 from tests.adapters.fake_sim import FakeFault, FakeSimulator
 
-BACKENDS = ["sim"]
+BACKENDS = ["sim", "can"]
 INITIAL = dict(speed_rpm=2000.0, p_im_pa=50e3)
 
 
@@ -65,7 +66,28 @@ def _sim_cell() -> Cell:
                 last_command=lambda: state["sim"].last_command)
 
 
-_FACTORIES = {"sim": _sim_cell}
+def _can_cell() -> Cell:
+    from adapters.can import CanGateway
+
+    state: dict[str, Any] = {}
+
+    @contextlib.contextmanager
+    def open_(**overrides):
+        channel = f"cellctl-test-{uuid.uuid4().hex}"
+        sim = RecordingSimulator(FakeSimulator(seed=1))
+        sim.reset(**INITIAL)
+        state["sim"] = sim
+        with CanGateway(sim, interface="virtual", channel=channel, actuators_factory=lambda c: c) as gw:
+            state["gw"] = gw
+            cfg = dict(interface="virtual", channel=channel, pace="max", metadata=gw.metadata(), reply_timeout_s=2.0)
+            cfg.update(overrides)
+            with make_adapter("can", **cfg) as cell:
+                yield cell
+
+    return Cell("can", open_, inject=lambda f: state["gw"].inject(f), last_command=lambda: state["sim"].last_command)
+
+
+_FACTORIES = {"sim": _sim_cell, "can": _can_cell}
 
 
 @pytest.fixture(params=BACKENDS)

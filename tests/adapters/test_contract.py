@@ -123,9 +123,9 @@ def test_frozen_sensor_turns_stale_after_the_freeze_timeout(simulated_cell):
         simulated_cell.inject(simulated_cell.fault(kind="freeze", channel="t_im_k", start_s=0.0))
         cell.wait_next()
         assert cell.read().quality["t_im_k"] is Quality.OK
-        for _ in range(40):
+        for _ in range(40):  # a control loop reads every period
             cell.wait_next()
-        m = cell.read()
+            m = cell.read()
         assert m.quality["t_im_k"] is Quality.STALE
         assert math.isfinite(m["t_im_k"])
         assert m.quality["p_im_pa"] is Quality.OK
