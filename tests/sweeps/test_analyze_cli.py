@@ -1,0 +1,68 @@
+"""`cellctl analyze` and `cellctl bench analysis` on recordings written by cellctl's recorder."""
+
+import json
+
+import pytest
+
+from cellctl.cli import main
+from cellctl.recorder import write_recording
+from sweeps.observers.lumped_model import lumped_sweep_recording
+
+
+def run(capsys, *args):
+    with pytest.raises(SystemExit) as exc:
+        main(list(args))
+    out, err = capsys.readouterr()
+    return exc.value.code or 0, out, err
+
+
+@pytest.fixture(scope="module")
+def mf4(tmp_path_factory):
+    df = lumped_sweep_recording(t_ramp_s=6.0, t_low_s=2.0, t_high_s=2.0, sample_rate_hz=500.0,
+                                noise={"p_im_pa": 50.0})
+    return write_recording(df, tmp_path_factory.mktemp("rec") / "sweep.mf4"), df
+
+
+def test_analyze_json_has_curves_for_every_method(capsys, mf4):
+    path, df = mf4
+    code, out, err = run(capsys, "analyze", str(path), "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert set(d["curves"]) == {"p_im_pa", "observer", "observer_uie", "maf", "actual"}
+    assert set(d["curves"]["observer"]) == {"up", "down", "dra"}
+    assert len(d["curves"]["observer"]["dra"]) == len(d["curves"]["p_im_pa"])
+    assert d["errors"] == {}  # not a simulator recording: no steady-state reference
+    assert d["sweep"]["speed_rpm"] == pytest.approx(3000.0, abs=1)
+    assert d["quality"]["dra_coverage_fraction"] > 0.9
+
+
+def test_analyze_human_output_is_a_table(capsys, mf4):
+    code, out, err = run(capsys, "analyze", str(mf4[0]))
+    assert code == 0, err
+    assert "quality" in out and "hysteresis" in out and "no reference" in out
+
+
+def test_bad_files_are_one_line_exit_2(capsys, tmp_path, mf4):
+    code, out, err = run(capsys, "analyze", str(tmp_path / "missing.mf4"))
+    assert code == 2 and err.startswith("cellctl: error:") and "not found" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    junk = tmp_path / "junk.mf4"
+    junk.write_bytes(b"\x00garbage" * 100)
+    code, _, err = run(capsys, "analyze", str(junk))
+    assert code == 2 and "MDF4" in err and len(err.strip().splitlines()) == 1
+    df = mf4[1].drop(columns=["p2_pa"])
+    df.attrs = mf4[1].attrs
+    code, _, err = run(capsys, "analyze", str(write_recording(df, tmp_path / "no_p2.mf4")))
+    assert code == 2 and "p2_pa" in err
+    code, _, err = run(capsys, "analyze", str(mf4[0]), "--cutoff-hz", "0")
+    assert code == 2 and "--cutoff-hz" in err
+
+
+def test_bench_analysis_reports_throughput_and_filterpy_agreement(capsys):
+    code, out, err = run(capsys, "bench", "analysis", "--json", "--repeats", "1", "--ramp-s", "5")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["n_samples"] == (2 * 10 + 10 + 2 * 5) * 1000 and d["n_channels"] >= 12
+    assert d["realtime_factor"] == pytest.approx(d["duration_s"] / d["analyze_s_median"])
+    assert d["filterpy_max_abs_diff"] < 1e-9  # the numba filter is the textbook filter
+    assert d["filterpy_ratio"] > 1
