@@ -139,3 +139,20 @@ def test_irregular_grid_uses_midpoint_edges():
     v, n = bin_on_grid(p, np.arange(6.0), g)
     assert n.tolist() == [1, 2, 2]
     assert v.tolist() == [0.0, 1.5, 3.5]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 20e3))
+def test_property_binning_ignores_sample_order(seed, fold_pa):
+    """Binning depends on which samples fall in a bin, not on the path: a folded,
+    shuffled ramp gives the same curve (interpolation along the path would not)."""
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0, 1, 3000)
+    p = 30e3 + 170e3 * s + fold_pa * np.sin(2 * np.pi * 5 * s)
+    y = eta(p) + rng.normal(0, 1e-3, p.size)
+    g = p_im_grid(30e3, 200e3, 5e3)
+    perm = rng.permutation(p.size)
+    a = dual_ramp_average(p, y, p, y, g, local_fit=True)
+    b = dual_ramp_average(p[perm], y[perm], p[::-1], y[::-1], g, local_fit=True)
+    assert np.array_equal(a.coverage_up, b.coverage_up)
+    assert np.allclose(a.dra, b.dra, rtol=0, atol=1e-9, equal_nan=True)

@@ -144,3 +144,10 @@ def test_curve_from_result_prefers_nominal_operating_point():
 
     c = curve_from_result(R())
     assert (c.speed_rpm, c.ivo_deg, c.evc_deg) == (3000.0, 20.0, 10.02)
+
+
+def test_redelivery_is_idempotent():
+    a, b = curve("a", 2000), curve("b", 3000, ivo=20.0)
+    once = assemble_map([a, b]).to_dict()
+    twice = assemble_map([a, b, a, b, a]).to_dict()
+    assert once == twice
