@@ -231,3 +231,20 @@ def test_scalar_fast_path_equals_vector_path():
     vec = target_at(s, t)
     sca = np.array([target_at(s, float(x)) for x in t])
     assert np.max(np.abs(vec - sca)) < 1e-6
+
+
+@pytest.mark.parametrize("f", [0.0, 0.2, 0.5, 1.0])
+def test_linear_part_of_the_ramp_is_1_minus_f(f):
+    """(6.8): each corner is rounded over t_smooth = f t_ramp / 2, so f t_ramp of the ramp
+    is curved and (1 - f) t_ramp stays linear; f = 1 leaves no linear part (Sec. 6.4.2)."""
+    s = make(t_ramp_s=20.0, smoothing=f, sample_time_s=0.01)
+    t, p = dual_ramp_target(s)
+    bp = breakpoints(s)
+    up = (t >= bp.t1) & (t <= bp.t3)
+    d2 = np.abs(np.diff(p[up], 2))
+    linear_s = np.count_nonzero(d2 < 1e-6) * s.sample_time_s
+    assert linear_s == pytest.approx((1 - f) * s.t_ramp_s, abs=0.05)
+    # and the rounding makes the corners C1: no slope jump larger than one ramp step
+    slope = np.diff(p) / s.sample_time_s
+    if f > 0:
+        assert np.max(np.abs(np.diff(slope))) < 0.05 * np.max(np.abs(slope))
