@@ -310,7 +310,7 @@ class Daemon:
                                              "endpoints": self.listen, "campaign": c.name,
                                              "started_utc": datetime.now(timezone.utc).isoformat()})
             self.status = StatusServer(session, c.cell_id, self.snapshot, self.command, self.credential,
-                                       log_event=lambda k, m, d: self.journal.add_event(k, m, data=d),
+                                       log_event=self.publish,
                                        period_s=c.operator.status_period_s).start()
             outbox = Outbox(session, self.journal, c.cell_id, sd / "results",
                             request_for=self._request_for, on_result=self._on_result,

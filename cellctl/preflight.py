@@ -196,20 +196,22 @@ def print_plan(plan: Plan, console, pace: float | None = None, start: datetime |
 
     start = start or datetime.now(timezone.utc)
     t = Table(title=f"campaign {plan.campaign.name}: {len(plan.sweeps)} sweeps on {plan.engine_name}")
-    for col in ("#", "sweep id", "speed [rpm]", "IVO/EVC [deg]", "p_im [kPa]", "ramp [s]", "sweep [s]",
-                "starts (cell time)"):
-        t.add_column(col, justify="right" if col not in ("sweep id",) else "left")
+    cols = ("sweep id", "rpm", "cams°", "p_im kPa", "ramp s", "total s", "starts")
+    for col in cols:
+        t.add_column(col, justify="left" if col == "sweep id" else "right", no_wrap=True)
     clock = 0.0
     for s in plan.sweeps:
         d = s.definition
-        t.add_row(str(s.seq + 1), s.sweep_id, f"{d['speed_rpm']:g}", f"{d['ivo_deg']:g}/{d['evc_deg']:g}",
+        t.add_row(s.sweep_id, f"{d['speed_rpm']:g}", f"{d['ivo_deg']:g}/{d['evc_deg']:g}",
                   f"{d['p_min_pa'] / 1e3:.0f}-{d['p_max_pa'] / 1e3:.0f}", f"{d['t_ramp_s']:g}",
                   f"{s.duration_s:.0f}", f"+{format_duration(clock)}")
         clock += s.est_duration_s
     console.print(t)
     wall = plan.total_s / pace if pace else None
     console.print(f"estimated cell time {format_duration(plan.total_s)} (schedules, settle and moves)")
-    if wall is not None:
+    if wall is None:
+        console.print("at pace max the wall time is what the simulator needs (use --pace to plan)")
+    else:
         finish = start + timedelta(seconds=wall)
         console.print(f"at pace x{pace:g}: finishes around {finish:%Y-%m-%d %H:%M} UTC "
                       f"({format_duration(wall)} from now)")

@@ -1,0 +1,307 @@
+"""CLI of the daemon: run, plan, status, pause/resume/abort/skip, worker, demo.
+
+Heavy imports (zenoh, numpy, the simulator) stay inside the command functions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import typer
+
+from cellctl.cli_app import app
+from cellctl.errors import UserError
+
+CampaignArg = typer.Argument(..., help="campaign TOML file", show_default=False)
+AdapterOpt = typer.Option(None, "--adapter", help="sim | can | zenoh (default: the campaign's)")
+PaceOpt = typer.Option(None, "--pace", help="sim only: max | realtime | xN (default: the campaign's)")
+StateOpt = typer.Option(None, "--state-dir", help="state directory (default: the campaign's)")
+
+
+def _console():
+    from rich.console import Console
+
+    return Console()
+
+
+# -- run / plan -------------------------------------------------------------------------
+@app.command("plan")
+def plan_cmd(campaign: Path = CampaignArg, pace: str = PaceOpt) -> None:
+    """Pre-flight: the ordered sweep list, estimated duration and finish time, limit checks."""
+    from cellctl.campaign import load_campaign, parse_pace
+    from cellctl.preflight import build_plan, print_plan
+
+    camp = load_campaign(campaign)
+    plan = build_plan(camp)
+    try:
+        factor = parse_pace(pace or camp.adapter.pace) if camp.adapter.kind == "sim" else 1.0
+    except ValueError as exc:
+        raise UserError(f"--pace: {exc}") from None
+    print_plan(plan, _console(), pace=factor)
+    if plan.violations:
+        raise typer.Exit(2)
+
+
+@app.command("run")
+def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str = PaceOpt,
+            state_dir: Path = StateOpt,
+            listen: list[str] = typer.Option(None, "--listen", help="zenoh endpoint(s) to serve on "
+                                             "(default: the campaign's operator.endpoints)"),
+            worker: bool = typer.Option(True, "--worker/--no-worker",
+                                        help="analyse in the daemon (off: `cellctl worker` does it)"),
+            report: bool = typer.Option(True, "--report/--no-report", help="campaign report at the end"),
+            quiet: bool = typer.Option(False, "--quiet", help="no progress display")) -> None:
+    """Run a campaign unattended (resumes where it stopped if the state directory has it)."""
+    from cellctl.campaign import load_campaign
+
+    if adapter is not None and adapter not in ("sim", "can", "zenoh"):
+        raise UserError(f"--adapter: {adapter!r} is not one of sim, can, zenoh")
+    camp = load_campaign(campaign)
+    outcome, _ = _run_daemon(camp, adapter=adapter, pace=pace, state_dir=state_dir,
+                             listen=listen or None, worker=worker, report=report, quiet=quiet)
+    if outcome != "completed":
+        raise typer.Exit(1)
+
+
+def _run_daemon(camp, *, adapter=None, pace=None, state_dir=None, listen=None, worker=None,
+                report=True, quiet=False, title=None, console=None, over_zenoh=False):
+    """Prepare and run a Daemon with a progress display; returns (outcome, daemon)."""
+    from cellctl.daemon import Daemon
+    from cellctl.progress import CampaignProgress
+
+    console = console or _console()
+    daemon = Daemon(camp, state_dir=state_dir, adapter_kind=adapter, pace=pace, listen=listen,
+                    in_process_worker=worker, report=report)
+    notes = daemon.prepare()
+    console.print(f"[bold]{title or 'campaign ' + camp.name}[/bold]: state in {daemon.state_dir}")
+    for n in notes:
+        console.print(f"  recovered: {n}")
+    console.print(f"  operator: cell [cyan]{camp.cell_id}[/cyan] on {', '.join(daemon.listen)}"
+                  f" (`cellctl status --state-dir {daemon.state_dir}`)")
+    with CampaignProgress(daemon, console, enabled=not quiet, over_zenoh=over_zenoh):
+        outcome = daemon.run()
+    counts = daemon.journal.counts()
+    console.print(f"campaign {outcome}: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v))
+    if daemon.report_path is not None:
+        console.print(f"report: {daemon.report_path}")
+    return outcome, daemon
+
+
+# -- operator client ------------------------------------------------------------------------
+def _target(state_dir: Path | None, cell: str | None, connect: str | None) -> tuple[str, str, Path | None]:
+    """(cell_id, endpoint, state_dir) from --state-dir (daemon.json) or --cell/--connect."""
+    from adapters.zenoh_session import DEFAULT_CELL_ENDPOINT
+
+    if state_dir is not None:
+        info = Path(state_dir) / "daemon.json"
+        if info.exists():
+            d = json.loads(info.read_text())
+            from cellctl.daemon import connect_endpoint
+
+            return cell or d["cell_id"], connect or connect_endpoint(d["endpoints"][0]), Path(state_dir)
+        if cell is None or connect is None:
+            return "", "", Path(state_dir)  # no daemon running there: offline status
+    if cell is None:
+        raise UserError("--cell: which cell? (or give --state-dir of a running daemon)")
+    return cell, connect or DEFAULT_CELL_ENDPOINT, None
+
+
+def _credential(state_dir: Path | None, credential: str | None, credential_file: Path | None) -> str | None:
+    if credential:
+        return credential
+    if credential_file is not None:
+        try:
+            return credential_file.read_text().strip()
+        except OSError as exc:
+            raise UserError(f"--credential-file: cannot read {credential_file}: {exc.strerror}") from None
+    if os.environ.get("CELLCTL_CREDENTIAL"):
+        return os.environ["CELLCTL_CREDENTIAL"]
+    if state_dir is not None:
+        p = Path(state_dir) / "credential"
+        if p.exists():
+            return p.read_text().strip()
+        toml = Path(state_dir) / "campaign.toml"
+        if toml.exists():
+            from cellctl.campaign import parse_campaign
+
+            camp = parse_campaign(toml.read_text(), str(toml), str(toml))
+            return camp.configured_credential()
+    return None
+
+
+def _client(cell: str, endpoint: str, timeout_s: float):
+    from adapters.zenoh_session import open_session
+    from cellctl.status import CellClient
+
+    try:
+        session = open_session(connect=[endpoint])
+    except Exception as exc:
+        raise UserError(f"--connect: cannot use endpoint {endpoint}: {exc}") from None
+    return session, CellClient(session, cell, timeout_s=timeout_s)
+
+
+def _print_status(st: dict, console) -> None:
+    cur = st.get("current") or {}
+    c = st.get("counts", {})
+    line = (f"[bold]{st.get('cell_id')}[/bold] {st.get('campaign')}: [cyan]{st.get('state')}[/cyan]"
+            f" ({st.get('phase')}) {st.get('progress_pct', 0):.1f} %")
+    if st.get("eta_utc"):
+        line += f", ETA {st['eta_utc']}"
+    console.print(line)
+    if cur:
+        console.print(f"  current: {cur.get('sweep_id')} attempt {cur.get('attempt')} "
+                      f"{cur.get('phase')} {cur.get('progress_pct', 0):.0f} %")
+    console.print("  sweeps: " + ", ".join(f"{v} {k}" for k, v in c.items() if v)
+                  + f"; outbox {st.get('outbox_pending', 0)}")
+    if st.get("pause_reasons"):
+        console.print("  paused: " + "; ".join(st["pause_reasons"]))
+    if st.get("last_result"):
+        r = st["last_result"]
+        figs = ", ".join(f"{k} {v:.3g}" for k, v in r.items() if isinstance(v, float) and k.endswith(
+            ("pct", "fraction", "mean")))
+        console.print(f"  last result: {r.get('sweep_id')}: {figs}")
+
+
+def _offline_status(state_dir: Path, console, as_json: bool) -> None:
+    from cellctl.journal import Journal
+
+    j = Journal.open(state_dir, readonly=True)
+    c = j.campaign()
+    counts = j.counts()
+    doc = {"cell_id": c.cell_id if c else None, "campaign": c.name if c else None,
+           "state": "not running", "campaign_state": c.state if c else None, "counts": counts,
+           "outbox_pending": len(j.outbox())}
+    if as_json:
+        print(json.dumps(doc))
+        return
+    console.print(f"{doc['campaign']}: daemon not running (campaign {doc['campaign_state']}); sweeps: "
+                  + ", ".join(f"{v} {k}" for k, v in counts.items() if v))
+
+
+CellOpt = typer.Option(None, "--cell", help="cell id")
+ConnectOpt = typer.Option(None, "--connect", help="zenoh endpoint of the daemon, e.g. tcp/127.0.0.1:7447")
+StateDirClientOpt = typer.Option(None, "--state-dir", help="state directory of a daemon on this machine")
+TimeoutOpt = typer.Option(5.0, "--timeout", help="seconds to wait for the daemon's reply")
+
+
+@app.command("status")
+def status_cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect: str = ConnectOpt,
+               watch: bool = typer.Option(False, "--watch", help="follow status and events"),
+               as_json: bool = typer.Option(False, "--json"), timeout: float = TimeoutOpt) -> None:
+    """Status of a cell over zenoh (or from its journal when the daemon is not running)."""
+    console = _console()
+    cell_id, endpoint, sd = _target(state_dir, cell, connect)
+    if not cell_id:
+        _offline_status(sd, console, as_json)
+        return
+    session, client = _client(cell_id, endpoint, timeout)
+    try:
+        st = client.status()
+        if st is None:
+            if sd is not None:
+                _offline_status(sd, console, as_json)
+                return
+            raise UserError(f"cell {cell_id} at {endpoint}: no status reply within {timeout:g} s")
+        if as_json and not watch:
+            print(json.dumps(st))
+            return
+        _print_status(st, console)
+        if watch:
+            subs = [client.subscribe("events", lambda ev: console.print(
+                        f"[dim]{time.strftime('%H:%M:%S', time.localtime(ev.get('time', 0)))}[/dim] "
+                        f"{ev.get('kind')}: {ev.get('message')}"))]
+            last = st.get("change")
+            try:
+                while client.alive():
+                    time.sleep(2.0)
+                    st = client.status()
+                    if st is not None and st.get("change") != last:
+                        last = st.get("change")
+                        _print_status(st, console)
+            except KeyboardInterrupt:
+                pass
+            console.print("daemon gone (liveliness token withdrawn)")
+            for s in subs:
+                s.undeclare()
+    finally:
+        session.close()
+
+
+def _command(name: str, state_dir, cell, connect, credential, credential_file, reason, timeout) -> None:
+    console = _console()
+    cell_id, endpoint, sd = _target(state_dir, cell, connect)
+    if not cell_id:
+        raise UserError(f"{state_dir}: no daemon is running on this state directory")
+    cred = _credential(sd, credential, credential_file)
+    if not cred:
+        raise UserError("no credential: use --credential-file, CELLCTL_CREDENTIAL or --state-dir")
+    session, client = _client(cell_id, endpoint, timeout)
+    try:
+        ok, body = client.command(name, cred, reason)
+    finally:
+        session.close()
+    if not ok:
+        raise UserError(f"{name} refused by cell {cell_id}: {body.get('error') or body}")
+    console.print(f"{name}: {body.get('message')} (state {body.get('state')})")
+
+
+def _make_cmd(name: str, help_text: str):
+    def cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect: str = ConnectOpt,
+            credential: str = typer.Option(None, "--credential", help="the cell's credential "
+                                           "(prefer --credential-file or CELLCTL_CREDENTIAL)"),
+            credential_file: Path = typer.Option(None, "--credential-file"),
+            reason: str = typer.Option(None, "--reason", help="logged with the command"),
+            timeout: float = TimeoutOpt) -> None:
+        _command(name, state_dir, cell, connect, credential, credential_file, reason, timeout)
+    cmd.__doc__ = help_text
+    app.command(name)(cmd)
+
+
+_make_cmd("pause", "Pause the campaign (the current sweep attempt is discarded and re-run on resume).")
+_make_cmd("resume", "Resume a campaign paused by an operator.")
+_make_cmd("abort", "Abort the campaign (the current attempt is discarded; resume later with `run`).")
+_make_cmd("skip", "Skip the current (or next) sweep.")
+
+
+@app.command("worker")
+def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect: str = ConnectOpt,
+               name: str = typer.Option(None, "--name", help="worker name (default host-pid)"),
+               count: int = typer.Option(1, "--count", min=1, max=16, help="analysis threads"),
+               duration: float = typer.Option(None, "--duration", help="exit after this many seconds")) -> None:
+    """Analyse recorded sweeps of a cell (sweeps.analyze_sweep) as a separate process."""
+    import socket
+
+    from adapters.zenoh_session import DEFAULT_CELL_ENDPOINT, open_session
+    from cellctl.bridge import Worker
+
+    endpoint = connect or DEFAULT_CELL_ENDPOINT
+    base = name or f"{socket.gethostname()}-{os.getpid()}"
+    session = open_session(connect=[endpoint])
+    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}") for i in range(count)]
+    for w in workers:
+        w.start()
+    console = _console()
+    console.print(f"worker {base} x{count}: analysing sweeps of cell {cell} via {endpoint}", highlight=False)
+    end = time.monotonic() + duration if duration else None
+    try:
+        while end is None or time.monotonic() < end:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for w in workers:
+            w.stop()
+        session.close()
+        console.print(f"worker {base}: {sum(w.analysed_count for w in workers)} sweeps analysed")
+
+
+@app.command("demo")
+def demo_cmd(state_dir: Path = typer.Option(None, "--state-dir", help="default: ./cellctl-demo/<time>"),
+             pace: str = typer.Option("max", "--pace", help="max | realtime | xN")) -> None:
+    """A self-contained dry-run campaign on the simulated engine: run it, see the eta_v curves."""
+    from cellctl.demo import run_demo
+
+    run_demo(state_dir=state_dir, pace=pace, console=_console())

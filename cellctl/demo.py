@@ -1,0 +1,103 @@
+"""``cellctl demo``: a self-contained dry-run campaign on the simulated engine.
+
+Runs the shipped ``campaigns/demo.toml`` through the whole daemon (pre-flight,
+journal, executor, bridge with its in-process worker over zenoh, status server;
+the progress display is itself a zenoh status client), then prints the resulting
+eta_v curves beside the simulator's steady-state reference and their errors
+(8.5)-(8.7) against the measure of success (RMSE < 1 %, MAE < 2 %).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+SUCCESS_RMSE_PCT = 1.0
+SUCCESS_MAE_PCT = 2.0
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _fmt(x, spec=".2f") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+
+
+def result_tables(state_dir: Path):
+    """(errors table, curves table) of a finished campaign, as rich Tables."""
+    import numpy as np
+    from rich.table import Table
+
+    from cellctl.journal import Journal
+
+    j = Journal.open(state_dir, readonly=True)
+    rows = [s for s in j.sweeps() if s.status == "analysed" and s.superseded_by is None]
+    err = Table(title="eta_v accuracy against the simulator's steady state (dual-ramp averaged)")
+    for col in ("sweep", "speed [rpm]", "ramp [s]", "observer RMSE %", "observer MAE %",
+                "MAF-only RMSE %", "MAF-only MAE %", "hysteresis %", "success"):
+        err.add_column(col, justify="left" if col == "sweep" else "right")
+    curves = {}
+    for s in rows:
+        res = json.loads(Path(s.result_path).read_text())["result"] or {}
+        e = res.get("errors") or {}
+        obs = (e.get("observer") or {}).get("dra") or {}
+        maf = (e.get("maf") or {}).get("dra") or {}
+        ok = obs.get("rmse_pct") is not None and obs["rmse_pct"] < SUCCESS_RMSE_PCT and \
+            obs.get("mae_pct") is not None and obs["mae_pct"] < SUCCESS_MAE_PCT
+        h = (res.get("quality") or {}).get("hysteresis_rms_pct")
+        err.add_row(s.sweep_id, f"{s.speed_rpm:g}", f"{s.t_ramp_s:g}", _fmt(obs.get("rmse_pct")),
+                    _fmt(obs.get("mae_pct")), _fmt(maf.get("rmse_pct")), _fmt(maf.get("mae_pct")),
+                    _fmt(h), "[green]yes[/green]" if ok else "[red]no[/red]")
+        p = np.asarray(res.get("p_im_pa") or [], float)
+        eta = np.asarray([np.nan if v is None else v for v in
+                          ((res.get("curves") or {}).get("observer") or {}).get("dra") or []], float)
+        ref = res.get("reference") or {}
+        curves[s.speed_rpm] = (p, eta, ref)
+    cur = Table(title="eta_v curves: observer DRA / steady-state reference")
+    cur.add_column("p_im [kPa]", justify="right")
+    speeds = sorted(curves)
+    for n in speeds:
+        cur.add_column(f"{n:g} rpm", justify="right")
+    if curves:
+        lo = max(np.nanmin(c[0]) for c in curves.values() if len(c[0]))
+        hi = min(np.nanmax(c[0]) for c in curves.values() if len(c[0]))
+        for p_q in np.linspace(lo, hi, 7):
+            cells = []
+            for n in speeds:
+                p, eta, ref = curves[n]
+                k = int(np.argmin(np.abs(p - p_q)))
+                r = None
+                if ref.get("p_im_pa") and ref.get("eta_v"):
+                    r = float(np.interp(p[k], ref["p_im_pa"], ref["eta_v"]))
+                cells.append(f"{_fmt(float(eta[k]), '.3f')} / {_fmt(r, '.3f')}")
+            cur.add_row(f"{p_q / 1e3:.0f}", *cells)
+    return err, cur
+
+
+def run_demo(state_dir: Path | None = None, pace: str = "max", console=None) -> str:
+    from rich.console import Console
+
+    from cellctl.campaign import demo_campaign_path, load_campaign
+    from cellctl.commands.daemon import _run_daemon
+
+    console = console or Console()
+    camp = load_campaign(demo_campaign_path())
+    sd = Path(state_dir) if state_dir else \
+        Path.cwd() / "cellctl-demo" / datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    listen = [f"tcp/127.0.0.1:{free_loopback_port()}"]
+    t0 = time.monotonic()
+    outcome, daemon = _run_daemon(camp, pace=pace, state_dir=sd, listen=listen, worker=True,
+                                  report=True, console=console, over_zenoh=True, title="cellctl demo")
+    wall = time.monotonic() - t0
+    err, cur = result_tables(daemon.state_dir)
+    console.print(err)
+    console.print(cur)
+    console.print(f"demo {outcome} in {wall:.0f} s wall time; state directory {daemon.state_dir}")
+    return outcome

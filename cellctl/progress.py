@@ -1,0 +1,150 @@
+"""Progress display of a running campaign (rich): one bar, the current sweep, notable events.
+
+With ``over_zenoh`` the display is a real operator client: it reads the daemon's
+status queryable and subscribes to its events over zenoh, exactly as ``cellctl status
+--watch`` on another machine would; otherwise it reads the daemon in-process.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+_SHOWN = {"sweep_recorded", "sweep_analysed", "sweep_failed", "sweep_discarded", "sweep_skipped",
+          "suspender", "limit_trip", "quality_rerun", "analysis_failed", "recovery", "command",
+          "command_refused", "report"}
+
+
+def describe_event(kind: str, message: str, data: dict) -> str | None:
+    """One display line for an event, or None to keep the display calm."""
+    if kind == "state":
+        to = data.get("to")
+        return f"[yellow]{message}[/yellow]" if to in ("paused", "stopping", "failed") or \
+            message.startswith("resumed") else None
+    if kind not in _SHOWN:
+        return None
+    if kind == "limit_trip" and data.get("reaction") == "warn":
+        return None
+    if kind == "suspender" and data.get("transition") not in ("tripped", "released"):
+        return None
+    if kind == "sweep_analysed":
+        s = data.get("summary") or {}
+        figs = []
+        if s.get("observer_dra_rmse_pct") is not None:
+            figs.append(f"observer DRA RMSE {s['observer_dra_rmse_pct']:.2f} % / MAE "
+                        f"{s['observer_dra_mae_pct']:.2f} %")
+        if s.get("hysteresis_rms_pct") is not None:
+            figs.append(f"hysteresis {s['hysteresis_rms_pct']:.2f} %")
+        return f"[green]{message}[/green]" + (f": {', '.join(figs)}" if figs else "")
+    if kind in ("sweep_failed", "analysis_failed", "limit_trip"):
+        return f"[red]{message}[/red]"
+    return message
+
+
+class CampaignProgress:
+    def __init__(self, daemon, console, enabled: bool = True, over_zenoh: bool = False,
+                 period_s: float = 0.5):
+        self.daemon = daemon
+        self.console = console
+        self.enabled = enabled
+        self.over_zenoh = over_zenoh
+        self.period_s = period_s
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._progress = None
+        self._task = None
+        self._session = None
+        self._client = None
+        self._sub = None
+        self._prev_hook = None
+        self.zenoh_status_replies = 0
+
+    def __enter__(self) -> "CampaignProgress":
+        if not self.enabled:
+            return self
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                                  TextColumn("{task.percentage:>5.1f} %"), TimeElapsedColumn(),
+                                  TextColumn("{task.fields[info]}"), console=self.console)
+        self._task = self._progress.add_task("starting", total=100.0, info="")
+        self._progress.start()
+        if not self.over_zenoh:
+            self._prev_hook = self.daemon.on_update
+            self.daemon.on_update = self._on_event
+        self._thread = threading.Thread(target=self._loop, name="progress", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if not self.enabled:
+            return
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        self._refresh()
+        self._progress.stop()
+        if self._prev_hook is not None:
+            self.daemon.on_update = self._prev_hook
+        if self._sub is not None:
+            try:
+                self._sub.undeclare()
+            except Exception:
+                pass
+        if self._session is not None:
+            self._session.close()
+
+    def _on_event(self, kind: str, message: str, data: dict) -> None:
+        line = describe_event(kind, message, data or {})
+        if line and self._progress is not None:
+            self._progress.console.print(line)
+
+    def _connect(self) -> None:
+        from adapters.zenoh_session import open_session
+        from cellctl.daemon import connect_endpoint
+        from cellctl.status import CellClient
+
+        if self.daemon.status is None:
+            return  # the daemon is not serving yet
+        self._session = open_session(connect=[connect_endpoint(self.daemon.listen[0])])
+        self._client = CellClient(self._session, self.daemon.campaign.cell_id, timeout_s=2.0)
+        self._sub = self._client.subscribe(
+            "events", lambda ev: self._on_event(ev.get("kind", ""), ev.get("message", ""),
+                                                ev.get("data") or {}))
+
+    def _status(self) -> dict | None:
+        if not self.over_zenoh:
+            return self.daemon.snapshot() if self.daemon.executor is not None else None
+        if self._client is None:
+            self._connect()
+            if self._client is None:
+                return None
+        st = self._client.status()
+        if st is not None:
+            self.zenoh_status_replies += 1
+        return st
+
+    def _refresh(self) -> None:
+        try:
+            st = self._status()
+        except Exception:  # the daemon is shutting down
+            return
+        if not st:
+            return
+        cur = st.get("current") or {}
+        desc = f"{st.get('state')}" + (f" {cur['sweep_id']} ({cur.get('phase')})" if cur else
+                                       f" ({st.get('phase')})")
+        c = st.get("counts", {})
+        info = f"{c.get('analysed', 0)} analysed, {c.get('recorded', 0)} waiting, " \
+               f"{c.get('pending', 0) + c.get('running', 0)} to run"
+        if c.get("failed"):
+            info += f", {c['failed']} failed"
+        if st.get("pause_reasons"):
+            info += " | paused: " + "; ".join(st["pause_reasons"])
+        self._progress.update(self._task, completed=float(st.get("progress_pct") or 0.0),
+                              description=desc, info=info)
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self._refresh()
+            time.sleep(0)

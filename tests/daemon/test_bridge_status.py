@@ -1,0 +1,153 @@
+"""Bridge and operator interface over real zenoh (loopback), daemon in a thread on the fake cell.
+
+The cell and the analysis are fakes (fakes.py), injected so that these tests exercise
+the zenoh protocol, the outbox and the journal deterministically; the real simulator,
+sweep runner and analyze_sweep are exercised in test_real_campaign.py.
+"""
+
+import json
+import threading
+import time
+
+import pytest
+
+from adapters.zenoh_session import open_session
+from cellctl.bridge import Worker
+from cellctl.daemon import Daemon
+from cellctl.status import CellClient
+from tests.daemon.fakes import FakeCell, fake_analyze, fake_campaign
+
+
+def wait_for(cond, timeout=15.0, what="condition"):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.02)
+    raise AssertionError(f"{what} not reached within {timeout} s")
+
+
+class Running:
+    def __init__(self, tmp_path, port, cell, **kw):
+        self.camp = fake_campaign(tmp_path / "state", port, **kw)
+        self.cell = cell
+        self.d = Daemon(self.camp, run_attempt=cell.run_attempt, probe=cell.probe, analyze=fake_analyze)
+        self.d.prepare()
+        self.out = {}
+        self.t = threading.Thread(target=lambda: self.out.setdefault("outcome", self.d.run()), daemon=True)
+
+    def __enter__(self):
+        self.t.start()
+        wait_for(lambda: self.d.status is not None, what="status server")
+        self.session = open_session(connect=[f"tcp/127.0.0.1:{self.port}"])
+        self.client = CellClient(self.session, self.camp.cell_id, timeout_s=5.0)
+        return self
+
+    @property
+    def port(self):
+        return int(self.camp.operator.endpoints[0].rsplit(":", 1)[1])
+
+    def __exit__(self, *exc):
+        if self.d.executor is not None:
+            self.d.executor.request_abort("test teardown")
+        self.d._abort_drain = True
+        self.t.join(timeout=20)
+        self.session.close()
+
+
+def test_status_commands_credential_and_malformed(tmp_path, free_port):
+    cell = FakeCell(sweep_s=1.0)
+    with Running(tmp_path, free_port, cell) as r:
+        c = r.client
+        events = []
+        sub = c.subscribe("events", events.append)
+        wait_for(c.alive, what="liveliness token")
+        wait_for(lambda: (c.status() or {}).get("current"), what="a sweep running")
+        st = c.status()
+        assert st["state"] == "running" and st["cell_id"] == r.camp.cell_id
+        assert st["current"]["sweep_id"] == "n2000_ivo10_evc10" and st["pending"] == 3
+        assert set(st) >= {"progress_pct", "eta_utc", "counts", "last_result", "change", "phase"}
+
+        # refused without / with a wrong credential, logged in the journal; nothing changes
+        ok, body = c.command("pause", None)
+        assert not ok and body["error"] == "refused: no credential"
+        ok, body = c.command("pause", "guess-guess")
+        assert not ok and body["error"] == "refused: wrong credential"
+        for garbage in (b"\xff\xfe not json", "[1, 2]", json.dumps({"credential": 5}),
+                        json.dumps({"credential": "s3cret-cred", "sudo": True})):
+            ok, body = c.command("abort", None, raw_payload=garbage)
+            assert not ok and body["error"].startswith("malformed payload"), body
+        assert r.d.executor._req.pause is None and r.d.executor._req.abort is None
+        assert c.status()["state"] == "running"
+        refused = r.d.journal.events(kind="command_refused")
+        assert [e.data["why"] for e in refused] == ["no credential", "wrong credential"] + ["malformed"] * 4
+
+        change = c.status()["change"]
+        ok, body = c.command("pause", "s3cret-cred", reason="test pause")
+        assert ok and body["command"] == "pause"
+        wait_for(lambda: c.status()["state"] == "paused", what="paused")
+        st = c.status()
+        assert st["change"] > change and st["pause_reasons"] == ["operator: test pause"]
+        assert r.d.journal.attempts("n2000_ivo10_evc10")[0].outcome == "discarded"
+        ok, body = c.command("resume", "s3cret-cred")
+        assert ok
+        wait_for(lambda: c.status()["state"] == "running", what="resumed")
+        ok, body = c.command("abort", "s3cret-cred")
+        assert ok
+        r.t.join(timeout=15)
+        assert r.out["outcome"] == "aborted"
+        kinds = {e["kind"] for e in events}
+        assert {"sweep_started", "state", "command", "command_refused"} <= kinds
+        sub.undeclare()
+    # the token disappears with the daemon
+    s = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
+    try:
+        assert CellClient(s, r.camp.cell_id, timeout_s=1.0).alive() is False
+    finally:
+        s.close()
+
+
+def test_worker_down_sweeps_wait_in_outbox_then_analysed_once(tmp_path, free_port):
+    cell = FakeCell(sweep_s=0.05)
+    with Running(tmp_path, free_port, cell, in_process_worker=False, reoffer_s=0.3) as r:
+        wait_for(lambda: r.d.phase == "waiting for analysis", what="all sweeps recorded")
+        time.sleep(0.8)  # several re-offers go unanswered
+        j = r.d.journal
+        assert j.counts()["recorded"] == 3 and len(j.outbox()) == 3
+        assert all(e.offers >= 2 for e in j.outbox())  # re-offered while nobody listened
+        # two workers come up: they share the backlog by claims, each sweep analysed once
+        sessions = [open_session(connect=[f"tcp/127.0.0.1:{free_port}"]) for _ in range(2)]
+        workers = [Worker(s, r.camp.cell_id, f"w{i}", analyze=fake_analyze).start()
+                   for i, s in enumerate(sessions)]
+        try:
+            r.t.join(timeout=20)
+            assert r.out["outcome"] == "completed"
+        finally:
+            for w in workers:
+                w.stop()
+            for s in sessions:
+                s.close()
+        assert j.counts()["analysed"] == 3 and j.outbox() == []
+        assert len(j.results()) == 3
+        assert sum(w.analysed_count for w in workers) == 3  # no sweep analysed twice
+        assert len(j.events(kind="sweep_analysed")) == 3
+        files = sorted(p.name for p in (r.d.state_dir / "results").glob("*.json"))
+        assert files == sorted(f"{s.sweep_id}.json" for s in j.sweeps())
+        res = json.loads((r.d.state_dir / "results" / files[0]).read_text())
+        assert res["result"]["recording_text"].endswith("attempt 1\n")  # the offered file was read
+
+
+def test_duplicate_results_do_not_count_twice(tmp_path, free_port):
+    """At-least-once: the same analysed message delivered twice is stored once."""
+    cell = FakeCell(sweep_s=0.05)
+    with Running(tmp_path, free_port, cell, in_process_worker=False, reoffer_s=0.3) as r:
+        wait_for(lambda: r.d.phase == "waiting for analysis", what="all sweeps recorded")
+        sid = r.d.journal.outbox()[0].sweep_id
+        msg = {"sweep_id": sid, "attempt": 1, "worker": "dup", "ok": True,
+               "result": {"quality": {"hysteresis_rms_pct": 0.1}}, "summary": {"x": 1}}
+        for _ in range(3):
+            r.session.put(f"cell/{r.camp.cell_id}/sweeps/{sid}/analysed", json.dumps(msg))
+        wait_for(lambda: r.d.journal.result(sid) is not None, what="result stored")
+        time.sleep(0.3)
+        assert len(r.d.journal.events(kind="sweep_analysed")) == 1
+        assert r.d.journal.result(sid).worker == "dup"
