@@ -1,0 +1,127 @@
+"""``cellctl sim steady`` and ``cellctl bench sim``: the simulated engine from the shell.
+
+Heavy imports (numba, the simulator) happen inside the command functions so that
+``cellctl --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cellctl.cli_app import bench_app, sim_app
+from cellctl.errors import UserError
+
+
+def parse_range_bar(text: str) -> list[float]:
+    """``start:stop:step`` in bar, inclusive of stop, or one value -> pressures [Pa]."""
+    parts = text.split(":")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise UserError(f"--p-im: expected start:stop:step in bar, e.g. 0.3:2.0:0.1 (got {text!r})") from None
+    if len(vals) == 1:
+        out = vals
+    elif len(vals) == 3:
+        start, stop, step = vals
+        if not step > 0:
+            raise UserError(f"--p-im: step must be > 0 (got {step:g})")
+        if stop < start:
+            raise UserError(f"--p-im: stop must be >= start (got {start:g}:{stop:g})")
+        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        if n > 10000:
+            raise UserError(f"--p-im: {n} points is too many (at most 10000)")
+        out = [start + i * step for i in range(n)]
+    else:
+        raise UserError(f"--p-im: expected start:stop:step in bar, e.g. 0.3:2.0:0.1 (got {text!r})")
+    if any(not (0.05 <= v <= 5.0) for v in out):
+        raise UserError("--p-im: pressures must lie within 0.05 .. 5.0 bar")
+    return [round(v, 9) * 1e5 for v in out]
+
+
+@sim_app.command("steady")
+def sim_steady(
+    engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: gtdi_1l0)"),
+    speed: float = typer.Option(3000.0, "--speed", help="engine speed [rpm]"),
+    p_im: str = typer.Option("0.3:2.0:0.1", "--p-im", help="manifold pressures [bar], start:stop:step"),
+    ivo: Optional[float] = typer.Option(None, "--ivo", help="IVO [deg crank BTDC] (default: engine file)"),
+    evc: Optional[float] = typer.Option(None, "--evc", help="EVC [deg crank ATDC] (default: engine file)"),
+    dp_th: Optional[float] = typer.Option(None, "--dp-th", help="throttle reserve [kPa] (default: engine file)"),
+    as_json: bool = typer.Option(False, "--json", help="print a JSON list of points"),
+) -> None:
+    """Steady-state reference curve eta_v(p_im) at one speed and cam point."""
+    from simulator import load_engine, steady_curve
+
+    eng = load_engine(engine)
+    lim = eng.limits
+    if not (lim.speed_min_rpm * 0.5 <= speed <= lim.speed_max_rpm):
+        raise UserError(f"--speed: {speed:g} rpm is outside the engine's range "
+                        f"{lim.speed_min_rpm * 0.5:g} .. {lim.speed_max_rpm:g} rpm")
+    c = eng.cams
+    if ivo is not None and not (c.ivo_min_deg <= ivo <= c.ivo_max_deg):
+        raise UserError(f"--ivo: {ivo:g} deg is outside {c.ivo_min_deg:g} .. {c.ivo_max_deg:g}")
+    if evc is not None and not (c.evc_min_deg <= evc <= c.evc_max_deg):
+        raise UserError(f"--evc: {evc:g} deg is outside {c.evc_min_deg:g} .. {c.evc_max_deg:g}")
+    if dp_th is not None and not (0.0 <= dp_th <= 100.0):
+        raise UserError(f"--dp-th: {dp_th:g} kPa is outside 0 .. 100 kPa")
+    targets = parse_range_bar(p_im)
+    df = steady_curve(eng, speed, targets, ivo, evc, None if dp_th is None else dp_th * 1e3)
+    if as_json:
+        typer.echo(json.dumps(json.loads(df.to_json(orient="records")), indent=1))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    tab = Table(title=f"{eng.name}: steady state at {speed:g} rpm, IVO {df.ivo_deg.iloc[0]:g}, "
+                      f"EVC {df.evc_deg.iloc[0]:g} deg, dp_th {df.dp_th_pa.iloc[0] / 1e3:g} kPa")
+    for name in ("p_im [bar]", "eta_v", "cyl [g/s]", "MAF [g/s]", "throttle [deg]", "wastegate",
+                 "p2 [bar]", "p_em [bar]", "T_im [K]", "T_em [K]", "turbo [krpm]", "ok"):
+        tab.add_column(name, justify="right")
+    for r in df.itertuples():
+        tab.add_row(f"{r.p_im_pa / 1e5:.3f}", f"{r.eta_v:.4f}", f"{r.mdot_cyl_kg_s * 1e3:.2f}",
+                    f"{r.mdot_maf_kg_s * 1e3:.2f}", f"{r.throttle_deg:.2f}", f"{r.wastegate:.3f}",
+                    f"{r.p2_pa / 1e5:.3f}", f"{r.p_em_pa / 1e5:.3f}", f"{r.t_im_k:.1f}",
+                    f"{r.t_em_k:.0f}", f"{r.n_tc_rpm / 1e3:.1f}", "yes" if r.reached else "NO")
+    Console().print(tab)
+    if not df.reached.all():
+        typer.echo(f"{int((~df.reached).sum())} point(s) not reachable at this speed "
+                   "(ok = NO: the closest settled state is shown)")
+
+
+@bench_app.command("sim")
+def bench_sim(
+    engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: gtdi_1l0)"),
+    speed: float = typer.Option(3000.0, "--speed", help="engine speed [rpm]"),
+    t_ramp: float = typer.Option(30.0, "--t-ramp", help="ramp time [s]"),
+    as_json: bool = typer.Option(False, "--json", help="print the figures as JSON"),
+) -> None:
+    """Simulated seconds per wall-clock second: a dual-ramp sweep, 100 Hz Python loop."""
+    from simulator.bench import run_bench
+
+    if not (1.0 <= t_ramp <= 600.0):
+        raise UserError(f"--t-ramp: {t_ramp:g} s is outside 1 .. 600 s")
+    res = run_bench(engine, speed, t_ramp)
+    if as_json:
+        typer.echo(json.dumps(res, indent=1))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    tab = Table(title="simulator speed (simulated s per wall-clock s)")
+    tab.add_column("what")
+    tab.add_column("value", justify="right")
+    for key, label in (("warmup_s", "numba warm-up / cache load [s]"),
+                       ("setup_s", "feed-forward curve + reset [s]"),
+                       ("sweep_sim_s", "sweep length, simulated [s]"),
+                       ("loop_wall_s", "100 Hz loop, wall clock [s]"),
+                       ("realtime_factor", "real-time factor, 100 Hz loop (x)"),
+                       ("kernel_realtime_factor", "real-time factor, kernel only (x)"),
+                       ("us_per_period", "wall time per 10 ms period [us]"),
+                       ("internal_step_s", "internal step [s]")):
+        v = res[key]
+        tab.add_row(label, f"{v:.4g}" if isinstance(v, float) else str(v))
+    Console().print(tab)

@@ -1,0 +1,56 @@
+"""Speed of the simulator in the way control loops use it (``cellctl bench sim``).
+
+A full smoothed dual-ramp sweep (p_im 0.3 -> 2.0 bar -> 0.3 bar, 10 s holds) at one
+speed, driven by :class:`simulator.drive.FeedForwardDriver` from a 100 Hz Python loop
+that calls command / advance / sensors / truth each period, exactly as an adapter
+would. Reported after the numba warm-up (compilation, or loading the cache), which is
+reported separately, as is the bare kernel (one advance call for the whole sweep).
+"""
+
+from __future__ import annotations
+
+import time
+
+
+def run_bench(engine_path=None, speed_rpm: float = 3000.0, t_ramp_s: float = 30.0,
+              p_min_pa: float = 0.3e5, p_max_pa: float = 2.0e5) -> dict:
+    """Measure and return the figures (dict, JSON-serialisable)."""
+    t0 = time.perf_counter()
+    from simulator import EngineSimulator, load_engine
+    from simulator.drive import dual_ramp_driver
+
+    eng = load_engine(engine_path)
+    sim = EngineSimulator(eng, seed=0)
+    sim.advance(0.01)
+    sim.sensors()
+    sim.truth()
+    t1 = time.perf_counter()
+    drv, duration = dual_ramp_driver(eng, speed_rpm, p_min_pa, p_max_pa, t_ramp_s)
+    sim.reset(speed_rpm=speed_rpm, p_im_pa=p_min_pa)
+    t2 = time.perf_counter()
+    period = 0.01
+    n = int(round(duration / period))
+    for k in range(n):
+        s = sim.sensors()
+        sim.command(drv(sim.time_s, s))
+        sim.advance(period)
+        sim.truth()
+    t3 = time.perf_counter()
+    sim.reset(speed_rpm=speed_rpm, p_im_pa=p_min_pa)
+    t4 = time.perf_counter()
+    sim.advance(duration)
+    t5 = time.perf_counter()
+    loop = t3 - t2
+    return {
+        "engine": eng.name,
+        "speed_rpm": speed_rpm,
+        "t_ramp_s": t_ramp_s,
+        "warmup_s": t1 - t0,
+        "setup_s": t2 - t1,
+        "sweep_sim_s": duration,
+        "loop_wall_s": loop,
+        "realtime_factor": duration / loop,
+        "kernel_realtime_factor": duration / (t5 - t4),
+        "us_per_period": loop / n * 1e6,
+        "internal_step_s": sim.dt_internal_s,
+    }

@@ -1,0 +1,202 @@
+"""Component laws of the air path, scalar and compiled (numba), one per function.
+
+Each returns the flow and, where the integrator treats it implicitly, its partial
+derivatives with respect to the pressures on either side (see
+:mod:`simulator.integrator` for why). Pressures [Pa], temperatures [K], flows [kg/s].
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from simulator.layout import (
+    P_C_EMAX, P_C_EMIN, P_C_EQCURV, P_C_EQOPT, P_C_EUCURV, P_C_EUOPT, P_C_HEAD, P_C_NREF,
+    P_C_PREF, P_C_Q0, P_C_QREF, P_C_TREF, P_E_GAMMA, P_E_T0, P_E_TN, P_E_TP, P_EV_IVC0,
+    P_EV_IVCCURV, P_EV_IVCN, P_EV_NCURV, P_EV_NPEAK, P_EV_OV, P_EV_PEAK, P_EV_TEMK,
+    P_EV_TEMREF, P_EV_TIMREF, P_IDUR, P_RC, P_T_BSR, P_T_EMAX, P_T_RAD, P_TH_A0, P_TH_CD,
+    P_TH_D, P_TH_LEAK, R_AIR,
+)
+
+# Psi (3.3) has an infinite slope at pr -> 1; above PR_LIN it is replaced by its chord
+# to (1, 0). This only matters for a wide-open throttle or wastegate at tiny pressure drop.
+PR_LIN = 0.995
+
+
+@njit(cache=True)
+def psi_constants(g):
+    """(pr_crit, Psi_choked, slope of the chord above PR_LIN) of :func:`psi_flow` for g."""
+    pr_crit = (2.0 / (g + 1.0)) ** (g / (g - 1.0))
+    choke = math.sqrt(g) * (2.0 / (g + 1.0)) ** ((g + 1.0) / (2.0 * (g - 1.0)))
+    c = 2.0 * g / (g - 1.0)
+    s = PR_LIN ** (1.0 / g) * math.sqrt(c * (1.0 - PR_LIN ** ((g - 1.0) / g))) / (1.0 - PR_LIN)
+    return pr_crit, choke, s
+
+
+@njit(cache=True)
+def psi_flow(pr, g, pc):
+    """Flow function Psi(pr) of a compressible restriction, (3.3)-(3.4), and dPsi/dpr.
+
+    Subsonic: Psi = pr^(1/g) sqrt(2g/(g-1) (1 - pr^((g-1)/g))); choked below
+    pr_crit = (2/(g+1))^(g/(g-1)): Psi = sqrt(g) (2/(g+1))^((g+1)/(2(g-1))).
+    For pr > PR_LIN the chord to Psi(1) = 0 (linear, finite slope).
+    ``pc`` = :func:`psi_constants` (g), computed once per call of the integrator.
+    """
+    if pr <= pc[0]:
+        return pc[1], 0.0
+    if pr >= PR_LIN:
+        return pc[2] * (1.0 - pr), -pc[2]
+    c = 2.0 * g / (g - 1.0)
+    b = pr ** ((g - 1.0) / g)
+    a = pr / b  # pr^(1/g), since 1/g + (g-1)/g = 1
+    root = math.sqrt(c * (1.0 - b))
+    val = a * root
+    dval = val / (g * pr) - a * c * (g - 1.0) / g * b / pr / (2.0 * root)
+    return val, dval
+
+
+@njit(cache=True)
+def restriction_flow(cda, pa, ta, pb, tb, g, pc):
+    """Compressible restriction flow a -> b (3.2), signed, and (dq/dpa, dq/dpb).
+
+    mdot = Cd*A * p_in / sqrt(R T_in) * Psi(p_out / p_in); reverse flow uses b as inlet.
+    """
+    if pa >= pb:
+        k = cda / math.sqrt(R_AIR * ta)
+        pr = pb / pa
+        ps, dps = psi_flow(pr, g, pc)
+        return k * pa * ps, k * (ps - pr * dps), k * dps
+    k = cda / math.sqrt(R_AIR * tb)
+    pr = pa / pb
+    ps, dps = psi_flow(pr, g, pc)
+    return -k * pb * ps, -k * dps, -k * (ps - pr * dps)
+
+
+@njit(cache=True)
+def incompressible_flow(cda, pa, ta, pb, tb, dp_lin):
+    """Incompressible restriction (air filter) a -> b (3.5), signed, and dq/dpb.
+
+    mdot = Cd*A sqrt(2 p_in (p_in - p_out) / (R T_in)); linear below dp_lin so the
+    slope stays finite at zero flow.
+    """
+    dp = pa - pb
+    p_in = pa if dp >= 0.0 else pb
+    t_in = ta if dp >= 0.0 else tb
+    k = cda * math.sqrt(2.0 * p_in / (R_AIR * t_in))
+    adp = abs(dp)
+    if adp < dp_lin:
+        return k * dp / math.sqrt(dp_lin), -k / math.sqrt(dp_lin)
+    q = k * math.sqrt(adp)
+    dq = -0.5 * k / math.sqrt(adp)
+    return (q if dp >= 0.0 else -q), dq
+
+
+@njit(cache=True)
+def throttle_cda(theta_deg, P):
+    """Effective throttle area Cd*A(theta) [m^2], theta 0 (closed stop) .. 90 (wide open).
+
+    Plate geometry: A = pi D^2/4 (1 - cos(alpha)/cos(alpha0)) + leak, with the plate angle
+    alpha running from alpha0 (closed stop) to 90 deg.
+    """
+    th = min(max(theta_deg, 0.0), 90.0)
+    a0 = P[P_TH_A0]
+    alpha = a0 + th / 90.0 * (0.5 * math.pi - a0)
+    area = 0.25 * math.pi * P[P_TH_D] ** 2 * (1.0 - math.cos(alpha) / math.cos(a0))
+    return P[P_TH_CD] * (area + P[P_TH_LEAK])
+
+
+@njit(cache=True)
+def throttle_angle_for(cda, P):
+    """Inverse of :func:`throttle_cda`: the angle [deg] giving Cd*A (clipped to 0..90)."""
+    a0 = P[P_TH_A0]
+    a_full = 0.25 * math.pi * P[P_TH_D] ** 2
+    frac = (cda / P[P_TH_CD] - P[P_TH_LEAK]) / a_full
+    c = math.cos(a0) * (1.0 - frac)
+    if c >= math.cos(a0):
+        return 0.0
+    if c <= 0.0:
+        return 90.0
+    alpha = math.acos(c)
+    return min(max((alpha - a0) / (0.5 * math.pi - a0) * 90.0, 0.0), 90.0)
+
+
+@njit(cache=True)
+def compressor_map(omega, q, p_in, t_in, P, g):
+    """Compressor map regression (3.6)-(3.9): PI_c(omega, mdot), dPI/dmdot, eta_c, head.
+
+    Corrected speed u = N sqrt(T_ref/T_in) / N_ref, corrected flow qn = mdot sqrt(T_in/T_ref)
+    (p_ref/p_in) / q_ref. Head  h = PI^((g-1)/g) - 1 = head (u^2 - qn|qn| / q0^2): monotonically
+    falling in flow (no surge branch), shut-off head at zero flow, a pure loss at standstill.
+    eta_c = eta_max - k_q (qn - q_opt u)^2 - k_u (u - u_opt)^2, clipped to [eta_min, eta_max].
+    """
+    th = math.sqrt(t_in / P[P_C_TREF])
+    dq_dm = th * P[P_C_PREF] / p_in / P[P_C_QREF]
+    u = omega * 30.0 / math.pi / th / P[P_C_NREF]
+    qn = q * dq_dm
+    q0 = P[P_C_Q0]
+    hd = P[P_C_HEAD]
+    h = hd * (u * u - qn * abs(qn) / (q0 * q0))
+    dh = -2.0 * hd * abs(qn) / (q0 * q0) * dq_dm
+    if h < -0.5:
+        h, dh = -0.5, 0.0
+    ex = g / (g - 1.0)
+    pi_c = (1.0 + h) ** ex
+    dpi = ex * pi_c / (1.0 + h) * dh
+    eta = P[P_C_EMAX] - P[P_C_EQCURV] * (qn - P[P_C_EQOPT] * u) ** 2 \
+        - P[P_C_EUCURV] * (u - P[P_C_EUOPT]) ** 2
+    eta = min(max(eta, P[P_C_EMIN]), P[P_C_EMAX])
+    return pi_c, dpi, eta, h
+
+
+@njit(cache=True)
+def turbine_efficiency(omega, p_em, t_em, p_es, P):
+    """Turbine efficiency from the blade speed ratio BSR = omega r / c_s, (3.14)-(3.15).
+
+    c_s = sqrt(2 cp T_em (1 - (p_es/p_em)^((g-1)/g))); eta_t = eta_max (1 - ((BSR-opt)/opt)^2).
+    Returns (eta_t, expansion term 1 - pr^((g-1)/g)).
+    """
+    g = P[P_E_GAMMA]
+    if p_em <= p_es:
+        return 0.0, 0.0
+    cp = g * R_AIR / (g - 1.0)
+    ex = 1.0 - (p_es / p_em) ** ((g - 1.0) / g)
+    cs = math.sqrt(2.0 * cp * t_em * ex)
+    bsr = omega * P[P_T_RAD] / cs
+    opt = P[P_T_BSR]
+    eta = P[P_T_EMAX] * (1.0 - ((bsr - opt) / opt) ** 2)
+    return min(max(eta, 0.0), P[P_T_EMAX]), ex
+
+
+@njit(cache=True)
+def exhaust_gas_temperature(speed_rpm, p_im_pa, P):
+    """Cylinder-out exhaust gas temperature [K]: regression in speed and load."""
+    return P[P_E_T0] + P[P_E_TN] * speed_rpm / 1000.0 + P[P_E_TP] * p_im_pa / 1e5
+
+
+@njit(cache=True)
+def eta_v_true(speed_rpm, p_im, t_im, p_em, t_em, ivo_deg, evc_deg, P, g):
+    """The engine's "true" (quasi-steady) volumetric efficiency, referred to p_im and T_im.
+
+    eta_v = E_n * F_p * F_T * F_Tim with
+    * E_n  = peak - c_n ((n - n_peak)/1000)^2 - c_ivc ((IVC - IVC_opt(n))/10)^2: tuning
+      and inlet closing; IVC after BDC = duration - IVO - 180, IVC_opt = ivc0 + ivcn n/1000;
+    * F_p  = (r_c - k_ov (p_em/p_im)^(1/g)) / (r_c - k_ov), k_ov = 1 + c_ov * overlap/10:
+      residual gas and backflow grow with the exhaust-to-intake pressure ratio and with
+      valve overlap (IVO + EVC);
+    * F_T  = 1 - c_T x_r (T_em - T_em,ref)/T_em,ref with x_r = (p_em/p_im)^(1/g)/r_c: hot
+      residual gas heats the charge;
+    * F_Tim = sqrt(T_im / T_im,ref), the temperature dependence of correction (6.1).
+    """
+    rc = P[P_RC]
+    ivc = P[P_IDUR] - ivo_deg - 180.0
+    ivc_opt = P[P_EV_IVC0] + P[P_EV_IVCN] * speed_rpm / 1000.0
+    e_n = P[P_EV_PEAK] - P[P_EV_NCURV] * ((speed_rpm - P[P_EV_NPEAK]) / 1000.0) ** 2 \
+        - P[P_EV_IVCCURV] * ((ivc - ivc_opt) / 10.0) ** 2
+    overlap = max(ivo_deg + evc_deg, 0.0)
+    k_ov = 1.0 + P[P_EV_OV] * overlap / 10.0
+    rr = (p_em / p_im) ** (1.0 / g)
+    f_p = (rc - k_ov * rr) / (rc - k_ov)
+    f_t = 1.0 - P[P_EV_TEMK] * rr / rc * (t_em - P[P_EV_TEMREF]) / P[P_EV_TEMREF]
+    f_tim = math.sqrt(t_im / P[P_EV_TIMREF])
+    return min(max(e_n * f_p * f_t * f_tim, 0.05), 1.3)
