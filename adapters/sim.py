@@ -19,14 +19,22 @@ from sweeps import schema
 
 
 def engine_idle_values(engine: Any) -> dict[str, float]:
-    """Idle speed / throttle from an engine definition's limits, when it declares them."""
+    """The safe state's idle speed / throttle from an engine definition's ``[limits]``, if any."""
     out: dict[str, float] = {}
     limits = getattr(engine, "limits", None)
-    for key in ("idle_speed_rpm", "idle_throttle_deg"):
-        value = getattr(limits, key, None) if limits is not None else None
+    for ours, theirs in (("idle_speed_rpm", "idle_rpm"), ("idle_throttle_deg", "throttle_idle_deg")):
+        value = getattr(limits, theirs, None) if limits is not None else None
         if value is not None:
-            out[key] = float(value)
+            out[ours] = float(value)
     return out
+
+
+def simulator_metadata(sim: Any, engine: Any = None) -> dict[str, Any]:
+    """Recording metadata of a simulator plus the engine's idle values (for the safe state)."""
+    meta = dict(sim.metadata())
+    meta.update(engine_idle_values(engine if engine is not None else getattr(sim, "eng", None)))
+    meta.setdefault("producer", "simulator")
+    return meta
 
 
 def build_simulator(engine: Any = None, seed: int = 0) -> tuple[Any, Any]:
@@ -106,9 +114,7 @@ class SimAdapter(CellAdapter):
         self._sim.reset(**self._initial)
         for fault in self._faults:
             self._sim.inject(fault)
-        meta = dict(self._sim.metadata())
-        meta.update(engine_idle_values(self._engine))
-        meta.setdefault("producer", "simulator")
+        meta = simulator_metadata(self._sim, self._engine)
         meta["adapter"] = "sim"
         meta["control_period_s"] = self.control_period_s
         self._meta = meta

@@ -98,8 +98,13 @@ class CanGateway:
             self.sim.inject(fault)
 
     def metadata(self) -> dict[str, Any]:
+        """The simulator's recording metadata (the host passes it to CanAdapter: CAN does not carry it)."""
+        from adapters.sim import simulator_metadata
+
         with self._lock:
-            return dict(self.sim.metadata())
+            meta = simulator_metadata(self.sim)
+        meta["served_by"] = "can-sim-gateway"
+        return meta
 
     # ---- serving -------------------------------------------------------------------------------
     def _serve(self) -> None:

@@ -9,16 +9,24 @@ at a known operating point; ``inject(fault)`` passes a fault to the simulator be
 from __future__ import annotations
 
 import contextlib
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
 import uuid
+from types import SimpleNamespace
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import pytest
 
 from adapters.base import CellAdapter, make_adapter
-from tests.adapters.fake_sim import FakeFault, FakeSimulator
+from simulator import FaultSpec
+from tests.adapters.fake_sim import FakeFault
 
-BACKENDS = ["sim", "can"]
+BACKENDS = ["sim", "can", "zenoh"]
 INITIAL = dict(speed_rpm=2000.0, p_im_pa=50e3)
 
 
@@ -48,14 +56,14 @@ class Cell:
     fault: Callable[..., Any] = field(default=FakeFault)
 
 
-def _sim_cell() -> Cell:
+def _sim_cell(engine_sim) -> Cell:
     state: dict[str, Any] = {}
 
     @contextlib.contextmanager
     def open_(**overrides):
-        sim = RecordingSimulator(FakeSimulator(seed=1))
+        sim = RecordingSimulator(engine_sim)
         state["sim"] = sim
-        cfg = dict(INITIAL, simulator=sim, actuators_factory=lambda c: c, pace="max")
+        cfg = dict(INITIAL, simulator=sim, pace="max")
         cfg.update(overrides)
         cell = make_adapter("sim", **cfg)
         state["cell"] = cell
@@ -63,10 +71,10 @@ def _sim_cell() -> Cell:
             yield cell
 
     return Cell("sim", open_, inject=lambda f: state["sim"].inject(f),
-                last_command=lambda: state["sim"].last_command)
+                last_command=lambda: state["sim"].last_command, fault=FaultSpec)
 
 
-def _can_cell() -> Cell:
+def _can_cell(engine_sim) -> Cell:
     from adapters.can import CanGateway
 
     state: dict[str, Any] = {}
@@ -74,22 +82,119 @@ def _can_cell() -> Cell:
     @contextlib.contextmanager
     def open_(**overrides):
         channel = f"cellctl-test-{uuid.uuid4().hex}"
-        sim = RecordingSimulator(FakeSimulator(seed=1))
+        sim = RecordingSimulator(engine_sim)
         sim.reset(**INITIAL)
         state["sim"] = sim
-        with CanGateway(sim, interface="virtual", channel=channel, actuators_factory=lambda c: c) as gw:
+        with CanGateway(sim, interface="virtual", channel=channel) as gw:
             state["gw"] = gw
             cfg = dict(interface="virtual", channel=channel, pace="max", metadata=gw.metadata(), reply_timeout_s=2.0)
             cfg.update(overrides)
             with make_adapter("can", **cfg) as cell:
                 yield cell
 
-    return Cell("can", open_, inject=lambda f: state["gw"].inject(f), last_command=lambda: state["sim"].last_command)
+    return Cell("can", open_, inject=lambda f: state["gw"].inject(f), last_command=lambda: state["sim"].last_command,
+                fault=FaultSpec)
 
 
-_FACTORIES = {"sim": _sim_cell, "can": _can_cell}
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class GatewayProcess:
+    endpoint: str
+    cell_id: str
+    proc: subprocess.Popen
+
+
+def start_gateway_process(argv: list[str], endpoint: str, cell_id: str, timeout_s: float = 60.0) -> GatewayProcess:
+    """Start a gateway subprocess and wait for its 'ready' line (killed by the caller in a finally)."""
+    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+
+    def pump():
+        for line in proc.stdout:
+            lines.append(line)
+
+    threading.Thread(target=pump, daemon=True).start()
+    deadline = time.monotonic() + timeout_s
+    while not any("ready" in line for line in lines):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise RuntimeError(f"gateway did not start: rc={proc.poll()} {proc.stderr.read()[-2000:]}")
+        time.sleep(0.05)
+    return GatewayProcess(endpoint, cell_id, proc)
+
+
+def stop_process(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
+@pytest.fixture(scope="session")
+def zenoh_gateway():
+    """One gateway process for the session (tests reset it on open); loopback, a free port."""
+    endpoint, cell_id = f"tcp/127.0.0.1:{free_port()}", f"test-{uuid.uuid4().hex[:8]}"
+    gw = start_gateway_process(["-m", "cellctl.cli", "sim-gateway", "--listen", endpoint, "--cell-id", cell_id,
+                                "--pace", "max"], endpoint, cell_id)
+    try:
+        yield gw
+    finally:
+        stop_process(gw.proc)
+
+
+@pytest.fixture(scope="session")
+def zenoh_probe(zenoh_gateway):
+    """A session of the test's own that reads the gateway's io/info."""
+    from adapters.zenoh_session import open_session
+
+    session = open_session(connect=[zenoh_gateway.endpoint])
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def _zenoh_cell(gw: GatewayProcess, probe) -> Cell:
+    state: dict[str, Any] = {}
+
+    @contextlib.contextmanager
+    def open_(**overrides):
+        cfg = dict(cell_id=gw.cell_id, connect=[gw.endpoint], pace="max", reset=INITIAL, reply_timeout_s=2.0)
+        cfg.update(overrides)
+        with make_adapter("zenoh", **cfg) as cell:
+            state["cell"] = cell
+            yield cell
+
+    def last_command():
+        for reply in probe.get(f"cell/{gw.cell_id}/io/info", timeout=2.0):
+            cmd = json.loads(reply.ok.payload.to_bytes())["last_command"]
+            return None if cmd is None else SimpleNamespace(**cmd)
+        raise AssertionError("gateway did not answer io/info")
+
+    return Cell("zenoh", open_, inject=lambda f: state["cell"].inject(f), last_command=last_command,
+                fault=FaultSpec)
+
+
+@pytest.fixture(scope="session")
+def engine_sim():
+    """One EngineSimulator of the shipped engine for the session (each adapter open resets it)."""
+    from simulator import EngineSimulator, load_engine
+
+    return EngineSimulator(load_engine(), seed=1)
 
 
 @pytest.fixture(params=BACKENDS)
 def simulated_cell(request) -> Cell:
-    return _FACTORIES[request.param]()
+    if request.param == "sim":
+        return _sim_cell(request.getfixturevalue("engine_sim"))
+    if request.param == "can":
+        return _can_cell(request.getfixturevalue("engine_sim"))
+    return _zenoh_cell(request.getfixturevalue("zenoh_gateway"), request.getfixturevalue("zenoh_probe"))
