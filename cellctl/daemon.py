@@ -246,6 +246,14 @@ class Daemon:
             opts.setdefault("engine", str(engine) if engine else None)
             opts.setdefault("pace", self.pace)
             opts.setdefault("truth", True)
+            faults = opts.get("faults")
+            if faults:  # dry runs inject faults from the campaign file: [adapter.options] faults
+                from simulator import FaultSpec
+
+                try:
+                    opts["faults"] = tuple(FaultSpec(**f) if isinstance(f, dict) else f for f in faults)
+                except TypeError as exc:
+                    raise UserError(f"adapter.options.faults: {exc}") from None
             first = self.journal.next_pending()
             if first is not None:
                 opts.setdefault("speed_rpm", first.speed_rpm)

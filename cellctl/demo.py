@@ -39,10 +39,11 @@ def result_tables(state_dir: Path):
 
     j = Journal.open(state_dir, readonly=True)
     rows = [s for s in j.sweeps() if s.status == "analysed" and s.superseded_by is None]
-    err = Table(title="eta_v accuracy against the simulator's steady state (dual-ramp averaged)")
-    for col in ("sweep", "speed [rpm]", "ramp [s]", "observer RMSE %", "observer MAE %",
-                "MAF-only RMSE %", "MAF-only MAE %", "hysteresis %", "success"):
-        err.add_column(col, justify="left" if col == "sweep" else "right")
+    err = Table(title="eta_v error against the simulator's steady state, dual-ramp averaged [%]",
+                caption="success: observer RMSE < 1 % and MAE < 2 % (method.md 5)")
+    for col in ("rpm", "ramp s", "observer RMSE", "observer MAE", "MAF-only RMSE", "MAF-only MAE",
+                "up/down hyst.", "success"):
+        err.add_column(col, justify="right")
     curves = {}
     for s in rows:
         res = json.loads(Path(s.result_path).read_text())["result"] or {}
@@ -52,7 +53,7 @@ def result_tables(state_dir: Path):
         ok = obs.get("rmse_pct") is not None and obs["rmse_pct"] < SUCCESS_RMSE_PCT and \
             obs.get("mae_pct") is not None and obs["mae_pct"] < SUCCESS_MAE_PCT
         h = (res.get("quality") or {}).get("hysteresis_rms_pct")
-        err.add_row(s.sweep_id, f"{s.speed_rpm:g}", f"{s.t_ramp_s:g}", _fmt(obs.get("rmse_pct")),
+        err.add_row(f"{s.speed_rpm:g}", f"{s.t_ramp_s:g}", _fmt(obs.get("rmse_pct")),
                     _fmt(obs.get("mae_pct")), _fmt(maf.get("rmse_pct")), _fmt(maf.get("mae_pct")),
                     _fmt(h), "[green]yes[/green]" if ok else "[red]no[/red]")
         p = np.asarray(res.get("p_im_pa") or [], float)
@@ -66,13 +67,18 @@ def result_tables(state_dir: Path):
     for n in speeds:
         cur.add_column(f"{n:g} rpm", justify="right")
     if curves:
-        lo = max(np.nanmin(c[0]) for c in curves.values() if len(c[0]))
-        hi = min(np.nanmax(c[0]) for c in curves.values() if len(c[0]))
-        for p_q in np.linspace(lo, hi, 7):
+        finite = [c[0][np.isfinite(c[1])] for c in curves.values()]
+        lo = min(f.min() for f in finite if len(f))
+        hi = max(f.max() for f in finite if len(f))
+        for p_q in np.linspace(lo, hi, 8):
             cells = []
             for n in speeds:
                 p, eta, ref = curves[n]
-                k = int(np.argmin(np.abs(p - p_q)))
+                ok = np.isfinite(eta)
+                if not ok.any() or p_q < p[ok].min() - 1.0 or p_q > p[ok].max() + 1.0:
+                    cells.append("-")  # outside what this sweep covered
+                    continue
+                k = int(np.argmin(np.abs(np.where(ok, p, np.inf) - p_q)))
                 r = None
                 if ref.get("p_im_pa") and ref.get("eta_v"):
                     r = float(np.interp(p[k], ref["p_im_pa"], ref["eta_v"]))

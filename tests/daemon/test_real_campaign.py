@@ -1,0 +1,181 @@
+"""The daemon with the real pieces: simulator, SimAdapter, sweep runner, recorder, analyze_sweep.
+
+Short ramps and few sweeps keep this module to well under a minute. The daemon runs
+as a `cellctl run` subprocess; this test process is the second process that kills it,
+reads its status and commands it over zenoh (loopback, a free port).
+"""
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from adapters.zenoh_session import open_session
+from cellctl.campaign import parse_campaign
+from cellctl.daemon import Daemon
+from cellctl.journal import Journal
+from cellctl.status import CellClient
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def campaign(tmp_path: Path, port: int, speeds=(2500, 3500), extra: str = "", ramp_s: float = 4.0) -> Path:
+    f = tmp_path / "camp.toml"
+    f.write_text(f'''name = "real"
+cell_id = "real{port}"
+state_dir = "state"
+[sweeps]
+speeds_rpm = [{", ".join(map(str, speeds))}]
+cam_points = [[10, 10]]
+p_min_pa = 45000
+p_max_pa = 110000
+ramp_s = {ramp_s}
+t_low_s = 1
+t_high_s = 1
+[operator]
+endpoints = ["tcp/127.0.0.1:{port}"]
+status_period_s = 0.5
+[bridge]
+reoffer_s = 2
+{extra}
+''')
+    return f
+
+
+def start(camp: Path, pace: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "cellctl.cli", "run", str(camp), "--pace", pace,
+                             "--no-report", "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def wait_journal(sd: Path, cond, proc, timeout=60.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if (sd / "journal.sqlite").exists():
+            j = Journal.open(sd, readonly=True)
+            try:
+                if cond(j):
+                    return
+            except (sqlite3.OperationalError, IndexError):
+                pass
+            finally:
+                j.close()
+        if proc.poll() is not None:
+            raise AssertionError(f"daemon exited early ({proc.returncode}):\n{proc.stdout.read()}")
+        time.sleep(0.01)
+    raise AssertionError("journal condition not reached")
+
+
+def test_kill_9_mid_sweep_real_campaign_completes_each_sweep_once(tmp_path, free_port):
+    camp = campaign(tmp_path, free_port, speeds=(2500, 3500, 4500))
+    sd = tmp_path / "state"
+    procs = []
+    try:
+        for k in range(2):  # kill during the k-th sweep, in its ramp
+            p = start(camp, "x8")
+            procs.append(p)
+            wait_journal(sd, lambda j: j.sweeps()[k].status == "running", p)
+            time.sleep(1.0)
+            os.kill(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+        p = start(camp, "max")
+        procs.append(p)
+        out, _ = p.communicate(timeout=180)
+        assert p.returncode == 0, out
+    finally:
+        for q in procs:
+            if q.poll() is None:
+                q.kill()
+                q.wait(timeout=10)
+    j = Journal.open(sd, readonly=True)
+    sweeps = j.sweeps()
+    assert [s.status for s in sweeps] == ["analysed"] * 3
+    assert sorted(r.sweep_id for r in j.results()) == sorted(s.sweep_id for s in sweeps)
+    assert sorted(e.sweep_id for e in j.events(kind="sweep_analysed")) == sorted(s.sweep_id for s in sweeps)
+    interrupted = [a for a in j.attempts() if a.outcome == "interrupted"]
+    assert {a.sweep_id for a in interrupted} == {sweeps[0].sweep_id, sweeps[1].sweep_id}
+    for a in interrupted:  # a killed attempt never leaves a file that looks complete
+        assert not Path(a.recording_path).exists()
+    for s in sweeps:
+        assert Path(s.recording_path).name == f"{s.sweep_id}.a{s.attempt}.mf4"
+        res = json.loads(Path(s.result_path).read_text())
+        assert res["attempt"] == s.attempt and res["recording_path"] == s.recording_path
+        obs = res["result"]["errors"]["observer"]["dra"]
+        assert obs["rmse_pct"] < 2.0  # a real analysis of a real recording, not a placeholder
+    assert sorted(p.name for p in (sd / "recordings").glob("*.mf4")) == \
+        sorted(Path(s.recording_path).name for s in sweeps)
+
+
+def test_second_process_reads_status_pauses_resumes_aborts(tmp_path, free_port):
+    camp = campaign(tmp_path, free_port, speeds=(2500, 3500, 4500), ramp_s=6.0)
+    sd = tmp_path / "state"
+    p = start(camp, "x4")
+    session = None
+    try:
+        wait_journal(sd, lambda j: j.sweeps()[0].status == "running", p)
+        session = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
+        c = CellClient(session, f"real{free_port}", timeout_s=5.0)
+        assert c.alive()
+        st = c.status()
+        assert st["state"] == "running" and st["current"]["sweep_id"] == "n2500_ivo10_evc10"
+        # the CLI, a third process, reads the same status
+        cli = subprocess.run([sys.executable, "-m", "cellctl.cli", "status", "--state-dir", str(sd),
+                              "--json"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert cli.returncode == 0, cli.stderr
+        assert json.loads(cli.stdout)["cell_id"] == f"real{free_port}"
+        ok, body = c.command("pause", None)
+        assert not ok and "refused" in body["error"]
+        cred = (sd / "credential").read_text().strip()
+        ok, body = c.command("pause", cred, reason="operator test")
+        assert ok, body
+        t0 = time.monotonic()
+        while c.status()["state"] != "paused":
+            assert time.monotonic() - t0 < 20
+            time.sleep(0.1)
+        j = Journal.open(sd, readonly=True)
+        assert j.attempts("n2500_ivo10_evc10")[0].outcome == "discarded"
+        cli = subprocess.run([sys.executable, "-m", "cellctl.cli", "resume", "--state-dir", str(sd)],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert cli.returncode == 0 and "resuming" in cli.stdout, cli.stdout + cli.stderr
+        wait_journal(sd, lambda j: j.sweeps()[0].status == "running" and j.sweeps()[0].attempt == 2, p)
+        ok, body = c.command("abort", cred)
+        assert ok, body
+        out, _ = p.communicate(timeout=60)
+        assert p.returncode == 1  # aborted: not a success
+        j = Journal.open(sd, readonly=True)
+        assert j.campaign().state == "aborted"
+        assert [e.data["command"] for e in j.events(kind="command")] == ["pause", "resume", "abort"]
+        assert j.events(kind="command_refused")[0].data["why"] == "no credential"
+    finally:
+        if session is not None:
+            session.close()
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+
+
+def test_stale_sensor_suspends_then_resumes_on_the_simulator(tmp_path, free_port):
+    extra = ('[adapter.options]\nfaults = [{kind = "dropout", channel = "p_im_pa", start_s = 0.0, '
+             'end_s = 1.5}]\n[suspenders]\nsettle_s = 1.0\npoll_s = 0.01\n')
+    f = campaign(tmp_path, free_port, speeds=(3000,), extra=extra)
+    camp = parse_campaign(f.read_text(), "camp.toml", str(f))
+    events = []
+    d = Daemon(camp, on_update=lambda k, m, data: events.append((k, m, data)))
+    d.prepare()
+    assert d.run() == "completed"
+    sus = [(data["transition"], data.get("time_s")) for k, m, data in events if k == "suspender"]
+    assert [t for t, _ in sus] == ["tripped", "suspended", "cleared", "settling", "released"]
+    tripped = next(m for k, m, data in events if k == "suspender" and data["transition"] == "tripped")
+    assert "sensor stale: p_im_pa" in tripped
+    cleared_t = dict(sus)["cleared"]
+    assert cleared_t >= 1.5 - 1e-6 and dict(sus)["released"] - cleared_t >= 1.0 - 1e-6
+    j = d.journal
+    assert j.counts()["analysed"] == 1 and j.counts()["failed"] == 0
+    states = [e.data["state"] for e in j.events(kind="campaign_state")]
+    assert "paused" in states and states[-1] == "completed"  # a pause, reported as a pause
