@@ -76,7 +76,7 @@ def test_sweep_ids_are_stable_and_unique():
     assert sweep_id_for(3000, 10, -5.5) == "n3000_ivo10_evcm5p5"
     plan = build_plan(load_campaign(demo_campaign_path()))
     ids = [s.sweep_id for s in plan.sweeps]
-    assert len(set(ids)) == len(ids) == 3 and not plan.violations
+    assert len(set(ids)) == len(ids) == 4 and not plan.violations
 
 
 def test_run_refuses_failing_campaign_with_exit_2(tmp_path):
