@@ -86,8 +86,9 @@ def require_no_empty(grid: ExportGrid, fmt: str) -> None:
     n_empty = int(np.count_nonzero(grid.flag == EMPTY))
     if n_empty == 0:
         return
-    hint = ("re-run the failed sweeps, leave those speeds out with --speeds, or pass "
-            "--fill nearest-p to hold the nearest measured p_im of each curve (named in the file)")
+    hint = ("no sweep reached those pressures or a sweep is missing: narrow the axes with "
+            "--speeds/--p-im, re-run the sweeps, or pass --fill nearest-p to hold the nearest "
+            "measured p_im of each curve (named in the file)")
     if any(np.all(grid.flag[c, s] == EMPTY) for c in range(grid.flag.shape[0])
            for s in range(grid.flag.shape[1])):
         hint = ("a whole speed curve has no data (failed or missing sweep): re-run it or leave "

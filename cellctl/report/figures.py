@@ -82,10 +82,10 @@ def fig_tracking(recording, path: Path, result=None) -> Path:
                                                  ("p2_pa", "p_boost_target_pa", "boost pressure p2"))):
         _shade_ramps(ax, meta)
         y, y_t = _col(recording, actual), _col(recording, target)
-        if y_t is not None:
-            ax.plot(t, y_t / 1e3, color="tab:orange", lw=1.5, label="target")
         if y is not None:
-            ax.plot(t, y / 1e3, color="black", lw=0.8, label="measured")
+            ax.plot(t, y / 1e3, color="0.2", lw=0.8, label="measured")
+        if y_t is not None:  # drawn on top, dashed: the measured trace would hide it otherwise
+            ax.plot(t, y_t / 1e3, color="tab:orange", lw=1.4, ls="--", label="target", zorder=3)
         if y is not None and y_t is not None:
             err = np.nanmax(np.abs(y - y_t)) / 1e3
             ax.text(0.01, 0.95, f"max |error| {err:.1f} kPa", transform=ax.transAxes, va="top", fontsize=8)

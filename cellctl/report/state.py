@@ -156,7 +156,7 @@ def load_state(state_dir: str | Path) -> CampaignState:
     """Read a state directory (journal + result files); UserError if it is not one."""
     from cellctl.journal import JOURNAL_FILE, Journal
 
-    state_dir = Path(state_dir)
+    state_dir = Path(state_dir).expanduser().resolve()
     if not state_dir.exists():
         raise UserError(f"{state_dir}: no such state directory")
     if not state_dir.is_dir():
