@@ -48,25 +48,29 @@ def reruns_used(journal: Journal) -> int:
 
 
 def maybe_requeue(journal: Journal, row: SweepRow, passed: bool | None, reason: str | None,
-                  q: QualitySection, est_extra_s: float = 0.0) -> str | None:
-    """Queue a longer-ramp re-run of a failed sweep if the budget allows; returns its id."""
+                  q: QualitySection, est_extra_s: float = 0.0, quiet: bool = False) -> str | None:
+    """Queue a longer-ramp re-run of a failed sweep if the budget allows; returns its id.
+
+    ``quiet``: do not log why no re-run is queued (the restart check runs every start).
+    """
+    def no(why: str) -> None:
+        if not quiet:
+            journal.add_event("quality_gate", f"{row.sweep_id}: {reason}; {why}", row.sweep_id)
+
     if passed is not False or row.superseded_by is not None:
         return None
     base, k = _generation(row.sweep_id)
     if k >= q.max_reruns_per_sweep:
-        journal.add_event("quality_gate", f"{row.sweep_id}: {reason}; no re-run left for this sweep",
-                          row.sweep_id)
+        no("no re-run left for this sweep")
         return None
     if reruns_used(journal) >= q.rerun_budget:
-        journal.add_event("quality_gate", f"{row.sweep_id}: {reason}; campaign re-run budget "
-                          f"({q.rerun_budget}) used up", row.sweep_id)
+        no(f"campaign re-run budget ({q.rerun_budget}) used up")
         return None
     d = dict(row.definition)
     old = float(d["t_ramp_s"])
     new = min(old * q.ramp_factor, q.max_ramp_s)
     if new <= old:
-        journal.add_event("quality_gate", f"{row.sweep_id}: {reason}; ramp already at max_ramp_s "
-                          f"{q.max_ramp_s:g} s", row.sweep_id)
+        no(f"ramp already at max_ramp_s {q.max_ramp_s:g} s")
         return None
     d["t_ramp_s"] = new
     if d.get("t_ramp_down_s") is not None:
@@ -83,7 +87,7 @@ def requeue_missed(journal: Journal, q: QualitySection) -> list[str]:
     out = []
     for s in journal.sweeps():
         if s.status == "analysed" and s.quality_ok is False and s.superseded_by is None:
-            rid = maybe_requeue(journal, s, False, s.quality_reason, q)
+            rid = maybe_requeue(journal, s, False, s.quality_reason, q, quiet=True)
             if rid:
                 out.append(rid)
     return out
