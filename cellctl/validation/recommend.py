@@ -145,13 +145,14 @@ def savings(sweep_s: float, t_low_s: float = T_LOW_S, t_high_s: float = T_HIGH_S
 
     refs = {
         "steady_state": accounting.steady_state_time_s(STEADY_POINTS, STEADY_POINT_S),
-        "slow_dual": accounting.dual_ramp_sweep_time_s(t_low_s, t_high_s, SLOW_RAMP_S),
+        "slow_dual": accounting.dual_slow_ramp_time_s(t_low_s, t_high_s, SLOW_RAMP_S),
         "slow_single": accounting.single_slow_ramp_time_s(t_low_s, t_high_s, SLOW_RAMP_S),
     }
     out = {}
     for name, t_ref in refs.items():
-        t_save, pct = accounting.time_saving(float(t_ref), float(sweep_s))
-        out[name] = {"t_ref_s": float(t_ref), "t_save_s": float(t_save), "saving_pct": float(pct)}
+        out[name] = {"t_ref_s": float(t_ref),
+                     "t_save_s": float(accounting.time_saving_s(t_ref, sweep_s)),
+                     "saving_pct": float(accounting.time_saving_pct(t_ref, sweep_s))}
     return out
 
 

@@ -325,6 +325,8 @@ class StudyReport:
     wall_s: float
     engine_name: str = ""
     workers: int = 1
+    #: speed -> why the extension rounds stopped without a passing ramp
+    extension_stopped: dict[float, str] = field(default_factory=dict)
 
     @property
     def rows(self) -> list[dict]:
@@ -347,6 +349,7 @@ class StudyReport:
             "asymmetric": asymmetric_summary(self.results),
             "cases": [{"case": asdict(r.case), "wall_s": r.wall_s, "simulated_s": r.simulated_s,
                        "extra": r.extra, "failure": r.failure} for r in self.results],
+            "extension_stopped": {f"{k:g}": v for k, v in self.extension_stopped.items()},
             "wall_s": self.wall_s,
             "workers": self.workers,
         }
@@ -376,26 +379,56 @@ def run_study(
     results = run_cases(cases, case_fn, workers=workers, on_done=on_done)
     f = config.recommend_smoothing()
     ramp = max(config.ramps_s)
+    stopped: dict[float, str] = {}
     while config.extend_max_s and ramp * 2.0 <= config.extend_max_s:
         recs = recommend(rows_from(results), smoothing=f, methods=("observer",))
-        unresolved = [n for n in config.speeds_rpm if recs.get(float(n), {}).get("observer") is None
+        unresolved = [float(n) for n in config.speeds_rpm
+                      if recs.get(float(n), {}).get("observer") is None
                       or recs[float(n)]["observer"].ramp_s is None]
-        # a speed whose every case failed cannot be helped by a longer ramp
-        unresolved = [n for n in unresolved if _has_rows(results, n)]
+        for n in unresolved:
+            why = _not_worth_extending(results, n, f, ramp)
+            if why and n not in stopped:
+                stopped[n] = why
+        unresolved = [n for n in unresolved if n not in stopped]
         if not unresolved:
             break
         ramp *= 2.0
-        more = [StudyCase(float(n), ramp, f, kind="extension", engine_path=config.engine_path,
+        more = [StudyCase(n, ramp, f, kind="extension", engine_path=config.engine_path,
                           seed=config.seed) for n in unresolved]
         if on_planned:
             on_planned(len(more))
         results += run_cases(more, case_fn, workers=workers, on_done=on_done)
     return StudyReport(config, results, time.perf_counter() - t0,
-                       engine_name=_engine_name(config.engine_path), workers=workers)
+                       engine_name=_engine_name(config.engine_path), workers=workers,
+                       extension_stopped=stopped)
 
 
-def _has_rows(results: list[CaseResult], speed_rpm: float) -> bool:
-    return any(r.errors for r in results if r.case.speed_rpm == float(speed_rpm))
+#: an extension round must cut the observer's DRA error score by at least this factor,
+#: else the error is not the dynamic kind a longer ramp removes and doubling stops
+EXTENSION_MIN_GAIN = 0.8
+
+
+def _score(res: CaseResult) -> float:
+    """max(RMSE / 1 %, MAE / 2 %) of the observer's DRA: < 1 meets the measure of success."""
+    return max(res.error("observer", "dra", "rmse_pct") / 1.0, res.error("observer", "dra", "mae_pct") / 2.0)
+
+
+def _not_worth_extending(results: list[CaseResult], speed_rpm: float, smoothing: float,
+                         longest_s: float) -> str:
+    """Why doubling the ramp at this speed is pointless ("" if it is worth a try)."""
+    ok = sorted((r.case.ramp_s, _score(r)) for r in results
+                if r.case.speed_rpm == speed_rpm and r.case.ramp_down_s is None and not r.failure
+                and r.errors and abs(r.case.smoothing - smoothing) < 1e-9
+                and r.case.kind in ("grid", "extension"))
+    ok = [(ramp, sc) for ramp, sc in ok if sc == sc]
+    if not ok:
+        return "every sweep at this speed failed"
+    if ok[-1][0] < longest_s:
+        return f"the {longest_s:g} s sweep failed"
+    if len(ok) >= 2 and ok[-1][1] > EXTENSION_MIN_GAIN * ok[-2][1]:
+        return (f"the observer's error barely falls from {ok[-2][0]:g} s to {ok[-1][0]:g} s ramps "
+                f"(score {ok[-2][1]:.2f} -> {ok[-1][1]:.2f}): a steady error, not a dynamic one")
+    return ""
 
 
 def _engine_name(engine_path: str | None) -> str:

@@ -23,6 +23,7 @@ def single_ramp_mae(idx, speed, ramp_s, f, method, down=None):
 
 
 def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
@@ -34,37 +35,49 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
                    if r.get("ramp_down_s") is None and r.get("kind") in ("grid", "extension")
                    and float(r["smoothing"]) == f})
-    t = Table(title=f"Validation, {d['engine']}, smoothing {f:g}: error of eta_v vs steady state [%] "
-                    "(DRA unless marked 'single': worse of up/down)")
-    for col in ("speed rpm", "ramp s", "actual RMSE", "actual MAE", "observer RMSE", "observer MAE",
-                "UIE MAE", "MAF RMSE", "MAF MAE", "obs single MAE", "MAF single MAE", "observer"):
+    t = Table(title=f"Validation, {d['engine']}, smoothing {f:g}: eta_v error vs steady state, "
+                    "RMSE/MAE [%] (DRA; 'single': worse of up/down)", box=box.SIMPLE_HEAD,
+              padding=(0, 1))
+    for col in ("rpm", "ramp s", "actual", "observer", "UIE", "MAF", "obs single", "MAF single", "obs"):
         t.add_column(col, justify="right")
-    for speed, ramp in grid:
+    failed_at = {(float(c["case"]["speed_rpm"]), float(c["case"]["ramp_s"])): c["failure"]
+                 for c in d["cases"] if c["failure"] and c["case"]["ramp_down_s"] is None
+                 and float(c["case"]["smoothing"]) == f}
+    for speed, ramp in sorted(set(grid) | set(failed_at)):
+        if (speed, ramp) in failed_at and (speed, ramp) not in grid:
+            t.add_row(f"{speed:g}", f"{ramp:g}", f"[red]failed: {failed_at[(speed, ramp)][:60]}[/]",
+                      "", "", "", "", "", "")
+            continue
         g = lambda m, meas, rr="dra": idx.get((speed, ramp, f, None, m, rr), {}).get(meas)  # noqa: E731
+        pair = lambda m: f"{_f(g(m, 'rmse_pct'))}/{_f(g(m, 'mae_pct'))}"  # noqa: E731
         ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"))
-        t.add_row(f"{speed:g}", f"{ramp:g}", _f(g("actual", "rmse_pct")), _f(g("actual", "mae_pct")),
-                  _f(g("observer", "rmse_pct")), _f(g("observer", "mae_pct")),
-                  _f(g("observer_uie", "mae_pct")), _f(g("maf", "rmse_pct")), _f(g("maf", "mae_pct")),
-                  _f(single_ramp_mae(idx, speed, ramp, f, "observer")),
+        t.add_row(f"{speed:g}", f"{ramp:g}", pair("actual"), pair("observer"), pair("observer_uie"),
+                  pair("maf"), _f(single_ramp_mae(idx, speed, ramp, f, "observer")),
                   _f(single_ramp_mae(idx, speed, ramp, f, "maf")),
                   "[green]pass[/]" if ok else "[red]fail[/]")
     console.print(t)
 
-    t = Table(title="Recommended ramp time (RMSE < 1 %, MAE < 2 %, DRA) and the time one sweep saves")
-    for col in ("speed rpm", "observer ramp s", "sweep s", "vs steady state", "vs slow dual",
-                "vs slow single", "MAF-only ramp s", "note"):
+    t = Table(title="Recommended ramp time (DRA meets RMSE < 1 %, MAE < 2 %) and what one sweep saves",
+              box=box.SIMPLE_HEAD, padding=(0, 1))
+    for col in ("rpm", "observer s", "sweep s", "vs steady", "vs slow dual", "vs slow single", "MAF-only s"):
         t.add_column(col, justify="right")
+    notes = []
     for rec in d["recommended"]:
         o, m = rec.get("observer") or {}, rec.get("maf") or {}
         s = o.get("savings") or {}
-        pct = lambda k: (f"{s[k]['saving_pct']:.1f} % ({s[k]['t_save_s'] / 60:.0f} min)"  # noqa: E731
-                         if k in s else "-")
+        pct = lambda k: (f"{s[k]['saving_pct']:.1f} %" if k in s else "-")  # noqa: E731
         t.add_row(f"{rec['speed_rpm']:g}", _f(o.get("ramp_s"), "{:g}"), _f(o.get("sweep_s"), "{:g}"),
                   pct("steady_state"), pct("slow_dual"), pct("slow_single"),
                   _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None
-                  else f"> {max(m.get('tested_ramps_s') or [0]):g}",
-                  o.get("note", ""))
+                  else f"> {max(m.get('tested_ramps_s') or [0]):g}")
+        for who, r in (("observer", o), ("MAF-only", m)):
+            if r.get("note"):
+                notes.append(f"{rec['speed_rpm']:g} rpm, {who}: {r['note']}")
     console.print(t)
+    for speed, why in (d.get("extension_stopped") or {}).items():
+        notes.append(f"{float(speed):g} rpm: longer ramps not tried: {why}")
+    for n in notes:
+        console.print(f"  {n}")
 
     smooth = [r for r in d["rows"] if r.get("kind") == "smoothing" or
               (r.get("ramp_down_s") is None and r["ramp"] == "dra")]
@@ -72,7 +85,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     if study:
         fs = sorted({float(r["smoothing"]) for r in smooth
                      if (float(r["speed_rpm"]), float(r["ramp_s"])) in study})
-        t = Table(title="Smoothing study: DRA MAE [%] (observer / MAF)")
+        t = Table(title="Smoothing study: DRA MAE [%] (observer / MAF)", box=box.SIMPLE_HEAD)
         t.add_column("speed rpm", justify="right")
         t.add_column("ramp s", justify="right")
         for fv in fs:
@@ -87,7 +100,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         console.print(t)
 
     if d.get("asymmetric"):
-        t = Table(title="Asymmetric ramps: DRA error [%], asymmetric vs symmetric twin")
+        t = Table(title="Asymmetric ramps: DRA error [%], asymmetric vs symmetric twin", box=box.SIMPLE_HEAD)
         for col in ("speed rpm", "up/down s", "observer RMSE", "observer MAE", "obs sym MAE",
                     "MAF RMSE", "MAF MAE", "MAF sym MAE"):
             t.add_column(col, justify="right")

@@ -1,0 +1,139 @@
+"""One validation case on the simulated engine, exactly as a campaign would run it.
+
+The sweep goes through the same code as ``cellctl sweep`` and the daemon: the
+SimAdapter (pace ``max``), :func:`cellctl.sweep_runner.run_sweep` with the closed-loop
+controller and the engine's limit monitor, an MDF4 recording, then
+:func:`sweeps.analysis.analyze_sweep` with the daemon's default configuration, scored
+against the simulator's steady-state eta_v at the same speed, cams and throttle
+reserve (:func:`cellctl.commands.analysis.simulator_reference`).
+"""
+
+from __future__ import annotations
+
+import functools
+import tempfile
+import time
+from pathlib import Path
+
+from cellctl.validation.study import T_HIGH_S, T_LOW_S, CaseResult, StudyCase, plan_cases
+
+#: low manifold pressure of every sweep [Pa] (as ``cellctl sweep``'s default)
+P_MIN_PA = 30e3
+#: control period = recording sample time [s] (100 Hz, as the daemon)
+CONTROL_PERIOD_S = 0.01
+
+
+@functools.lru_cache(maxsize=4)
+def _engine(engine_path: str | None):
+    from simulator import load_engine
+
+    return load_engine(engine_path)
+
+
+def build_sweep(case: StudyCase):
+    """The case's DualRampSweep: p_min 30 kPa up to the engine's full-load p_im at this
+    speed (the rule of ``cellctl sweep``), the engine's default cams and throttle reserve."""
+    from cellctl.commands.sweep import default_p_max_pa
+    from cellctl.control.limits import LimitConfig
+    from sweeps.schedule import DualRampSweep
+
+    eng = _engine(case.engine_path)
+    limits = LimitConfig.for_engine(eng)
+    sweep = DualRampSweep(
+        p_min_pa=P_MIN_PA, p_max_pa=default_p_max_pa(eng, case.speed_rpm, limits),
+        t_ramp_s=case.ramp_s, t_ramp_down_s=case.ramp_down_s, speed_rpm=case.speed_rpm,
+        t_low_s=T_LOW_S, t_high_s=T_HIGH_S, smoothing=case.smoothing,
+        sample_time_s=CONTROL_PERIOD_S, dp_th_pa=float(eng.control.dp_th_default_pa),
+        p_ambient_pa=float(eng.ambient.p_amb_pa))
+    return eng, limits, sweep
+
+
+def preflight(config) -> None:
+    """Load the engine and build every planned sweep in this process, before any work:
+    a bad engine file or an impossible sweep is the user's mistake (one line, exit 2)."""
+    from cellctl.errors import UserError
+
+    eng = _engine(config.engine_path)
+    lim = eng.limits
+    for n in config.speeds_rpm:
+        if not lim.speed_min_rpm <= n <= lim.speed_max_rpm:
+            raise UserError(f"--speeds: {n:g} rpm is outside the engine's sweep range "
+                            f"{lim.speed_min_rpm:g} .. {lim.speed_max_rpm:g} rpm ({eng.name})")
+    for case in plan_cases(config.speeds_rpm, config.ramps_s, config.smoothings,
+                           engine_path=config.engine_path, smoothing_study=config.smoothing_study,
+                           asymmetric=config.asymmetric):
+        build_sweep(case)  # SweepDefinitionError -> one line, exit 2 (cli.main)
+
+
+@functools.lru_cache(maxsize=32)
+def _reference(engine_path, metadata_key, speed_rpm, ivo_deg, evc_deg, p_grid):
+    import json
+
+    import numpy as np
+
+    from cellctl.commands.analysis import simulator_reference
+
+    meta = json.loads(metadata_key)
+    return simulator_reference(meta, speed_rpm, ivo_deg, evc_deg, np.asarray(p_grid),
+                               None if engine_path is None else Path(engine_path))
+
+
+def run_simulated_case(case: StudyCase) -> CaseResult:
+    """Run, record, analyse and score one case (see the module docstring)."""
+    import json
+
+    from adapters.base import make_adapter
+    from cellctl.sweep_runner import run_sweep
+    from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
+
+    t0 = time.perf_counter()
+    eng, limits, sweep = build_sweep(case)
+    with tempfile.TemporaryDirectory(prefix="cellctl-validate-") as tmp:
+        out_path = Path(tmp) / "case.mf4"
+        with make_adapter("sim", engine=eng, pace="max", seed=case.seed, speed_rpm=case.speed_rpm,
+                          p_im_pa=sweep.p_min_pa, control_period_s=CONTROL_PERIOD_S) as cell:
+            outcome = run_sweep(cell, sweep, controller="closed", limits=limits, out_path=out_path,
+                                metadata={"command": "cellctl validate"}, engine=eng)
+        t_sim = time.perf_counter() - t0
+        if outcome.status != "recorded":
+            return CaseResult(case, wall_s=time.perf_counter() - t0, simulated_s=sweep_sim_s(sweep),
+                              extra={"tracking": outcome.tracking},
+                              failure=f"sweep {outcome.status}: {outcome.reason}")
+        result = analyze_sweep(outcome.recording_path, AnalysisConfig())
+    sweep_md = result.metadata.get("sweep") or {}
+    ref, note = _reference(case.engine_path, json.dumps({"engine_file_sha256": result.metadata.get(
+        "engine_file_sha256"), "sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}}),
+        float(case.speed_rpm), float(result.ivo_deg), float(result.evc_deg), tuple(result.p_im_pa))
+    if ref is None:
+        return CaseResult(case, wall_s=time.perf_counter() - t0, simulated_s=sweep_sim_s(sweep),
+                          failure=note or "no steady-state reference")
+    result = with_reference(result, ref)
+    tr = outcome.tracking
+    extra = {"p_max_pa": sweep.p_max_pa, "sweep_wall_s": t_sim,
+             "tracking_rms_pct": tr.get("rms_error_pct"),
+             "rate_asymmetry_pct": tr.get("rate_asymmetry_pct"),
+             "rate_up_pa_s": tr.get("rate_up_pa_s"), "rate_down_pa_s": tr.get("rate_down_pa_s"),
+             "dra_coverage": result.quality.dra_coverage_fraction,
+             "hysteresis_observer_rms_pct": result.quality.hysteresis_rms_pct,
+             "hysteresis_maf_rms_pct": result.quality.hysteresis_maf_rms_pct}
+    if note:
+        extra["note"] = note
+    return CaseResult(case, errors=result.errors, wall_s=time.perf_counter() - t0,
+                      simulated_s=sweep_sim_s(sweep), extra=_plain(extra))
+
+
+def sweep_sim_s(sweep) -> float:
+    from sweeps.schedule import breakpoints
+
+    return float(breakpoints(sweep).t_sweep)
+
+
+def _plain(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        try:
+            v = float(v)
+            out[k] = v if v == v else None
+        except (TypeError, ValueError):
+            out[k] = v
+    return out

@@ -1,0 +1,49 @@
+"""`cellctl validate` and bare `cellctl bench`: user mistakes are one line and exit code 2."""
+
+import pytest
+
+from cellctl.cli import main
+
+
+def run(capsys, *args):
+    with pytest.raises(SystemExit) as exc:
+        main(list(args))
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err
+
+
+@pytest.mark.parametrize("args, needle", [
+    (("--speeds", "3000,abc"), "--speeds: 'abc'"),
+    (("--ramps", "-3"), "--ramps: -3 s"),
+    (("--smoothing", "1.5"), "--smoothing: 1.5"),
+    (("--workers", "0"), "--workers"),
+    (("--extend-max", "-1"), "--extend-max"),
+    (("--engine", "/nonexistent/engine.toml"), "no such file"),
+])
+def test_bad_validate_arguments_are_one_line_exit_2(capsys, args, needle):
+    code, out, err = run(capsys, "validate", *args)
+    assert code == 2
+    assert needle in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_bare_bench_rejects_an_unknown_benchmark(capsys):
+    code, _, err = run(capsys, "bench", "--only", "nope")
+    assert code == 2 and "unknown benchmark 'nope'" in err
+
+
+def test_bench_help_shows_the_aggregate_options(capsys):
+    code, out, _ = run(capsys, "bench", "--help")
+    assert code == 0 and "--json" in out and "--only" in out
+
+
+def test_bare_bench_runs_the_zenoh_benchmark_as_json(capsys):
+    import json
+
+    code, out, err = run(capsys, "bench", "--only", "zenoh_status", "--json")
+    assert code in (0, None), err
+    d = json.loads(out)
+    z = d["zenoh_status"]
+    assert "error" not in z, z
+    assert 0 < z["latency_ms_p50"] <= z["latency_ms_p99"] <= z["latency_ms_max"]
+    assert d["machine"]["cpus"] >= 1
