@@ -153,9 +153,9 @@ def zenoh_gateway():
 @pytest.fixture(scope="session")
 def zenoh_probe(zenoh_gateway):
     """A session of the test's own that reads the gateway's io/info."""
-    from adapters.zenoh_session import open_session
+    from adapters.zenoh_adapter import open_connecting_session
 
-    session = open_session(connect=[zenoh_gateway.endpoint])
+    session = open_connecting_session([zenoh_gateway.endpoint])
     try:
         yield session
     finally:
@@ -174,9 +174,12 @@ def _zenoh_cell(gw: GatewayProcess, probe) -> Cell:
             yield cell
 
     def last_command():
-        for reply in probe.get(f"cell/{gw.cell_id}/io/info", timeout=2.0):
-            cmd = json.loads(reply.ok.payload.to_bytes())["last_command"]
-            return None if cmd is None else SimpleNamespace(**cmd)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:  # the probe session may still be connecting
+            for reply in probe.get(f"cell/{gw.cell_id}/io/info", timeout=1.0):
+                cmd = json.loads(reply.ok.payload.to_bytes())["last_command"]
+                return None if cmd is None else SimpleNamespace(**cmd)
+            time.sleep(0.02)
         raise AssertionError("gateway did not answer io/info")
 
     return Cell("zenoh", open_, inject=lambda f: state["cell"].inject(f), last_command=last_command,
