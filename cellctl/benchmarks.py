@@ -25,10 +25,11 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
-STATUS_KEY = "cell/bench/status"
+BENCH_CELL = "bench"
 
 
 def _percentiles(x_s: np.ndarray, scale: float = 1e3) -> dict[str, float]:
@@ -61,37 +62,42 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def serve_status(endpoint: str, key: str = STATUS_KEY) -> None:
-    """Serve a status queryable on ``endpoint`` until stdin closes (subprocess side).
+def serve_status(endpoint: str, cell_id: str = BENCH_CELL) -> None:
+    """Serve the daemon's status queryable (:class:`cellctl.status.StatusServer`) on
+    ``endpoint`` until stdin closes (the subprocess side). Prints ``ready`` when served.
 
-    Prints ``ready`` once the queryable is declared. The payload has the shape and
-    size of a daemon status record (state, sweep, progress, counts, last result).
+    The snapshot has the shape and size of a running daemon's status record.
     """
     from adapters.zenoh_session import open_session
+    from cellctl.status import StatusServer
 
     counter = {"n": 0}
 
-    def on_query(query) -> None:
+    def snapshot() -> dict:
         counter["n"] += 1
-        status = {"state": "running", "sweep_id": "s0007", "phase": "ramp_up", "progress_pct": 42.0,
-                  "eta_utc": "2026-01-01T03:00:00Z", "counts": {"done": 6, "failed": 0, "pending": 9},
-                  "last_result": {"sweep_id": "s0006", "rmse_pct": 0.31, "mae_pct": 0.8},
-                  "change_counter": counter["n"]}
-        query.reply(query.key_expr, json.dumps(status))
+        return {"state": "running", "sweep_id": "s0007", "phase": "sweep", "progress_pct": 42.0,
+                "eta_utc": "2026-01-01T03:00:00Z", "counts": {"done": 6, "failed": 0, "pending": 9},
+                "last_result": {"sweep_id": "s0006", "rmse_pct": 0.31, "mae_pct": 0.8},
+                "change_counter": counter["n"]}
 
     session = open_session(listen=[endpoint])
+    server = None
     try:
-        queryable = session.declare_queryable(key, on_query)
+        server = StatusServer(session, cell_id, snapshot, lambda cmd, reason: (False, "benchmark cell"),
+                              credential="benchmark-only", period_s=3600.0).start()
         print("ready", flush=True)
-        sys.stdin.read()  # parent closes stdin (or dies) -> we exit
-        queryable.undeclare()
+        sys.stdin.read()  # the parent closes stdin (or dies): then we exit
     finally:
+        if server is not None:
+            server.stop()
         session.close()
 
 
 def bench_zenoh_status(n_queries: int = 500, timeout_s: float = 20.0) -> dict:
-    """Status query latency between two processes on loopback (p50/p99 in ms)."""
+    """Status query latency between two processes on loopback (p50/p99 in ms): the
+    daemon's StatusServer in a subprocess, :class:`cellctl.status.CellClient` here."""
     from adapters.zenoh_session import open_session
+    from cellctl.status import CellClient
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.Popen(
@@ -103,19 +109,21 @@ def bench_zenoh_status(n_queries: int = 500, timeout_s: float = 20.0) -> dict:
         deadline = time.monotonic() + timeout_s
         line = _readline(proc, deadline)
         if line.strip() != "ready":
+            proc.kill()
             raise RuntimeError(f"status server did not start: {line!r} {proc.stderr.read()[-300:]!r}")
         session = open_session(connect=[endpoint])
-        while _query_once(session) is None:  # the link comes up asynchronously
+        client = CellClient(session, BENCH_CELL, timeout_s=1.0)
+        while client.status() is None:  # the link comes up asynchronously
             if time.monotonic() > deadline:
                 raise RuntimeError(f"no reply from the status queryable on {endpoint}")
             time.sleep(0.05)
         for _ in range(20):  # warm-up
-            _query_once(session)
+            client.status()
         lat = np.empty(n_queries)
         for i in range(n_queries):
             t0 = time.perf_counter()
-            if _query_once(session) is None:
-                raise RuntimeError(f"query {i} got no reply")
+            if client.status() is None:
+                raise RuntimeError(f"status query {i} got no reply")
             lat[i] = time.perf_counter() - t0
         return {"endpoint": endpoint, **{f"latency_ms_{k}": v for k, v in _percentiles(lat).items()}}
     finally:
@@ -142,15 +150,129 @@ def _readline(proc: subprocess.Popen, deadline: float) -> str:
     return ""
 
 
-def _query_once(session, timeout_s: float = 1.0) -> bytes | None:
-    for reply in session.get(STATUS_KEY, timeout=timeout_s):
-        if reply.ok is not None:
-            return reply.ok.payload.to_bytes()
-    return None
+# --------------------------------------------------------------------------- simulator, analysis
+def bench_simulator() -> dict:
+    """``cellctl bench sim``'s measurement (:func:`simulator.bench.run_bench`), default engine."""
+    from simulator.bench import run_bench
+
+    r = run_bench()
+    return {"realtime_factor": r["realtime_factor"], "kernel_realtime_factor": r["kernel_realtime_factor"],
+            "us_per_period": r["us_per_period"], "sweep_sim_s": r["sweep_sim_s"],
+            "loop_wall_s": r["loop_wall_s"], "warmup_s": r["warmup_s"]}
+
+
+def bench_analysis() -> dict:
+    """``cellctl bench analysis``'s measurement (:func:`cellctl.analysis_bench.bench_analysis`)."""
+    from cellctl.analysis_bench import bench_analysis as run
+
+    r = run()
+    keep = ("realtime_factor", "analyze_s_median", "duration_s", "n_samples", "n_channels",
+            "meets_target", "mdf_read_s", "manifold_numba_us_per_sample")
+    out = {k: r[k] for k in keep if k in r}
+    out.update({k: v for k, v in r.items() if "filterpy" in k and isinstance(v, (int, float))})
+    return out
+
+
+# --------------------------------------------------------------------------- demo campaign
+def bench_demo_campaign() -> dict:
+    """Wall time of the ``cellctl demo`` campaign, end to end (daemon, bridge, worker,
+    zenoh status, report), in a temporary state directory, with its console silenced."""
+    import io
+    import tempfile
+
+    from rich.console import Console
+
+    from cellctl.demo import run_demo
+
+    with tempfile.TemporaryDirectory(prefix="cellctl-bench-demo-") as tmp:
+        t0 = time.perf_counter()
+        outcome = run_demo(state_dir=Path(tmp) / "state", pace="max",
+                           console=Console(file=io.StringIO(), width=120))
+        wall = time.perf_counter() - t0
+        n_sweeps, sim_s = _demo_sweeps(Path(tmp) / "state")
+    return {"outcome": outcome, "wall_s": wall, "sweeps": n_sweeps, "simulated_s": sim_s,
+            "realtime_factor": sim_s / wall if sim_s else None}
+
+
+def _demo_sweeps(state_dir: Path) -> tuple[int, float]:
+    """Recorded sweeps of the demo and their simulated duration (from the recordings)."""
+    from sweeps.recording_io import read_recording
+
+    files = sorted(p for p in state_dir.rglob("*.mf4") if ".failed" not in p.name
+                   and ".aborted" not in p.name)
+    total = 0.0
+    for f in files:
+        df, _ = read_recording(f)
+        total += float(df["time_s"].iloc[-1] - df["time_s"].iloc[0])
+    return len(files), total
+
+
+# --------------------------------------------------------------------------- control loop
+def bench_control_loop(duration_s: float = 60.0, rate_hz: float = 100.0, speed_rpm: float = 3000.0) -> dict:
+    """Period jitter of the closed-loop controller against the SimAdapter paced at real time.
+
+    The loop is the sweep runner's: ``read -> controller.step -> apply -> wait_next``,
+    following a smoothed dual-ramp target (20 s ramps) for ``duration_s``. ``period``
+    is the wall time between successive returns of ``wait_next``; jitter is
+    ``|period - 1/rate_hz|``; ``compute`` is the wall time of read + step + apply.
+    """
+    from adapters.base import ActuatorCommand, make_adapter
+    from cellctl.commands.sweep import default_p_max_pa
+    from cellctl.control.airpath import ClosedLoopController, load_gains
+    from cellctl.control.limits import LimitConfig
+    from cellctl.sweep_runner import feedforward_for_sweep
+    from simulator import load_engine
+    from sweeps.schedule import DualRampSweep, boost_target, target_at
+
+    dt = 1.0 / rate_hz
+    eng = load_engine(None)
+    sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=default_p_max_pa(eng, speed_rpm, LimitConfig.for_engine(eng)),
+                          t_ramp_s=20.0, speed_rpm=speed_rpm, t_low_s=5.0, t_high_s=5.0,
+                          sample_time_s=dt, dp_th_pa=float(eng.control.dp_th_default_pa),
+                          p_ambient_pa=float(eng.ambient.p_amb_pa))
+    ctrl = ClosedLoopController(load_gains(None), feedforward_for_sweep(eng, sweep))
+    n = int(round(duration_s * rate_hz))
+    stamps = np.empty(n + 1)
+    compute = np.empty(n)
+    with make_adapter("sim", engine=eng, pace="realtime", control_period_s=dt, speed_rpm=speed_rpm,
+                      p_im_pa=sweep.p_min_pa) as cell:
+        m = cell.read()
+        t0 = m.time_s
+        cell.wait_next()  # starts the pacer's schedule
+        stamps[0] = time.perf_counter()
+        for k in range(n):
+            c0 = time.perf_counter()
+            m = cell.read()
+            t_rel = (m.time_s - t0) % _sweep_len(sweep)
+            p_tgt = float(target_at(sweep, t_rel))
+            p_boost = float(boost_target(p_tgt, sweep.dp_th_pa, sweep.p_ambient_pa))
+            th, wg = ctrl.step(p_tgt, p_boost, speed_rpm, m.values, dt)
+            cell.apply(ActuatorCommand(speed_demand_rpm=speed_rpm, throttle_deg=th, wastegate=wg))
+            compute[k] = time.perf_counter() - c0
+            cell.wait_next()
+            stamps[k + 1] = time.perf_counter()
+        overruns = int(getattr(getattr(cell, "_pacer", None), "overruns", -1))
+    period = np.diff(stamps)
+    jitter = np.abs(period - dt)
+    return {"rate_hz": rate_hz, "duration_s": float(stamps[-1] - stamps[0]), "periods": n,
+            **{f"period_ms_{k}": v for k, v in _percentiles(period).items() if k != "n"},
+            **{f"jitter_ms_{k}": v for k, v in _percentiles(jitter).items() if k != "n"},
+            **{f"compute_ms_{k}": v for k, v in _percentiles(compute).items() if k != "n"},
+            "late_periods": int(np.sum(period > 2 * dt)), "pacer_overruns": overruns}
+
+
+def _sweep_len(sweep) -> float:
+    from sweeps.schedule import breakpoints
+
+    return float(breakpoints(sweep).t_sweep)
 
 
 # --------------------------------------------------------------------------- runner
 BENCHMARKS: dict[str, Callable[[], dict]] = {
+    "simulator": bench_simulator,
+    "analysis": bench_analysis,
+    "demo_campaign": bench_demo_campaign,
+    "control_loop": bench_control_loop,
     "zenoh_status": bench_zenoh_status,
 }
 

@@ -47,3 +47,14 @@ def test_bare_bench_runs_the_zenoh_benchmark_as_json(capsys):
     assert "error" not in z, z
     assert 0 < z["latency_ms_p50"] <= z["latency_ms_p99"] <= z["latency_ms_max"]
     assert d["machine"]["cpus"] >= 1
+
+
+def test_control_loop_benchmark_measures_every_period():
+    from cellctl.benchmarks import bench_control_loop
+
+    r = bench_control_loop(duration_s=0.5, rate_hz=100.0)
+    assert r["periods"] == 50
+    assert 0 < r["period_ms_p50"] <= r["period_ms_p99"] <= r["period_ms_max"]
+    assert r["jitter_ms_p50"] <= r["jitter_ms_p99"]
+    # paced at real time: 50 periods of 10 ms cannot take much less than 0.5 s of wall time
+    assert r["duration_s"] >= 0.45
