@@ -186,6 +186,7 @@ def build_state_dir(root, with_recordings=True):
     return root
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def state_dir(tmp_path_factory):
+    """Shared by the results tests, read-only: figures drawn once are reused from the cache."""
     return build_state_dir(tmp_path_factory.mktemp("state"))

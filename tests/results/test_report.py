@@ -88,8 +88,8 @@ def test_accounting_counts_recorded_attempts_and_map_curves(state_dir):
     assert acc["saving_pct"] == pytest.approx((21600 - 380) / 21600 * 100)
 
 
-def test_embed_makes_one_portable_file(state_dir, tmp_path):
-    out = build_report(state_dir, out=tmp_path / "one.html", embed=True)
+def test_embed_makes_one_portable_file(state_dir):
+    out = build_report(state_dir, out=state_dir / "report" / "one.html", embed=True)  # figures cached
     text = out.read_text()
     assert "src='figures/" not in text
     assert text.count("data:image/png;base64,") == 1 + 3 * 4 + 2
@@ -103,3 +103,23 @@ def test_not_a_state_directory_is_a_user_error(tmp_path):
     (tmp_path / "journal.sqlite").write_text("garbage, not sqlite")
     with pytest.raises(UserError, match="cannot read the journal"):
         build_report(tmp_path)
+
+
+def test_report_of_a_campaign_that_has_not_analysed_anything_yet(tmp_path):
+    from cellctl.journal import Journal
+    from tests.results.conftest import _definition
+
+    with Journal.open(tmp_path) as j:
+        j.init_campaign(name="fresh", cell_id="c", campaign_path="c.toml", campaign_sha256="2" * 64,
+                        campaign_toml="", engine_name=None, engine_sha256=None, software_version="0.1.0",
+                        sweeps=[{"sweep_id": "a", "seq": 0, "definition": _definition(2000.0)}])
+    text = build_report(tmp_path).read_text()
+    assert "No analysed sweep yet: no map." in text
+    assert "badge b-pending'>pending" in text
+
+
+def test_map_method_is_selectable(state_dir):
+    text = build_report(state_dir, out=state_dir / "report" / "maf.html", method="maf").read_text()
+    assert "eta_v map (maf, dual-ramp averaged)" in text
+    with pytest.raises(UserError, match="method 'observer_uie'"):
+        build_report(state_dir, out=state_dir / "report" / "x.html", method="observer_uie")

@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from tests.results.test_exports import read_cdfx_maps, read_dcm_maps
 
@@ -16,18 +17,29 @@ def cli(*args):
                           text=True, timeout=120)
 
 
-def test_report_command_prints_the_html_path(state_dir, tmp_path):
-    res = cli("report", state_dir, "--out", tmp_path / "r.html")
+def test_report_command_prints_the_html_path(state_dir):
+    out = state_dir / "report" / "cli.html"
+    res = cli("report", state_dir, "--out", out)
     assert res.returncode == 0, res.stderr
-    assert res.stdout.strip().endswith("r.html") and (tmp_path / "r.html").stat().st_size > 10000
+    assert res.stdout.strip() == str(out) and out.stat().st_size > 10000
 
 
-def test_user_mistakes_are_one_line_exit_2(tmp_path, state_dir):
+def run_in_process(capsys, *args):
+    """The CLI entry point in this process (saves an interpreter start per case)."""
+    from cellctl.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(args, exc.value.code, out.out, out.err)
+
+
+def test_user_mistakes_are_one_line_exit_2(tmp_path, state_dir, capsys):
     for args in (("report", tmp_path / "missing"), ("export", tmp_path, "--format", "dcm"),
                  ("export", state_dir, "--format", "xls"), ("export", state_dir, "--p-im", "30000:230000:10000"),
                  ("export", state_dir, "--speeds", "fast"), ("export", state_dir, "--fill", "linear"),
                  ("export", state_dir, "--format", "dcm")):
-        res = cli(*args)
+        res = run_in_process(capsys, *args)
         assert res.returncode == 2, (args, res.stdout, res.stderr)
         assert "Traceback" not in res.stderr and res.stderr.strip().startswith("cellctl: error:")
         assert len(res.stderr.strip().splitlines()) == 1, res.stderr
