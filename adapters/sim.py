@@ -122,7 +122,7 @@ class SimAdapter(CellAdapter):
         self._pacer.start()
 
     def _close(self) -> None:
-        self._sim_closed = True
+        pass  # nothing to release: the simulator object lives on (tests may inspect it)
 
     def _apply(self, cmd: ActuatorCommand, safe: bool) -> None:
         self._sim.command(self._to_actuators(cmd))

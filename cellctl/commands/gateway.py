@@ -14,7 +14,7 @@ from typing import Optional
 
 import typer
 
-from cellctl.cli_app import app
+from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
@@ -67,3 +67,82 @@ def sim_gateway(
                     announce=lambda text: print(text, flush=True))
     except zenoh.ZError as exc:
         raise UserError(f"cannot serve on {listen}: {str(exc).split(' at /')[0]}") from None
+
+
+@bench_app.command("adapters")
+def bench_adapters(
+    periods: int = typer.Option(2000, "--periods", help="control periods (10 ms) per adapter"),
+    adapters: str = typer.Option("sim,can,zenoh", "--adapters", help="comma-separated: sim, can, zenoh"),
+    engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped one)"),
+) -> None:
+    """Control-loop speed of each adapter on the simulated engine (pace max), as a table."""
+    kinds = [k.strip() for k in adapters.split(",") if k.strip()]
+    bad = [k for k in kinds if k not in ("sim", "can", "zenoh")]
+    if bad or not kinds:
+        raise UserError(f"--adapters: choose from sim, can, zenoh (got {adapters!r})")
+    if not 10 <= periods <= 1_000_000:
+        raise UserError(f"--periods must be between 10 and 1000000, not {periods}")
+    if engine is not None and not engine.is_file():
+        raise UserError(f"--engine: no such file {engine}")
+    from rich.console import Console
+    from rich.table import Table
+
+    from adapters.bench import bench_adapter
+
+    table = Table(title=f"adapter control loop, {periods} periods of 10 ms, pace max")
+    for col in ("adapter", "mean ms/period", "p99 ms/period", "x real time", "frame errors + timeouts"):
+        table.add_column(col, justify="right")
+    console = Console()
+    for kind in kinds:
+        with console.status(f"{kind} ..."):
+            row = bench_adapter(kind, periods, None if engine is None else str(engine))
+        table.add_row(row.adapter, f"{row.mean_ms:.3f}", f"{row.p99_ms:.3f}", f"{row.x_realtime:.1f}",
+                      str(row.frame_errors))
+    console.print(table)
+
+
+@app.command("sim-can-gateway")
+def sim_can_gateway(
+    interface: str = typer.Option(..., "--interface", help="python-can interface: socketcan, pcan, vector, kvaser..."),
+    channel: str = typer.Option(..., "--channel", help="python-can channel, e.g. can0, PCAN_USBBUS1, 0"),
+    bitrate: Optional[int] = typer.Option(None, "--bitrate", help="bit rate [bit/s], e.g. 500000"),
+    engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped gtdi_1l0)"),
+    dt: float = typer.Option(0.01, "--dt", help="simulated time per received command frame [s]"),
+    seed: int = typer.Option(0, "--seed", help="sensor-noise seed"),
+    speed: float = typer.Option(2000.0, "--speed", help="initial operating point: speed [rpm]"),
+    p_im_kpa: float = typer.Option(50.0, "--p-im-kpa", help="initial operating point: manifold pressure [kPa]"),
+) -> None:
+    """Serve the simulated engine as an ECU on a CAN bus (adapters/cellctl.dbc) until Ctrl-C / SIGTERM.
+
+    Hardware in the loop: one simulated period per CELLCTL_CMD_ACT frame, so with the host's
+    CanAdapter at pace realtime the engine runs at real time.
+    """
+    if not (0.0005 <= dt <= 1.0):
+        raise UserError(f"--dt must be between 0.0005 and 1 s, not {dt:g}")
+    if engine is not None and not engine.is_file():
+        raise UserError(f"--engine: no such file {engine}")
+    import signal
+    import threading
+
+    from adapters.base import AdapterError
+    from adapters.can import CanGateway
+    from adapters.sim import build_simulator
+
+    _, sim = build_simulator(None if engine is None else str(engine), seed)
+    sim.reset(speed_rpm=speed, p_im_pa=p_im_kpa * 1e3)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    try:
+        gateway = CanGateway(sim, interface=interface, channel=channel, bitrate=bitrate, control_period_s=dt).start()
+    except AdapterError as exc:
+        raise UserError(str(exc)) from None
+    print(f"cellctl sim-can-gateway: simulated ECU on {interface}:{channel}; ready", flush=True)
+    try:
+        while not stop.wait(1.0):
+            pass
+    finally:
+        gateway.stop()
+        print(f"cellctl sim-can-gateway: stopped after {gateway.counters['steps']} steps; "
+              f"frame errors {sum(gateway.counters[k] for k in ('unknown', 'malformed', 'checksum', 'out_of_range'))}",
+              flush=True)

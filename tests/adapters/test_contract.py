@@ -146,3 +146,34 @@ def test_unknown_kind_and_unknown_option_are_config_errors():
         make_adapter("sim", no_such_option=1)
     with pytest.raises(AdapterConfigError, match="pace"):
         make_adapter("sim", pace="fast")
+
+
+def test_the_same_commands_give_the_same_trajectory_through_every_adapter(engine_sim, zenoh_gateway, zenoh_probe):
+    """Same engine, seed and command sequence: sim, CAN (quantised by the DBC) and zenoh
+    (float64) must record the same trajectory, so their recordings are interchangeable."""
+    from tests.adapters.conftest import _can_cell, _sim_cell, _zenoh_cell
+
+    traces = {}
+    for cell_factory in (_sim_cell(engine_sim), _can_cell(engine_sim), _zenoh_cell(zenoh_gateway, zenoh_probe)):
+        with cell_factory.open() as cell:
+            m = cell.read()
+            if m.time_s < 0.5 * cell.control_period_s:
+                cell.wait_next()  # CAN and zenoh open with one exchange: start all at t = dt
+                m = cell.read()
+            th0, rows = m["throttle_deg"], []
+            for k in range(150):  # 1.5 s: a throttle ramp and a wastegate step
+                cell.apply(ActuatorCommand(2000.0, th0 + 0.1 * k, 1.0 if k < 100 else 0.5))
+                cell.wait_next()
+                m = cell.read()
+                rows.append((m.time_s, m["p_im_pa"], m["p2_pa"], m["speed_rpm"], m["true_eta_v"]))
+        traces[cell_factory.kind] = rows
+    sim, can_, zen = (traces[k] for k in ("sim", "can", "zenoh"))
+    assert sim[-1][1] > sim[0][1] + 5e3  # the manifold pressure did move
+    for a, b in zip(sim, zen):
+        assert a == pytest.approx(b, rel=1e-12)
+    for a, b in zip(sim, can_):
+        assert b[0] == pytest.approx(a[0], abs=1e-3)
+        assert b[1] == pytest.approx(a[1], abs=20.0)  # p_im [Pa]: 2 Pa bits + 0.002 deg throttle bits
+        assert b[2] == pytest.approx(a[2], abs=20.0)
+        assert b[3] == pytest.approx(a[3], abs=0.05)
+        assert b[4] == pytest.approx(a[4], abs=1e-4)
