@@ -46,9 +46,15 @@ def _series(rows: Iterable[Mapping], measure: str) -> dict[tuple, tuple[list, li
     return {k: (sorted(v), [v[x] for x in sorted(v)]) for k, v in pts.items()}
 
 
-def _decorate(ax, measure: str) -> None:
+def _decorate(ax, measure: str, ramps=None) -> None:
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
     ax.set_xscale("log")
     ax.set_yscale("log")
+    if ramps:
+        ax.set_xticks(sorted(ramps))
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
     ax.axhline(_LIMITS[measure], color="k", lw=0.8, ls="-.", label="measure of success")
     ax.set_xlabel("ramp time [s]")
     ax.set_ylabel(_LABELS[measure])
@@ -71,7 +77,7 @@ def plot_speed(rows: Iterable[Mapping], speed_rpm: float, out_dir: Path, *,
                 ls, mk = _STYLES[ramp]
                 ax.plot(x, [max(v, 1e-3) for v in y], ls=ls, marker=mk, color=_COLOURS[method],
                         label=f"{method} {ramp}", ms=4)
-        _decorate(ax, measure)
+        _decorate(ax, measure, {float(r["ramp_s"]) for r in sel})
     axes[1].legend(fontsize=7, ncol=2)
     fig.suptitle(f"{engine} {speed_rpm:g} rpm, smoothing {smoothing:g}: error vs steady state")
     fig.tight_layout()
@@ -94,7 +100,7 @@ def plot_by_speed(rows: Iterable[Mapping], out_dir: Path, *, method: str = "obse
             if (method, "dra") in s:
                 x, y = s[(method, "dra")]
                 ax.plot(x, [max(v, 1e-3) for v in y], marker="o", ms=4, label=f"{n:g} rpm")
-        _decorate(ax, measure)
+        _decorate(ax, measure, {float(r["ramp_s"]) for r in sel})
     axes[1].legend(fontsize=8)
     fig.suptitle(f"{engine} {method} DRA over ramp time per speed (smoothing {smoothing:g})")
     fig.tight_layout()
@@ -123,7 +129,7 @@ def plot_smoothing(rows: Iterable[Mapping], out_dir: Path, *, engine: str = "") 
                 x, y = s[(method, "dra")]
                 ax.plot(x, [max(v, 1e-3) for v in y], ls=ls, marker="o", ms=4,
                         label=f"{method}, f={f:g}")
-    _decorate(ax, "mae_pct")
+    _decorate(ax, "mae_pct", ramps)
     ax.legend(fontsize=8)
     ax.set_title(f"{engine} {speed:g} rpm: DRA MAE per smoothing factor")
     fig.tight_layout()

@@ -35,31 +35,46 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
                    if r.get("ramp_down_s") is None and r.get("kind") in ("grid", "extension")
                    and float(r["smoothing"]) == f})
-    t = Table(title=f"Validation, {d['engine']}, smoothing {f:g}: eta_v error vs steady state, "
-                    "RMSE/MAE [%] (DRA; 'single': worse of up/down)", box=box.SIMPLE_HEAD,
-              padding=(0, 1))
-    for col in ("rpm", "ramp s", "actual", "observer", "UIE", "MAF", "obs single", "MAF single", "obs"):
-        t.add_column(col, justify="right")
+    t = Table(title=f"Validation, {d['engine']}, smoothing {f:g}: dual-ramp-averaged eta_v "
+                    "error vs steady state [%]", box=box.SIMPLE_HEAD, padding=(0, 1))
+    t.add_column("rpm", justify="right")
+    t.add_column("ramp s", justify="right")
+    for m in ("act", "obs", "UIE", "MAF"):
+        t.add_column(f"{m}\nRMSE", justify="right")
+        t.add_column(f"{m}\nMAE", justify="right")
+    t.add_column("obs\nDRA", justify="right")
+    s1 = Table(title="Single ramps: MAE [%] of observer and MAF-based eta_v, and MAF / observer",
+               box=box.SIMPLE_HEAD, padding=(0, 1))
+    for col in ("rpm", "ramp s", "obs\nup", "obs\ndown", "MAF\nup", "MAF\ndown", "MAF/obs\nup",
+                "MAF/obs\ndown"):
+        s1.add_column(col, justify="right")
     failed_at = {(float(c["case"]["speed_rpm"]), float(c["case"]["ramp_s"])): c["failure"]
                  for c in d["cases"] if c["failure"] and c["case"]["ramp_down_s"] is None
                  and float(c["case"]["smoothing"]) == f}
     for speed, ramp in sorted(set(grid) | set(failed_at)):
         if (speed, ramp) in failed_at and (speed, ramp) not in grid:
-            t.add_row(f"{speed:g}", f"{ramp:g}", f"[red]failed: {failed_at[(speed, ramp)][:60]}[/]",
-                      "", "", "", "", "", "")
+            t.add_row(f"{speed:g}", f"{ramp:g}", "[red]failed[/]", *[""] * 8)
             continue
         g = lambda m, meas, rr="dra": idx.get((speed, ramp, f, None, m, rr), {}).get(meas)  # noqa: E731
-        pair = lambda m: f"{_f(g(m, 'rmse_pct'))}/{_f(g(m, 'mae_pct'))}"  # noqa: E731
+        cells = [_f(g(m, meas)) for m in ("actual", "observer", "observer_uie", "maf")
+                 for meas in ("rmse_pct", "mae_pct")]
         ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"))
-        t.add_row(f"{speed:g}", f"{ramp:g}", pair("actual"), pair("observer"), pair("observer_uie"),
-                  pair("maf"), _f(single_ramp_mae(idx, speed, ramp, f, "observer")),
-                  _f(single_ramp_mae(idx, speed, ramp, f, "maf")),
-                  "[green]pass[/]" if ok else "[red]fail[/]")
+        t.add_row(f"{speed:g}", f"{ramp:g}", *cells, "[green]pass[/]" if ok else "[red]fail[/]")
+        o_up, o_dn = g("observer", "mae_pct", "up"), g("observer", "mae_pct", "down")
+        m_up, m_dn = g("maf", "mae_pct", "up"), g("maf", "mae_pct", "down")
+        ratio = lambda a, b: "-" if not a or b is None else f"{b / a:.1f}x"  # noqa: E731
+        s1.add_row(f"{speed:g}", f"{ramp:g}", _f(o_up), _f(o_dn), _f(m_up), _f(m_dn),
+                   ratio(o_up, m_up), ratio(o_dn, m_dn))
     console.print(t)
+    console.print(s1)
+    for (speed, ramp), why in sorted(failed_at.items()):
+        if (speed, ramp) not in grid:
+            console.print(f"  [red]{speed:g} rpm, {ramp:g} s failed[/]: {why}")
 
     t = Table(title="Recommended ramp time (DRA meets RMSE < 1 %, MAE < 2 %) and what one sweep saves",
               box=box.SIMPLE_HEAD, padding=(0, 1))
-    for col in ("rpm", "observer s", "sweep s", "vs steady", "vs slow dual", "vs slow single", "MAF-only s"):
+    for col in ("rpm", "observer\nramp s", "sweep s", "saved vs\nsteady", "saved vs\nslow dual",
+                "saved vs\nslow single", "MAF-only\nramp s"):
         t.add_column(col, justify="right")
     notes = []
     for rec in d["recommended"]:
@@ -115,6 +130,9 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
 
     failed = [c for c in d["cases"] if c["failure"]]
     for c in failed:
+        if (float(c["case"]["speed_rpm"]), float(c["case"]["ramp_s"])) in failed_at \
+                and c["case"]["ramp_down_s"] is None and float(c["case"]["smoothing"]) == f:
+            continue
         cs = c["case"]
         console.print(f"[red]case failed[/]: {cs['speed_rpm']:g} rpm, {cs['ramp_s']:g} s, "
                       f"f={cs['smoothing']:g}: {c['failure']}")

@@ -58,3 +58,24 @@ def test_control_loop_benchmark_measures_every_period():
     assert r["jitter_ms_p50"] <= r["jitter_ms_p99"]
     # paced at real time: 50 periods of 10 ms cannot take much less than 0.5 s of wall time
     assert r["duration_s"] >= 0.45
+
+
+def test_validate_on_one_real_sweep_writes_json_figures_and_a_campaign_snippet(capsys, tmp_path):
+    import json
+    import tomllib
+
+    code, out, err = run(capsys, "validate", "--speeds", "3000", "--ramps", "30", "--no-extras",
+                         "--extend-max", "0", "--workers", "1", "--json", "--out", str(tmp_path))
+    assert code in (0, None), err
+    d = json.loads(out)
+    assert d["engine"] and d["command"].startswith("cellctl validate")
+    keys = {"speed_rpm", "ramp_s", "smoothing", "method", "ramp", "rmse_pct", "mae_pct"}
+    assert len(d["rows"]) == 12 and all(keys <= set(r) for r in d["rows"])
+    assert {r["method"] for r in d["rows"]} == {"actual", "observer", "observer_uie", "maf"}
+    (rec,) = d["recommended"]
+    assert rec["speed_rpm"] == 3000.0 and {"observer", "maf"} <= set(rec)
+    assert json.loads((tmp_path / "validation.json").read_text())["rows"] == d["rows"]
+    snippet = tomllib.loads((tmp_path / "ramp_times.toml").read_text())
+    table = snippet.get("sweeps", {}).get("ramp_per_speed", {})
+    assert table == ({"3000": 30.0} if rec["observer"]["ramp_s"] == 30.0 else {})
+    assert (tmp_path / "errors_3000rpm.png").stat().st_size > 10_000

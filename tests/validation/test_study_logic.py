@@ -191,3 +191,16 @@ def test_extension_stops_when_longer_ramps_do_not_help():
     assert not [r for r in rep.results if r.case.kind == "extension"]
     assert "barely falls" in rep.extension_stopped[3000.0]
     assert recommend(rep.rows)[3000.0]["observer"].ramp_s is None
+
+
+def test_plots_are_written_per_speed_plus_summaries(tmp_path):
+    from cellctl.validation.plots import plot_study
+
+    rep = st.run_study(st.StudyConfig(speeds_rpm=(2000, 3000), ramps_s=(3, 10, 30), extend_max_s=0,
+                                      workers=1), case_fn=fake_case)
+    paths = plot_study(rep.rows, tmp_path, engine="fake")
+    names = sorted(p.name for p in paths)
+    assert names == ["dra_observer_by_speed.png", "errors_2000rpm.png", "errors_3000rpm.png",
+                     "smoothing.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
