@@ -60,7 +60,7 @@ def validate(
     extend_max: float = typer.Option(480.0, "--extend-max", help="Where no ramp passes for the observer, double the longest ramp up to this [s]; 0: off."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes (default: one per core)."),
     json_out: bool = typer.Option(False, "--json", help="Print the full result as JSON."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json and ramp_times.toml here."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json, validation.md and ramp_times.toml here."),
 ) -> None:
     """Validate the method on the simulated engine: errors per speed x ramp time, recommended ramp times."""
     from cellctl.validation import study as st
@@ -125,7 +125,10 @@ def _write_outputs(report, d: dict, out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out: cannot create {out}: {exc.strerror}") from None
+    from cellctl.validation.tables import markdown_report
+
     (out / "validation.json").write_text(json.dumps(d, indent=1))
+    (out / "validation.md").write_text(markdown_report(d))
     recs = recommend(report.rows, smoothing=report.config.recommend_smoothing())
     (out / "ramp_times.toml").write_text(
         campaign_snippet(recs, engine=report.engine_name, command=d.get("command", "")))

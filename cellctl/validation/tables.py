@@ -163,3 +163,79 @@ def print_bench(res: Mapping, console=None) -> None:
             t.add_row(name, k, val)
             name = ""
     console.print(t)
+
+
+def markdown_report(d: Mapping) -> str:
+    """The study as Markdown tables (what ``--out`` writes to ``validation.md``)."""
+    from cellctl.validation.recommend import passes
+
+    f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
+    idx = index_rows(d["rows"])
+    g = lambda n, r, m, meas, rr="dra", ff=f, dn=None: idx.get((n, r, ff, dn, m, rr), {}).get(meas)  # noqa: E731
+    grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
+                   if r.get("ramp_down_s") is None and r.get("kind") in ("grid", "extension")
+                   and float(r["smoothing"]) == f})
+    out = [f"Engine `{d['engine']}`, smoothing {f:g}. Errors of eta_v against the simulator's "
+           "steady state [%], RMSE / MAE (MAE = max |e|, (8.7)).", "",
+           "| rpm | ramp s | actual DRA | observer DRA | UIE DRA | MAF DRA | observer up / down MAE "
+           "| MAF up / down MAE | observer DRA |",
+           "|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+    for n, r in grid:
+        pair = lambda m: f"{_f(g(n, r, m, 'rmse_pct'))} / {_f(g(n, r, m, 'mae_pct'))}"  # noqa: E731
+        ud = lambda m: f"{_f(g(n, r, m, 'mae_pct', 'up'))} / {_f(g(n, r, m, 'mae_pct', 'down'))}"  # noqa: E731
+        ok = passes(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"))
+        out.append(f"| {n:g} | {r:g} | {pair('actual')} | {pair('observer')} | {pair('observer_uie')} "
+                   f"| {pair('maf')} | {ud('observer')} | {ud('maf')} | {'pass' if ok else 'fail'} |")
+    failed = [c for c in d["cases"] if c["failure"]]
+    if failed:
+        out += ["", "Failed sweeps (no figures):", ""]
+    for c in failed:
+        cs = c["case"]
+        down = "" if cs["ramp_down_s"] is None else f"/{cs['ramp_down_s']:g}"
+        out.append(f"- {cs['speed_rpm']:g} rpm, {cs['ramp_s']:g}{down} s, f={cs['smoothing']:g} "
+                   f"({cs['kind']}): {c['failure']}")
+    out += ["", "Recommended ramp time: shortest tested ramp whose DRA meets RMSE < 1 % and MAE < 2 % "
+            "(and every longer one does too); one sweep = 2 x 10 s low hold + 10 s high hold + 2 ramps.", "",
+            "| rpm | observer ramp s | sweep s | saved vs 60 x 120 s steady state | vs dual slow ramp (20 min) "
+            "| vs single slow ramp | MAF-only ramp s |",
+            "|---:|---:|---:|---:|---:|---:|---:|"]
+    notes = []
+    for rec in d["recommended"]:
+        o, m = rec.get("observer") or {}, rec.get("maf") or {}
+        s = o.get("savings") or {}
+        sv = lambda k: (f"{s[k]['t_save_s'] / 60:.1f} min ({s[k]['saving_pct']:.1f} %)" if k in s else "-")  # noqa: E731
+        maf = _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None \
+            else f"> {max(m.get('tested_ramps_s') or [0]):g}"
+        out.append(f"| {rec['speed_rpm']:g} | {_f(o.get('ramp_s'), '{:g}')} | {_f(o.get('sweep_s'), '{:g}')} "
+                   f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {maf} |")
+        for who, r in (("observer", o), ("MAF-only", m)):
+            if r.get("note"):
+                notes.append(f"- {rec['speed_rpm']:g} rpm, {who}: {r['note']}")
+    for speed, why in (d.get("extension_stopped") or {}).items():
+        notes.append(f"- {float(speed):g} rpm: longer ramps not tried: {why}")
+    if notes:
+        out += [""] + notes
+    study = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"] if r.get("kind") == "smoothing"})
+    if study:
+        fs = sorted({float(r["smoothing"]) for r in d["rows"] if r.get("ramp_down_s") is None
+                     and (float(r["speed_rpm"]), float(r["ramp_s"])) in study})
+        out += ["", "Smoothing study: DRA MAE [%], observer / MAF-based.", "",
+                "| rpm | ramp s | " + " | ".join(f"f = {x:g}" for x in fs) + " |",
+                "|---:|---:|" + "---:|" * len(fs)]
+        for n, r in study:
+            cells = [f"{_f(g(n, r, 'observer', 'mae_pct', ff=x))} / {_f(g(n, r, 'maf', 'mae_pct', ff=x))}"
+                     for x in fs]
+            out.append(f"| {n:g} | {r:g} | " + " | ".join(cells) + " |")
+    if d.get("asymmetric"):
+        out += ["", "Asymmetric ramps: DRA RMSE / MAE [%], beside the symmetric sweep with the same up-ramp.", "",
+                "| rpm | up / down s | observer | observer, symmetric | MAF-based | MAF-based, symmetric |",
+                "|---:|---:|---:|---:|---:|---:|"]
+        for a in d["asymmetric"]:
+            pr = lambda e: "-" if not e else f"{_f(e['rmse_pct'])} / {_f(e['mae_pct'])}"  # noqa: E731
+            out.append(f"| {a['speed_rpm']:g} | {a['ramp_up_s']:g} / {a['ramp_down_s']:g} "
+                       f"| {pr(a['observer']['asymmetric'])} | {pr(a['observer']['symmetric'])} "
+                       f"| {pr(a['maf']['asymmetric'])} | {pr(a['maf']['symmetric'])} |")
+    sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] == c["simulated_s"])
+    out += ["", f"{len(d['cases'])} sweeps ({sim / 60:.0f} min simulated) in {d['wall_s']:.0f} s wall time "
+            f"on {d['workers']} worker process(es); {len(failed)} failed."]
+    return "\n".join(out) + "\n"
