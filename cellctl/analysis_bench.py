@@ -119,8 +119,8 @@ def bench_analysis(repeats: int = 5, ramp_s: float = 120.0, hold_s: float = 10.0
     r_used = result.config["aekf_r_pa2"]
     tuning = tuple(AekfTuning(qm, qt, r) for qm, qt, r in zip(cfg.aekf_q_mass, cfg.aekf_q_theta, r_used))
     t0 = time.perf_counter()
-    chain = aekf_chain(*args, sig["speed_rpm"], vols, vd, gas_r, ts, tuning)
-    stages["AEKF chain, 3 filters"] = time.perf_counter() - t0
+    chain = aekf_chain(*args, sig["speed_rpm"], vols, vd, gas_r, ts, tuning, smooth=cfg.aekf_smoother)
+    stages["AEKF chain, 3 filters + RTS"] = time.perf_counter() - t0
 
     say(f"bench analysis: filterpy reference on {filterpy_samples} samples ...")
     n_fp = min(filterpy_samples, len(df))

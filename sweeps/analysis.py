@@ -134,7 +134,12 @@ class AnalysisConfig:
         [m^4], manifold theta3 = eta_v [-]. Tune with :mod:`sweeps.observers.tuning`.
     aekf_r_pa2 : tuple of 3 floats or None
         Pressure measurement variance of p1, p2, p_im [Pa^2]; ``None`` estimates it
-        from the recording (variance of raw minus filtered pressure).
+        from the recording (white-noise variance of the raw pressure, reduced by the
+        pre-filter's variance gain).
+    aekf_smoother : bool
+        Follow each AEKF by a Rauch-Tung-Striebel smoother (offline analysis: the
+        whole record is there). Removes the lag of the random-walk parameter on the
+        single ramps; ``False`` gives the causal (online) filter of the thesis.
     reference : ReferenceCurve or None
         Curve to compute errors (8.5)-(8.7) against; ``None``: no errors.
     trim_edges_s : float
@@ -157,6 +162,7 @@ class AnalysisConfig:
     aekf_q_mass: tuple[float, float, float] = (0.0, 0.0, 0.0)
     aekf_q_theta: tuple[float, float, float] = (1e-8, 1e-10, 1e-6)
     aekf_r_pa2: tuple[float, float, float] | None = None
+    aekf_smoother: bool = True
     reference: ReferenceCurve | None = None
     trim_edges_s: float = 1.0
 
@@ -467,16 +473,17 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
     from sweeps.observers.aekf import AekfTuning, aekf_chain, innovation_statistics
     from sweeps.observers.mass_uie import eta_v_from_cylinder_flow, mass_uie_chain
     from sweeps.observers.thermocouple import reconstruct_gas_temperature_offline, thermocouple_time_constant
-    from sweeps.recording_io import read_recording
+    from sweeps.recording_io import read_recording, validate_recording
     from sweeps.errors import RecordingError
 
     cfg = config or AnalysisConfig()
-    df, meta = read_recording(recording)
-    t = df["time_s"].to_numpy(dtype=float)
+    df, meta = read_recording(recording, validate=False)
+    arrays = validate_recording(df)
+    t = arrays["time_s"]
     vd, vols, gas_r, ts = _geometry(cfg, meta, t)
 
     names = ("speed_rpm", "mdot_maf_kg_s", "p1_pa", "t1_k", "p2_pa", "t2_k", "p_im_pa", "t_im_k")
-    raw = {k: df[k].to_numpy(dtype=float) for k in names}
+    raw = {k: arrays[k] for k in names}
     # 1. zero-phase low pass (6.23)-(6.25)
     if cfg.filter_cutoff_hz:
         sig = {k: zero_phase_lowpass(v, ts, cfg.filter_cutoff_hz) for k, v in raw.items()}
@@ -489,11 +496,12 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
         raise RecordingError("pressure channels must be absolute and positive [Pa]")
     # 2. gas temperatures from the thermocouples (5.21), tau from the flow
     temps = {}
+    # tau(mdot) = tau_ref * (mdot_ref/mdot)^n: the flow factor is the same for all three
+    tau_per_s = thermocouple_time_constant(maf, 1.0, cfg.thermocouple_mdot_ref_kg_s, cfg.thermocouple_flow_exponent,
+                                           tau_min_s=0.0)
     for k, tau_ref in zip(("t1_k", "t2_k", "t_im_k"), cfg.thermocouple_tau_s):
         if cfg.reconstruct_temperatures and tau_ref > 0:
-            tau = thermocouple_time_constant(maf, tau_ref, cfg.thermocouple_mdot_ref_kg_s,
-                                             cfg.thermocouple_flow_exponent)
-            temps[k] = reconstruct_gas_temperature_offline(sig[k], tau, ts)
+            temps[k] = reconstruct_gas_temperature_offline(sig[k], tau_ref * tau_per_s, ts)
         else:
             temps[k] = sig[k]
     t1, t2, t_im = temps["t1_k"], temps["t2_k"], temps["t_im_k"]
@@ -512,7 +520,8 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
             gain = a / (2.0 - a)
         r_pa2 = tuple(max(_noise_variance(raw[k]) * gain, 1.0) for k in ("p1_pa", "p2_pa", "p_im_pa"))
     tuning = tuple(AekfTuning(q_m, q_th, r) for q_m, q_th, r in zip(cfg.aekf_q_mass, cfg.aekf_q_theta, r_pa2))
-    chain = aekf_chain(maf, p1, t1, p2, t2, p_im, t_im, n_rpm, vols, vd, gas_r, ts, tuning)
+    chain = aekf_chain(maf, p1, t1, p2, t2, p_im, t_im, n_rpm, vols, vd, gas_r, ts, tuning,
+                       smooth=cfg.aekf_smoother)
 
     eta = {
         "observer": chain.eta_v,  # theta3 of (5.18)
@@ -594,7 +603,7 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
     return SweepResult(
         sweep_id=meta.get("sweep_id"),
         speed_rpm=float(np.mean(n_rpm)),
-        ivo_deg=float(np.mean(df["ivo_deg"].to_numpy(dtype=float))) if "ivo_deg" in df else _float(sweep.get("ivo_deg")),
-        evc_deg=float(np.mean(df["evc_deg"].to_numpy(dtype=float))) if "evc_deg" in df else _float(sweep.get("evc_deg")),
+        ivo_deg=float(np.mean(arrays["ivo_deg"])) if "ivo_deg" in arrays else _float(sweep.get("ivo_deg")),
+        evc_deg=float(np.mean(arrays["evc_deg"])) if "evc_deg" in arrays else _float(sweep.get("evc_deg")),
         p_im_pa=grid, curves=curves, coverage=coverage, quality=quality, errors=errors,
         reference=ref_on_grid, metadata=meta, config=used, traces=traces)

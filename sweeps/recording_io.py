@@ -82,26 +82,41 @@ def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
     return df, meta
 
 
+def column_arrays(df: pd.DataFrame, names) -> dict[str, np.ndarray]:
+    """Contiguous float64 arrays of the named columns (no copy when already so).
+
+    A DataFrame built from one 2-D array may store its columns strided; the
+    per-sample loops are faster on contiguous data.
+    """
+    return {name: np.ascontiguousarray(df[name].to_numpy(dtype=float)) for name in names}
+
+
 def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQUIRED,
-                       source: str = "recording") -> None:
-    """Raise RecordingError if a required channel is missing or has a non-finite sample."""
+                       source: str = "recording") -> dict[str, np.ndarray]:
+    """Raise RecordingError if a required channel is missing or has a non-finite sample.
+
+    Returns the time base and the required channels as contiguous float arrays
+    (:func:`column_arrays`), so the caller need not extract them again.
+    """
     if schema.TIME not in df.columns:
         raise RecordingError(f"{source}: missing time channel {schema.TIME!r}")
     if len(df) < 10:
         raise RecordingError(f"{source}: only {len(df)} samples, too short to analyse")
-    for name in (schema.TIME, *required):
+    for name in required:
         if name not in df.columns:
             raise RecordingError(f"{source}: missing required channel {name!r} "
                                  f"[{schema.unit_of(name)}]")
-        values = df[name].to_numpy(dtype=float)
-        bad = ~np.isfinite(values)
-        if bad.any():
+    arrays = column_arrays(df, (schema.TIME, *required))
+    for name, values in arrays.items():
+        if not np.isfinite(values.sum()):  # one pass; locate the culprit only if needed
+            bad = ~np.isfinite(values)
             k = int(np.argmax(bad))
             raise RecordingError(f"{source}: channel {name!r} has {int(bad.sum())} non-finite "
-                                 f"sample(s), first at t = {float(df[schema.TIME].iloc[k]):.3f} s")
-    t = df[schema.TIME].to_numpy(dtype=float)
-    if not np.all(np.diff(t) > 0):
+                                 f"sample(s), first at t = {float(arrays[schema.TIME][k]):.3f} s")
+    t = arrays[schema.TIME]
+    if not np.all(t[1:] > t[:-1]):
         raise RecordingError(f"{source}: {schema.TIME!r} is not strictly increasing")
+    return arrays
 
 
 def read_recording(recording, validate: bool = True) -> tuple[pd.DataFrame, dict]:

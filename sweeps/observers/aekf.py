@@ -83,18 +83,32 @@ def aekf_step(m_pred, theta, p00, p01, p11, f00, f01, q_m, q_theta, y, h0, r):
 
 
 @njit(cache=True, inline="always")
+def _psi_fast(pr, inv_g, gm1_over_g, coef, pr_crit, psi_choked):
+    """Psi of (3.3)-(3.4) with the gamma constants precomputed; one log, two exp."""
+    if pr <= pr_crit:
+        return psi_choked
+    if pr >= 1.0:
+        return 0.0
+    lp = math.log(pr)
+    return math.exp(lp * inv_g) * math.sqrt(coef * (1.0 - math.exp(lp * gm1_over_g)))
+
+
+@njit(cache=True, inline="always")
+def _psi_constants(gamma):
+    pr_crit = (2.0 / (gamma + 1.0)) ** (gamma / (gamma - 1.0))
+    psi_choked = math.sqrt(gamma) * (2.0 / (gamma + 1.0)) ** ((gamma + 1.0) / (2.0 * (gamma - 1.0)))
+    return 1.0 / gamma, (gamma - 1.0) / gamma, 2.0 * gamma / (gamma - 1.0), pr_crit, psi_choked
+
+
+@njit(cache=True)
 def compressible_flow_function(pr, gamma):
     """Psi(pr) of the compressible restriction flow, eq. (3.3)-(3.4).
 
     mdot = Cd*A * p_in / sqrt(R*T_in) * Psi(p_out/p_in); choked below the critical
-    pressure ratio. Reverse flow (pr > 1) is treated as zero flow.
+    pressure ratio (2/(g+1))^(g/(g-1)). Reverse flow (pr >= 1) is treated as zero flow.
     """
-    pr_crit = (2.0 / (gamma + 1.0)) ** (gamma / (gamma - 1.0))
-    if pr <= pr_crit:
-        return math.sqrt(gamma) * (2.0 / (gamma + 1.0)) ** ((gamma + 1.0) / (2.0 * (gamma - 1.0)))
-    if pr >= 1.0:
-        return 0.0
-    return pr ** (1.0 / gamma) * math.sqrt(2.0 * gamma / (gamma - 1.0) * (1.0 - pr ** ((gamma - 1.0) / gamma)))
+    inv_g, gm1_g, coef, pr_crit, psi_choked = _psi_constants(gamma)
+    return _psi_fast(pr, inv_g, gm1_g, coef, pr_crit, psi_choked)
 
 
 def psi(pr: np.ndarray, gamma: float = GAMMA_AIR) -> np.ndarray:
@@ -142,31 +156,76 @@ def aekf_case_study(u, y, ts, q_x, q_theta, r, x0, theta0, p0_theta):
 
 
 @njit(cache=True)
-def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta):
+def rts_smooth(ms, th, p00, p01, p11, m_pred, f00, f01, q_m, q_theta):
+    """Rauch-Tung-Striebel fixed-interval smoother for the 2-state [m, theta] filters.
+
+    Offline the whole record is available, so the forward AEKF (4.18) can be followed
+    by the backward RTS pass: C[k] = P[k|k] F[k+1]' P[k+1|k]^-1,
+    x[k|N] = x[k|k] + C[k] (x[k+1|N] - x[k+1|k]). It removes the lag of the random-walk
+    parameter (the forward filter's theta trails a changing outflow) without adding
+    noise. Inputs are the forward pass's updated states and covariances, its predicted
+    mass m[k|k-1] and the Jacobian entries used at each step (theta[k|k-1] = theta[k-1|k-1]).
+    Returns (m_smoothed, theta_smoothed).
+    """
+    n = ms.shape[0]
+    m_s = ms.copy()
+    t_s = th.copy()
+    for k in range(n - 2, -1, -1):
+        a, b, d = p00[k], p01[k], p11[k]
+        g0, g1 = f00[k + 1], f01[k + 1]
+        # P[k+1|k] = F P F' + Q
+        a00 = g0 * a + g1 * b
+        a01 = g0 * b + g1 * d
+        q00 = a00 * g0 + a01 * g1 + q_m
+        q01 = a01
+        q11 = d + q_theta
+        det = q00 * q11 - q01 * q01
+        if not det > 0.0:
+            continue
+        # P F' and C = P F' inv(P[k+1|k])
+        h00 = a * g0 + b * g1
+        h10 = b * g0 + d * g1
+        c00 = (h00 * q11 - b * q01) / det
+        c01 = (b * q00 - h00 * q01) / det
+        c10 = (h10 * q11 - d * q01) / det
+        c11 = (d * q00 - h10 * q01) / det
+        dm = m_s[k + 1] - m_pred[k + 1]
+        dt = t_s[k + 1] - th[k]
+        m_s[k] = ms[k] + c00 * dm + c01 * dt
+        t_s[k] = th[k] + c10 * dm + c11 * dt
+    return m_s, t_s
+
+
+@njit(cache=True)
+def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta, smooth=False):
     """Intake-pipe AEKF (5.14)-(5.15): theta1 = compressor flow mdot_c [kg/s].
 
     m1[k] = m1[k-1] + Ts*(mdot_MAF[k-1] - theta1[k-1]),  y = p1 = m1*R*T1/V1.
-    Returns (m1_hat, theta1_hat = mdot_c, nu, s).
+    ``smooth``: follow with :func:`rts_smooth` (offline). Returns
+    (m1_hat, theta1_hat = mdot_c, nu, s); nu, s always from the forward pass.
     """
     n = p1.shape[0]
     ms = np.empty(n)
     th = np.empty(n)
     nus = np.zeros(n)
     ss = np.zeros(n)
+    c00, c01, c11, mp, fa, fb = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     m = p1[0] * v1 / (gas_r * t1[0])
     t = mdot_maf[0]  # start from steady state: outflow = inflow
     p00, p01, p11 = 0.0, 0.0, p0_theta
-    ms[0], th[0] = m, t
+    ms[0], th[0], c00[0], c01[0], c11[0], mp[0], fa[0], fb[0] = m, t, p00, p01, p11, m, 1.0, -ts
     for k in range(1, n):
         m_pred = m + ts * (mdot_maf[k - 1] - t)
         m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
             m_pred, t, p00, p01, p11, 1.0, -ts, q_m, q_theta, p1[k], gas_r * t1[k] / v1, r)
-        ms[k], th[k] = m, t
+        ms[k], th[k], c00[k], c01[k], c11[k], mp[k], fa[k], fb[k] = m, t, p00, p01, p11, m_pred, 1.0, -ts
+    if smooth:
+        ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
     return ms, th, nus, ss
 
 
 @njit(cache=True)
-def aekf_boost_volume(mdot_c, p2, t2, p3, v2, gas_r, ts, q_m, q_theta, r, p0_theta, gamma):
+def aekf_boost_volume(mdot_c, p2, t2, p3, v2, gas_r, ts, q_m, q_theta, r, p0_theta, gamma, smooth=False):
     """Boost-volume AEKF (5.16)-(5.17): theta2 = effective throttle area Cd*A_th [m^2].
 
     m2[k] = m2[k-1] + Ts*(mdot_c[k-1] - theta2[k-1] * p2[k]/sqrt(R*T2[k]) * Psi(p3[k]/p2[k])),
@@ -176,25 +235,29 @@ def aekf_boost_volume(mdot_c, p2, t2, p3, v2, gas_r, ts, q_m, q_theta, r, p0_the
     n = p2.shape[0]
     ms = np.empty(n)
     th = np.empty(n)
-    flow = np.empty(n)
+    gs = np.empty(n)
     nus = np.zeros(n)
     ss = np.zeros(n)
+    c00, c01, c11, mp, fa, fb = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    inv_g, gm1_g, coef, pr_crit, psi_choked = _psi_constants(gamma)
     m = p2[0] * v2 / (gas_r * t2[0])
-    g = p2[0] / math.sqrt(gas_r * t2[0]) * compressible_flow_function(p3[0] / p2[0], gamma)
+    g = p2[0] / math.sqrt(gas_r * t2[0]) * _psi_fast(p3[0] / p2[0], inv_g, gm1_g, coef, pr_crit, psi_choked)
     t = mdot_c[0] / g if g > 0.0 else 0.0
     p00, p01, p11 = 0.0, 0.0, p0_theta
-    ms[0], th[0], flow[0] = m, t, t * g
+    ms[0], th[0], gs[0], c00[0], c01[0], c11[0], mp[0], fa[0], fb[0] = m, t, g, p00, p01, p11, m, 1.0, -ts * g
     for k in range(1, n):
-        g = p2[k] / math.sqrt(gas_r * t2[k]) * compressible_flow_function(p3[k] / p2[k], gamma)
+        g = p2[k] / math.sqrt(gas_r * t2[k]) * _psi_fast(p3[k] / p2[k], inv_g, gm1_g, coef, pr_crit, psi_choked)
         m_pred = m + ts * (mdot_c[k - 1] - t * g)
         m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
             m_pred, t, p00, p01, p11, 1.0, -ts * g, q_m, q_theta, p2[k], gas_r * t2[k] / v2, r)
-        ms[k], th[k], flow[k] = m, t, t * g
-    return ms, th, flow, nus, ss
+        ms[k], th[k], gs[k], c00[k], c01[k], c11[k], mp[k], fa[k], fb[k] = m, t, g, p00, p01, p11, m_pred, 1.0, -ts * g
+    if smooth:
+        ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
+    return ms, th, th * gs, nus, ss
 
 
 @njit(cache=True)
-def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, r, p0_theta):
+def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, r, p0_theta, smooth=False):
     """Manifold AEKF (5.18)-(5.19): theta3 = volumetric efficiency eta_v [-].
 
     m3[k] = m3[k-1] + Ts*(mdot_th[k-1] - eta_v[k-1] * m3[k-1] * V_d*n[k-1]/(120*V3)),
@@ -205,22 +268,26 @@ def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, 
     n = p3.shape[0]
     ms = np.empty(n)
     th = np.empty(n)
-    flow = np.empty(n)
     nus = np.zeros(n)
     ss = np.zeros(n)
+    c00, c01, c11, mp, fa, fb = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     m = p3[0] * v3 / (gas_r * t3[0])
     c = v_d * speed_rpm[0] / (120.0 * v3)
     t = mdot_th[0] / (m * c) if m * c > 0.0 else 0.0
     p00, p01, p11 = 0.0, 0.0, p0_theta
-    ms[0], th[0], flow[0] = m, t, t * m * c
+    ms[0], th[0], c00[0], c01[0], c11[0], mp[0], fa[0], fb[0] = m, t, p00, p01, p11, m, 1.0, 0.0
     for k in range(1, n):
         c = v_d * speed_rpm[k - 1] / (120.0 * v3)
         m_pred = m + ts * (mdot_th[k - 1] - t * m * c)
+        f0, f1 = 1.0 - ts * t * c, -ts * m * c
         m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
-            m_pred, t, p00, p01, p11, 1.0 - ts * t * c, -ts * m * c, q_m, q_theta,
-            p3[k], gas_r * t3[k] / v3, r)
-        c = v_d * speed_rpm[k] / (120.0 * v3)
-        ms[k], th[k], flow[k] = m, t, t * m * c
+            m_pred, t, p00, p01, p11, f0, f1, q_m, q_theta, p3[k], gas_r * t3[k] / v3, r)
+        ms[k], th[k], c00[k], c01[k], c11[k], mp[k], fa[k], fb[k] = m, t, p00, p01, p11, m_pred, f0, f1
+    if smooth:
+        ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
+    flow = np.empty(n)
+    for k in range(n):
+        flow[k] = th[k] * ms[k] * v_d * speed_rpm[k] / (120.0 * v3)
     return ms, th, flow, nus, ss
 
 
@@ -246,7 +313,7 @@ class AekfChainResult:
 def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_rpm,
                volumes_m3, displacement_m3, gas_constant_j_kg_k, sample_time_s,
                tuning: tuple[AekfTuning, AekfTuning, AekfTuning],
-               gamma: float = GAMMA_AIR) -> AekfChainResult:
+               gamma: float = GAMMA_AIR, smooth: bool = False) -> AekfChainResult:
     """The online air-path observer (5.14)-(5.19): three AEKFs in series.
 
     Intake pipe -> boost volume -> manifold; the estimated outflow of each is the
@@ -259,6 +326,10 @@ def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_r
     volumes_m3 : (V1, V2, V3)
     displacement_m3, gas_constant_j_kg_k, sample_time_s : float
     tuning : three AekfTuning, in chain order
+    smooth : bool
+        Offline: follow each filter by the RTS smoother (:func:`rts_smooth`) before
+        its outflow feeds the next one. Removes the random-walk lag; innovations
+        (and so the consistency checks) stay those of the forward filters.
     """
     f = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     maf, p1, t1, p2, t2, p3, t3, n = map(f, (mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k,
@@ -266,14 +337,40 @@ def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_r
     v1, v2, v3 = (float(v) for v in volumes_m3)
     gr, ts = float(gas_constant_j_kg_k), float(sample_time_s)
     a, b, c = tuning
-    m1, mdot_c, nu1, s1 = aekf_intake_pipe(maf, p1, t1, v1, gr, ts, a.q_m, a.q_theta, a.r, a.p0_theta)
+    sm = bool(smooth)
+    m1, mdot_c, nu1, s1 = aekf_intake_pipe(maf, p1, t1, v1, gr, ts, a.q_m, a.q_theta, a.r, a.p0_theta, sm)
     m2, area, mdot_th, nu2, s2 = aekf_boost_volume(mdot_c, p2, t2, p3, v2, gr, ts, b.q_m, b.q_theta,
-                                                   b.r, b.p0_theta, float(gamma))
+                                                   b.r, b.p0_theta, float(gamma), sm)
     m3, eta, mdot_cyl, nu3, s3 = aekf_manifold(mdot_th, p3, t3, n, v3, float(displacement_m3), gr, ts,
-                                               c.q_m, c.q_theta, c.r, c.p0_theta)
+                                               c.q_m, c.q_theta, c.r, c.p0_theta, sm)
     names = ("intake_pipe", "boost_volume", "manifold")
     return AekfChainResult(mdot_c, area, mdot_th, eta, mdot_cyl, (m1, m2, m3),
                            dict(zip(names, (nu1, nu2, nu3))), dict(zip(names, (s1, s2, s3))))
+
+
+@njit(cache=True)
+def _innovation_sums(nu, s, skip):
+    # one pass: normalised innovation z = nu/sqrt(s); sums for mean, variance, lag-1
+    n = 0
+    sz = szz = szl = snn = 0.0
+    z_prev = 0.0
+    have_prev = False
+    sz_first = sz_last = 0.0
+    for k in range(skip, nu.shape[0]):
+        if s[k] > 0.0:
+            z = nu[k] / math.sqrt(s[k])
+            if have_prev:
+                szl += z * z_prev
+            else:
+                sz_first = z
+            n += 1
+            sz += z
+            szz += z * z
+            snn += nu[k] * nu[k]
+            z_prev = z
+            sz_last = z
+            have_prev = True
+    return n, sz, szz, szl, snn, sz_first, sz_last
 
 
 def innovation_statistics(nu: np.ndarray, s: np.ndarray, skip: int = 1) -> tuple[float, float, float, float]:
@@ -282,12 +379,14 @@ def innovation_statistics(nu: np.ndarray, s: np.ndarray, skip: int = 1) -> tuple
     A consistent filter has white normalised innovations: mean ~0, variance ~1,
     lag-1 autocorrelation ~0 (the usual chi-square / whiteness checks).
     """
-    nu, s = np.asarray(nu)[skip:], np.asarray(s)[skip:]
-    ok = s > 0
-    if ok.sum() < 3:
+    n, sz, szz, szl, snn, z0, zn = _innovation_sums(np.ascontiguousarray(nu, dtype=float),
+                                                    np.ascontiguousarray(s, dtype=float), int(skip))
+    if n < 3:
         return (float("nan"),) * 4
-    z = nu[ok] / np.sqrt(s[ok])
-    zc = z - z.mean()
-    den = float(np.dot(zc, zc))
-    rho = float(np.dot(zc[1:], zc[:-1]) / den) if den > 0 else float("nan")
-    return float(z.mean()), float(z.var()), rho, float(np.sqrt(np.mean(nu[ok] ** 2)))
+    mean = sz / n
+    var = szz / n - mean * mean
+    den = szz - n * mean * mean
+    # sum (z_k - m)(z_{k-1} - m) over the n-1 adjacent pairs
+    num = szl - mean * (2.0 * sz - z0 - zn) + (n - 1) * mean * mean
+    rho = num / den if den > 0 else float("nan")
+    return float(mean), float(var), float(rho), float(math.sqrt(snn / n))

@@ -111,3 +111,51 @@ def test_innovation_statistics_of_white_noise():
     # coloured innovations are flagged
     nu_c = np.convolve(nu, np.ones(5) / 5, mode="same")
     assert innovation_statistics(nu_c, s)[2] > 0.5
+
+
+def test_rts_smoother_equals_filterpy_on_the_linear_intake_pipe_filter():
+    """With no inflow the intake-pipe filter is linear: compare with filterpy's KF + RTS smoother."""
+    from filterpy.kalman import KalmanFilter
+
+    from sweeps.observers.aekf import aekf_intake_pipe
+
+    rng = np.random.default_rng(5)
+    n, ts, v1, gas_r = 400, 0.01, 3.5e-3, 287.05
+    t1 = 300.0 + rng.normal(0, 1.0, n)  # time-varying H
+    m_true = 4e-3 - 1e-4 * np.arange(n) * ts  # emptying at 1e-4 kg/s
+    p1 = m_true * gas_r * t1 / v1 + rng.normal(0, 20.0, n)
+    q_m, q_th, r, p0 = 1e-16, 1e-10, 400.0, 1e-6
+    m_f, th_f, _, _ = aekf_intake_pipe(np.zeros(n), p1, t1, v1, gas_r, ts, q_m, q_th, r, p0, False)
+    m_s, th_s, _, _ = aekf_intake_pipe(np.zeros(n), p1, t1, v1, gas_r, ts, q_m, q_th, r, p0, True)
+
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.x = np.array([p1[0] * v1 / (gas_r * t1[0]), 0.0])
+    kf.P = np.diag([0.0, p0])
+    kf.F = np.array([[1.0, -ts], [0.0, 1.0]])
+    kf.Q = np.diag([q_m, q_th])
+    kf.R = np.array([[r]])
+    xs, ps = [kf.x.copy()], [kf.P.copy()]
+    for k in range(1, n):
+        kf.predict()
+        kf.update(np.array([p1[k]]), H=np.array([[gas_r * t1[k] / v1, 0.0]]))
+        xs.append(kf.x.copy())
+        ps.append(kf.P.copy())
+    xs, ps = np.array(xs), np.array(ps)
+    np.testing.assert_allclose(th_f, xs[:, 1], rtol=1e-6, atol=1e-10)
+    xsm, _, _, _ = kf.rts_smoother(xs, ps)
+    np.testing.assert_allclose(m_s, xsm[:, 0], rtol=1e-9)
+    np.testing.assert_allclose(th_s, xsm[:, 1], rtol=1e-5, atol=1e-9)
+    # and smoothing does help: the smoothed outflow is closer to the true 1e-4 kg/s
+    assert np.sqrt(np.mean((th_s[50:] - 1e-4) ** 2)) < 0.7 * np.sqrt(np.mean((th_f[50:] - 1e-4) ** 2))
+
+
+def test_smoothed_chain_removes_the_lag_on_a_noisy_sweep():
+    df = lumped_sweep_recording(t_ramp_s=10.0, t_low_s=2.0, t_high_s=2.0, noise={"p_im_pa": 30.0, "p2_pa": 30.0})
+    cols, vols, vd, r, ts = _chain_inputs(df)
+    tun = (AekfTuning(0.0, 1e-9, 30.0 ** 2), AekfTuning(0.0, 1e-12, 30.0 ** 2), AekfTuning(0.0, 1e-8, 30.0 ** 2))
+    true = df["true_eta_v"].to_numpy()
+    err = {}
+    for smooth in (False, True):
+        res = aekf_chain(*cols, vols, vd, r, ts, tun, smooth=smooth)
+        err[smooth] = np.sqrt(np.mean((res.eta_v[500:-500] / true[500:-500] - 1) ** 2)) * 100
+    assert err[True] < 0.5 * err[False], err
