@@ -184,11 +184,18 @@ def fig_residuals(result, path: Path) -> Path:
             against = "dual-ramp average of the observer"
             ref_series = (np.interp(p, result.p_im_pa, ref_curve, left=np.nan, right=np.nan)
                           if ref_curve is not None else np.full_like(p, np.nan))
-        for method, colour in (("maf", "tab:orange"), ("observer_uie", "tab:cyan"), ("observer", "black")):
+        # Raw residuals are noise-dominated sample by sample: draw them faint and a 0.5 s
+        # centred moving mean bold, so the systematic error (what DRA must cancel) shows.
+        # The per-sample UIE is left out: its derivative noise would hide the other two.
+        dt = float(np.nanmedian(np.diff(t))) if t.size > 1 else 1.0
+        win = max(1, int(round(0.5 / dt)) | 1)
+        for method, colour in (("maf", "tab:orange"), ("observer", "black")):
             col = f"eta_v_{method}"
             if col in tr.columns:
                 e = (tr[col].to_numpy(float) - ref_series) / ref_series * 100.0
-                ax.plot(t, e, color=colour, lw=0.9, label=METHOD_TITLE.get(method, method))
+                ax.plot(t, e, color=colour, lw=0.5, alpha=0.25)
+                ax.plot(t, _moving_mean(e, win), color=colour, lw=1.4,
+                        label=f"{METHOD_TITLE.get(method, method)} (0.5 s mean)")
         ax.axhline(0, color="0.4", lw=0.7)
         ax.set_xlabel("time [s]")
         ax.set_ylabel("residual [%]")
@@ -216,6 +223,17 @@ def fig_residuals(result, path: Path) -> Path:
         ax_i.set_axis_off()
     fig.suptitle(f"Observer residuals, {_sweep_title(result)}", fontsize=10)
     return _save(fig, path)
+
+
+def _moving_mean(y: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving mean over ``n`` samples, NaN-aware (NaN where the window is empty)."""
+    y = np.asarray(y, dtype=float)
+    ok = np.isfinite(y)
+    k = np.ones(n)
+    num = np.convolve(np.where(ok, y, 0.0), k, mode="same")
+    den = np.convolve(ok.astype(float), k, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, np.nan)
 
 
 def _residuals_over_p(ax, result) -> None:

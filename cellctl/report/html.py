@@ -141,6 +141,24 @@ def accounting(state: CampaignState) -> dict:
             "attempts_not_kept": lost, "wall_s": wall}
 
 
+def _recompute_traces(entry, df) -> None:
+    """Time-domain traces for the residual plot, by re-running the stored analysis.
+
+    Result files hold the curves but not the traces (they would be ~1 MB of JSON per
+    sweep); with the recording at hand the same ``AnalysisConfig`` reproduces them in a
+    few tens of milliseconds. Only ``traces`` is taken from the re-run: every number in
+    the report still comes from the stored result. On any failure the residual figure
+    falls back to residuals over p_im.
+    """
+    from sweeps.analysis import AnalysisConfig, analyze_sweep
+
+    try:
+        config = AnalysisConfig.from_dict(entry.result.config) if entry.result.config else AnalysisConfig()
+        entry.result.traces = analyze_sweep(df, config).traces
+    except Exception as exc:  # noqa: BLE001 - a plot nicety, never worth failing the report
+        log.info("traces of %s not recomputed: %s", entry.sweep_id, exc)
+
+
 def _sweep_figures(state: CampaignState, fig_dir: Path, progress=None) -> dict[str, dict[str, Path]]:
     """Draw (or reuse) every analysed sweep's figures; sweep_id -> kind -> path."""
     from cellctl.report.figures import sweep_figures
@@ -170,6 +188,8 @@ def _sweep_figures(state: CampaignState, fig_dir: Path, progress=None) -> dict[s
             except (ValueError, OSError) as exc:  # RecordingError: draw what the result allows
                 e.reason = f"{e.reason}; recording unreadable ({exc})".lstrip("; ")
                 df = None
+        if df is not None and e.result.traces is None:
+            _recompute_traces(e, df)
         try:
             out[e.sweep_id] = sweep_figures(df, e.result, fig_dir, stem=e.sweep_id)
         except Exception as exc:  # noqa: BLE001 - one odd sweep must not cost the whole report
