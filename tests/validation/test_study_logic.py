@@ -204,3 +204,15 @@ def test_plots_are_written_per_speed_plus_summaries(tmp_path):
                      "smoothing.png"]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+
+
+def test_markdown_report_has_every_table_and_the_failures():
+    from cellctl.validation.tables import markdown_report
+
+    rep = st.run_study(st.StudyConfig(speeds_rpm=(3000,), ramps_s=(3, 10, 30), extend_max_s=0,
+                                      workers=1), case_fn=failing_case)
+    md = markdown_report(json.loads(json.dumps(rep.to_dict())))
+    assert "| 3000 | 30 | " in md and "| pass |" in md
+    assert "Failed sweeps" in md and "controller lost track" in md
+    assert "Smoothing study" in md and "Asymmetric ramps" in md
+    assert "| 3000 | 30 | 90 | " in md  # observer recommended at 30 s, a 90 s sweep
