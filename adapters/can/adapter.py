@@ -146,6 +146,7 @@ class CanAdapter(CellAdapter):
         self._undelivered = False
         self._counter_check = CounterCheck()
         self._truth_seen = False
+        self._tx_failing: str | None = None
         self._bus = self._given_bus or open_bus(*self._bus_config)
         self._notifier = can.Notifier(self._bus, [_Listener(self)], timeout=0.05)
         self._stop = threading.Event()
@@ -225,13 +226,14 @@ class CanAdapter(CellAdapter):
         for msg in frames:
             try:
                 self._bus.send(msg, timeout=0.05)
-            except (can.CanError, OSError) as exc:
+            except (can.CanError, OSError) as exc:  # bus off, buffer full...: reported, never fatal
                 with self._cond:
                     self._counters["tx_errors"] += 1
-                    self._last_tx_error = str(exc)
+                    self._tx_failing = f"{type(exc).__name__}: {exc}"
                 return False
             with self._cond:
                 self._counters["tx_frames"] += 1
+                self._tx_failing = None
         return True
 
     def _exchange(self, timeout_s: float) -> bool:
@@ -330,7 +332,10 @@ class CanAdapter(CellAdapter):
             link = self._status is not None and self._is_fresh(self._status_period, self._status_wall, now)
             state = layout.STATES.get(int(self._status["state"]), "?") if self._status else "unknown"
             counters = dict(self._counters)
+            tx_failing = self._tx_failing
         faults = []
+        if tx_failing:
+            faults.append(f"tx: cannot send command frames ({tx_failing})")
         if not link:
             faults.append("link: no CELL_STATUS frame within the stale timeout")
         if m.stale:

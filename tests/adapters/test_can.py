@@ -211,3 +211,21 @@ def test_no_cell_on_the_bus_is_a_one_line_link_error():
                      open_timeout_s=0.2).open()
     with pytest.raises(LinkError, match="cannot open CAN bus"):
         make_adapter("can", interface="no_such_interface", channel="x").open()
+
+
+def test_a_bus_that_refuses_to_send_is_a_health_fault_not_an_exception(can_cell, monkeypatch):
+    gw, cell, _ = can_cell
+    _step(cell, 2)
+
+    def refuse(msg, timeout=None):
+        raise can.CanOperationError("bus off")
+
+    monkeypatch.setattr(cell._bus, "send", refuse)
+    _step(cell, 7)
+    h = cell.health()
+    assert h.counters["tx_errors"] >= 7
+    assert any("bus off" in f for f in h.faults) and not h.link_ok
+    monkeypatch.undo()
+    for _ in range(2):
+        cell.wait_next()
+    assert cell.health().ok

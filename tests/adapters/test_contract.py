@@ -177,3 +177,15 @@ def test_the_same_commands_give_the_same_trajectory_through_every_adapter(engine
         assert b[2] == pytest.approx(a[2], abs=20.0)
         assert b[3] == pytest.approx(a[3], abs=0.05)
         assert b[4] == pytest.approx(a[4], abs=1e-4)
+
+
+def test_an_implausible_value_is_flagged_out_of_range_and_still_delivered(simulated_cell):
+    with simulated_cell.open() as cell:
+        simulated_cell.inject(simulated_cell.fault(kind="spike", channel="p_im_pa", start_s=0.0, end_s=100.0,
+                                                   magnitude=400e3))
+        for _ in range(3):
+            cell.wait_next()
+        m = cell.read()
+        assert m.quality["p_im_pa"] is Quality.OUT_OF_RANGE
+        assert m["p_im_pa"] > 4e5
+        assert m.quality["p2_pa"] is Quality.OK
