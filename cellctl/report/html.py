@@ -67,8 +67,9 @@ document.querySelectorAll('table.sortable th').forEach(function(th, col){
     rows.sort(function(a, b){
       var x = a.cells[col].dataset.v !== undefined ? a.cells[col].dataset.v : a.cells[col].textContent;
       var y = b.cells[col].dataset.v !== undefined ? b.cells[col].dataset.v : b.cells[col].textContent;
+      if (x === '' || y === '') return (x === '') - (y === '');  // no value: last either way
       var nx = parseFloat(x), ny = parseFloat(y);
-      var c = (!isNaN(nx) && !isNaN(ny)) ? nx - ny : (isNaN(nx) - isNaN(ny)) || x.localeCompare(y);
+      var c = (!isNaN(nx) && !isNaN(ny)) ? nx - ny : x.localeCompare(y);
       return asc ? c : -c;
     });
     rows.forEach(function(r){ tb.appendChild(r); });

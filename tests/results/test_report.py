@@ -123,3 +123,39 @@ def test_map_method_is_selectable(state_dir):
     assert "eta_v map (maf, dual-ramp averaged)" in text
     with pytest.raises(UserError, match="method 'observer_uie'"):
         build_report(state_dir, out=state_dir / "report" / "x.html", method="observer_uie")
+
+
+NODE_DOM = r"""
+// A minimal DOM: just what the report's sort script touches.
+function cell(v, text){ return {dataset: v === null ? {} : {v: v}, textContent: text}; }
+var rows = ROWS.map(function(r){ return {cells: r.map(function(c){ return cell(c[0], c[1]); })}; });
+var tbody = {get rows(){ return rows.slice(); }, appendChild: function(r){
+  rows.splice(rows.indexOf(r), 1); rows.push(r); }};
+var table = {tBodies: [tbody]};
+var handlers = [];
+var ths = ROWS[0].map(function(_, i){ return {dataset: {}, closest: function(){ return table; },
+  addEventListener: function(ev, f){ handlers[i] = f; }}; });
+var document = {querySelectorAll: function(){ return ths; }};
+SCRIPT
+handlers[COL](); var asc = rows.map(function(r){ return r.cells[0].textContent; });
+handlers[COL](); var desc = rows.map(function(r){ return r.cells[0].textContent; });
+console.log(JSON.stringify([asc, desc]));
+"""
+
+
+@pytest.mark.skipif(__import__("shutil").which("node") is None, reason="node not installed")
+def test_sort_script_sorts_numbers_numerically_and_blanks_last():
+    import json
+    import subprocess
+
+    from cellctl.report.html import _JS
+
+    # column 1: numbers as data-v (10 must sort after 9), blanks ("-", no number) last
+    rows = [[[None, "a"], ["10", "10.00"]], [[None, "b"], ["9", "9.00"]], [[None, "c"], ["", "-"]],
+            [[None, "d"], ["-2.5", "-2.50"]]]
+    js = NODE_DOM.replace("ROWS", json.dumps(rows)).replace("SCRIPT", _JS).replace("COL", "1")
+    out = subprocess.run(["node", "-e", js], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    asc, desc = json.loads(out.stdout)
+    assert asc == ["d", "b", "a", "c"]
+    assert desc == ["a", "b", "d", "c"]
