@@ -16,7 +16,7 @@ from simulator.layout import (
     P_C_PREF, P_C_Q0, P_C_QREF, P_C_TREF, P_E_GAMMA, P_E_T0, P_E_TN, P_E_TP, P_EV_IVC0,
     P_EV_IVCCURV, P_EV_IVCN, P_EV_NCURV, P_EV_NPEAK, P_EV_OV, P_EV_PEAK, P_EV_TEMK,
     P_EV_TEMREF, P_EV_TIMREF, P_IDUR, P_RC, P_T_BSR, P_T_EMAX, P_T_RAD, P_TH_A0, P_TH_CD,
-    P_TH_D, P_TH_LEAK, R_AIR,
+    P_TH_D, P_TH_LEAK, P_PW_BASE, P_PW_NEXP, P_PW_RISE, P_PW_SENS, R_AIR,
 )
 
 # Psi (3.3) has an infinite slope at pr -> 1; above PR_LIN it is replaced by its chord
@@ -200,3 +200,21 @@ def eta_v_true(speed_rpm, p_im, t_im, p_em, t_em, ivo_deg, evc_deg, P, g):
     f_t = 1.0 - P[P_EV_TEMK] * rr / rc * (t_em - P[P_EV_TEMREF]) / P[P_EV_TEMREF]
     f_tim = math.sqrt(t_im / P[P_EV_TIMREF])
     return min(max(e_n * f_p * f_t * f_tim, 0.05), 1.3)
+
+
+@njit(cache=True)
+def port_wall_settled_k(p_im_pa, P):
+    """Settled port/cylinder wall temperature [K]: base + rise per bar of p_im."""
+    return P[P_PW_BASE] + P[P_PW_RISE] * p_im_pa / 1e5
+
+
+@njit(cache=True)
+def port_heating_factor(t_port_k, speed_rpm, P):
+    """Charge heating by the port walls: eta_v factor 1 - s (1000/n)^k (T_w - T_base)/100.
+
+    Heating per kg of charge grows with the residence time, hence (1000/n)^k. The wall
+    temperature is a state that lags the load (tau ``port_wall_tau_s``), so during a
+    ramp eta_v differs from the settled value; at steady state T_w is settled.
+    """
+    scale = (1000.0 / max(speed_rpm, 100.0)) ** P[P_PW_NEXP]
+    return 1.0 - P[P_PW_SENS] * scale * (t_port_k - P[P_PW_BASE]) / 100.0

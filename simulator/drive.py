@@ -64,7 +64,9 @@ class FeedForwardDriver:
 
     def __init__(self, eng: EngineDefinition, speed_rpm: float, t_s, p_im_target_pa,
                  ivo_deg: float | None = None, evc_deg: float | None = None,
-                 dp_th_pa: float | None = None, trim: bool = True, n_grid: int = 40):
+                 dp_th_pa: float | None = None, trim: bool = True, n_grid: int = 40,
+                 gains: tuple[float, float, float, float] = (20.0, 40.0, 1.0, 3.0),
+                 wastegate_lead_s: float = 0.3):
         self.t_s = np.asarray(t_s, dtype=float)
         self.p_tgt = np.asarray(p_im_target_pa, dtype=float)
         self.speed_rpm = float(speed_rpm)
@@ -81,6 +83,8 @@ class FeedForwardDriver:
         self.ff_th = curve["throttle_deg"].to_numpy()[ok]
         self.ff_wg = curve["wastegate"].to_numpy()[ok]
         self.trim = trim
+        self.gains = gains
+        self.lead = wastegate_lead_s
         self._i_th = 0.0
         self._i_wg = 0.0
         self._t_last = None
@@ -98,17 +102,22 @@ class FeedForwardDriver:
         p2_t = boost_target_pa(p_t, self.dp_th, self.p_amb)
         self.targets = {"p_im_target_pa": p_t, "p_boost_target_pa": p2_t}
         th = float(np.interp(p_t, self.ff_p, self.ff_th))
-        wg = float(np.interp(p_t, self.ff_p, self.ff_wg))
+        # the turbo lags: the wastegate feed-forward looks ahead by `lead`
+        wg = float(np.interp(self.target_at(t + self.lead), self.ff_p, self.ff_wg))
         dt = 0.0 if self._t_last is None else t - self._t_last
         self._t_last = t
         if self.trim:
+            kp_th, ki_th, kp_wg, ki_wg = self.gains
             e_im = (p_t - s["p_im_pa"]) / 1e5
-            self._i_th = float(np.clip(self._i_th + dt * 40.0 * e_im, -15.0, 15.0))
-            th += 20.0 * e_im + self._i_th
+            # no wind-up while the throttle cannot help (boost-limited or saturated)
+            limited = e_im > 0 and (s["p2_pa"] - s["p_im_pa"] < 0.3 * self.dp_th or th >= 90.0)
+            if not limited:
+                self._i_th = min(max(self._i_th + dt * ki_th * e_im, -15.0), 15.0)
+            th += kp_th * e_im + self._i_th
             if p2_t > self.p_amb:
                 e2 = (s["p2_pa"] - p2_t) / 1e5
-                self._i_wg = float(np.clip(self._i_wg + dt * 0.5 * e2, -0.3, 0.3))
-                wg += 0.3 * e2 + self._i_wg
+                self._i_wg = min(max(self._i_wg + dt * ki_wg * e2, -0.5), 0.5)
+                wg += kp_wg * e2 + self._i_wg
         return Actuators(throttle_deg=float(np.clip(th, 0.0, 90.0)),
                          wastegate=float(np.clip(wg, 0.0, 1.0)),
                          speed_demand_rpm=self.speed_rpm, ivo_deg=self.ivo, evc_deg=self.evc)

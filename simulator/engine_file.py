@@ -183,6 +183,12 @@ class VolumetricEfficiency(_Section):
     exhaust_temp_sensitivity: float = F("relative eta_v change per relative T_em change, times residual fraction [-]", ge=0.0, le=5.0)
     transient_enabled: bool = F("eta_v responds to dp_im/dt (pressure at IVC != cycle mean on a slope)")
     slope_lead_cycles: float = F("lead of the trapping pressure over the cycle mean [engine cycles]", ge=0.0, le=2.0)
+    port_wall_enabled: bool = F("charge heating by port/cylinder walls whose temperature lags the load")
+    port_wall_tau_s: float = F("time constant of the port wall temperature [s]", gt=0.0, le=300.0)
+    port_wall_base_k: float = F("port wall temperature at zero load [K]", gt=250.0, le=600.0)
+    port_wall_rise_k_per_bar: float = F("rise of the settled port wall temperature per bar of p_im [K]", ge=0.0, le=200.0)
+    port_heating_per_100k: float = F("relative eta_v loss per 100 K of port wall above base, at 1000 rpm [-]", ge=0.0, le=0.5)
+    port_heating_speed_exponent: float = F("the loss scales as (1000 rpm / n)^exponent (residence time) [-]", ge=0.0, le=3.0)
 
 
 class Cams(_Section):

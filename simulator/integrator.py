@@ -27,13 +27,13 @@ import numpy as np
 from numba import njit
 
 from simulator.components import (
-    compressor_map, eta_v_true, exhaust_gas_temperature, incompressible_flow, psi_constants,
-    psi_flow, restriction_flow, throttle_angle_for, throttle_cda, turbine_efficiency,
+    compressor_map, eta_v_true, exhaust_gas_temperature, incompressible_flow, port_heating_factor,
+    port_wall_settled_k, psi_constants, psi_flow, restriction_flow, throttle_angle_for, throttle_cda, turbine_efficiency,
 )
 from simulator.layout import (
     C_HA, C_TW, C_V, GAMMA_AIR, L_A, L_AOL, L_B, L_LOSS, P_AFR, P_CAM_RATE, P_CAM_TAU, P_DT,
     P_DY_RATE, P_DY_TAU, P_E_CW, P_E_GAMMA, P_E_HA, P_E_HLOSS, P_E_KBP, P_E_QREF, P_EV_LEAD,
-    P_EV_TRANS, P_FILT_CDA, P_FILT_LIN, P_HT_EXP, P_HT_FLOOR, P_HT_QREF, P_J, P_KFR,
+    P_EV_TRANS, P_PW_ON, P_PW_TAU, S_TW_PORT, P_FILT_CDA, P_FILT_LIN, P_HT_EXP, P_HT_FLOOR, P_HT_QREF, P_J, P_KFR,
     P_MAF_TAU, P_NCYL, P_PAMB, P_T_CDA, P_TAMB, P_TC1_TAU, P_TC2_TAU, P_TC_EXP, P_TC_QREF,
     P_TCCO_TAU, P_TCEM_TAU, P_TCIM_TAU, P_TH_RATE, P_TH_TAU, P_VD, P_WFLOOR, P_WG_AMAX,
     P_WG_RATE, P_WG_TAU, R_AIR, S_D_EVC, S_D_IVO, S_D_N, S_D_TH, S_D_WG, S_DPDT, S_ETAV,
@@ -158,6 +158,11 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         ev = eta_v_true(n, p_im, t_im, p[iem], T[iem], x[os_ + S_IVO], x[os_ + S_EVC], P, g)
         if P[P_EV_TRANS] > 0.5:
             ev *= 1.0 + P[P_EV_LEAD] * 120.0 / max(n, 100.0) * x[os_ + S_DPDT] / p_im
+        if P[P_PW_ON] > 0.5:
+            tpw_ss = port_wall_settled_k(p_im, P)
+            tpw = tpw_ss if settle else x[os_ + S_TW_PORT]
+            ev *= port_heating_factor(tpw, n, P)
+            x[os_ + S_TW_PORT] = tpw + (tpw_ss - tpw) * dt / P[P_PW_TAU]
         q_cyl = ev * x[im] * P[P_VD] * n / (120.0 * cells[im, C_V])
         dm[im] -= q_cyl
         dE[im] -= g * q_cyl * t_im

@@ -38,10 +38,11 @@ GAMMA_AIR = 1.4
  P_HT_ON, P_HT_QREF, P_HT_EXP, P_HT_FLOOR,
  P_EV_PEAK, P_EV_NPEAK, P_EV_NCURV, P_EV_IVC0, P_EV_IVCN, P_EV_IVCCURV, P_EV_OV,
  P_EV_TIMREF, P_EV_TEMREF, P_EV_TEMK, P_EV_TRANS, P_EV_LEAD,
+ P_PW_ON, P_PW_TAU, P_PW_BASE, P_PW_RISE, P_PW_SENS, P_PW_NEXP,
  P_CAM_TAU, P_CAM_RATE, P_DY_TAU, P_DY_RATE,
  P_MAF_TAU, P_TC_QREF, P_TC_EXP,
  P_TC1_TAU, P_TC2_TAU, P_TCCO_TAU, P_TCIM_TAU, P_TCEM_TAU,
- P_N) = range(76)
+ P_N) = range(82)
 
 # --- cell columns ------------------------------------------------------------------------
 C_V, C_HA, C_TW, C_N = range(4)
@@ -60,7 +61,8 @@ L_A, L_B, L_AOL, L_LOSS, L_N = range(5)
  S_Q_AIR, S_Q_TH, S_Q_CYL, S_ETAV, S_Q_T, S_Q_WG,   # algebraic flows of the last step (truth)
  S_T_COUT, S_P_ES, S_PI_C, S_P_C, S_P_T,
  S_STEPS, S_STUCK_TH, S_STUCK_WG, S_STUCK_N, S_STUCK_CAM, S_WG_FORCED_CLOSED,
- S_N_SCALARS) = range(37)
+ S_TW_PORT,                                         # port wall temperature [K]
+ S_N_SCALARS) = range(38)
 
 
 def _heat_scale(enabled: bool, value: float) -> float:
@@ -102,6 +104,9 @@ def build_arrays(eng: EngineDefinition):
                                   ev.overlap_backflow_per_10deg, ev.t_im_ref_k, ev.t_em_ref_k,
                                   ev.exhaust_temp_sensitivity,
                                   1.0 if ev.transient_enabled else 0.0, ev.slope_lead_cycles]
+    P[P_PW_ON:P_PW_NEXP + 1] = [1.0 if ev.port_wall_enabled else 0.0, ev.port_wall_tau_s,
+                                ev.port_wall_base_k, ev.port_wall_rise_k_per_bar,
+                                ev.port_heating_per_100k, ev.port_heating_speed_exponent]
     P[P_CAM_TAU], P[P_CAM_RATE] = eng.cams.tau_s, eng.cams.rate_deg_s
     P[P_DY_TAU], P[P_DY_RATE] = eng.dyno.tau_s, eng.dyno.rate_rpm_s
     P[P_MAF_TAU] = se.maf_t90_s / math.log(10.0)

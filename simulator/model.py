@@ -82,6 +82,7 @@ def initial_state(ce: CompiledEngine, speed_rpm: float, ivo_deg: float, evc_deg:
     for k in (L.S_TC1, L.S_TC2, L.S_TCCO, L.S_TCIM):
         x[s + k] = t0
     x[s + L.S_TCEM] = t_ex
+    x[s + L.S_TW_PORT] = eng.volumetric_efficiency.port_wall_base_k
     return x
 
 
@@ -117,6 +118,7 @@ def state_summary(ce: CompiledEngine, x: np.ndarray) -> dict[str, float]:
         "p_em_pa": float(p[em]),
         "t_em_k": float(t[em]),
         "t_em_wall_k": float(x[s + L.S_TW_EM]),
+        "t_port_wall_k": float(x[s + L.S_TW_PORT]),
         "n_tc_rpm": float(x[s + L.S_OMEGA] * 30.0 / math.pi),
         "pi_c": float(x[s + L.S_PI_C]),
         "mdot_maf_kg_s": float(x[s + L.S_Q_AIR]),

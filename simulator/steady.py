@@ -27,6 +27,8 @@ from simulator.model import CompiledEngine, compiled, initial_state, state_summa
 CHUNK_S = 0.1  # simulated time between convergence checks [s]
 MAX_SETTLE_S = 40.0  # give up after this much simulated time [s]
 TOL = 2e-5
+# floors of the relative-change test: flows [kg/s], throttle [deg], wastegate, flow [kg/s]
+_CHANGE_FLOOR = np.array([1e-3, 1e-3, 5.0, 0.2, 1e-3])
 WG_GAINS = (8.0, 40.0)  # wastegate PI on the relative p2 error: (kp [-], ki [1/s])
 
 
@@ -96,11 +98,12 @@ def _settle(ce: CompiledEngine, x: np.ndarray, p_im_pa: float, p2_tgt: float) ->
         t += CHUNK_S
         if not np.all(np.isfinite(x)):
             return False, t
-        now = np.array([x[s + L.S_Q_AIR], x[s + L.S_Q_CYL], x[s + L.S_OMEGA], x[s + L.S_TH],
-                        x[s + L.S_WG], x[s + L.S_Q_TH]])
+        # the turbo speed itself is not tested: at light load it coasts down for tens of
+        # seconds with no effect on the flows beyond what the balance test sees
+        now = np.array([x[s + L.S_Q_AIR], x[s + L.S_Q_CYL], x[s + L.S_TH], x[s + L.S_WG],
+                        x[s + L.S_Q_TH]])
         if prev is not None:
-            change = np.abs(now - prev) / np.maximum(np.abs(prev), 1e-3 * np.array(
-                [1.0, 1.0, 1e3, 1e3, 1.0, 1.0]))
+            change = np.abs(now - prev) / np.maximum(np.abs(prev), _CHANGE_FLOOR)
             balance = abs(now[0] - now[1]) / max(now[1], 1e-6)
             if change.max() < TOL and balance < TOL:
                 calm += 1
