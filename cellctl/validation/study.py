@@ -30,9 +30,7 @@ from __future__ import annotations
 
 import os
 import time
-import traceback
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -140,6 +138,8 @@ class CaseResult:
 
 CaseFn = Callable[[StudyCase], CaseResult]
 
+from cellctl.validation.parallel import default_workers, run_cases  # noqa: E402  (uses the types above)
+
 
 # --------------------------------------------------------------------------- planning
 def plan_cases(
@@ -189,76 +189,6 @@ def plan_cases(
 
 def _closest(values: Iterable[float], target: float) -> float:
     return float(min(values, key=lambda v: (abs(float(v) - target), float(v))))
-
-
-# --------------------------------------------------------------------------- running
-def run_cases(
-    cases: Sequence[StudyCase],
-    case_fn: CaseFn | None = None,
-    *,
-    workers: int | None = None,
-    on_done: Callable[[CaseResult], None] | None = None,
-) -> list[CaseResult]:
-    """Run every case, in parallel when ``workers > 1``; results in the order of ``cases``.
-
-    Longest sweeps are submitted first, so the last worker to finish is not stuck
-    with a 120 s ramp while the other idles. A case that raises becomes a
-    ``CaseResult`` with ``failure`` set; the study goes on.
-    """
-    case_fn = case_fn or simulate_case
-    workers = default_workers() if workers is None else max(1, int(workers))
-    order = sorted(range(len(cases)), key=lambda i: -cases[i].sweep_s)
-    results: list[CaseResult | None] = [None] * len(cases)
-    if workers == 1 or len(cases) <= 1:
-        for i in order:
-            results[i] = _guarded(case_fn, cases[i])
-            if on_done:
-                on_done(results[i])
-        return results  # type: ignore[return-value]
-    import multiprocessing
-
-    # spawn, not fork: the parent may hold numba/zenoh threads that fork would copy mid-state.
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_guarded, case_fn, cases[i]): i for i in order}
-        try:
-            for fut in as_completed(futures):
-                i = futures[fut]
-                try:
-                    results[i] = fut.result()
-                except Exception as exc:  # worker died (BrokenProcessPool, pickling)
-                    results[i] = CaseResult(cases[i], failure=f"worker failed: {exc!r}")
-                if on_done:
-                    on_done(results[i])
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
-    return results  # type: ignore[return-value]
-
-
-def default_workers() -> int:
-    """One worker per core this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def _guarded(case_fn: CaseFn, case: StudyCase) -> CaseResult:
-    t0 = time.perf_counter()
-    try:
-        res = case_fn(case)
-    except Exception as exc:  # one bad case must not lose the other results
-        last = traceback.extract_tb(exc.__traceback__)[-1]
-        where = f"{os.path.basename(last.filename)}:{last.lineno}"
-        return CaseResult(case, wall_s=time.perf_counter() - t0,
-                          failure=f"{type(exc).__name__}: {exc} ({where})".replace("\n", " "))
-    if not isinstance(res, CaseResult):
-        raise TypeError(f"case function returned {type(res).__name__}, not CaseResult")
-    if res.wall_s != res.wall_s:  # NaN: the case function did not time itself
-        res.wall_s = time.perf_counter() - t0
-    return res
 
 
 # --------------------------------------------------------------------------- rows
