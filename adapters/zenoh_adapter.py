@@ -107,7 +107,11 @@ class ZenohAdapter(CellAdapter):
             self._pub = self._session.declare_publisher(self.keys.cmd)
             if self._reset is not None:
                 self._request(self.keys.reset, self._reset, "reset")
-            if not self._exchange(self.open_timeout_s, require_reply=True):
+            else:
+                # a query round trip after the declaration: the cell has then seen our
+                # subscriber (same link, in order), so its first answer cannot be lost
+                self._info = self._query_info(self.open_timeout_s)
+            if not self._first_exchange(self.open_timeout_s):
                 raise LinkError(f"cell {self.keys.cell_id} at {', '.join(self.connect)} answered io/info but "
                                 f"sent no measurement within {self.open_timeout_s:g} s")
         except BaseException:
@@ -173,7 +177,18 @@ class ZenohAdapter(CellAdapter):
         self._counters["tx_commands"] += 1
         return seq
 
-    def _exchange(self, timeout_s: float, require_reply: bool = False) -> bool:
+    def _first_exchange(self, timeout_s: float) -> bool:
+        """The first command/measurement round trip, retried in short tries until ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self._exchange(min(0.25, timeout_s)):
+                with self._cond:
+                    self._counters["reply_timeouts"] = 0  # tries before the first answer are not faults
+                return True
+            if time.monotonic() >= deadline:
+                return False
+
+    def _exchange(self, timeout_s: float) -> bool:
         seq = self._send()
         with self._cond:
             ok = self._cond.wait_for(lambda: self._sample is not None and self._sample.seq_echo == seq,

@@ -182,3 +182,13 @@ def test_sim_gateway_user_mistakes_are_one_line_and_exit_2(args, message):
     assert res.returncode == 2, res.stderr
     assert message in res.stderr and "Traceback" not in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_opening_without_a_reset_still_gets_the_first_measurement(zenoh_gateway):
+    """Regression: without the reset query the first answer could beat our subscriber declaration."""
+    gw = zenoh_gateway
+    for _ in range(3):
+        with make_adapter("zenoh", cell_id=gw.cell_id, connect=[gw.endpoint], open_timeout_s=5.0) as cell:
+            m = cell.read()
+            assert all(m.quality[c] is Quality.OK for c in MEASURED_CHANNELS)
+            assert cell.health().counters["reply_timeouts"] == 0
