@@ -3,7 +3,8 @@
 :func:`bench_analysis` returns a flat dict of measured figures, so the aggregate
 ``cellctl bench`` can call it too. The recording is a 1 kHz dual-ramp sweep with two
 120 s ramps and 10 s holds (~270k samples): from the simulated engine when its
-open-loop drive helper is available, otherwise from the observers' lumped model
+drive helper is available (simulated once, then cached as MDF4 under
+``~/.cache/cellctl``), otherwise from the observers' lumped model
 (:mod:`sweeps.observers.lumped_model`, with sensor noise and thermocouple lag); the
 ``recording_source`` figure says which. Analysis cost does not depend on where the
 numbers came from, only on their count.
@@ -22,19 +23,76 @@ from pathlib import Path
 
 import numpy as np
 
+# what a cell records for analysis, plus the truth needed for "actual" (~15 channels)
 SENSOR_CHANNELS = ("speed_rpm", "mdot_maf_kg_s", "p_amb_pa", "t_amb_k", "p1_pa", "t1_k", "p2_pa", "t2_k",
-                   "p_im_pa", "t_im_k", "ivo_deg", "evc_deg", "p_im_target_pa", "true_eta_v",
-                   "true_mdot_cyl_kg_s")
+                   "p_im_pa", "t_im_k", "ivo_deg", "evc_deg", "throttle_deg", "wastegate", "p_im_target_pa",
+                   "true_eta_v")
 
 
-def bench_recording(ramp_s: float = 120.0, hold_s: float = 10.0, sample_rate_hz: float = 1000.0):
-    """The benchmark sweep as a recording DataFrame, and where it came from."""
+def _lumped_recording(ramp_s: float, hold_s: float, sample_rate_hz: float):
     from sweeps.observers.lumped_model import lumped_sweep_recording
 
     noise = {"p_im_pa": 350.0, "p2_pa": 350.0, "p1_pa": 12.5, "mdot_maf_kg_s": 1e-4, "t_im_k": 0.1,
              "t1_k": 0.1, "t2_k": 0.1, "speed_rpm": 1.0}
-    df = lumped_sweep_recording(t_ramp_s=ramp_s, t_low_s=hold_s, t_high_s=hold_s, sample_rate_hz=sample_rate_hz,
-                                t_corner_s=0.2 * ramp_s / 2, thermocouple_tau_s=(0.1, 0.1, 0.1), noise=noise)
+    return lumped_sweep_recording(t_ramp_s=ramp_s, t_low_s=hold_s, t_high_s=hold_s, sample_rate_hz=sample_rate_hz,
+                                  t_corner_s=0.2 * ramp_s / 2, thermocouple_tau_s=(0.1, 0.1, 0.1), noise=noise)
+
+
+def _simulated_recording(ramp_s: float, hold_s: float, sample_rate_hz: float, say: Callable[[str], None]):
+    """A simulator sweep (3000 rpm, 30-200 kPa, smoothing 0.2), cached on disk as MDF4.
+
+    Simulating 270 s at 1 kHz takes ~30 s; the file is reused while the engine file,
+    the simulator version and the sweep are the same.
+    """
+    import hashlib
+    import json
+    import os
+
+    from simulator import EngineSimulator, load_engine, run_schedule
+    from simulator.drive import dual_ramp_driver
+    from sweeps.recording_io import read_recording
+
+    eng = load_engine()
+    key = json.dumps([eng.sha256, ramp_s, hold_s, sample_rate_hz, EngineSimulator(eng).metadata().get("producer")])
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cellctl"
+    path = cache / f"bench_analysis_{hashlib.sha256(key.encode()).hexdigest()[:16]}.mf4"
+    if path.is_file():
+        try:
+            return read_recording(path)[0], f"simulator (cached {path})"
+        except Exception:  # a stale or damaged cache file: simulate again
+            pass
+    drv, duration = dual_ramp_driver(eng, 3000.0, 30e3, 200e3, ramp_s, t_low_s=hold_s, t_high_s=hold_s,
+                                     smoothing=0.2)
+    sim = EngineSimulator(eng, seed=0)
+    sim.reset(speed_rpm=3000.0, p_im_pa=30e3)
+    df = run_schedule(sim, duration, drv, sample_rate_hz=sample_rate_hz,
+                      progress=lambda f: say(f"bench analysis: simulating the sweep once ({100 * f:.0f} %) ..."))
+    keep = ["time_s", *[c for c in df.columns if c in SENSOR_CHANNELS]]
+    out = df[keep].copy()
+    out.attrs = df.attrs
+    try:
+        from cellctl.recorder import write_recording
+
+        write_recording(out, path)
+    except OSError:
+        pass  # no cache directory: fine, next run simulates again
+    return out, "simulator"
+
+
+def bench_recording(ramp_s: float = 120.0, hold_s: float = 10.0, sample_rate_hz: float = 1000.0,
+                    source: str = "simulator", say: Callable[[str], None] | None = None):
+    """The benchmark sweep as a recording DataFrame, and a label saying where it came from.
+
+    ``source="simulator"`` (falls back to the lumped model if the simulator cannot run)
+    or ``"lumped"``.
+    """
+    say = say or (lambda s: None)
+    if source == "simulator":
+        try:
+            return _simulated_recording(ramp_s, hold_s, sample_rate_hz, say)
+        except ImportError:
+            pass
+    df = _lumped_recording(ramp_s, hold_s, sample_rate_hz)
     keep = ["time_s", *[c for c in SENSOR_CHANNELS if c in df.columns]]
     out = df[keep].copy()
     out.attrs = df.attrs
@@ -69,7 +127,8 @@ def filterpy_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_the
 
 
 def bench_analysis(repeats: int = 5, ramp_s: float = 120.0, hold_s: float = 10.0,
-                   filterpy_samples: int = 20000, on_progress: Callable[[str], None] | None = None) -> dict:
+                   filterpy_samples: int = 20000, on_progress: Callable[[str], None] | None = None,
+                   source: str = "simulator") -> dict:
     """Measure analyze_sweep on the benchmark sweep; returns a flat dict of figures."""
     from sweeps.analysis import AnalysisConfig, analyze_sweep
     from sweeps.filters import zero_phase_lowpass
@@ -79,7 +138,7 @@ def bench_analysis(repeats: int = 5, ramp_s: float = 120.0, hold_s: float = 10.0
 
     say = on_progress or (lambda s: None)
     say("bench analysis: building the recording ...")
-    df, source = bench_recording(ramp_s, hold_s)
+    df, source = bench_recording(ramp_s, hold_s, source=source, say=say)
     meta = df.attrs["metadata"]
     duration = float(df["time_s"].iloc[-1] - df["time_s"].iloc[0] + 1.0 / meta["sample_rate_hz"])
     cfg = AnalysisConfig()

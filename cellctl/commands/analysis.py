@@ -66,6 +66,22 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
                           f"steady state ({eng.name}, simulator)"), note
 
 
+def simulator_sensor_config(cfg, engine_path: Optional[Path] = None):
+    """``cfg`` with the thermocouple time constants of the simulated engine's sensors.
+
+    A real cell identifies tau(mdot) of its thermocouples once (thesis Sec. 5.4);
+    for the simulated engine they are in its engine file.
+    """
+    from dataclasses import replace
+
+    from simulator import load_engine
+
+    s = load_engine(engine_path).sensors
+    tau = {"bare": s.tc_bare_tau_s, "shielded": s.tc_shielded_tau_s}
+    return replace(cfg, thermocouple_tau_s=(tau[s.t1_type], tau[s.t2_type], tau[s.t_im_type]),
+                   thermocouple_mdot_ref_kg_s=s.tc_ref_flow_kg_s, thermocouple_flow_exponent=s.tc_flow_exponent)
+
+
 # --------------------------------------------------------------------------- output
 def result_json(result) -> dict:
     """The JSON of ``cellctl analyze --json``: errors, curves, coverage, quality, sweep."""
@@ -99,19 +115,20 @@ def print_result(result, path: Path, note: str = "") -> None:
               f"EVC {result.evc_deg:.1f} deg, p_im {q.p_im_min_pa / 1e3:.1f}-{q.p_im_max_pa / 1e3:.1f} kPa, "
               f"{q.duration_s:.1f} s, split at {q.t_split_s:.1f} s")
     if result.errors:
-        t = Table(title=f"eta_v error against {result.reference.label} \\[%] (MAE = max |e|, (8.7))")
+        t = Table(title=f"eta_v error against {result.reference.label}")
         t.add_column("method")
-        for r in ("up", "down", "dra"):
-            t.add_column(f"{r} RMSE", justify="right")
-            t.add_column(f"{r} MAE", justify="right")
-        t.add_column("DRA pass", justify="center")
+        t.add_column("ramp")
+        t.add_column("RMSE \\[%]", justify="right")
+        t.add_column("MAE \\[%]", justify="right")
+        t.add_column("RMSE<1, MAE<2", justify="center")
         for m in result.methods:
-            e = result.errors[m]
-            ok = meets_success(e["dra"]["rmse_pct"], e["dra"]["mae_pct"])
-            t.add_row(METHOD_LABELS.get(m, m), *[_fmt(e[r][k]) for r in ("up", "down", "dra")
-                                                 for k in ("rmse_pct", "mae_pct")],
-                      "[green]yes[/green]" if ok else "[red]no[/red]")
+            for r in ("up", "down", "dra"):
+                e = result.errors[m][r]
+                ok = meets_success(e["rmse_pct"], e["mae_pct"])
+                t.add_row(METHOD_LABELS.get(m, m) if r == "up" else "", r, _fmt(e["rmse_pct"]), _fmt(e["mae_pct"]),
+                          "[green]yes[/green]" if ok else "[red]no[/red]", end_section=(r == "dra"))
         con.print(t)
+        con.print("MAE is the maximum absolute error (8.7); dra = dual-ramp average (Sec. 6.7)")
     else:
         con.print("no reference: errors not computed (pass a simulator recording, or use the API "
                   "with AnalysisConfig.reference)")
@@ -122,7 +139,7 @@ def print_result(result, path: Path, note: str = "") -> None:
     t.add_row("hysteresis UIE / MAF-based, RMS \\[%]", f"{_fmt(q.hysteresis_uie_rms_pct)} / {_fmt(q.hysteresis_maf_rms_pct)}")
     t.add_row("DRA coverage of the grid", f"{_fmt(100 * q.dra_coverage_fraction, '.0f')} %")
     for name, s in q.innovations.items():
-        t.add_row(f"AEKF {name}: innovation mean / var / lag-1 (normalised)",
+        t.add_row(f"AEKF {name}: innovation z mean / var / lag-1",
                   f"{_fmt(s.mean, '.3f')} / {_fmt(s.variance, '.2f')} / {_fmt(s.lag1_autocorr, '.2f')}")
     con.print(t)
     if note:
@@ -147,10 +164,16 @@ def analyze(
         raise UserError(f"--grid-step-kpa: {grid_step_kpa:g} must be > 0")
     if engine is not None and not engine.is_file():
         raise UserError(f"--engine: {engine}: no such file")
+    from sweeps.recording_io import read_recording
+
     cfg = AnalysisConfig(filter_cutoff_hz=cutoff_hz, p_grid_step_pa=grid_step_kpa * 1e3)
-    result = analyze_sweep(recording, cfg)  # RecordingError -> one line, exit 2 (cli.main)
+    df, meta = read_recording(recording)  # RecordingError -> one line, exit 2 (cli.main)
+    simulated = is_simulated(meta)
+    if simulated:
+        cfg = simulator_sensor_config(cfg, engine)
+    result = analyze_sweep(df, cfg)
     note = ""
-    if is_simulated(result.metadata):
+    if simulated:
         ref, note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg, result.evc_deg,
                                         result.p_im_pa, engine)
         if ref is not None:
@@ -169,6 +192,7 @@ def bench_analysis_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
     repeats: int = typer.Option(5, "--repeats", help="Timed runs after the warm-up (median reported)."),
     ramp_s: float = typer.Option(120.0, "--ramp-s", help="Ramp time of the benchmark sweep [s]."),
+    source: str = typer.Option("simulator", "--source", help="Recording: 'simulator' (cached after the first run) or 'lumped'."),
 ) -> None:
     """Wall time of analyze_sweep on a 1 kHz sweep (2 x 120 s ramps, 10 s holds) vs real time; filterpy reference."""
     from rich.console import Console
@@ -177,11 +201,13 @@ def bench_analysis_cmd(
         raise UserError(f"--repeats: {repeats} must be >= 1")
     if not 1.0 <= ramp_s <= 3600.0:
         raise UserError(f"--ramp-s: {ramp_s:g} must be within 1..3600 s")
+    if source not in ("simulator", "lumped"):
+        raise UserError(f"--source: {source!r} is not 'simulator' or 'lumped'")
     from cellctl.analysis_bench import bench_analysis
 
     console = Console(stderr=True)
     with console.status("bench analysis: building the recording ...") as status:
-        res = bench_analysis(repeats=repeats, ramp_s=ramp_s, on_progress=status.update)
+        res = bench_analysis(repeats=repeats, ramp_s=ramp_s, on_progress=status.update, source=source)
     if json_out:
         typer.echo(json.dumps(res, indent=1))
         return
@@ -203,4 +229,4 @@ def bench_analysis_cmd(
     t.add_row("speed-up over filterpy", f"{res['filterpy_ratio']:.0f}x")
     t.add_row("max |eta_v numba - eta_v filterpy|", f"{res['filterpy_max_abs_diff']:.2e}")
     Console().print(t)
-    print(f"command: cellctl bench analysis --repeats {repeats}", file=sys.stderr)
+    print(f"command: cellctl bench analysis --repeats {repeats} --ramp-s {ramp_s:g} --source {source}", file=sys.stderr)

@@ -59,10 +59,38 @@ def test_bad_files_are_one_line_exit_2(capsys, tmp_path, mf4):
 
 
 def test_bench_analysis_reports_throughput_and_filterpy_agreement(capsys):
-    code, out, err = run(capsys, "bench", "analysis", "--json", "--repeats", "1", "--ramp-s", "5")
+    code, out, err = run(capsys, "bench", "analysis", "--json", "--repeats", "1", "--ramp-s", "5", "--source", "lumped")
     assert code == 0, err
     d = json.loads(out)
     assert d["n_samples"] == (2 * 10 + 10 + 2 * 5) * 1000 and d["n_channels"] >= 12
     assert d["realtime_factor"] == pytest.approx(d["duration_s"] / d["analyze_s_median"])
     assert d["filterpy_max_abs_diff"] < 1e-9  # the numba filter is the textbook filter
     assert d["filterpy_ratio"] > 1
+
+
+@pytest.fixture(scope="module")
+def simulated_mf4(tmp_path_factory):
+    simulator = pytest.importorskip("simulator")
+    drive = pytest.importorskip("simulator.drive")
+    eng = simulator.load_engine()
+    drv, duration = drive.dual_ramp_driver(eng, 2000.0, 40e3, 150e3, 15.0, t_low_s=5.0, t_high_s=5.0)
+    sim = simulator.EngineSimulator(eng, seed=3)
+    sim.reset(speed_rpm=2000.0, p_im_pa=40e3)
+    df = simulator.run_schedule(sim, duration, drv, sample_rate_hz=100.0)
+    return write_recording(df, tmp_path_factory.mktemp("sim") / "sim_sweep.mf4")
+
+
+def test_analyze_simulator_recording_reports_errors_against_its_steady_state(capsys, simulated_mf4):
+    code, out, err = run(capsys, "analyze", str(simulated_mf4), "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert set(d["errors"]) == {"observer", "observer_uie", "maf", "actual"}
+    for method, by_ramp in d["errors"].items():
+        assert set(by_ramp) == {"up", "down", "dra"}
+        for e in by_ramp.values():
+            assert e["rmse_pct"] is not None and 0 <= e["rmse_pct"] <= e["mae_pct"]
+    assert d["errors"]["observer"]["dra"]["rmse_pct"] < d["errors"]["maf"]["up"]["rmse_pct"]
+    assert d["reference"]["label"].startswith("steady state")
+    assert d["sweep"]["speed_rpm"] == pytest.approx(2000.0, abs=2.0)
+    code, out, err = run(capsys, "analyze", str(simulated_mf4))
+    assert code == 0 and "RMSE" in out and "observer (AEKF)" in out and "dual-ramp average" in out
