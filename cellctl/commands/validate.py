@@ -77,8 +77,16 @@ def validate(
                          engine_path=None if engine is None else str(engine),
                          smoothing_study=extras, asymmetric=extras, extend_max_s=extend_max,
                          workers=workers)
-    from cellctl.validation._case import preflight
+    from cellctl.validation._case import preflight, speeds_for_engine
 
+    if not speeds:  # the defaults adapt to the engine; explicit speeds are checked strictly
+        kept, dropped = speeds_for_engine(sp, cfg.engine_path)
+        if not kept:
+            raise UserError("no default speed is inside the engine's sweep range: give --speeds")
+        if dropped:
+            typer.echo(f"cellctl: note: default speed(s) {', '.join(f'{n:g}' for n in dropped)} rpm "
+                       "outside the engine's sweep range, left out", err=True)
+        cfg.speeds_rpm = kept
     preflight(cfg)  # bad engine file or sweep definition -> one line, exit 2, before any work
     report = _run_with_progress(cfg)
     d = report.to_dict()

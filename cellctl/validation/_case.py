@@ -48,6 +48,13 @@ def build_sweep(case: StudyCase):
     return eng, limits, sweep
 
 
+def speeds_for_engine(speeds_rpm, engine_path) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(kept, dropped): the default speeds an engine can run (its limits' sweep range)."""
+    lim = _engine(engine_path).limits
+    kept = tuple(n for n in speeds_rpm if lim.speed_min_rpm <= n <= lim.speed_max_rpm)
+    return kept, tuple(n for n in speeds_rpm if n not in kept)
+
+
 def preflight(config) -> None:
     """Load the engine and build every planned sweep in this process, before any work:
     a bad engine file or an impossible sweep is the user's mistake (one line, exit 2)."""

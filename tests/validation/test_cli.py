@@ -19,6 +19,7 @@ def run(capsys, *args):
     (("--workers", "0"), "--workers"),
     (("--extend-max", "-1"), "--extend-max"),
     (("--engine", "/nonexistent/engine.toml"), "no such file"),
+    (("--speeds", "9000"), "outside the engine's sweep range"),
 ])
 def test_bad_validate_arguments_are_one_line_exit_2(capsys, args, needle):
     code, out, err = run(capsys, "validate", *args)
