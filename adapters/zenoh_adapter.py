@@ -107,9 +107,7 @@ class ZenohAdapter(CellAdapter):
             self._pub = self._session.declare_publisher(self.keys.cmd)
             if self._reset is not None:
                 self._request(self.keys.reset, self._reset, "reset")
-            else:
-                # a query round trip after the declaration: the cell has then seen our
-                # subscriber (same link, in order), so its first answer cannot be lost
+            else:  # one more round trip, so our declarations have reached the cell
                 self._info = self._query_info(self.open_timeout_s)
             if not self._first_exchange(self.open_timeout_s):
                 raise LinkError(f"cell {self.keys.cell_id} at {', '.join(self.connect)} answered io/info but "
@@ -178,7 +176,12 @@ class ZenohAdapter(CellAdapter):
         return seq
 
     def _first_exchange(self, timeout_s: float) -> bool:
-        """The first command/measurement round trip, retried in short tries until ``timeout_s``."""
+        """The first command/measurement round trip, retried in short tries until ``timeout_s``.
+
+        Right after the session opens, the declarations of both sides are still propagating
+        and the very first command (or its answer) can go nowhere; seen once as a 10 s open
+        failure from ``cellctl sweep --adapter zenoh``. A retry costs one simulated period.
+        """
         deadline = time.monotonic() + timeout_s
         while True:
             if self._exchange(min(0.25, timeout_s)):

@@ -185,7 +185,8 @@ def test_sim_gateway_user_mistakes_are_one_line_and_exit_2(args, message):
 
 
 def test_opening_without_a_reset_still_gets_the_first_measurement(zenoh_gateway):
-    """Regression: without the reset query the first answer could beat our subscriber declaration."""
+    """Regression (timing dependent, seen from `cellctl sweep --adapter zenoh`): without the reset
+    query in between, the first command of a fresh session could be lost and open() failed."""
     gw = zenoh_gateway
     for _ in range(3):
         with make_adapter("zenoh", cell_id=gw.cell_id, connect=[gw.endpoint], open_timeout_s=5.0) as cell:
