@@ -3,9 +3,11 @@
 The sweep goes through the same code as ``cellctl sweep`` and the daemon: the
 SimAdapter (pace ``max``), :func:`cellctl.sweep_runner.run_sweep` with the closed-loop
 controller and the engine's limit monitor, an MDF4 recording, then
-:func:`sweeps.analysis.analyze_sweep` with the daemon's default configuration, scored
-against the simulator's steady-state eta_v at the same speed, cams and throttle
-reserve (:func:`cellctl.commands.analysis.simulator_reference`).
+:func:`sweeps.analysis.analyze_sweep` configured as ``cellctl analyze`` configures it
+for a simulated recording (default settings plus the thermocouple time constants of
+the engine file: what a real cell identifies once), scored against the simulator's
+steady-state eta_v at the same speed, cams and throttle reserve
+(:func:`cellctl.commands.analysis.simulator_reference`).
 """
 
 from __future__ import annotations
@@ -90,6 +92,7 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
     import json
 
     from adapters.base import make_adapter
+    from cellctl.commands.analysis import simulator_sensor_config
     from cellctl.sweep_runner import run_sweep
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
 
@@ -106,7 +109,9 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
             return CaseResult(case, wall_s=time.perf_counter() - t0, simulated_s=sweep_sim_s(sweep),
                               extra={"tracking": outcome.tracking},
                               failure=f"sweep {outcome.status}: {outcome.reason}")
-        result = analyze_sweep(outcome.recording_path, AnalysisConfig())
+        cfg = simulator_sensor_config(AnalysisConfig(), None if case.engine_path is None
+                                      else Path(case.engine_path))
+        result = analyze_sweep(outcome.recording_path, cfg)
     sweep_md = result.metadata.get("sweep") or {}
     ref, note = _reference(case.engine_path, json.dumps({"engine_file_sha256": result.metadata.get(
         "engine_file_sha256"), "sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}}),
