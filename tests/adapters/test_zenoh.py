@@ -193,3 +193,21 @@ def test_opening_without_a_reset_still_gets_the_first_measurement(zenoh_gateway)
             m = cell.read()
             assert all(m.quality[c] is Quality.OK for c in MEASURED_CHANNELS)
             assert cell.health().counters["reply_timeouts"] == 0
+
+
+def test_periodic_pace_sends_one_command_per_deadline(zenoh_gateway, zenoh_probe):
+    gw = zenoh_gateway
+    with make_adapter("zenoh", cell_id=gw.cell_id, connect=[gw.endpoint], pace="x5", stale_timeout_s=0.5,
+                      reset={"speed_rpm": 2000.0}) as cell:
+        m0 = cell.read()
+        t0 = time.monotonic()
+        for _ in range(25):
+            cell.apply(ActuatorCommand(2300.0, m0["throttle_deg"], 1.0))
+            cell.wait_next()
+        wall = time.monotonic() - t0
+        time.sleep(0.05)  # the last command's answer
+        m = cell.read()
+        assert wall >= 25 * 0.01 / 5 * 0.9  # paced: 2 ms per period at x5
+        assert m.time_s - m0.time_s == pytest.approx(25 * 0.01, abs=0.011)  # one step per command
+        assert m["speed_demand_rpm"] == pytest.approx(2300.0)
+        assert all(m.quality[c] is Quality.OK for c in MEASURED_CHANNELS)
