@@ -28,7 +28,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -202,7 +202,10 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
                          f"control period {dt} s")
     if gains is None or isinstance(gains, (str, Path)):
         gains = load_gains(gains)
-    ff = _resolve_feedforward(feedforward, engine, adapter, sweep)
+    # The open-loop law is for strategies without a throttle reserve (thesis 6.5.1): its
+    # end points come from wide-open-throttle steady state, i.e. maps at dp_th = 0.
+    ff_sweep = sweep if controller == "closed" else replace(sweep, dp_th_pa=0.0)
+    ff = _resolve_feedforward(feedforward, engine, adapter, ff_sweep)
     monitor = LimitMonitor(limits)
     started_utc = datetime.now(timezone.utc).isoformat()
     wall0 = time.monotonic()
@@ -252,7 +255,11 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
                                     f"({_describe(stab.last)})")
             amb = v.get("p_amb_pa", math.nan)
             if math.isfinite(amb):
-                p_amb = amb  # (6.22) is about the real ambient, not a nominal one
+                # (6.22) is about the real ambient, not a nominal one; smoothed, since the
+                # sensor is noisy and the target must not inherit the noise
+                p_amb = amb if t_rel == 0.0 else p_amb + 0.02 * (amb - p_amb)
+                if hasattr(ctrl, "p_ambient_pa"):
+                    ctrl.p_ambient_pa = p_amb
             _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt)
             if t_rel >= next_progress:
                 progress(0.0, phase)
@@ -270,11 +277,17 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
         buf = RecordingBuffer(buf_channels, capacity=int(t_total / dt) + 8)
         t0 = m.time_s
         next_progress = 0.0
+        if hasattr(ctrl, "set_schedule"):
+            def schedule(t_s: float, _amb=p_amb) -> tuple[float, float]:
+                p = float(target_at(sweep, t_s))
+                return p, float(boost_target(p, sweep.dp_th_pa, _amb))
+
+            ctrl.set_schedule(schedule)
         while True:
             guard(m)
             v = m.values
             t_rel = m.time_s - t0
-            p_tgt, p_boost = _apply(adapter, ctrl, sweep, float(target_at(sweep, t_rel)), p_amb, v, dt)
+            p_tgt, p_boost = _apply(adapter, ctrl, sweep, float(target_at(sweep, t_rel)), p_amb, v, dt, t_rel)
             row = dict(v)
             row["p_im_target_pa"], row["p_boost_target_pa"] = p_tgt, p_boost
             buf.append(t_rel, row)
@@ -328,11 +341,12 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     return outcome
 
 
-def _apply(adapter, ctrl, sweep, p_tgt: float, p_amb: float, values, dt: float) -> tuple[float, float]:
+def _apply(adapter, ctrl, sweep, p_tgt: float, p_amb: float, values, dt: float,
+           t_s: float | None = None) -> tuple[float, float]:
     from adapters.base import ActuatorCommand
 
     p_boost = float(boost_target(p_tgt, sweep.dp_th_pa, p_amb))
-    th, wg = ctrl.step(p_tgt, p_boost, sweep.speed_rpm, values, dt)
+    th, wg = ctrl.step(p_tgt, p_boost, sweep.speed_rpm, values, dt, t_s)
     adapter.apply(ActuatorCommand(speed_demand_rpm=sweep.speed_rpm, throttle_deg=th, wastegate=wg,
                                   ivo_deg=sweep.ivo_deg, evc_deg=sweep.evc_deg))
     return p_tgt, p_boost
@@ -346,7 +360,7 @@ def _make_controller(kind: str, sweep, ff, gains, p_amb: float):
     from cellctl.control.airpath import ClosedLoopController, OpenLoopController, open_loop_law_for
 
     if kind == "closed":
-        return ClosedLoopController(gains, ff)
+        return ClosedLoopController(gains, ff, p_ambient_pa=p_amb)
     if ff is None:
         raise ValueError("the open-loop law needs steady-state data for its end points: "
                          "give feedforward= or engine=")
@@ -378,8 +392,9 @@ def _resolve_feedforward(feedforward, engine, adapter, sweep):
 def feedforward_for_sweep(engine, sweep, n_pressures: int = 24):
     """Feed-forward maps for one sweep from the engine's steady state (cached per point).
 
-    Three speed rows (the sweep speed and +-5 %) over the sweep's pressure range plus
-    margin, solved at the sweep's throttle reserve, cams and ambient.
+    The sweep runs at one speed, so one speed row is enough (the map holds its value
+    across speed); pressures span the sweep's range plus margin, solved at the sweep's
+    throttle reserve and cams.
     """
     from cellctl.control.feedforward import maps_from_steady_state
 
@@ -389,7 +404,7 @@ def feedforward_for_sweep(engine, sweep, n_pressures: int = 24):
         rng = sweep.p_max_pa - sweep.p_min_pa
         p = np.linspace(max(sweep.p_min_pa - 0.05 * rng, 0.5 * sweep.p_min_pa),
                         sweep.p_max_pa + 0.05 * rng, n_pressures)
-        speeds = [0.95 * sweep.speed_rpm, sweep.speed_rpm, 1.05 * sweep.speed_rpm]
+        speeds = [sweep.speed_rpm]
         _FF_CACHE[key] = maps_from_steady_state(engine, speeds, p, dp_th_pa=sweep.dp_th_pa,
                                                 ivo_deg=sweep.ivo_deg, evc_deg=sweep.evc_deg)
     return _FF_CACHE[key]

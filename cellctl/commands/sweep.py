@@ -198,7 +198,7 @@ def sweep_command(
         table.add_row("stable after [s]", f"{outcome.stability.get('after_s', float('nan')):.1f}")
     table.add_row("limit events", str(len(outcome.trips)) + "".join(
         f"\n{e.reaction.value} at {e.time_s:.2f} s: {e.reason}" for e in outcome.trips[:5]))
-    Console().print(table)
+    Console(width=max(Console().width, 100)).print(table)
     print(outcome.recording_path if outcome.recording_path else "no recording written")
     if outcome.status != "recorded":
         raise typer.Exit(1)
@@ -268,8 +268,8 @@ def bench_control(
         raise UserError(f"--engine {engine}: no such file")
     eng = load_engine(engine)
     runs = [(s, r, "closed") for s in sp for r in rp]
-    if open_loop:
-        runs += [(s, 30.0, "open") for s in sp]
+    if open_loop:  # the thesis evaluated the open-loop law at 3000 rpm (Sec. 7.3.1)
+        runs += [(s, 30.0, "open") for s in sorted(set(sp) | {3000.0})]
     console = Console(stderr=True)
     rows = []
     with console.status("running sweeps on the simulated engine") as st:
@@ -280,9 +280,9 @@ def bench_control(
         print(_json.dumps(rows, indent=1))
         return
     t = Table(title=f"air-path control on {eng.name}: smoothing 0.2, p_im 30 kPa .. full load, pace max")
-    for col in ("speed rpm", "ramp s", "loop", "status", "RMS err % range", "max err % range",
-                "up kPa/s", "down kPa/s", "asym %", "stall % sweep"):
-        t.add_column(col, justify="right")
+    for col in ("rpm", "ramp s", "loop", "status", "RMS err %rng", "max err %rng",
+                "up kPa/s", "down kPa/s", "asym %", "stall %"):
+        t.add_column(col, justify="right", no_wrap=True)
 
     def f(v, scale=1.0, d=2):
         return "-" if v is None or not math.isfinite(v) else f"{v * scale:.{d}f}"
@@ -292,14 +292,16 @@ def bench_control(
                   f(r.get("rms_error_pct")), f(r.get("max_error_pct")), f(r.get("rate_up_pa_s"), 1e-3, 1),
                   f(r.get("rate_down_pa_s"), 1e-3, 1), f(r.get("rate_asymmetry_pct")),
                   f(r.get("transition_time_frac"), 100.0, 1))
-    Console().print(t)
+    Console(width=max(Console().width, 110)).print(t)
+    print("RMS/max err: p_im - target in % of (p_max - p_min); asym: (|up| - |down|)/mean of the 20-80 % ramp "
+          "slopes; stall: time p_im is stuck near ambient while the target ramps, % of sweep time")
 
 
 @app.command("sweep-tune")
 def sweep_tune(
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped 1.0 l GTDI)"),
     speeds: str = typer.Option("2000,4000", "--speeds", help="comma-separated tuning speeds, rpm"),
-    ramp: float = typer.Option(5.0, "--ramp", help="ramp time of the tuning sweeps, s"),
+    ramp: float = typer.Option(3.0, "--ramp", help="ramp time of the tuning sweeps, s"),
     budget: int = typer.Option(30, "--budget", help="maximum number of gain evaluations"),
     out: Optional[Path] = typer.Option(None, "--out", help="gains JSON to write (default: the controller's gains file)"),
 ) -> None:

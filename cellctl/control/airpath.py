@@ -33,10 +33,11 @@ from cellctl.control.pid import Pid, PidGains
 
 GAINS_FILE = Path(__file__).with_name("airpath_gains.json")
 
-# Used only when the gains file is missing (e.g. a wheel built without package data):
-# hand-set, conservative values that need the feed-forward map to track fast ramps.
+# Used only when the gains file is missing (e.g. a wheel built without package data),
+# and the tuner's starting point: hand-set on the simulator (3000 rpm, 30 s ramps).
 FALLBACK_GAINS = {"throttle": {"kp": 0.3, "ki": 3.0, "kd": 0.0},
-                  "wastegate": {"kp": 0.01, "ki": 0.05, "kd": 0.0}}
+                  "wastegate": {"kp": 0.005, "ki": 0.02, "kd": 0.0},
+                  "preview_s": {"throttle": 0.05, "wastegate": 0.3}}
 
 THROTTLE_MIN_DEG = 0.0
 THROTTLE_MAX_DEG = 90.0
@@ -44,22 +45,34 @@ THROTTLE_MAX_DEG = 90.0
 
 @dataclass(frozen=True)
 class AirPathGains:
-    """Gains of the two loops (see the module docstring for units)."""
+    """Gains of the two loops (see the module docstring for units).
+
+    ``preview_throttle_s`` / ``preview_wastegate_s``: how far ahead on the schedule the
+    feed-forward maps are read [s]. The sweep target is known in advance (the plan is
+    data), so the feed-forward can lead by the air path's lag: the turbocharger needs a
+    few tenths of a second to spool, and without the lead the boost lags on fast ramps
+    and then overshoots. The PIDs always regulate to the *current* target.
+    """
 
     throttle: PidGains
     wastegate: PidGains
     source: str = ""
+    preview_throttle_s: float = 0.0
+    preview_wastegate_s: float = 0.0
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "") -> "AirPathGains":
         try:
-            return cls(PidGains(**d["throttle"]), PidGains(**d["wastegate"]), source or d.get("source", ""))
-        except (KeyError, TypeError) as exc:
+            pv = d.get("preview_s", {}) or {}
+            return cls(PidGains(**d["throttle"]), PidGains(**d["wastegate"]), source or d.get("source", ""),
+                       float(pv.get("throttle", 0.0)), float(pv.get("wastegate", 0.0)))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ValueError(f"air-path gains {source or ''}: need throttle and wastegate "
-                             f"with kp, ki[, kd, kb, tau_d_s]: {exc}") from None
+                             f"with kp, ki[, kd, kb, tau_d_s] and optional preview_s: {exc}") from None
 
     def to_dict(self) -> dict:
         return {"throttle": self.throttle.as_dict(), "wastegate": self.wastegate.as_dict(),
+                "preview_s": {"throttle": self.preview_throttle_s, "wastegate": self.preview_wastegate_s},
                 "source": self.source}
 
 
@@ -94,7 +107,7 @@ class OpenLoopController:
         pass
 
     def step(self, p_im_target_pa: float, p_boost_target_pa: float, speed_rpm: float,
-             values, dt_s: float) -> tuple[float, float]:
+             values, dt_s: float, t_s: float | None = None) -> tuple[float, float]:
         return open_loop_actuators(p_im_target_pa, self.law)
 
     def describe(self) -> dict:
@@ -114,14 +127,21 @@ class ClosedLoopController:
         Clamp of the throttle output [deg].
     wastegate_limits : (min, max)
         Clamp of the wastegate opening [-].
+    p_ambient_pa : float
+        Ambient pressure [Pa]: where the boost target (6.22) is floored, the wastegate
+        loop idles at its feed-forward (open) and its integrator is held at zero. The
+        sweep runner sets it to the measured ambient.
     """
 
     name = "closed"
 
     def __init__(self, gains: AirPathGains, feedforward: FeedForwardMaps | None = None,
                  throttle_limits_deg: tuple[float, float] = (THROTTLE_MIN_DEG, THROTTLE_MAX_DEG),
-                 wastegate_limits: tuple[float, float] = (0.0, 1.0)):
+                 wastegate_limits: tuple[float, float] = (0.0, 1.0), p_ambient_pa: float = 101325.0):
         self.gains = gains
+        self.p_ambient_pa = float(p_ambient_pa)
+        self.floor_band_pa = 1.0
+        self.schedule = None  # t_s -> (p_im_target_pa, p_boost_target_pa), for the preview
         self.feedforward = feedforward
         self.throttle_pid = Pid(gains.throttle, *throttle_limits_deg, direction=+1)
         self.wastegate_pid = Pid(gains.wastegate, *wastegate_limits, direction=-1)
@@ -130,18 +150,36 @@ class ClosedLoopController:
         self.throttle_pid.reset()
         self.wastegate_pid.reset()
 
+    def set_schedule(self, schedule) -> None:
+        """Give the controller the sweep's future: ``schedule(t_s) -> (p_im_tgt, p_boost_tgt)``."""
+        self.schedule = schedule
+
     def step(self, p_im_target_pa: float, p_boost_target_pa: float, speed_rpm: float,
-             values, dt_s: float) -> tuple[float, float]:
+             values, dt_s: float, t_s: float | None = None) -> tuple[float, float]:
         ff = self.feedforward
         if ff is not None:
-            th_ff = ff.throttle(speed_rpm, p_im_target_pa)
-            wg_ff = ff.wastegate_opening(speed_rpm, p_boost_target_pa)
+            p_th_ff, p_wg_ff = p_im_target_pa, p_boost_target_pa
+            g = self.gains
+            if self.schedule is not None and t_s is not None:
+                if g.preview_throttle_s > 0:
+                    p_th_ff = self.schedule(t_s + g.preview_throttle_s)[0]
+                if g.preview_wastegate_s > 0:
+                    p_wg_ff = self.schedule(t_s + g.preview_wastegate_s)[1]
+            th_ff = ff.throttle(speed_rpm, p_th_ff)
+            wg_ff = ff.wastegate_opening(speed_rpm, p_wg_ff)
         else:
             th_ff, wg_ff = 0.5 * (self.throttle_pid.u_min + self.throttle_pid.u_max), 1.0
         p_im = values.get("p_im_pa", math.nan)
         p2 = values.get("p2_pa", math.nan)
         # pressures in kPa: gains of order one, readable in the gains file
         th = self.throttle_pid.update(1e-3 * p_im_target_pa, 1e-3 * p_im, dt_s, th_ff)
+        if max(p_boost_target_pa, p_wg_ff if ff is not None else 0.0) <= self.p_ambient_pa + self.floor_band_pa:
+            # Throttled: (6.22) floors the boost target at ambient, which the compressor
+            # gives with the wastegate open (Fig. 6.11). Regulating p2 onto that floor
+            # would only integrate the filter's pressure drop and sensor noise into a
+            # closing wastegate, which then overboosts when the target leaves the floor.
+            self.wastegate_pid.reset()
+            return th, min(max(wg_ff, self.wastegate_pid.u_min), self.wastegate_pid.u_max)
         wg = self.wastegate_pid.update(1e-3 * p_boost_target_pa, 1e-3 * p2, dt_s, wg_ff)
         return th, wg
 

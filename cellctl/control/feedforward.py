@@ -257,13 +257,21 @@ def maps_from_steady_state(engine, speeds_rpm, p_im_pa, *, dp_th_pa: float = 0.0
         df = steady_curve(engine, n, p_grid, ivo_deg=ivo_deg, evc_deg=evc_deg, dp_th_pa=dp_th_pa)
         # one row per requested point; a point the engine cannot reach comes back NaN
         # (or is missing), so match rows by their pressure, not by position
-        p_got = df["p_im_pa"].to_numpy(float)
+        key = "p_im_target_pa" if "p_im_target_pa" in df.columns else "p_im_pa"
+        p_got = df[key].to_numpy(float)
+        reached = df["reached"].to_numpy(bool) if "reached" in df.columns else np.ones(len(df), bool)
+        # at dp_th = 0 the solver cannot hit p_im exactly at wide-open throttle (the
+        # throttle still drops a little); a point within 2 % is steady data all the same
+        close = np.abs(df["p_im_pa"].to_numpy(float) - p_got) <= 0.02 * p_got
+        reached = reached | close
+        p2 = np.where(reached, df["p2_pa"].to_numpy(float), np.nan)
+        wg = np.where(reached, df["wastegate"].to_numpy(float), np.nan)
         for j, p in enumerate(p_grid):
-            k = np.flatnonzero(np.abs(p_got - p) < 1.0)
+            k = np.flatnonzero((np.abs(p_got - p) <= 1e-3 * p) & reached)
             if k.size:
                 th[i, j] = float(df["throttle_deg"].iloc[k[0]])
-        p2_rows.append(df["p2_pa"].to_numpy(float))
-        wg_rows.append(df["wastegate"].to_numpy(float))
+        p2_rows.append(p2)
+        wg_rows.append(wg)
     p_amb = p_ambient_pa if p_ambient_pa is not None else _engine_ambient(engine)
     p_boost_grid = np.unique(np.r_[p_grid, p_grid + dp_th_pa])
     p_boost_grid = p_boost_grid[p_boost_grid >= 0.9 * p_amb]

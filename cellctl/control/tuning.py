@@ -5,6 +5,8 @@ method.md 7). Here the gains are found by a derivative-free **pattern search in 
 space** over the four gains that matter (throttle kp, ki; wastegate kp, ki), each
 candidate scored by running real sweeps through :func:`cellctl.sweep_runner.run_sweep`
 on a :class:`adapters.sim.SimAdapter`, i.e. exactly the loop that will use the gains.
+The default tuning sweeps are 3 s ramps (the hard case: where the thesis's PID-only
+loop failed) at 2000 and 4000 rpm.
 
 Cost of a candidate, averaged over the tuning sweeps (short ramps at a low and a high
 speed, where the air path is slowest and fastest)::
@@ -16,6 +18,9 @@ speed, where the air path is slowest and fastest)::
 amplify sensor noise into the actuator, which excites the gas dynamics the observer
 cannot model (the thesis's warning against high gains). A failed sweep (limit trip,
 instability) costs 1000.
+
+The feed-forward preview times of :class:`~cellctl.control.airpath.AirPathGains` are
+searched the same way (the turbo lag the wastegate feed-forward must lead by).
 
 The search: start from the current gains, try each gain x and / by ``step`` (2 at first),
 keep any improvement, shrink the step to its square root when no move helps, stop at
@@ -39,7 +44,16 @@ from cellctl.control.airpath import GAINS_FILE, AirPathGains, load_gains
 from cellctl.control.pid import PidGains
 
 FAILED_COST = 1000.0
-TUNED = (("throttle", "kp"), ("throttle", "ki"), ("wastegate", "kp"), ("wastegate", "ki"))
+TUNED = (("throttle", "kp"), ("throttle", "ki"), ("wastegate", "kp"), ("wastegate", "ki"),
+         ("preview", "wastegate"), ("preview", "throttle"))
+PREVIEW_START_S = {"throttle": 0.05, "wastegate": 0.3}
+# The search box. The integral gains have floors so the loops keep correcting a
+# feed-forward map that is wrong (a real engine's, from recorded data) within a few
+# seconds, even though on the simulator the map is nearly perfect and the search would
+# otherwise let them decay; preview beyond 1 s is no longer a lag compensation.
+BOUNDS = {("throttle", "kp"): (0.01, 3.0), ("throttle", "ki"): (0.3, 30.0),
+          ("wastegate", "kp"): (0.001, 0.1), ("wastegate", "ki"): (0.005, 0.5),
+          ("preview", "wastegate"): (0.0, 1.0), ("preview", "throttle"): (0.0, 0.5)}
 
 
 @dataclass
@@ -58,7 +72,15 @@ class TuningResult:
         return d
 
 
+def _get(g: AirPathGains, loop: str, name: str) -> float:
+    if loop == "preview":
+        return getattr(g, f"preview_{name}_s")
+    return getattr(getattr(g, loop), name)
+
+
 def _with(g: AirPathGains, loop: str, name: str, value: float) -> AirPathGains:
+    if loop == "preview":
+        return replace(g, **{f"preview_{name}_s": value})
     pid = getattr(g, loop)
     return replace(g, **{loop: replace(pid, **{name: value})})
 
@@ -89,7 +111,7 @@ def sweep_cost(outcome, df=None) -> tuple[float, dict]:
     return float(j), parts
 
 
-def default_tuning_sweeps(engine, speeds_rpm: Sequence[float] = (2000.0, 4000.0), ramp_s: float = 5.0):
+def default_tuning_sweeps(engine, speeds_rpm: Sequence[float] = (2000.0, 4000.0), ramp_s: float = 3.0):
     """Short dual ramps across the throttled and boosted range at each speed."""
     import numpy as np
 
@@ -108,16 +130,24 @@ def default_tuning_sweeps(engine, speeds_rpm: Sequence[float] = (2000.0, 4000.0)
 
 
 def evaluate(gains: AirPathGains, sweeps, make_cell: Callable, *, limits, engine=None,
-             feedforward=None) -> tuple[float, list[dict]]:
-    """Mean cost of ``gains`` over ``sweeps``, each on a fresh cell from ``make_cell(sweep)``."""
+             feedforward=None, ff_dp_th_pa: float | None = None) -> tuple[float, list[dict]]:
+    """Mean cost of ``gains`` over ``sweeps``, each on a fresh cell from ``make_cell(sweep)``.
+
+    ``ff_dp_th_pa``: throttle reserve the feed-forward maps are built with (from
+    ``engine``); None (default) the sweep's own, as :func:`run_sweep` does. 0 gives
+    the thesis's deliberately wrong map (Sec. 7.3.2 b); on this simulator that makes
+    3 s ramps untrackable for any gains and the search degenerates, so the default
+    tunes on the production map and :data:`BOUNDS` keeps the integral gains up.
+    """
     from cellctl.sweep_runner import StabilityCriteria, feedforward_for_sweep, run_sweep
     from sweeps.recording_io import read_recording
 
     costs, parts = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i, sw in enumerate(sweeps):
+            ff_sweep = sw if ff_dp_th_pa is None else replace(sw, dp_th_pa=ff_dp_th_pa)
             ff = feedforward if feedforward is not None else (
-                feedforward_for_sweep(engine, sw) if engine is not None else None)
+                feedforward_for_sweep(engine, ff_sweep) if engine is not None else None)
             with make_cell(sw) as cell:
                 out = run_sweep(cell, sw, controller="closed", limits=limits,
                                 out_path=Path(tmp) / f"t{i}.mf4", metadata={}, gains=gains,
@@ -136,11 +166,15 @@ def evaluate(gains: AirPathGains, sweeps, make_cell: Callable, *, limits, engine
 
 def tune_gains(make_cell: Callable, sweeps, *, limits, start: AirPathGains | None = None,
                engine=None, feedforward=None, budget: int = 40, step: float = 2.0,
-               min_step: float = 1.15, progress: Callable[[int, float, AirPathGains], None] | None = None
-               ) -> TuningResult:
-    """Pattern search over the PID gains (see the module docstring)."""
+               min_step: float = 1.15, progress: Callable[[int, float, AirPathGains], None] | None = None,
+               ff_dp_th_pa: float | None = None) -> TuningResult:
+    """Pattern search over the PID gains (see the module docstring and :func:`evaluate`)."""
     g = start or load_gains()
-    best, parts = evaluate(g, sweeps, make_cell, limits=limits, engine=engine, feedforward=feedforward)
+    for name, v in PREVIEW_START_S.items():  # a multiplicative search cannot leave zero
+        if _get(g, "preview", name) <= 0.0:
+            g = _with(g, "preview", name, v)
+    best, parts = evaluate(g, sweeps, make_cell, limits=limits, engine=engine, feedforward=feedforward,
+                            ff_dp_th_pa=ff_dp_th_pa)
     start_cost = best
     n_eval = 1
     history = [{"eval": 0, "cost": best, "gains": g.to_dict()}]
@@ -152,9 +186,13 @@ def tune_gains(make_cell: Callable, sweeps, *, limits, start: AirPathGains | Non
             for factor in (step, 1.0 / step):
                 if n_eval >= budget:
                     break
-                value = getattr(getattr(g, loop), name) * factor
+                lo, hi = BOUNDS[(loop, name)]
+                value = min(max(_get(g, loop, name) * factor, lo), hi)
+                if value == _get(g, loop, name):
+                    continue
                 cand = _with(g, loop, name, value)
-                c, p = evaluate(cand, sweeps, make_cell, limits=limits, engine=engine, feedforward=feedforward)
+                c, p = evaluate(cand, sweeps, make_cell, limits=limits, engine=engine,
+                                feedforward=feedforward, ff_dp_th_pa=ff_dp_th_pa)
                 n_eval += 1
                 history.append({"eval": n_eval - 1, "cost": c, "move": f"{loop}.{name} x{factor:.3g}"})
                 if c < best - 1e-9:
