@@ -10,7 +10,10 @@ Two timings, chosen by ``pace``:
 * ``"realtime"`` / ``"x<N>"`` (periodic): a sender thread transmits the latest command
   frames every ``dt / N`` of wall time whatever the controller does (an ECU expects
   its demands at a steady rate); ``wait_next()`` sleeps to the next deadline. Use
-  this on a real bus.
+  this on a real bus. A thread of our own rather than ``bus.send_periodic``: a list
+  given to send_periodic goes out one message per period, and we need the CAM/ACT
+  pair every period with fresh counters and CRCs, which a modifier callback would
+  force onto python-can's thread-based fallback anyway.
 * ``"max"`` (lock-step): ``wait_next()`` sends the command frames once and waits
   until the cell answers with a CELL_STATUS frame echoing the command's counter. The
   simulated-ECU gateway advances its simulator one period per command frame, so a
