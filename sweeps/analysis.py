@@ -470,7 +470,7 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
 
     from sweeps import dra
     from sweeps.filters import lowpass_coefficient, zero_phase_lowpass
-    from sweeps.observers.aekf import AekfTuning, aekf_chain, innovation_statistics
+    from sweeps.observers.aekf import P0_THETA, AekfTuning, aekf_chain, innovation_statistics
     from sweeps.observers.mass_uie import eta_v_from_cylinder_flow, mass_uie_chain
     from sweeps.observers.thermocouple import reconstruct_gas_temperature_offline, thermocouple_time_constant
     from sweeps.recording_io import read_recording, validate_recording
@@ -519,7 +519,8 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
             a = lowpass_coefficient(ts, cfg.filter_cutoff_hz)
             gain = a / (2.0 - a)
         r_pa2 = tuple(max(_noise_variance(raw[k]) * gain, 1.0) for k in ("p1_pa", "p2_pa", "p_im_pa"))
-    tuning = tuple(AekfTuning(q_m, q_th, r) for q_m, q_th, r in zip(cfg.aekf_q_mass, cfg.aekf_q_theta, r_pa2))
+    tuning = tuple(AekfTuning(q_m, q_th, r, p0_theta=p0)
+                   for q_m, q_th, r, p0 in zip(cfg.aekf_q_mass, cfg.aekf_q_theta, r_pa2, P0_THETA))
     chain = aekf_chain(maf, p1, t1, p2, t2, p_im, t_im, n_rpm, vols, vd, gas_r, ts, tuning,
                        smooth=cfg.aekf_smoother)
 

@@ -31,6 +31,8 @@ import numpy as np
 from numba import njit
 
 GAMMA_AIR = 1.4
+#: initial variance of theta of the chain's filters: (kg/s)^2, m^4, (-)^2 (order of theta squared)
+P0_THETA = (1e-6, 1e-8, 1e-2)
 
 
 # --------------------------------------------------------------------------- kernel
