@@ -15,3 +15,13 @@ def build_report(state_dir, out=None, progress=None, embed: bool = False, method
     from cellctl.report.html import build_report as _build
 
     return _build(state_dir, out=out, progress=progress, embed=embed, method=method)
+
+
+def update_sweep_figures(state_dir, sweep_id: str, out=None):
+    """Draw one analysed sweep's figures into the report cache now (daemon hook, optional).
+
+    See :func:`cellctl.report.html.update_sweep_figures`.
+    """
+    from cellctl.report.html import update_sweep_figures as _update
+
+    return _update(state_dir, sweep_id, out=out)

@@ -159,3 +159,16 @@ def test_sort_script_sorts_numbers_numerically_and_blanks_last():
     asc, desc = json.loads(out.stdout)
     assert asc == ["d", "b", "a", "c"]
     assert desc == ["a", "b", "d", "c"]
+
+
+def test_figures_drawn_per_sweep_ahead_are_reused_by_the_report(tmp_path):
+    from cellctl.report import update_sweep_figures
+    from tests.results.conftest import build_state_dir
+
+    sd = build_state_dir(tmp_path / "s", with_recordings=False)
+    figs = update_sweep_figures(sd, "s1000")
+    assert set(figs) == {"hysteresis", "residuals"} and all(is_png(p) for p in figs.values())
+    assert update_sweep_figures(sd, "s3000") == {}  # failed: no result, no figures
+    stamp = figs["hysteresis"].stat().st_mtime_ns
+    build_report(sd)
+    assert figs["hysteresis"].stat().st_mtime_ns == stamp  # cached, not redrawn
