@@ -60,7 +60,8 @@ def validate(
     extend_max: float = typer.Option(480.0, "--extend-max", help="Where no ramp passes for the observer, double the longest ramp up to this [s]; 0: off."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes (default: one per core)."),
     json_out: bool = typer.Option(False, "--json", help="Print the full result as JSON."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json, validation.md and ramp_times.toml here."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json, validation.md, ramp_times.toml and the case log cases.jsonl here."),
+    resume: bool = typer.Option(False, "--resume", help="Reuse the finished cases logged in --out DIR/cases.jsonl by an interrupted run."),
 ) -> None:
     """Validate the method on the simulated engine: errors per speed x ramp time, recommended ramp times."""
     from cellctl.validation import study as st
@@ -88,9 +89,13 @@ def validate(
                        "outside the engine's sweep range, left out", err=True)
         cfg.speeds_rpm = kept
     preflight(cfg)  # bad engine file or sweep definition -> one line, exit 2, before any work
-    report = _run_with_progress(cfg)
+    if resume and out is None:
+        raise UserError("--resume needs --out DIR (the directory of the interrupted run)")
+    log = None if out is None else CaseLog(out, cfg.engine_path)
+    previous = log.load() if (log is not None and resume) else []
+    report = _run_with_progress(cfg, log, previous)
     d = report.to_dict()
-    d["command"] = "cellctl validate " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    d["command"] = _command(cfg, extras, extend_max, workers, json_out, out)
     if out is not None:
         _write_outputs(report, d, out)
     if json_out:
@@ -103,7 +108,72 @@ def validate(
         raise typer.Exit(1)
 
 
-def _run_with_progress(cfg):
+def _command(cfg, extras, extend_max, workers, json_out, out) -> str:
+    """The command line that reproduces this study (for the outputs' provenance)."""
+    j = lambda xs: ",".join(f"{x:g}" for x in xs)  # noqa: E731
+    parts = ["cellctl validate"]
+    if cfg.engine_path:
+        parts.append(f"--engine {shlex.quote(cfg.engine_path)}")
+    parts.append(f"--speeds {j(cfg.speeds_rpm)} --ramps {j(cfg.ramps_s)} --smoothing {j(cfg.smoothings)}")
+    if not extras:
+        parts.append("--no-extras")
+    if extend_max != 480.0:
+        parts.append(f"--extend-max {extend_max:g}")
+    if workers is not None:
+        parts.append(f"--workers {workers}")
+    if json_out:
+        parts.append("--json")
+    if out is not None:
+        parts.append(f"--out {shlex.quote(str(out))}")
+    return " ".join(parts)
+
+
+class CaseLog:
+    """``cases.jsonl`` in the output directory: one line per finished case, written as it
+    finishes, so an interrupted study loses nothing and ``--resume`` continues it.
+
+    Lines carry the engine file's SHA-256; a line of another engine file is not reused.
+    """
+
+    def __init__(self, out: Path, engine_path: str | None):
+        import hashlib
+
+        from simulator import default_engine_path
+
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"--out: cannot create {out}: {exc.strerror}") from None
+        self.path = out / "cases.jsonl"
+        self.engine_sha256 = hashlib.sha256(
+            Path(engine_path or default_engine_path()).read_bytes()).hexdigest()
+
+    def append(self, result) -> None:
+        import os
+
+        line = json.dumps({"engine_sha256": self.engine_sha256, **result.to_dict()})
+        with open(self.path, "a") as fh:
+            fh.write(line + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def load(self) -> list:
+        from cellctl.validation.study import CaseResult
+
+        if not self.path.is_file():
+            raise UserError(f"--resume: {self.path} does not exist")
+        out = []
+        for line in self.path.read_text().splitlines():
+            try:
+                d = json.loads(line)
+            except ValueError:  # a line cut short by the crash: that case simply runs again
+                continue
+            if d.get("engine_sha256") == self.engine_sha256:
+                out.append(CaseResult.from_dict(d))
+        return out
+
+
+def _run_with_progress(cfg, log=None, previous=()):
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -119,10 +189,14 @@ def _run_with_progress(cfg):
             progress.update(task, total=(progress.tasks[0].total or 0) + n)
 
         def done(res) -> None:
+            if log is not None:
+                log.append(res)
             tag = "[red]failed[/]" if res.failure else f"{res.wall_s:.1f} s"
             progress.update(task, advance=1, description=f"{res.case.label()} ({tag})")
 
-        return run_study(cfg, on_planned=planned, on_done=done)
+        if previous:
+            console.print(f"resuming: {len(previous)} finished case(s) from {log.path}")
+        return run_study(cfg, on_planned=planned, on_done=done, previous=previous)
 
 
 def _write_outputs(report, d: dict, out: Path) -> None:

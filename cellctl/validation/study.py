@@ -127,6 +127,19 @@ class CaseResult:
     extra: dict[str, Any] = field(default_factory=dict)
     failure: str | None = None
 
+    def to_dict(self) -> dict:
+        """JSON (one line of ``cases.jsonl``); :meth:`from_dict` inverts it."""
+        return {"case": asdict(self.case), "errors": self.errors, "wall_s": _num(self.wall_s),
+                "simulated_s": _num(self.simulated_s), "extra": self.extra, "failure": self.failure}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CaseResult":
+        nan = float("nan")
+        return cls(StudyCase(**d["case"]), errors=d.get("errors") or {},
+                   wall_s=nan if d.get("wall_s") is None else d["wall_s"],
+                   simulated_s=nan if d.get("simulated_s") is None else d["simulated_s"],
+                   extra=d.get("extra") or {}, failure=d.get("failure"))
+
     def error(self, method: str, ramp: str, measure: str) -> float:
         """One figure, NaN when absent."""
         try:
@@ -139,6 +152,8 @@ class CaseResult:
 CaseFn = Callable[[StudyCase], CaseResult]
 
 from cellctl.validation.parallel import default_workers, run_cases  # noqa: E402  (uses the types above)
+
+_run_cases = run_cases
 
 
 # --------------------------------------------------------------------------- planning
@@ -277,8 +292,7 @@ class StudyReport:
             "rows": self.rows,
             "recommended": recommendations_to_dict(recs),
             "asymmetric": asymmetric_summary(self.results),
-            "cases": [{"case": asdict(r.case), "wall_s": r.wall_s, "simulated_s": r.simulated_s,
-                       "extra": r.extra, "failure": r.failure} for r in self.results],
+            "cases": [{k: v for k, v in r.to_dict().items() if k != "errors"} for r in self.results],
             "extension_stopped": {f"{k:g}": v for k, v in self.extension_stopped.items()},
             "wall_s": self.wall_s,
             "workers": self.workers,
@@ -291,21 +305,31 @@ def run_study(
     *,
     on_planned: Callable[[int], None] | None = None,
     on_done: Callable[[CaseResult], None] | None = None,
+    previous: Iterable[CaseResult] = (),
 ) -> StudyReport:
     """Plan and run the study, then the extension rounds for speeds still unresolved.
 
     ``on_planned(n)`` is told how many more cases are about to run (once for the
-    grid, once per extension round), ``on_done`` about every finished case.
+    grid, once per extension round), ``on_done`` about every case newly finished.
+    ``previous``: results of an interrupted run of the same study (``--resume``);
+    a planned case found there without a failure is taken from it, not run again.
     """
     from cellctl.validation.recommend import recommend
 
     t0 = time.perf_counter()
     workers = default_workers() if config.workers is None else max(1, config.workers)
+    done = {r.case.key: r for r in previous if not r.failure}
+
+    def run_cases(cases, case_fn, workers, on_done):  # noqa: F811 - reuse, then run the rest
+        todo = [c for c in cases if c.key not in done]
+        fresh = iter(_run_cases(todo, case_fn, workers=workers, on_done=on_done))
+        return [replace(done[c.key], case=c) if c.key in done else next(fresh) for c in cases]
+
     cases = plan_cases(config.speeds_rpm, config.ramps_s, config.smoothings,
                        engine_path=config.engine_path, smoothing_study=config.smoothing_study,
                        asymmetric=config.asymmetric, seed=config.seed)
     if on_planned:
-        on_planned(len(cases))
+        on_planned(sum(c.key not in done for c in cases))
     results = run_cases(cases, case_fn, workers=workers, on_done=on_done)
     f = config.recommend_smoothing()
     ramp = max(config.ramps_s)
@@ -326,7 +350,7 @@ def run_study(
         more = [StudyCase(n, ramp, f, kind="extension", engine_path=config.engine_path,
                           seed=config.seed) for n in unresolved]
         if on_planned:
-            on_planned(len(more))
+            on_planned(sum(c.key not in done for c in more))
         results += run_cases(more, case_fn, workers=workers, on_done=on_done)
     return StudyReport(config, results, time.perf_counter() - t0,
                        engine_name=_engine_name(config.engine_path), workers=workers,

@@ -136,7 +136,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         cs = c["case"]
         console.print(f"[red]case failed[/]: {cs['speed_rpm']:g} rpm, {cs['ramp_s']:g} s, "
                       f"f={cs['smoothing']:g}: {c['failure']}")
-    sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] == c["simulated_s"])
+    sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] is not None)
     console.print(f"{len(d['cases'])} sweeps ({sim / 60:.0f} min simulated) in {d['wall_s']:.0f} s "
                   f"wall on {d['workers']} worker(s); {len(failed)} failed.")
     if out is not None:
@@ -235,7 +235,7 @@ def markdown_report(d: Mapping) -> str:
             out.append(f"| {a['speed_rpm']:g} | {a['ramp_up_s']:g} / {a['ramp_down_s']:g} "
                        f"| {pr(a['observer']['asymmetric'])} | {pr(a['observer']['symmetric'])} "
                        f"| {pr(a['maf']['asymmetric'])} | {pr(a['maf']['symmetric'])} |")
-    sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] == c["simulated_s"])
+    sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] is not None)
     out += ["", f"{len(d['cases'])} sweeps ({sim / 60:.0f} min simulated) in {d['wall_s']:.0f} s wall time "
             f"on {d['workers']} worker process(es); {len(failed)} failed."]
     return "\n".join(out) + "\n"

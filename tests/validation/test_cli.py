@@ -80,3 +80,17 @@ def test_validate_on_one_real_sweep_writes_json_figures_and_a_campaign_snippet(c
     table = snippet.get("sweeps", {}).get("ramp_per_speed", {})
     assert table == ({"3000": 30.0} if rec["observer"]["ramp_s"] == 30.0 else {})
     assert (tmp_path / "errors_3000rpm.png").stat().st_size > 10_000
+    # the case log lets an interrupted run continue: nothing is simulated again
+    lines = (tmp_path / "cases.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["engine_sha256"]
+    code, out2, err2 = run(capsys, "validate", "--speeds", "3000", "--ramps", "30", "--no-extras",
+                           "--extend-max", "0", "--workers", "1", "--json", "--out", str(tmp_path),
+                           "--resume")
+    assert code in (0, None), err2
+    assert "resuming: 1 finished case" in err2
+    assert json.loads(out2)["rows"] == d["rows"]
+
+
+def test_resume_needs_an_output_directory(capsys):
+    code, _, err = run(capsys, "validate", "--speeds", "3000", "--resume")
+    assert code == 2 and "--resume needs --out" in err

@@ -216,3 +216,21 @@ def test_markdown_report_has_every_table_and_the_failures():
     assert "Failed sweeps" in md and "controller lost track" in md
     assert "Smoothing study" in md and "Asymmetric ramps" in md
     assert "| 3000 | 30 | 90 | " in md  # observer recommended at 30 s, a 90 s sweep
+
+
+def test_resume_reuses_finished_cases_and_reruns_failed_ones():
+    first = st.run_study(st.StudyConfig(speeds_rpm=(3000,), ramps_s=(3, 10, 30), extend_max_s=0,
+                                        smoothing_study=False, asymmetric=False, workers=1),
+                         case_fn=failing_case)
+    logged = [st.CaseResult.from_dict(json.loads(json.dumps(r.to_dict()))) for r in first.results]
+    ran = []
+
+    def counting(case):
+        ran.append(case.ramp_s)
+        return fake_case(case)
+
+    again = st.run_study(st.StudyConfig(speeds_rpm=(3000,), ramps_s=(3, 10, 30, 60), extend_max_s=0,
+                                        smoothing_study=False, asymmetric=False, workers=1),
+                         case_fn=counting, previous=logged)
+    assert sorted(ran) == [10.0, 60.0]  # the failed case and the new one
+    assert not again.failures and {r["ramp_s"] for r in again.rows} == {3.0, 10.0, 30.0, 60.0}
