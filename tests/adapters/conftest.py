@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 import uuid
+from pathlib import Path
 from types import SimpleNamespace
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -27,6 +28,7 @@ from simulator import FaultSpec
 from tests.adapters.fake_sim import FakeFault
 
 BACKENDS = ["sim", "can", "zenoh"]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 INITIAL = dict(speed_rpm=2000.0, p_im_pa=50e3)
 
 
@@ -111,7 +113,8 @@ class GatewayProcess:
 
 def start_gateway_process(argv: list[str], endpoint: str, cell_id: str, timeout_s: float = 60.0) -> GatewayProcess:
     """Start a gateway subprocess and wait for its 'ready' line (killed by the caller in a finally)."""
-    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=REPO_ROOT)  # so `-m tests.adapters...` resolves wherever pytest was started
     lines: list[str] = []
 
     def pump():
