@@ -25,6 +25,7 @@ import math
 from datetime import datetime, timezone
 from pathlib import Path
 
+from cellctl.errors import UserError
 from cellctl.report.state import (BAD, FAILED, GOOD, NOTABLE_EVENTS, SUPERSEDED, CampaignState,
                                   campaign_map, load_state)
 
@@ -230,7 +231,13 @@ def _map_section(state: CampaignState, fig_dir: Path, method: str) -> tuple[str,
 
     if not state.map_results():
         return "<p class='gap'>No analysed sweep yet: no map.</p>", []
-    eta_map = campaign_map(state, method)
+    try:
+        eta_map = campaign_map(state, method)
+    except UserError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - say why on the page rather than lose the report
+        log.warning("map not assembled: %s", exc)
+        return f"<p class='gap'>The map could not be assembled: {_e(exc)}</p>", []
     failed = state.failed_speeds()
     notes = {c: failed.get(tuple(map(float, cp)), {}) for c, cp in enumerate(eta_map.cam_points)}
     paths = map_figures(eta_map, fig_dir, notes=notes, stem=f"map_{method}")

@@ -172,3 +172,15 @@ def test_figures_drawn_per_sweep_ahead_are_reused_by_the_report(tmp_path):
     stamp = figs["hysteresis"].stat().st_mtime_ns
     build_report(sd)
     assert figs["hysteresis"].stat().st_mtime_ns == stamp  # cached, not redrawn
+
+
+def test_a_map_that_cannot_be_assembled_is_explained_not_fatal(state_dir, monkeypatch):
+    from cellctl.report import html
+
+    def broken(state, method):
+        raise ValueError("sweep id 'x' appears at two operating points")
+
+    monkeypatch.setattr(html, "campaign_map", broken)
+    text = html.build_report(state_dir, out=state_dir / "report" / "broken.html").read_text()
+    assert "The map could not be assembled: sweep id &#x27;x&#x27; appears at two operating points" in text
+    assert "<table class='sortable' id='sweeps'>" in text
