@@ -186,17 +186,21 @@ def sweep_command(
         v = tr.get(key)
         return "-" if v is None or not math.isfinite(v) else f"{v * scale:.{digits}f}{unit}"
 
-    table.add_row("status", outcome.status + (f": {outcome.reason}" if outcome.reason else ""))
-    table.add_row("p_im range [kPa]", f"{sweep.p_min_pa / 1e3:.0f} .. {sweep.p_max_pa / 1e3:.0f}")
-    table.add_row("RMS tracking error [% of range]", fmt("rms_error_pct"))
-    table.add_row("max tracking error [% of range]", fmt("max_error_pct"))
-    table.add_row("up-ramp rate [kPa/s] (target)", f"{fmt('rate_up_pa_s', 1e-3)} ({fmt('target_rate_up_pa_s', 1e-3)})")
-    table.add_row("down-ramp rate [kPa/s] (target)", f"{fmt('rate_down_pa_s', 1e-3)} ({fmt('target_rate_down_pa_s', 1e-3)})")
-    table.add_row("up/down rate asymmetry [%]", fmt("rate_asymmetry_pct"))
-    table.add_row("throttled->boosted stall [% of sweep time]", fmt("transition_time_frac", 100.0, digits=1))
+    from rich.markup import escape
+
+    def row(label: str, value: str) -> None:
+        table.add_row(escape(label), escape(value))  # rich would eat the [units] as markup
+    row("status", outcome.status + (f": {outcome.reason}" if outcome.reason else ""))
+    row("p_im range [kPa]", f"{sweep.p_min_pa / 1e3:.0f} .. {sweep.p_max_pa / 1e3:.0f}")
+    row("RMS tracking error [% of range]", fmt("rms_error_pct"))
+    row("max tracking error [% of range]", fmt("max_error_pct"))
+    row("up-ramp rate [kPa/s] (target)", f"{fmt('rate_up_pa_s', 1e-3)} ({fmt('target_rate_up_pa_s', 1e-3)})")
+    row("down-ramp rate [kPa/s] (target)", f"{fmt('rate_down_pa_s', 1e-3)} ({fmt('target_rate_down_pa_s', 1e-3)})")
+    row("up/down rate asymmetry [%]", fmt("rate_asymmetry_pct"))
+    row("throttled->boosted stall [% of sweep time]", fmt("transition_time_frac", 100.0, digits=1))
     if outcome.stability:
-        table.add_row("stable after [s]", f"{outcome.stability.get('after_s', float('nan')):.1f}")
-    table.add_row("limit events", str(len(outcome.trips)) + "".join(
+        row("stable after [s]", f"{outcome.stability.get('after_s', float('nan')):.1f}")
+    row("limit events", str(len(outcome.trips)) + "".join(
         f"\n{e.reaction.value} at {e.time_s:.2f} s: {e.reason}" for e in outcome.trips[:5]))
     Console(width=max(Console().width, 100)).print(table)
     print(outcome.recording_path if outcome.recording_path else "no recording written")

@@ -25,3 +25,28 @@ def test_bad_arguments_are_one_line_exit_2(tmp_path, args, needle):
     assert "Traceback" not in res.stderr
     err = [line for line in res.stderr.strip().splitlines() if line.strip()]
     assert len(err) == 1 and err[0].startswith("cellctl: error:") and needle in err[0]
+
+
+@pytest.mark.slow
+def test_sweep_on_sim_records_and_prints_the_tracking(tmp_path):
+    res = cli("sweep", "--adapter", "sim", "--speed", "3000", "--ramp", "3", "--hold", "2",
+              "--smoothing", "0.2", "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    assert "RMS tracking error" in res.stdout and "recorded" in res.stdout
+    path = res.stdout.strip().splitlines()[-1]
+    assert path.endswith(".mf4") and (tmp_path / path.split("/")[-1]).exists()
+
+
+@pytest.mark.slow
+def test_sweep_with_injected_overboost_fails_with_the_reason(tmp_path):
+    res = cli("sweep", "--speed", "3000", "--ramp", "10", "--hold", "2", "--out", str(tmp_path),
+              "--fault", "wastegate_stuck_closed@3")
+    assert res.returncode == 1, res.stderr
+    assert "p_boost_max_pa" in res.stdout and "failed" in res.stdout
+    assert list(tmp_path.glob("*.failed.mf4")) and not [p for p in tmp_path.glob("*.mf4")
+                                                        if not p.name.endswith(".failed.mf4")]
+
+
+def test_bad_fault_spec_is_a_user_error(tmp_path):
+    res = cli("sweep", "--out", str(tmp_path), "--fault", "meltdown@x")
+    assert res.returncode == 2 and "--fault" in res.stderr and "Traceback" not in res.stderr

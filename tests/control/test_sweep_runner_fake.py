@@ -15,43 +15,11 @@ from cellctl.sweep_runner import StabilityCriteria, run_sweep
 from sweeps import schema
 from sweeps.schedule import DualRampSweep
 from tests.adapters.fake_sim import FakeFault, FakeSimulator
+from tests.control.spy import Spy
 
 SWEEP = DualRampSweep(p_min_pa=40e3, p_max_pa=150e3, t_ramp_s=5.0, speed_rpm=2000.0, t_low_s=1.0,
                       t_high_s=1.0, p_ambient_pa=100e3)
 QUICK = StabilityCriteria(window_s=0.5, min_time_s=0.5, p_im_std_min_pa=1000.0, timeout_s=20.0)
-
-
-class Spy:
-    """Wraps an adapter and logs the order of calls."""
-
-    def __init__(self, inner, fail_after_reads: int | None = None):
-        self.inner = inner
-        self.log: list[tuple] = []
-        self.fail_after_reads = fail_after_reads
-        self.reads = 0
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-    def read(self):
-        self.reads += 1
-        if self.fail_after_reads is not None and self.reads > self.fail_after_reads:
-            raise ConnectionError("link lost")
-        m = self.inner.read()
-        self.log.append(("read", m))
-        return m
-
-    def apply(self, cmd):
-        self.log.append(("apply", cmd))
-        self.inner.apply(cmd)
-
-    def safe_state(self):
-        self.log.append(("safe",))
-        self.inner.safe_state()
-
-    def wait_next(self):
-        self.log.append(("wait",))
-        self.inner.wait_next()
 
 
 def fake_cell(faults=()):
