@@ -13,6 +13,7 @@ import json
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -113,7 +114,8 @@ class GatewayProcess:
 
 def start_gateway_process(argv: list[str], endpoint: str, cell_id: str, timeout_s: float = 60.0) -> GatewayProcess:
     """Start a gateway subprocess and wait for its 'ready' line (killed by the caller in a finally)."""
-    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    errors = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: nobody reads it while the gateway runs
+    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=errors, text=True,
                             cwd=REPO_ROOT)  # so `-m tests.adapters...` resolves wherever pytest was started
     lines: list[str] = []
 
@@ -126,7 +128,8 @@ def start_gateway_process(argv: list[str], endpoint: str, cell_id: str, timeout_
     while not any("ready" in line for line in lines):
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
-            raise RuntimeError(f"gateway did not start: rc={proc.poll()} {proc.stderr.read()[-2000:]}")
+            errors.seek(0)
+            raise RuntimeError(f"gateway did not start: rc={proc.poll()} {errors.read()[-2000:]}")
         time.sleep(0.05)
     return GatewayProcess(endpoint, cell_id, proc)
 
