@@ -128,6 +128,14 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
                       _f((m["symmetric"] or {}).get("mae_pct")))
         console.print(t)
 
+    comp = thesis_comparison(d)
+    if comp:
+        t = Table(title="Beside the thesis's simulation study (chapter 8)", box=box.SIMPLE_HEAD)
+        for col in ("finding", "thesis", "this run"):
+            t.add_column(col)
+        for row in comp:
+            t.add_row(*row)
+        console.print(t)
     failed = [c for c in d["cases"] if c["failure"]]
     for c in failed:
         if (float(c["case"]["speed_rpm"]), float(c["case"]["ramp_s"])) in failed_at \
@@ -235,7 +243,65 @@ def markdown_report(d: Mapping) -> str:
             out.append(f"| {a['speed_rpm']:g} | {a['ramp_up_s']:g} / {a['ramp_down_s']:g} "
                        f"| {pr(a['observer']['asymmetric'])} | {pr(a['observer']['symmetric'])} "
                        f"| {pr(a['maf']['asymmetric'])} | {pr(a['maf']['symmetric'])} |")
+    comp = thesis_comparison(d)
+    if comp:
+        out += ["", "Beside the thesis's simulation study (its chapter 8; method.md 5):", "",
+                "| finding | thesis | this run |", "|---|---|---|"]
+        out += [f"| {a} | {b} | {c} |" for a, b, c in comp]
     sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] is not None)
     out += ["", f"{len(d['cases'])} sweeps ({sim / 60:.0f} min simulated) in {d['wall_s']:.0f} s wall time "
             f"on {d['workers']} worker process(es); {len(failed)} failed."]
     return "\n".join(out) + "\n"
+
+
+#: the thesis's simulation results that the study can be held against (method.md 5)
+THESIS = {
+    "obs_dra_mae": "0.4 %",
+    "obs_single_mae": "up to 1.5 %",
+    "mae_ratio": "~4x",
+    "rmse_ratio": "~3x",
+    "min_ramp": "~30 s (simulation); 120 s on the real engine above 2000 rpm",
+    "low_speed": "errors much higher at 1000-2000 rpm; real engine: ~300 s at 1000 rpm",
+    "smoothing": "f = 0.2 cuts the maximum error about threefold at 2000 rpm, RMSE unchanged",
+}
+
+
+def thesis_comparison(d: Mapping) -> list[tuple[str, str, str]]:
+    """(finding, thesis, this run) for the headline results of the thesis's chapter 8."""
+    f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
+    idx = index_rows(d["rows"])
+    g = lambda n, r, m, meas, rr="dra", ff=f: idx.get((n, r, ff, None, m, rr), {}).get(meas)  # noqa: E731
+    rows = []
+    n, r = 3000.0, 30.0
+    if g(n, r, "observer", "mae_pct") is not None:
+        rows.append(("observer eta_v, DRA MAE, 3000 rpm, 30 s", THESIS["obs_dra_mae"],
+                     f"{g(n, r, 'observer', 'mae_pct'):.2f} % (RMSE {g(n, r, 'observer', 'rmse_pct'):.2f} %)"))
+        up, dn = g(n, r, "observer", "mae_pct", "up"), g(n, r, "observer", "mae_pct", "down")
+        mu, md = g(n, r, "maf", "mae_pct", "up"), g(n, r, "maf", "mae_pct", "down")
+        rows.append(("observer eta_v, single-ramp MAE, 3000 rpm, 30 s", THESIS["obs_single_mae"],
+                     f"up {_f(up)} %, down {_f(dn)} %"))
+        if up and dn and mu is not None and md is not None:
+            rows.append(("MAF-based / observer MAE on single ramps, 3000 rpm, 30 s", "(not stated)",
+                         f"up {mu / up:.1f}x, down {md / dn:.1f}x"))
+        om, fm = g(n, r, "observer", "mae_pct"), g(n, r, "maf", "mae_pct")
+        orm, frm = g(n, r, "observer", "rmse_pct"), g(n, r, "maf", "rmse_pct")
+        if om and orm:
+            rows.append(("MAF-based / observer, DRA, 3000 rpm, 30 s",
+                         f"{THESIS['mae_ratio']} MAE, {THESIS['rmse_ratio']} RMSE",
+                         f"{fm / om:.1f}x MAE, {frm / orm:.1f}x RMSE"))
+    recs = {float(x["speed_rpm"]): x for x in d["recommended"]}
+    if recs:
+        txt = ", ".join(f"{s:g} rpm: {_f((x.get('observer') or {}).get('ramp_s'), '{:g} s')}"
+                        for s, x in sorted(recs.items()))
+        rows.append(("shortest observer ramp meeting RMSE < 1 %, MAE < 2 %", THESIS["min_ramp"], txt))
+    study = sorted({(float(x["speed_rpm"]), float(x["ramp_s"])) for x in d["rows"] if x.get("kind") == "smoothing"})
+    parts = []
+    for sn, sr in study:
+        m0 = idx.get((sn, sr, 0.0, None, "observer", "dra"), {}).get("mae_pct")
+        m2 = idx.get((sn, sr, 0.2, None, "observer", "dra"), {}).get("mae_pct")
+        if m0 and m2:
+            parts.append(f"{sr:g} s: {m0:.2f} -> {m2:.2f} %")
+    if parts:
+        rows.append((f"observer DRA MAE, smoothing 0 -> 0.2, {study[0][0]:g} rpm", THESIS["smoothing"],
+                     "; ".join(parts)))
+    return rows

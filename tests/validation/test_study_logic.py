@@ -216,6 +216,9 @@ def test_markdown_report_has_every_table_and_the_failures():
     assert "Failed sweeps" in md and "controller lost track" in md
     assert "Smoothing study" in md and "Asymmetric ramps" in md
     assert "| 3000 | 30 | 90 | " in md  # observer recommended at 30 s, a 90 s sweep
+    # the thesis comparison: fake DRA MAE 25/30 %, MAF/observer = 100/10 on every measure
+    assert "| observer eta_v, DRA MAE, 3000 rpm, 30 s | 0.4 % | 0.83 %" in md
+    assert "10.0x MAE, 10.0x RMSE" in md
 
 
 def test_resume_reuses_finished_cases_and_reruns_failed_ones():
