@@ -3,7 +3,8 @@
 A :class:`LimitConfig` lists, per limit, up to three graded thresholds:
 
 ``warn``
-    reported (once on entry, again after it cleared); the daemon's suspenders may pause
+    reported once on entry, again only after it cleared (2 % below the threshold, so
+    sensor noise at the threshold cannot flood the log); the daemon's suspenders may pause
     the campaign on it; the sweep goes on.
 ``abort_sweep``
     the runner puts the cell into the safe state in the same control period and marks
@@ -38,6 +39,7 @@ class Reaction(str, Enum):
     STOP_CAMPAIGN = "stop_campaign"
 
 
+WARN_HYSTERESIS = 0.02  # a warning clears 2 % below its threshold
 _GRADES = (Reaction.STOP_CAMPAIGN, Reaction.ABORT_SWEEP, Reaction.WARN)  # worst first
 SEVERITY = {Reaction.WARN: 1, Reaction.ABORT_SWEEP: 2, Reaction.STOP_CAMPAIGN: 3}
 
@@ -161,7 +163,7 @@ class LimitMonitor:
         self.tripped: LimitEvent | None = None
         self.stop_campaign = False
         self.events: list[LimitEvent] = []
-        self._active: set[str] = set()  # limits currently at warn level (edge detection)
+        self._active: dict[str, float] = {}  # limit -> warn threshold, while warned
         self._last_fresh: dict[str, float] = {}
         self._last_value: dict[str, float] = {}
         self._last_change: dict[str, float] = {}
@@ -172,13 +174,15 @@ class LimitMonitor:
     def _emit(self, out: list, t: float, limit: str, channel: str, value: float,
               hit: tuple[Reaction, float] | None, text: str) -> None:
         if hit is None:
-            self._active.discard(limit)
+            thr = self._active.get(limit)
+            if thr is not None and value < thr - WARN_HYSTERESIS * abs(thr):
+                del self._active[limit]  # cleared with hysteresis: noise cannot chatter
             return
         reaction, thr = hit
         if reaction is Reaction.WARN:
             if limit in self._active:
                 return  # already warned; report again only after it cleared
-            self._active.add(limit)
+            self._active[limit] = thr
         elif self.tripped is not None and SEVERITY[reaction] <= SEVERITY[self.tripped.reaction]:
             return  # latched already at this grade
         ev = LimitEvent(t, limit, channel, float(value), float(thr), reaction,

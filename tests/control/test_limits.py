@@ -169,3 +169,9 @@ def test_for_engine_reads_engine_limits():
     assert cfg.p_im_max_pa.abort_sweep == 2.0e5 and cfg.p_im_max_pa.warn < 2.0e5
     assert cfg.p_boost_max_pa.abort_sweep == 2.3e5
     assert cfg.n_tc_max_rpm == LimitConfig().n_tc_max_rpm
+
+
+def test_noise_at_the_warning_threshold_warns_once():
+    mon = LimitMonitor(LimitConfig(p_im_max_pa=Threshold(warn=1.5e5, abort_sweep=3e5)))
+    evs = run(mon, stream(200, p_im_pa=lambda k: 1.5e5 + (400.0 if k % 2 else -400.0)))
+    assert len(evs) == 1
