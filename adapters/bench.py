@@ -21,7 +21,7 @@ from typing import Iterator
 
 import numpy as np
 
-from adapters.base import ActuatorCommand, CellAdapter, make_adapter
+from adapters.base import ActuatorCommand, CellAdapter, LinkError, make_adapter
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ def _zenoh_cell(engine: str | None, timeout_s: float = 60.0) -> Iterator[CellAda
         ready = threading.Event()
         threading.Thread(target=lambda: [ready.set() for line in proc.stdout if "ready" in line], daemon=True).start()
         if not ready.wait(timeout_s):
-            raise RuntimeError("sim-gateway did not become ready")
+            raise LinkError(f"cellctl sim-gateway did not become ready within {timeout_s:g} s")
         with make_adapter("zenoh", cell_id="bench", connect=[endpoint], reset={"speed_rpm": 3000.0}) as cell:
             yield cell
     finally:

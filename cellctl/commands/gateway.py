@@ -87,6 +87,7 @@ def bench_adapters(
     from rich.console import Console
     from rich.table import Table
 
+    from adapters.base import AdapterError
     from adapters.bench import bench_adapter
 
     table = Table(title=f"adapter control loop, {periods} periods of 10 ms, pace max")
@@ -95,7 +96,10 @@ def bench_adapters(
     console = Console()
     for kind in kinds:
         with console.status(f"{kind} ..."):
-            row = bench_adapter(kind, periods, None if engine is None else str(engine))
+            try:
+                row = bench_adapter(kind, periods, None if engine is None else str(engine))
+            except AdapterError as exc:
+                raise UserError(f"bench {kind}: {exc}") from None
         table.add_row(row.adapter, f"{row.mean_ms:.3f}", f"{row.p99_ms:.3f}", f"{row.x_realtime:.1f}",
                       str(row.frame_errors))
     console.print(table)
