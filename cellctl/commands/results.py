@@ -18,7 +18,7 @@ from cellctl.errors import UserError
 def report_cmd(
     state_dir: Path = typer.Argument(..., help="The campaign's state directory (holds journal.sqlite)."),
     out: Optional[Path] = typer.Option(None, "--out", help="HTML file to write "
-                                       "[default: STATE_DIR/report/index.html]; figures go beside it."),
+                                       "(default: STATE_DIR/report/index.html); figures go beside it."),
     embed: bool = typer.Option(False, "--embed", help="Embed every figure (one portable HTML file)."),
     method: str = typer.Option("observer", "--method", help="eta_v estimate of the map: observer | maf."),
 ) -> None:
@@ -49,12 +49,12 @@ def _check_method(method: str) -> None:
 def export_cmd(
     state_dir: Path = typer.Argument(..., help="The campaign's state directory (holds journal.sqlite)."),
     fmt: str = typer.Option("csv", "--format", "-f", help="csv | dcm | cdfx."),
-    out: Optional[Path] = typer.Option(None, "--out", help="File to write [default: "
-                                       "STATE_DIR/export/eta_v_<method>.<ext>]."),
-    speeds: Optional[str] = typer.Option(None, "--speeds", help="Speed breakpoints [rpm]: "
-                                         "1000,2000,3000 or start:stop:step [default: the measured speeds]."),
-    p_im: Optional[str] = typer.Option(None, "--p-im", help="Manifold-pressure breakpoints [kPa absolute]: "
-                                       "30,50,80 or 30:230:10 [default: the analysis grid]."),
+    out: Optional[Path] = typer.Option(None, "--out", help="File to write (default: "
+                                       "STATE_DIR/export/eta_v_<method>.<ext>)."),
+    speeds: Optional[str] = typer.Option(None, "--speeds", help="Speed breakpoints in rpm: "
+                                         "1000,2000,3000 or start:stop:step (default: the measured speeds)."),
+    p_im: Optional[str] = typer.Option(None, "--p-im", help="Manifold-pressure breakpoints, kPa absolute: "
+                                       "30,50,80 or 30:230:10 (default: the analysis grid)."),
     method: str = typer.Option("observer", "--method", help="eta_v estimate: observer | maf."),
     fill: Optional[str] = typer.Option(None, "--fill", help="nearest-p: hold the nearest measured p_im of "
                                        "the same speed curve in empty cells (named in the file). Default: "
