@@ -280,7 +280,7 @@ class EngineDefinition(_Section):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     name: str = F("engine name, recorded in every recording's metadata", min_length=1)
-    description: str = Field("", description="free text")
+    description: str = Field("", description="free text describing the engine")
     geometry: Geometry
     ambient: Ambient
     volumes: Volumes

@@ -74,19 +74,22 @@ def sim_steady(
         typer.echo(json.dumps(json.loads(df.to_json(orient="records")), indent=1))
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     tab = Table(title=f"{eng.name}: steady state at {speed:g} rpm, IVO {df.ivo_deg.iloc[0]:g}, "
                       f"EVC {df.evc_deg.iloc[0]:g} deg, dp_th {df.dp_th_pa.iloc[0] / 1e3:g} kPa")
-    for name in ("p_im [bar]", "eta_v", "cyl [g/s]", "MAF [g/s]", "throttle [deg]", "wastegate",
-                 "p2 [bar]", "p_em [bar]", "T_im [K]", "T_em [K]", "turbo [krpm]", "ok"):
-        tab.add_column(name, justify="right")
+    for name in ("p_im\n[bar]", "eta_v\n[-]", "cyl\n[g/s]", "MAF\n[g/s]", "throttle\n[deg]",
+                 "wastegate\n[0-1]", "p2\n[bar]", "p_em\n[bar]", "T_im\n[K]", "T_em\n[K]",
+                 "turbo\n[krpm]", "ok"):
+        tab.add_column(escape(name), justify="right")
     for r in df.itertuples():
         tab.add_row(f"{r.p_im_pa / 1e5:.3f}", f"{r.eta_v:.4f}", f"{r.mdot_cyl_kg_s * 1e3:.2f}",
                     f"{r.mdot_maf_kg_s * 1e3:.2f}", f"{r.throttle_deg:.2f}", f"{r.wastegate:.3f}",
                     f"{r.p2_pa / 1e5:.3f}", f"{r.p_em_pa / 1e5:.3f}", f"{r.t_im_k:.1f}",
                     f"{r.t_em_k:.0f}", f"{r.n_tc_rpm / 1e3:.1f}", "yes" if r.reached else "NO")
-    Console().print(tab)
+    # wide enough for every column even when piped (rich falls back to 80 columns)
+    Console(width=max(Console().width, 140)).print(tab)
     if not df.reached.all():
         typer.echo(f"{int((~df.reached).sum())} point(s) not reachable at this speed "
                    "(ok = NO: the closest settled state is shown)")
@@ -114,6 +117,8 @@ def bench_sim(
     tab = Table(title="simulator speed (simulated s per wall-clock s)")
     tab.add_column("what")
     tab.add_column("value", justify="right")
+    from rich.markup import escape
+
     for key, label in (("warmup_s", "numba warm-up / cache load [s]"),
                        ("setup_s", "feed-forward curve + reset [s]"),
                        ("sweep_sim_s", "sweep length, simulated [s]"),
@@ -123,5 +128,5 @@ def bench_sim(
                        ("us_per_period", "wall time per 10 ms period [us]"),
                        ("internal_step_s", "internal step [s]")):
         v = res[key]
-        tab.add_row(label, f"{v:.4g}" if isinstance(v, float) else str(v))
+        tab.add_row(escape(label), f"{v:.4g}" if isinstance(v, float) else str(v))
     Console().print(tab)

@@ -1,0 +1,117 @@
+"""Fidelity targets of issue 2, checked as properties of the simulation.
+
+A dual-ramp sweep p_im 0.3 -> 2.0 bar at 3000 rpm (default engine, instruments
+noise-free so the figures are the physics, not the noise), driven by the simulator's
+feed-forward driver. What the thesis's 1-D reference model did:
+
+* 3 s ramps: the MAF meter misses the cylinder flow by >= 10 % (thesis: up to 30 %),
+  and even a mass-based observer with exact volumes and true temperatures keeps >= 2 %
+  (thesis: up to 6 %) because of the gas dynamics it cannot see;
+* the MAF error shrinks roughly in proportion to the ramp rate (30 s), and further at 120 s;
+* 30 s ramps: the true (transient) eta_v, dual-ramp averaged, is within 0.05-0.5 % of the
+  steady-state eta_v at its worst point, and worse at 1000 rpm than at 3000 rpm.
+"""
+
+import numpy as np
+import pytest
+
+from simulator import EngineSimulator, run_schedule, steady_curve
+from simulator.drive import dual_ramp_driver
+from tests.simulator.conftest import with_changes
+
+R = 287.05
+
+
+def sweep(eng, speed_rpm, p_max_pa, t_ramp_s, t_hold_s=10.0):
+    drv, duration = dual_ramp_driver(eng, speed_rpm, 0.3e5, p_max_pa, t_ramp_s,
+                                     t_low_s=t_hold_s, t_high_s=t_hold_s)
+    sim = EngineSimulator(eng, seed=1)
+    sim.reset(speed_rpm=speed_rpm, p_im_pa=0.3e5)
+    return run_schedule(sim, duration, drv, 100.0)
+
+
+def peak_maf_error(df):
+    cyl = df["true_mdot_cyl_kg_s"]
+    return float(((df["mdot_maf_kg_s"] - cyl) / cyl).abs().max())
+
+
+def mass_observer_error(df, volumes):
+    """Peak error of method.md 3.1 (masses p V / (R T), backward Euler) fed true temperatures."""
+    dt = np.diff(df["time_s"].to_numpy()).mean()
+    v1, v2, v3 = volumes
+    masses = (df["p1_pa"] * v1 / (R * df["true_t1_k"]), df["p2_pa"] * v2 / (R * df["true_t2_k"]),
+              df["p_im_pa"] * v3 / (R * df["true_t_im_k"]))
+    cyl_obs = df["mdot_maf_kg_s"].to_numpy().copy()
+    for m in masses:
+        cyl_obs -= np.concatenate([[0.0], np.diff(m.to_numpy()) / dt])
+    cyl = df["true_mdot_cyl_kg_s"].to_numpy()
+    return float(np.abs((cyl_obs - cyl) / cyl)[5:].max())
+
+
+def dra_error(df, eng, speed_rpm, grid):
+    """Max |DRA(true eta_v) / steady eta_v - 1| on the p_im grid (split at the plateau centre)."""
+    tgt = df["p_im_target_pa"].to_numpy()
+    top = np.flatnonzero(tgt >= tgt.max() - 1.0)
+    k = (top[0] + top[-1]) // 2
+
+    def on_grid(part):
+        p = part["true_p_im_pa"].to_numpy()
+        order = np.argsort(p)
+        return np.interp(grid, p[order], part["true_eta_v"].to_numpy()[order])
+
+    avg = 0.5 * (on_grid(df.iloc[:k]) + on_grid(df.iloc[k:]))
+    ss = steady_curve(eng, speed_rpm, grid)
+    assert ss["reached"].all()
+    return float(np.abs(avg / ss["eta_v"].to_numpy() - 1.0).max())
+
+
+@pytest.fixture(scope="module")
+def runs(quiet_engine):
+    return {t: sweep(quiet_engine, 3000.0, 2.0e5, t) for t in (3.0, 30.0, 120.0)}
+
+
+def test_ramps_track_the_target(runs):
+    for t_ramp, df in runs.items():
+        err = (df["true_p_im_pa"] - df["p_im_target_pa"]).abs().max()
+        assert err < 10e3, f"{t_ramp} s ramp: p_im off target by {err:.0f} Pa"
+        assert df["true_p_im_pa"].max() > 1.95e5 and df["true_p_im_pa"].min() < 0.31e5
+
+
+def test_3s_ramp_maf_misses_cylinder_flow_by_10_percent(runs):
+    assert peak_maf_error(runs[3.0]) >= 0.10
+
+
+def test_maf_error_shrinks_about_with_the_ramp_rate(runs):
+    e3, e30, e120 = (peak_maf_error(runs[t]) for t in (3.0, 30.0, 120.0))
+    # ten times slower: error between 1/30 and 1/3 of the fast one ("roughly in proportion")
+    assert e3 / 30.0 < e30 < e3 / 3.0
+    assert e120 < e30
+
+
+def test_3s_ramp_mass_observer_with_exact_volumes_keeps_2_percent(runs, quiet_engine):
+    assert mass_observer_error(runs[3.0], quiet_engine.volumes_m3) >= 0.02
+
+
+def test_observer_residual_comes_from_the_unmodelled_gas_dynamics(quiet_engine):
+    """Switching the cells off (lumped volumes) takes most of the observer residual away."""
+    lumped = with_changes(quiet_engine, gas_dynamics={"enabled": False})
+    e_lumped = mass_observer_error(sweep(lumped, 3000.0, 2.0e5, 3.0, t_hold_s=3.0), lumped.volumes_m3)
+    e_cells = mass_observer_error(sweep(quiet_engine, 3000.0, 2.0e5, 3.0, t_hold_s=3.0),
+                                  quiet_engine.volumes_m3)
+    assert e_lumped < 0.6 * e_cells
+
+
+@pytest.fixture(scope="module")
+def dra_3000(runs, quiet_engine):
+    return dra_error(runs[30.0], quiet_engine, 3000.0, np.linspace(0.35e5, 1.95e5, 17))
+
+
+def test_30s_ramp_dual_ramp_averaged_true_eta_v_is_near_steady_state(dra_3000):
+    assert 0.0005 <= dra_3000 <= 0.005
+
+
+def test_transient_eta_v_is_worse_at_1000_rpm(dra_3000, quiet_engine):
+    df = sweep(quiet_engine, 1000.0, 0.95e5, 30.0)
+    dra_1000 = dra_error(df, quiet_engine, 1000.0, np.linspace(0.35e5, 0.9e5, 12))
+    assert dra_1000 > dra_3000
+    assert dra_1000 <= 0.01
