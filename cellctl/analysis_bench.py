@@ -15,6 +15,7 @@ filterpy's ``ExtendedKalmanFilter`` and numpy matrices per sample, on the same d
 
 from __future__ import annotations
 
+import os
 import statistics
 import tempfile
 import time
@@ -144,13 +145,16 @@ def bench_analysis(repeats: int = 5, ramp_s: float = 120.0, hold_s: float = 10.0
     cfg = AnalysisConfig()
     say("bench analysis: warm-up (numba compile / cache load) ...")
     result = analyze_sweep(df, cfg)
-    times = []
+    times, cpu = [], []
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     for i in range(repeats):
         say(f"bench analysis: timed run {i + 1}/{repeats} ...")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = analyze_sweep(df, cfg)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     med = statistics.median(times)
+    cpu_med = statistics.median(cpu)
 
     say("bench analysis: MDF4 read ...")
     from cellctl.recorder import write_recording
@@ -209,6 +213,10 @@ def bench_analysis(repeats: int = 5, ramp_s: float = 120.0, hold_s: float = 10.0
         "analyze_s_max": max(times),
         "realtime_factor": duration / med,
         "meets_target": bool(duration / med >= 1000.0),
+        "analyze_cpu_s_median": cpu_med,
+        "realtime_factor_cpu": duration / cpu_med,
+        "load_average_1min": load_before,
+        "cpu_count": os.cpu_count(),
         "mdf_read_s": mdf_read,
         "stages_s": stages,
         "manifold_numba_us_per_sample": numba_us,

@@ -221,6 +221,9 @@ def bench_analysis_cmd(
     t.add_row("  min / max \\[s]", f"{res['analyze_s_min']:.3f} / {res['analyze_s_max']:.3f}")
     t.add_row("real-time factor (sweep duration / wall time)", f"{res['realtime_factor']:.0f}x")
     t.add_row("target >= 1000x (<= 0.25 s per sweep)", "[green]met[/green]" if res["meets_target"] else "[red]missed[/red]")
+    t.add_row("analyze_sweep CPU time of this process, median \\[s]", f"{res['analyze_cpu_s_median']:.3f}")
+    t.add_row("real-time factor on CPU time", f"{res['realtime_factor_cpu']:.0f}x")
+    t.add_row("machine load average (1 min) / cores", f"{res['load_average_1min']:.1f} / {res['cpu_count']}")
     t.add_row("MDF4 read of the same recording \\[s]", f"{res['mdf_read_s']:.3f}")
     for k, v in res["stages_s"].items():
         t.add_row(f"  stage: {k} \\[s]", f"{v:.4f}")
