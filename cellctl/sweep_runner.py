@@ -379,7 +379,8 @@ def _resolve_feedforward(feedforward, engine, adapter, sweep):
     if isinstance(feedforward, (str, Path)):
         return FeedForwardMaps.load(feedforward)
     if engine is None:
-        engine = getattr(adapter, "engine", None) or getattr(getattr(adapter, "simulator", None), "engine", None)
+        sim = getattr(adapter, "simulator", None)
+        engine = getattr(adapter, "engine", None) or getattr(sim, "engine", None) or getattr(sim, "eng", None)
     if engine is None:
         return None
     if isinstance(engine, (str, Path)):

@@ -47,25 +47,26 @@ def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, 
     if faults:
         raise UserError("--fault works with --adapter sim only (inject faults at the gateway otherwise)")
     if kind == "can":
-        return _open_can(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel)
+        return open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel)
     if kind == "zenoh":
         return make_adapter("zenoh", **({"endpoint": endpoint} if endpoint else {})), None
     raise UserError(f"--adapter must be sim, can or zenoh, not {kind!r}")
 
 
-def _open_can(engine_path, seed, speed_rpm, p_im_pa, pace, channel):
+def open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, channel=None):
     """A CAN cell on python-can's in-process ``virtual`` bus, served by the simulated-ECU
     gateway (adapters.can.CanGateway) in this process: the whole CAN path end to end."""
     from adapters.base import make_adapter
     from adapters.can import CanGateway
-    from adapters.sim import build_simulator
+    from adapters.sim import build_simulator, simulator_metadata
 
     channel = channel or f"cellctl-sweep-{id(object())}"
-    _, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
+    eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
     sim.reset(speed_rpm=speed_rpm, p_im_pa=p_im_pa)
     gateway = CanGateway(sim, interface="virtual", channel=channel).start()
     try:
-        cell = make_adapter("can", interface="virtual", channel=channel, pace=pace, metadata=sim.metadata())
+        cell = make_adapter("can", interface="virtual", channel=channel, pace=pace,
+                            metadata=simulator_metadata(sim, eng))
     except BaseException:
         gateway.stop()
         raise

@@ -1,0 +1,43 @@
+"""run_sweep over CAN (python-can virtual bus + the simulated-ECU gateway) records the
+same channels as over the in-process SimAdapter, and the controller tracks as well."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cellctl.commands.sweep import open_can_cell
+from cellctl.control.limits import LimitConfig
+from cellctl.sweep_runner import run_sweep
+from sweeps.recording_io import read_recording
+from sweeps.schedule import DualRampSweep
+
+pytestmark = pytest.mark.slow
+
+
+def test_can_and_sim_recordings_have_the_same_channels_and_tracking(tmp_path):
+    from adapters.base import make_adapter
+    from simulator import load_engine
+
+    eng = load_engine()
+    sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=200e3, t_ramp_s=3.0, speed_rpm=3000.0, t_low_s=2.0,
+                          t_high_s=2.0, dp_th_pa=10e3, p_ambient_pa=eng.ambient.p_amb_pa)
+    limits = LimitConfig.for_engine(eng)
+    with make_adapter("sim", engine=eng, pace="max", seed=0, speed_rpm=3000.0, p_im_pa=30e3) as cell:
+        sim_out = run_sweep(cell, sweep, limits=limits, out_path=tmp_path / "sim.mf4", metadata={}, engine=eng)
+    cell, stop = open_can_cell(None, 0, 3000.0, 30e3, "max", channel=f"test-can-{id(tmp_path)}")
+    try:
+        with cell:
+            can_out = run_sweep(cell, sweep, limits=limits, out_path=tmp_path / "can.mf4", metadata={},
+                                engine=eng)
+    finally:
+        stop()
+    assert sim_out.status == can_out.status == "recorded", (sim_out.reason, can_out.reason)
+    a, ma = read_recording(sim_out.recording_path)
+    b, mb = read_recording(can_out.recording_path)
+    assert list(a.columns) == list(b.columns) and len(a) == len(b)
+    assert mb["adapter"] == "can" and ma["displacement_m3"] == mb["displacement_m3"]
+    assert can_out.tracking["rms_error_pct"] < 2.0
+    assert can_out.tracking["rms_error_pct"] == pytest.approx(sim_out.tracking["rms_error_pct"], abs=0.3)
+    rng = sweep.p_max_pa - sweep.p_min_pa
+    assert np.nanmax(np.abs(a["p_im_pa"] - b["p_im_pa"])) < 0.05 * rng
