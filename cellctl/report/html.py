@@ -140,7 +140,29 @@ def accounting(state: CampaignState) -> dict:
         wall = seconds_between(state.campaign.created_utc, state.campaign.updated_utc)
     return {"cell_time_s": cell, "ss_equivalent_s": ss, "n_curves": n_curves,
             "saving_pct": time_saving_pct(ss, cell) if ss > 0 else None,
-            "attempts_not_kept": lost, "wall_s": wall}
+            "attempts_not_kept": lost, "wall_s": wall, "per_reference": _per_reference(state)}
+
+
+def _per_reference(state: CampaignState) -> list[dict]:
+    """(9.1)-(9.6) summed over the map's sweeps: each sweep against steady state, a dual
+    and a single slow ramp (:func:`sweeps.accounting.compare_test_time`, thesis defaults)."""
+    from sweeps.accounting import compare_test_time
+
+    totals: dict[str, list[float]] = {}
+    for e in state.entries:
+        d = e.row.definition
+        if not e.in_map or _sweep_time_s(d) is None:
+            continue
+        rows = compare_test_time(float(d["t_low_s"]), float(d["t_high_s"]), float(d["t_ramp_s"]),
+                                 t_ramp_down_s=d.get("t_ramp_down_s"), n_points=SS_POINTS_PER_CURVE,
+                                 t_point_s=SS_SECONDS_PER_POINT)
+        for r in rows:
+            acc = totals.setdefault(r.reference, [0.0, 0.0])
+            acc[0] += r.t_ref_s
+            acc[1] += r.t_sweep_s
+    return [{"reference": k, "t_ref_s": v[0], "t_sweep_s": v[1], "saving_s": v[0] - v[1],
+             "saving_pct": (v[0] - v[1]) / v[0] * 100.0 if v[0] > 0 else float("nan")}
+            for k, v in totals.items()]
 
 
 def _recompute_traces(entry, df) -> None:
@@ -275,7 +297,16 @@ def _summary(state: CampaignState, acc: dict) -> str:
             f"equivalent: {SS_POINTS_PER_CURVE} points x {SS_SECONDS_PER_POINT:.0f} s (9.4) per curve in "
             f"the map (method.md 6). Verdicts: the daemon's quality gate, else RMSE &lt; 1 % and "
             f"MAE &lt; 2 % of the observer's dual-ramp average against the reference.</p>")
-    return f"<div class='cards'>{html_cards}</div>{note}"
+    rows = "".join(f"<tr><td class='l'>{_e(r['reference'].replace('_', ' '))}</td><td>{_hms(r['t_ref_s'])}</td>"
+                   f"<td>{_hms(r['t_sweep_s'])}</td><td>{_hms(r['saving_s'])}</td>"
+                   f"<td>{r['saving_pct']:.1f} %</td></tr>" for r in acc["per_reference"])
+    table = ("" if not rows else
+             "<table id='accounting'><thead><tr><th class='l'>the map's curves by</th><th>reference time</th>"
+             "<th>dual-ramp sweeps</th><th>saved</th><th>saved (9.2)</th></tr></thead>"
+             f"<tbody>{rows}</tbody></table><p class='meta'>Per curve of the map (9.1)-(9.6): steady "
+             f"state {SS_POINTS_PER_CURVE} points x {SS_SECONDS_PER_POINT:.0f} s, slow ramps of 20 min "
+             "with the sweep's own holds (the thesis's case study).</p>")
+    return f"<div class='cards'>{html_cards}</div>{note}{table}"
 
 
 _COLUMNS = ("#", "sweep", "speed [rpm]", "IVO", "EVC", "t_ramp [s]", "attempts", "verdict", "why",

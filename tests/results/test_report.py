@@ -184,3 +184,15 @@ def test_a_map_that_cannot_be_assembled_is_explained_not_fatal(state_dir, monkey
     text = html.build_report(state_dir, out=state_dir / "report" / "broken.html").read_text()
     assert "The map could not be assembled: sweep id &#x27;x&#x27; appears at two operating points" in text
     assert "<table class='sortable' id='sweeps'>" in text
+
+
+def test_accounting_against_every_reference_method(state_dir, report):
+    acc = accounting(load_state(state_dir))
+    rows = {r["reference"]: r for r in acc["per_reference"]}
+    assert set(rows) == {"steady_state", "dual_slow_ramp", "single_slow_ramp"}
+    # map sweeps: s1000, s4000 (30 s ramps: 80 s each) and s2000r (60 s ramps: 140 s)
+    assert rows["steady_state"]["t_sweep_s"] == pytest.approx(80 + 80 + 140)
+    assert rows["steady_state"]["t_ref_s"] == pytest.approx(3 * 7200)
+    assert rows["dual_slow_ramp"]["t_ref_s"] == pytest.approx(3 * (2 * 10 + 0 + 2 * 1200))
+    assert rows["single_slow_ramp"]["t_ref_s"] == pytest.approx(3 * (10 + 1200 + 0))
+    assert "<table id='accounting'>" in report[1] and "dual slow ramp" in report[1]
