@@ -49,7 +49,10 @@ def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, 
     if kind == "can":
         return open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel)
     if kind == "zenoh":
-        return make_adapter("zenoh", **({"endpoint": endpoint} if endpoint else {})), None
+        # the gateway serves its own engine (cellctl sim-gateway --engine): reset it to the
+        # sweep's starting point; --engine here must name the same engine (limits, maps)
+        return make_adapter("zenoh", pace=pace, reset={"speed_rpm": speed_rpm, "p_im_pa": p_im_pa},
+                            **({"endpoint": endpoint} if endpoint else {})), None
     raise UserError(f"--adapter must be sim, can or zenoh, not {kind!r}")
 
 
