@@ -43,6 +43,10 @@ def machine() -> dict:
     """What the figures were measured on."""
     info = {"cpus": os.cpu_count(), "python": platform.python_version(),
             "platform": platform.platform()}
+    try:  # other work on the machine shows in every figure, the jitter most: say how busy it was
+        info["loadavg_1m"] = os.getloadavg()[0]
+    except OSError:  # pragma: no cover
+        pass
     try:
         with open("/proc/cpuinfo") as fh:
             for line in fh:
@@ -293,4 +297,8 @@ def run_all(names: list[str] | None = None,
             res = {"error": f"{type(exc).__name__}: {exc}".replace("\n", " ")[:400]}
         res["bench_wall_s"] = time.perf_counter() - t0
         out[name] = res
+    try:
+        out["machine"]["loadavg_1m_end"] = os.getloadavg()[0]
+    except OSError:  # pragma: no cover
+        pass
     return out
