@@ -1,6 +1,6 @@
 """run_sweep over CAN (python-can virtual bus + the simulated-ECU gateway) and over zenoh
-(a gateway process) records the
-same channels as over the in-process SimAdapter, and the controller tracks as well."""
+(a gateway process) records the same channels as over the in-process SimAdapter, and
+the controller tracks as well."""
 
 from __future__ import annotations
 
