@@ -174,8 +174,11 @@ def analyze(
     result = analyze_sweep(df, cfg)
     note = ""
     if simulated:
-        ref, note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg, result.evc_deg,
-                                        result.p_im_pa, engine)
+        from rich.console import Console
+
+        with Console(stderr=True).status("steady-state reference from the simulator ..."):
+            ref, note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg, result.evc_deg,
+                                            result.p_im_pa, engine)
         if ref is not None:
             result = with_reference(result, ref)
     if json_out:

@@ -174,9 +174,10 @@ def test_simulated_sweep_dra_meets_the_measure_of_success(simulated_result):
 
 
 SIM_TRANSIENT_GAP = (
-    "simulator: its true transient eta_v on the 30 s down-ramp lies up to ~2 % below its own steady state "
-    "at 35-60 kPa (thesis Sec. 8.2: ~0.3 % at 30 s ramps), so no observer can be 3x closer to steady state "
-    "than the MAF there; the observer's own 3x margin is checked against truth below")
+    "simulator: its true transient eta_v on the 30 s down-ramp lies ~1 % below its own steady state "
+    "at 35-60 kPa (thesis Sec. 8.2: ~0.3 % at 30 s ramps) while the MAF errs by only ~2.2-2.7 %, so no "
+    "observer can be 3x closer to steady state than the MAF there; the observer's own 3x margin is "
+    "checked against truth below")
 
 
 @pytest.mark.parametrize("ramp", ["up", pytest.param("down", marks=pytest.mark.xfail(strict=True,
