@@ -52,12 +52,14 @@ def test_offline_reconstruction_of_noisy_data_after_zero_phase_filter():
     assert np.abs(rec - tg)[inner].max() < 0.25 * np.abs(tm - tg)[inner].max()
 
 
-def test_online_aekf_reconstruction_cuts_the_lag_on_noisy_data():
+@pytest.mark.parametrize("flow_dependent", [False, True])
+def test_online_aekf_reconstruction_cuts_the_lag_on_noisy_data(flow_dependent):
     rng = np.random.default_rng(1)
     t = np.arange(0, 10, TS)
     tg = gas_temperature(t)
-    tm = simulate_thermocouple(tg, 0.3, TS) + rng.normal(0, 0.1, t.size)
-    rec = reconstruct_gas_temperature_online(tm, 0.3, TS, q_gas_k2=1e-3, r_k2=0.01)
+    tau = thermocouple_time_constant(0.02 + 0.06 * (tg - 300.0) / 30.0, 0.3, 0.05) if flow_dependent else 0.3
+    tm = simulate_thermocouple(tg, tau, TS) + rng.normal(0, 0.1, t.size)
+    rec = reconstruct_gas_temperature_online(tm, tau, TS, q_gas_k2=1e-3, r_k2=0.01)
     inner = slice(1000, None)
     rms = lambda e: np.sqrt(np.mean(e[inner] ** 2))  # noqa: E731
     assert rms(rec - tg) < 0.5 * rms(tm - tg)

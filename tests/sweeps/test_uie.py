@@ -69,3 +69,22 @@ def test_isothermal_observer_errs_by_eq_5_3_where_temperature_changes(fast_sweep
 
 def test_volume_mass_is_the_ideal_gas_law():
     assert volume_mass(1e5, 300.0, 1e-3, 287.0) == pytest.approx(1e5 * 1e-3 / (287 * 300))
+
+
+def test_with_lagging_thermocouples_mass_observer_is_still_no_worse_than_isothermal():
+    """(5.5)-(5.6): with a thermocouple lag the mass-based observer can only gain on the isothermal one."""
+    df = lumped_sweep_recording(t_ramp_s=5.0, t_low_s=2.0, t_high_s=2.0, t_corner_s=1.0,
+                                thermocouple_tau_s=(0.5, 0.5, 0.5))
+    c, vols, r, ts, vd = _cols(df)
+    args = (c["mdot_maf_kg_s"], c["p1_pa"], c["t1_k"], c["p2_pa"], c["t2_k"], c["p_im_pa"], c["t_im_k"], vols, r, ts)
+    true = c["true_mdot_cyl_kg_s"]
+    rms = lambda est: float(np.sqrt(np.mean((est[2:] / true[2:] - 1) ** 2)))  # noqa: E731
+    err_mass = rms(mass_uie_chain(*args).mdot_cyl_kg_s)
+    err_iso = rms(isothermal_uie_chain(*args).mdot_cyl_kg_s)
+    assert err_mass <= err_iso
+    # and with ideal sensors the gap is large: the lag is what the reconstruction (5.21) must remove
+    ideal = lumped_sweep_recording(t_ramp_s=5.0, t_low_s=2.0, t_high_s=2.0, t_corner_s=1.0)
+    ci, *_ = _cols(ideal)
+    args_i = (ci["mdot_maf_kg_s"], ci["p1_pa"], ci["t1_k"], ci["p2_pa"], ci["t2_k"], ci["p_im_pa"], ci["t_im_k"],
+              vols, r, ts)
+    assert rms(mass_uie_chain(*args_i).mdot_cyl_kg_s) < 0.2 * err_mass
