@@ -24,7 +24,9 @@ Cell flags
 ``measured``      the breakpoint is a cell of the map (no interpolation);
 ``interpolated``  interpolated from measured cells only;
 ``filled``        no data; value held from the nearest measured p_im of the same
-                  speed curve, only when ``fill="nearest-p"`` was asked;
+                  speed curve (on the map's own grid, before resampling; beyond the
+                  map's p_im axis its edge value), only when ``fill="nearest-p"``;
+                  a breakpoint interpolated from a filled cell is ``filled`` too;
 ``empty``         no data; value NaN.
 
 Why the fill is along p_im only and never across speeds: a missing speed curve
@@ -172,9 +174,9 @@ def resample_map(
         de-duplicated here.
     fill : {None, "nearest-p"}
         ``None``: empty cells stay NaN and are flagged ``empty``. ``"nearest-p"``:
-        each empty cell takes the value of the nearest non-empty cell of its own
-        speed curve along p_im and is flagged ``filled``; a curve with no data at
-        all stays empty.
+        each empty cell of a measured speed curve takes the value of the curve's
+        nearest measured p_im (on the map's grid) and is flagged ``filled``; a curve
+        with no data at all stays empty, and no value is carried across speeds.
     decimals : int
         Decimal places eta_v is rounded to (the precision every format writes).
 
@@ -186,20 +188,28 @@ def resample_map(
         raise ValueError(f"fill: unknown policy {fill!r}; choose one of {', '.join(FILL_POLICIES)}")
     ns = np.asarray(eta_map.speeds_rpm, dtype=float)
     npm = np.asarray(eta_map.p_im_pa, dtype=float)
-    values = np.asarray(eta_map.eta_v, dtype=float)
+    values = np.array(eta_map.eta_v, dtype=float)
     n_cam = values.shape[0]
     cov_native = getattr(eta_map, "coverage", None)
-    cov_native = np.ones_like(values) if cov_native is None else np.asarray(cov_native, dtype=float)
+    cov_native = np.ones_like(values) if cov_native is None else np.array(cov_native, dtype=float)
     ids_native = _provenance_ids(getattr(eta_map, "provenance", None), values.shape)
 
     s_t = ns if speeds_rpm is None else np.unique(np.asarray(speeds_rpm, dtype=float))
     p_t = npm if p_im_pa is None else np.unique(np.asarray(p_im_pa, dtype=float))
+    filled_native = np.zeros(values.shape, dtype=bool)
+    p_query, p_held = p_t, np.zeros(p_t.size, dtype=bool)
+    if fill == "nearest-p":
+        filled_native = _fill_native(values, cov_native, ids_native, npm)
+        # beyond the map's own p axis the curve's edge value is held too (and flagged)
+        p_query = np.clip(p_t, npm[0], npm[-1]) if npm.size else p_t
+        p_held = p_query != p_t
     s_lo, s_hi, ws, s_exact, s_in = _bracket(ns, s_t)
-    p_lo, p_hi, wp, p_exact, p_in = _bracket(npm, p_t)
+    p_lo, p_hi, wp, p_exact, p_in = _bracket(npm, p_query)
 
     shape = (n_cam, s_t.size, p_t.size)
     eta = np.zeros(shape)
     bad = np.zeros(shape, dtype=bool)
+    touched_fill = np.zeros(shape, dtype=bool)
     cov = np.full(shape, np.inf)
     ids = np.empty(shape, dtype=object)
     for ix in np.ndindex(*shape):
@@ -216,6 +226,7 @@ def resample_map(
             v = values[c][np.ix_(si, pi)]
             k = cov_native[c][np.ix_(si, pi)]
             bad[c] |= used & ~np.isfinite(v)
+            touched_fill[c] |= used & filled_native[c][np.ix_(si, pi)]
             eta[c] += np.where(used & np.isfinite(v), w * np.nan_to_num(v), 0.0)
             cov[c] = np.where(used, np.minimum(cov[c], np.nan_to_num(k)), cov[c])
             sub = ids_native[c][np.ix_(si, pi)]
@@ -224,37 +235,41 @@ def resample_map(
                     ids[c, a, b].add(sub[a, b])
     inside = np.outer(s_in, p_in)[None, :, :] & np.ones(shape, dtype=bool)
     empty = bad | ~inside
+    filled = ~empty & (touched_fill | p_held[None, None, :])
     exact = np.outer(s_exact, p_exact)[None, :, :] & np.ones(shape, dtype=bool)
 
     eta = np.where(empty, np.nan, np.round(eta, decimals))
-    flag = np.where(empty, EMPTY, np.where(exact, MEASURED, INTERPOLATED)).astype(object)
-    cov = np.where(empty | ~np.isfinite(cov), 0.0, cov)
+    flag = np.where(empty, EMPTY, np.where(filled, FILLED, np.where(exact, MEASURED, INTERPOLATED)))
+    cov = np.where(empty | filled | ~np.isfinite(cov), 0.0, cov)
     sweep_id = np.empty(shape, dtype=object)
     for ix in np.ndindex(*shape):
         sweep_id[ix] = "" if empty[ix] else "+".join(sorted(ids[ix]))
-
-    grid = ExportGrid(s_t, p_t, [tuple(map(float, cp)) for cp in eta_map.cam_points],
-                      eta, flag, cov, sweep_id, str(getattr(eta_map, "method", "observer")), decimals)
-    if fill == "nearest-p":
-        _fill_nearest_p(grid)
-    return grid
+    return ExportGrid(s_t, p_t, [tuple(map(float, cp)) for cp in eta_map.cam_points],
+                      eta, flag.astype(object), cov, sweep_id, str(getattr(eta_map, "method", "observer")),
+                      decimals)
 
 
-def _fill_nearest_p(grid: ExportGrid) -> None:
-    """Hold the nearest measured value along p_im within each speed curve (in place)."""
-    p = grid.p_im_pa
-    for c in range(grid.eta_v.shape[0]):
-        for s in range(grid.eta_v.shape[1]):
-            row = grid.eta_v[c, s]
+def _fill_native(values: np.ndarray, coverage: np.ndarray, ids: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Hold the nearest measured value along p_im within each measured speed curve.
+
+    Works in place on the map's own grid (before resampling), so a cell takes the
+    value of the curve's nearest *measured* pressure, not of a coarser export
+    breakpoint. Returns the mask of filled cells. A curve without data stays empty.
+    """
+    filled = np.zeros(values.shape, dtype=bool)
+    for c in range(values.shape[0]):
+        for s in range(values.shape[1]):
+            row = values[c, s]
             valid = np.flatnonzero(np.isfinite(row))
             if valid.size == 0:
                 continue  # a whole curve missing: never invented
             for j in np.flatnonzero(~np.isfinite(row)):
                 src = valid[np.argmin(np.abs(p[valid] - p[j]))]
-                grid.eta_v[c, s, j] = row[src]
-                grid.flag[c, s, j] = FILLED
-                grid.coverage[c, s, j] = 0.0
-                grid.sweep_id[c, s, j] = grid.sweep_id[c, s, src]
+                values[c, s, j] = row[src]
+                coverage[c, s, j] = 0.0
+                ids[c, s, j] = ids[c, s, src]
+                filled[c, s, j] = True
+    return filled
 
 
 def parse_axis(text: str | None, what: str, scale: float = 1.0) -> np.ndarray | None:

@@ -158,3 +158,20 @@ def test_parse_axis_lists_and_ranges():
 def test_map_names_are_identifiers():
     assert map_name("ETAV", 20, 10) == "ETAV_IVO20_EVC10"
     assert map_name("ETAV", -10.5, 0.25) == "ETAV_IVOm10p5_EVC0p25"
+
+
+def test_fill_holds_the_curves_own_last_measured_value_not_a_coarse_breakpoint(tmp_path):
+    m = make_map([2000.0, 3000.0], P_GRID, CAMS[:1], lambda c, n, p: 0.7 + p / 1e6,
+                 gaps=[(0, 0, slice(14, None))])  # 2000 rpm measured up to 160 kPa
+    edge = m.eta_v[0, 0, 13]
+    g = resample_map(m, p_im_pa=[150e3, 175e3, 220e3], fill="nearest-p")
+    assert g.eta_v[0, 0].tolist() == [round(0.7 + 0.15, 6), round(edge, 6), round(edge, 6)]
+    assert g.flag[0].tolist() == [["measured", "filled", "filled"], ["measured", "interpolated", "filled"]]
+    assert g.eta_v[0, 1, 2] == round(0.7 + 0.2, 6)  # beyond the map's axis: the edge held, flagged
+    # without --fill the same breakpoints are empty, nothing extrapolated
+    g = resample_map(m, p_im_pa=[150e3, 175e3, 220e3])
+    assert g.flag[0].tolist() == [["measured", "empty", "empty"], ["measured", "interpolated", "empty"]]
+    # a speed between a filled and a measured curve is filled, never "interpolated"
+    g = resample_map(m, speeds_rpm=[2500.0], p_im_pa=[190e3], fill="nearest-p")
+    assert g.flag[0, 0, 0] == "filled"
+    assert g.eta_v[0, 0, 0] == round(0.5 * (edge + 0.7 + 0.19), 6)
