@@ -25,6 +25,7 @@ def single_ramp_mae(idx, speed, ramp_s, f, method, down=None):
 def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     from rich import box
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     from cellctl.validation.recommend import passes
@@ -69,7 +70,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     console.print(s1)
     for (speed, ramp), why in sorted(failed_at.items()):
         if (speed, ramp) not in grid:
-            console.print(f"  [red]{speed:g} rpm, {ramp:g} s failed[/]: {why}")
+            console.print(f"  [red]{speed:g} rpm, {ramp:g} s failed[/]: {escape(why)}")
 
     t = Table(title="Recommended ramp time (DRA meets RMSE < 1 %, MAE < 2 %) and what one sweep saves",
               box=box.SIMPLE_HEAD, padding=(0, 1))
@@ -92,7 +93,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     for speed, why in (d.get("extension_stopped") or {}).items():
         notes.append(f"{float(speed):g} rpm: longer ramps not tried: {why}")
     for n in notes:
-        console.print(f"  {n}")
+        console.print(f"  {escape(n)}")
 
     smooth = [r for r in d["rows"] if r.get("kind") == "smoothing" or
               (r.get("ramp_down_s") is None and r["ramp"] == "dra")]
@@ -134,7 +135,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         for col in ("finding", "thesis", "this run"):
             t.add_column(col)
         for row in comp:
-            t.add_row(*row)
+            t.add_row(*map(escape, row))
         console.print(t)
     failed = [c for c in d["cases"] if c["failure"]]
     for c in failed:
@@ -143,7 +144,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
             continue
         cs = c["case"]
         console.print(f"[red]case failed[/]: {cs['speed_rpm']:g} rpm, {cs['ramp_s']:g} s, "
-                      f"f={cs['smoothing']:g}: {c['failure']}")
+                      f"f={cs['smoothing']:g}: {escape(c['failure'])}")
     sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] is not None)
     console.print(f"{len(d['cases'])} sweeps ({sim / 60:.0f} min simulated) in {d['wall_s']:.0f} s "
                   f"wall on {d['workers']} worker(s); {len(failed)} failed.")
@@ -151,25 +152,59 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         console.print(f"figures, validation.json and ramp_times.toml (campaign snippet) in {out}")
 
 
+#: the figures ``cellctl bench`` prints, per benchmark: (key, label, format)
+BENCH_FIGURES = {
+    "simulator": [("realtime_factor", "simulator, 100 Hz Python control loop [x real time]", "{:.0f}"),
+                  ("kernel_realtime_factor", "simulator kernel alone [x real time]", "{:.0f}"),
+                  ("us_per_period", "wall time per 10 ms control period [us]", "{:.0f}")],
+    "analysis": [("realtime_factor", "analyze_sweep, 1 kHz, 270 s sweep [x real time]", "{:.0f}"),
+                 ("analyze_s_median", "analyze_sweep wall time per sweep [s]", "{:.3f}"),
+                 ("filterpy_ratio", "manifold AEKF speed-up over plain filterpy [x]", "{:.0f}")],
+    "demo_campaign": [("wall_s", "cellctl demo campaign, end to end [s]", "{:.1f}"),
+                      ("sweeps", "sweeps recorded and analysed", "{}"),
+                      ("simulated_s", "simulated cell time [s]", "{:.0f}")],
+    "control_loop": [("period_ms_p50", "100 Hz loop at real time: period p50 [ms]", "{:.2f}"),
+                     ("period_ms_p99", "period p99 [ms]", "{:.2f}"),
+                     ("jitter_ms_p50", "period jitter |period - 10 ms| p50 [ms]", "{:.3f}"),
+                     ("jitter_ms_p99", "period jitter p99 [ms]", "{:.2f}"),
+                     ("compute_ms_p99", "read + control step + apply p99 [ms]", "{:.2f}"),
+                     ("late_periods", "periods longer than 20 ms (of 6000)", "{}")],
+    "zenoh_status": [("latency_ms_p50", "zenoh status query, 2 processes, loopback: p50 [ms]", "{:.3f}"),
+                     ("latency_ms_p99", "p99 [ms]", "{:.3f}")],
+}
+
+
+def bench_rows(res: Mapping) -> list[tuple[str, str]]:
+    """(label, value) of every figure of a ``cellctl bench`` result."""
+    rows = []
+    for name, figs in BENCH_FIGURES.items():
+        if name not in res:
+            continue
+        if "error" in res[name]:
+            rows.append((name, f"error: {res[name]['error']}"))
+            continue
+        for key, label, fmt in figs:
+            v = res[name].get(key)
+            rows.append((label, "-" if v is None else fmt.format(v)))
+    return rows
+
+
 def print_bench(res: Mapping, console=None) -> None:
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
     console = console or Console()
     m = res.get("machine", {})
-    t = Table(title=f"cellctl bench on {m.get('cpus')} CPU(s), {m.get('cpu', '')}, Python {m.get('python')}")
-    t.add_column("benchmark")
+    t = Table(title=f"cellctl bench: {m.get('cpus')} CPU(s), {m.get('cpu', '')}, Python {m.get('python')}, "
+                    f"load average {m.get('loadavg_1m', float('nan')):.1f} -> "
+                    f"{m.get('loadavg_1m_end', float('nan')):.1f}", box=box.SIMPLE_HEAD)
     t.add_column("figure")
     t.add_column("value", justify="right")
-    for name, figs in res.items():
-        if name == "machine":
-            continue
-        for k, v in figs.items():
-            if k == "bench_wall_s":
-                continue
-            val = f"{v:.4g}" if isinstance(v, float) else str(v)
-            t.add_row(name, k, val)
-            name = ""
+    from rich.markup import escape
+
+    for label, value in bench_rows(res):
+        t.add_row(escape(label), escape(value))
     console.print(t)
 
 
