@@ -34,7 +34,6 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, fields
 from enum import Enum
-from types import MappingProxyType
 from typing import Any, ClassVar, Mapping
 
 from sweeps import schema
@@ -98,8 +97,8 @@ class Measurement:
     """
 
     time_s: float
-    values: Mapping[str, float]
-    quality: Mapping[str, Quality]
+    values: dict[str, float]
+    quality: dict[str, Quality]
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
@@ -230,6 +229,7 @@ class CellAdapter(ABC):
     # ---- lifecycle -------------------------------------------------------------------
     def open(self) -> "CellAdapter":
         if not self._is_open:
+            self._last_cmd, self._last_values, self._frozen_since = None, {}, {}
             self._open()
             self._is_open = True
             if self._safe_override is None:
@@ -286,8 +286,7 @@ class CellAdapter(ABC):
                 q = Quality.STALE
             quality[name] = q
         self._last_values = values
-        return Measurement(time_s=time_s, values=MappingProxyType(dict(values)),
-                           quality=MappingProxyType(quality))
+        return Measurement(time_s=time_s, values=dict(values), quality=quality)
 
     def wait_next(self) -> None:
         """Advance to the start of the next control period (virtual clock or wall-clock deadline)."""

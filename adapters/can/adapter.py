@@ -150,13 +150,14 @@ class CanAdapter(CellAdapter):
         self._counter_check = CounterCheck()
         self._truth_seen = False
         self._tx_failing: str | None = None
+        self._safe_frames_sent = 0
         self._bus = self._given_bus or open_bus(*self._bus_config)
         self._notifier = can.Notifier(self._bus, [_Listener(self)], timeout=0.05)
         self._stop = threading.Event()
         self._sender: threading.Thread | None = None
         try:
             if self.lockstep:
-                if not self._exchange(self.open_timeout_s):
+                if not self._first_exchange(self.open_timeout_s):
                     raise LinkError(self._no_reply_text(self.open_timeout_s))
             else:
                 self._sender = threading.Thread(target=self._send_loop, name="cellctl-can-tx", daemon=True)
@@ -186,8 +187,10 @@ class CanAdapter(CellAdapter):
             if self.lockstep:
                 if self._undelivered:  # deliver the safe state before letting go
                     self._exchange(min(self.reply_timeout_s, 0.5))
-            else:
-                time.sleep(3 * self._pacer.wall_period_s)  # a few cycles of the safe command
+            else:  # let the sender put the safe command on the bus a few times
+                with self._cond:
+                    target = self._safe_frames_sent + 3
+                    self._cond.wait_for(lambda: self._safe_frames_sent >= target, timeout=0.5)
         finally:
             self._shutdown()
 
@@ -239,6 +242,18 @@ class CanAdapter(CellAdapter):
                 self._tx_failing = None
         return True
 
+    def _first_exchange(self, timeout_s: float) -> bool:
+        """The first round trip, in short tries until ``timeout_s``: a cell that kept running
+        while the host restarted may reject our first frame as a repeated counter."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self._exchange(min(0.25, timeout_s)):
+                with self._cond:
+                    self._counters["reply_timeouts"] = 0  # tries before the first answer are not faults
+                return True
+            if time.monotonic() >= deadline:
+                return False
+
     def _exchange(self, timeout_s: float) -> bool:
         """Lock-step: send the command once, wait for the status echoing its counter."""
         frames = self._command_frames()
@@ -256,7 +271,12 @@ class CanAdapter(CellAdapter):
     def _send_loop(self) -> None:
         pacer = Pacer(self._pacer.factor, self.control_period_s)
         while not self._stop.is_set():
-            self._send(self._command_frames())
+            with self._cond:
+                mode = self._mode
+            if self._send(self._command_frames()) and mode == "SAFE":
+                with self._cond:
+                    self._safe_frames_sent += 1
+                    self._cond.notify_all()
             pacer.tick()
 
     # ---- receive (Notifier thread) -------------------------------------------------------------

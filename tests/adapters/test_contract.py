@@ -189,3 +189,15 @@ def test_an_implausible_value_is_flagged_out_of_range_and_still_delivered(simula
         assert m.quality["p_im_pa"] is Quality.OUT_OF_RANGE
         assert m["p_im_pa"] > 4e5
         assert m.quality["p2_pa"] is Quality.OK
+
+
+def test_an_adapter_can_be_opened_again_after_close(simulated_cell):
+    import copy
+
+    with simulated_cell.open() as cell:
+        cell.wait_next()
+        cell.close()
+        cell.open()  # a host restarting against a cell that kept running
+        m = cell.read()
+        assert all(m.quality[c] is Quality.OK for c in MEASURED_CHANNELS)
+        assert copy.deepcopy(m) == m  # a measurement is plain data (recorders copy and queue it)
