@@ -5,6 +5,8 @@ speed, driven by :class:`simulator.drive.FeedForwardDriver` from a 100 Hz Python
 that calls command / advance / sensors / truth each period, exactly as an adapter
 would. Reported after the numba warm-up (compilation, or loading the cache), which is
 reported separately, as is the bare kernel (one advance call for the whole sweep).
+Each figure also in CPU time of this process (``*_cpu``): on a shared machine the
+wall-clock figure includes waiting for the CPU, the CPU figure does not.
 """
 
 from __future__ import annotations
@@ -27,19 +29,19 @@ def run_bench(engine_path=None, speed_rpm: float = 3000.0, t_ramp_s: float = 30.
     t1 = time.perf_counter()
     drv, duration = dual_ramp_driver(eng, speed_rpm, p_min_pa, p_max_pa, t_ramp_s)
     sim.reset(speed_rpm=speed_rpm, p_im_pa=p_min_pa)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     period = 0.01
     n = int(round(duration / period))
-    for k in range(n):
+    for _ in range(n):
         s = sim.sensors()
         sim.command(drv(sim.time_s, s))
         sim.advance(period)
         sim.truth()
-    t3 = time.perf_counter()
+    t3, c3 = time.perf_counter(), time.process_time()
     sim.reset(speed_rpm=speed_rpm, p_im_pa=p_min_pa)
-    t4 = time.perf_counter()
+    t4, c4 = time.perf_counter(), time.process_time()
     sim.advance(duration)
-    t5 = time.perf_counter()
+    t5, c5 = time.perf_counter(), time.process_time()
     loop = t3 - t2
     return {
         "engine": eng.name,
@@ -50,7 +52,9 @@ def run_bench(engine_path=None, speed_rpm: float = 3000.0, t_ramp_s: float = 30.
         "sweep_sim_s": duration,
         "loop_wall_s": loop,
         "realtime_factor": duration / loop,
+        "realtime_factor_cpu": duration / max(c3 - c2, 1e-9),
         "kernel_realtime_factor": duration / (t5 - t4),
+        "kernel_realtime_factor_cpu": duration / max(c5 - c4, 1e-9),
         "us_per_period": loop / n * 1e6,
         "internal_step_s": sim.dt_internal_s,
     }

@@ -93,17 +93,39 @@ class FeedForwardDriver:
                       "p_min_pa": float(self.p_tgt.min()), "p_max_pa": float(self.p_tgt.max()),
                       "dp_th_pa": self.dp_th, "driver": "simulator.drive.FeedForwardDriver"}
         self.curve = curve
+        # feed-forward sampled on the profile's own time base once, so a call is O(1)
+        self._th_ff = np.interp(self.p_tgt, self.ff_p, self.ff_th).tolist()
+        lead_tgt = np.interp(self.t_s + wastegate_lead_s, self.t_s, self.p_tgt)
+        self._wg_ff = np.interp(lead_tgt, self.ff_p, self.ff_wg).tolist()
+        self._p_list = self.p_tgt.tolist()
+        self._t0 = float(self.t_s[0])
+        self._ts = float(self.t_s[1] - self.t_s[0]) if len(self.t_s) > 1 else 1.0
+        self._uniform = bool(len(self.t_s) < 3 or np.allclose(np.diff(self.t_s), self._ts))
+
+    def _at(self, values: list, t: float) -> float:
+        """Linear interpolation in a per-sample list on the profile's time base."""
+        if not self._uniform:
+            return float(np.interp(t, self.t_s, values))
+        u = (t - self._t0) / self._ts
+        if u <= 0.0:
+            return values[0]
+        k = int(u)
+        if k >= len(values) - 1:
+            return values[-1]
+        f = u - k
+        return values[k] + f * (values[k + 1] - values[k])
 
     def target_at(self, t: float) -> float:
-        return float(np.interp(t, self.t_s, self.p_tgt))
+        """The p_im target at time t [Pa]."""
+        return self._at(self._p_list, t)
 
     def __call__(self, t: float, s: dict) -> Actuators:
         p_t = self.target_at(t)
         p2_t = boost_target_pa(p_t, self.dp_th, self.p_amb)
         self.targets = {"p_im_target_pa": p_t, "p_boost_target_pa": p2_t}
-        th = float(np.interp(p_t, self.ff_p, self.ff_th))
+        th = self._at(self._th_ff, t)
         # the turbo lags: the wastegate feed-forward looks ahead by `lead`
-        wg = float(np.interp(self.target_at(t + self.lead), self.ff_p, self.ff_wg))
+        wg = self._at(self._wg_ff, t)
         dt = 0.0 if self._t_last is None else t - self._t_last
         self._t_last = t
         if self.trim:
@@ -118,8 +140,8 @@ class FeedForwardDriver:
                 e2 = (s["p2_pa"] - p2_t) / 1e5
                 self._i_wg = min(max(self._i_wg + dt * ki_wg * e2, -0.5), 0.5)
                 wg += kp_wg * e2 + self._i_wg
-        return Actuators(throttle_deg=float(np.clip(th, 0.0, 90.0)),
-                         wastegate=float(np.clip(wg, 0.0, 1.0)),
+        return Actuators(throttle_deg=min(max(th, 0.0), 90.0),
+                         wastegate=min(max(wg, 0.0), 1.0),
                          speed_demand_rpm=self.speed_rpm, ivo_deg=self.ivo, evc_deg=self.evc)
 
 

@@ -128,6 +128,7 @@ class Exhaust(_Section):
     t_out_per_krpm_k: float = F("exhaust gas temperature rise per 1000 rpm [K]", ge=0.0, le=300.0)
     t_out_per_bar_k: float = F("exhaust gas temperature rise per bar of p_im [K]", ge=0.0, le=500.0)
     backpressure_pa_s2_kg2: float = F("downstream system: p_es = p_amb + k * mdot^2 [Pa s^2/kg^2]", ge=0.0, le=1e8)
+    wall_lag_enabled: bool = F("exhaust wall temperature is a slow state (false: always settled)")
     wall_heat_w_k: float = F("gas-to-wall heat transfer h*A at the reference flow [W/K]", ge=0.0, le=1000.0)
     wall_capacity_j_k: float = F("thermal capacity of the manifold wall: the slow exhaust temperature [J/K]", gt=0.0, le=1e6)
     wall_loss_w_k: float = F("wall-to-cell heat loss [W/K]", ge=0.0, le=1000.0)

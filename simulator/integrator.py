@@ -33,7 +33,7 @@ from simulator.components import (
 from simulator.layout import (
     C_HA, C_TW, C_V, GAMMA_AIR, L_A, L_AOL, L_B, L_LOSS, P_AFR, P_CAM_RATE, P_CAM_TAU, P_DT,
     P_DY_RATE, P_DY_TAU, P_E_CW, P_E_GAMMA, P_E_HA, P_E_HLOSS, P_E_KBP, P_E_QREF, P_EV_LEAD,
-    P_EV_TRANS, P_PW_ON, P_PW_TAU, S_TW_PORT, P_FILT_CDA, P_FILT_LIN, P_HT_EXP, P_HT_FLOOR, P_HT_QREF, P_J, P_KFR,
+    P_EV_TRANS, P_E_LAG, P_PW_ON, P_PW_TAU, S_TW_PORT, P_FILT_CDA, P_FILT_LIN, P_HT_EXP, P_HT_FLOOR, P_HT_QREF, P_J, P_KFR,
     P_MAF_TAU, P_NCYL, P_PAMB, P_T_CDA, P_TAMB, P_TC1_TAU, P_TC2_TAU, P_TC_EXP, P_TC_QREF,
     P_TCCO_TAU, P_TCEM_TAU, P_TCIM_TAU, P_TH_RATE, P_TH_TAU, P_VD, P_WFLOOR, P_WG_AMAX,
     P_WG_RATE, P_WG_TAU, R_AIR, S_D_EVC, S_D_IVO, S_D_N, S_D_TH, S_D_WG, S_DPDT, S_ETAV,
@@ -194,7 +194,7 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         hae = wk[nc]
         tw = x[os_ + S_TW_EM]
         t_em = T[iem]
-        if settle:
+        if settle or P[P_E_LAG] < 0.5:
             tw = (hae * t_em + P[P_E_HLOSS] * t_amb) / (hae + P[P_E_HLOSS])
         q_wall = hae * (tw - t_em)
         dE[iem] += q_wall / cv_e

@@ -38,11 +38,11 @@ GAMMA_AIR = 1.4
  P_HT_ON, P_HT_QREF, P_HT_EXP, P_HT_FLOOR,
  P_EV_PEAK, P_EV_NPEAK, P_EV_NCURV, P_EV_IVC0, P_EV_IVCN, P_EV_IVCCURV, P_EV_OV,
  P_EV_TIMREF, P_EV_TEMREF, P_EV_TEMK, P_EV_TRANS, P_EV_LEAD,
- P_PW_ON, P_PW_TAU, P_PW_BASE, P_PW_RISE, P_PW_SENS, P_PW_NEXP,
+ P_PW_ON, P_PW_TAU, P_PW_BASE, P_PW_RISE, P_PW_SENS, P_PW_NEXP, P_E_LAG,
  P_CAM_TAU, P_CAM_RATE, P_DY_TAU, P_DY_RATE,
  P_MAF_TAU, P_TC_QREF, P_TC_EXP,
  P_TC1_TAU, P_TC2_TAU, P_TCCO_TAU, P_TCIM_TAU, P_TCEM_TAU,
- P_N) = range(82)
+ P_N) = range(83)
 
 # --- cell columns ------------------------------------------------------------------------
 C_V, C_HA, C_TW, C_N = range(4)
@@ -93,6 +93,7 @@ def build_arrays(eng: EngineDefinition):
     P[P_E_GAMMA:P_E_QREF + 1] = [e.gamma, e.afr, e.t_out_base_k, e.t_out_per_krpm_k,
                                  e.t_out_per_bar_k, e.backpressure_pa_s2_kg2, e.wall_heat_w_k,
                                  e.wall_capacity_j_k, e.wall_loss_w_k, e.ref_flow_kg_s]
+    P[P_E_LAG] = 1.0 if e.wall_lag_enabled else 0.0
     th = eng.throttle
     P[P_TH_D:P_TH_RATE + 1] = [th.diameter_m, th.cd, math.radians(th.closed_plate_deg),
                                th.leak_area_m2, th.tau_s, th.rate_deg_s]

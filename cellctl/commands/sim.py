@@ -123,8 +123,10 @@ def bench_sim(
                        ("setup_s", "feed-forward curve + reset [s]"),
                        ("sweep_sim_s", "sweep length, simulated [s]"),
                        ("loop_wall_s", "100 Hz loop, wall clock [s]"),
-                       ("realtime_factor", "real-time factor, 100 Hz loop (x)"),
-                       ("kernel_realtime_factor", "real-time factor, kernel only (x)"),
+                       ("realtime_factor", "real-time factor, 100 Hz loop, wall clock (x)"),
+                       ("realtime_factor_cpu", "real-time factor, 100 Hz loop, CPU time (x)"),
+                       ("kernel_realtime_factor", "real-time factor, kernel only, wall clock (x)"),
+                       ("kernel_realtime_factor_cpu", "real-time factor, kernel only, CPU time (x)"),
                        ("us_per_period", "wall time per 10 ms period [us]"),
                        ("internal_step_s", "internal step [s]")):
         v = res[key]

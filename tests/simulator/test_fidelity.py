@@ -115,3 +115,23 @@ def test_transient_eta_v_is_worse_at_1000_rpm(dra_3000, quiet_engine):
     dra_1000 = dra_error(df, quiet_engine, 1000.0, np.linspace(0.35e5, 0.9e5, 12))
     assert dra_1000 > dra_3000
     assert dra_1000 <= 0.01
+
+
+def test_switching_the_transient_effects_off_leaves_a_quasi_steady_eta_v(quiet_engine, dra_3000):
+    """Without the lagging exhaust wall, port walls and slope term, DRA ~ steady state."""
+    steady_like = with_changes(
+        quiet_engine, exhaust={"wall_lag_enabled": False},
+        volumetric_efficiency={"port_wall_enabled": False, "transient_enabled": False})
+    df = sweep(steady_like, 3000.0, 2.0e5, 30.0)
+    off = dra_error(df, steady_like, 3000.0, np.linspace(0.35e5, 1.95e5, 17))
+    assert off < 0.5 * dra_3000
+
+
+def test_the_internal_step_is_converged(quiet_engine):
+    """A 4x finer step changes the 3 s-ramp figures by well under their own size."""
+    fine = with_changes(quiet_engine, numerics={"dt_s": quiet_engine.numerics.dt_s / 4})
+    a = sweep(quiet_engine, 3000.0, 2.0e5, 3.0, t_hold_s=3.0)
+    b = sweep(fine, 3000.0, 2.0e5, 3.0, t_hold_s=3.0)
+    assert peak_maf_error(a) == pytest.approx(peak_maf_error(b), rel=0.02)
+    assert mass_observer_error(a, quiet_engine.volumes_m3) == pytest.approx(
+        mass_observer_error(b, fine.volumes_m3), rel=0.1)
