@@ -22,6 +22,6 @@ def update_sweep_figures(state_dir, sweep_id: str, out=None):
 
     See :func:`cellctl.report.html.update_sweep_figures`.
     """
-    from cellctl.report.html import update_sweep_figures as _update
+    from cellctl.report.figure_cache import update_sweep_figures as _update
 
     return _update(state_dir, sweep_id, out=out)

@@ -26,14 +26,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from cellctl.errors import UserError
-from cellctl.report.state import (BAD, FAILED, GOOD, NOTABLE_EVENTS, SUPERSEDED, CampaignState,
+from cellctl.report.accounting import SS_POINTS_PER_CURVE, SS_SECONDS_PER_POINT, accounting
+from cellctl.report.figure_cache import _sweep_figures
+from cellctl.report.state import (BAD, FAILED, GOOD, NOTABLE_EVENTS, CampaignState,
                                   campaign_map, load_state)
 
 log = logging.getLogger("cellctl.report")
 
-#: accounting assumptions for the steady-state equivalent (thesis case study, method.md 6)
-SS_POINTS_PER_CURVE = 60
-SS_SECONDS_PER_POINT = 120.0
 
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:1.5em;color:#222}
@@ -101,151 +100,6 @@ def _hms(seconds: float | None) -> str:
         return "-"
     s = int(round(seconds))
     return f"{s // 3600} h {s % 3600 // 60:02d} min" if s >= 3600 else f"{s // 60} min {s % 60:02d} s"
-
-
-def _sweep_time_s(definition: dict) -> float | None:
-    from sweeps.accounting import dual_ramp_sweep_time_s
-
-    try:
-        return dual_ramp_sweep_time_s(float(definition["t_low_s"]), float(definition["t_high_s"]),
-                                      float(definition["t_ramp_s"]), definition.get("t_ramp_down_s"))
-    except (KeyError, TypeError, ValueError):
-        return None
-
-
-def accounting(state: CampaignState) -> dict:
-    """Test time used and its steady-state equivalent (method.md 6, (9.1)-(9.4)).
-
-    ``cell_time_s``: schedule time (9.3) of every recorded attempt, the bad and
-    superseded ones included, since they used the cell too. ``ss_equivalent_s``: the
-    conventional steady-state time (9.4) of the curves the map holds,
-    ``SS_POINTS_PER_CURVE x SS_SECONDS_PER_POINT`` each (the thesis's case study).
-    """
-    from sweeps.accounting import steady_state_time_s, time_saving_pct
-
-    cell = 0.0
-    for e in state.entries:
-        t = _sweep_time_s(e.row.definition)
-        n_rec = sum(1 for a in e.attempts if a.outcome == "recorded")
-        if t is not None:
-            cell += t * n_rec
-    n_curves = sum(1 for e in state.entries if e.in_map)
-    ss = n_curves * steady_state_time_s(SS_POINTS_PER_CURVE, SS_SECONDS_PER_POINT)
-    lost = sum(1 for e in state.entries for a in e.attempts
-               if a.outcome in ("discarded", "interrupted", "failed"))
-    wall = None
-    if state.campaign is not None:
-        from cellctl.report.state import seconds_between
-
-        wall = seconds_between(state.campaign.created_utc, state.campaign.updated_utc)
-    return {"cell_time_s": cell, "ss_equivalent_s": ss, "n_curves": n_curves,
-            "saving_pct": time_saving_pct(ss, cell) if ss > 0 else None,
-            "attempts_not_kept": lost, "wall_s": wall, "per_reference": _per_reference(state)}
-
-
-def _per_reference(state: CampaignState) -> list[dict]:
-    """(9.1)-(9.6) summed over the map's sweeps: each sweep against steady state, a dual
-    and a single slow ramp (:func:`sweeps.accounting.compare_test_time`, thesis defaults)."""
-    from sweeps.accounting import compare_test_time
-
-    totals: dict[str, list[float]] = {}
-    for e in state.entries:
-        d = e.row.definition
-        if not e.in_map or _sweep_time_s(d) is None:
-            continue
-        rows = compare_test_time(float(d["t_low_s"]), float(d["t_high_s"]), float(d["t_ramp_s"]),
-                                 t_ramp_down_s=d.get("t_ramp_down_s"), n_points=SS_POINTS_PER_CURVE,
-                                 t_point_s=SS_SECONDS_PER_POINT)
-        for r in rows:
-            acc = totals.setdefault(r.reference, [0.0, 0.0])
-            acc[0] += r.t_ref_s
-            acc[1] += r.t_sweep_s
-    return [{"reference": k, "t_ref_s": v[0], "t_sweep_s": v[1], "saving_s": v[0] - v[1],
-             "saving_pct": (v[0] - v[1]) / v[0] * 100.0 if v[0] > 0 else float("nan")}
-            for k, v in totals.items()]
-
-
-def _recompute_traces(entry, df) -> None:
-    """Time-domain traces for the residual plot, by re-running the stored analysis.
-
-    Result files hold the curves but not the traces (they would be ~1 MB of JSON per
-    sweep); with the recording at hand the same ``AnalysisConfig`` reproduces them in a
-    few tens of milliseconds. Only ``traces`` is taken from the re-run: every number in
-    the report still comes from the stored result. On any failure the residual figure
-    falls back to residuals over p_im.
-    """
-    from sweeps.analysis import AnalysisConfig, analyze_sweep
-
-    try:
-        config = AnalysisConfig.from_dict(entry.result.config) if entry.result.config else AnalysisConfig()
-        entry.result.traces = analyze_sweep(df, config).traces
-    except Exception as exc:  # noqa: BLE001 - a plot nicety, never worth failing the report
-        log.info("traces of %s not recomputed: %s", entry.sweep_id, exc)
-
-
-def _entry_figures(state: CampaignState, e, fig_dir: Path) -> dict[str, Path]:
-    """Draw (or reuse from the cache) one analysed sweep's figures; kind -> path."""
-    from cellctl.report.figures import sweep_figures
-
-    kinds = ["hysteresis", "residuals"]
-    rec = e.recording if e.recording is not None and e.recording.is_file() else None
-    if rec is not None:
-        kinds = ["tracking", "actuators"] + kinds
-    paths = {k: fig_dir / f"{e.sweep_id}_{k}.png" for k in kinds}
-    src = Path(e.row.result_path) if e.row.result_path else state.state_dir / "results" / f"{e.sweep_id}.json"
-    src = src if src.is_absolute() else state.state_dir / src
-    newest = max([p.stat().st_mtime for p in (src, rec) if p is not None and p.is_file()] or [0])
-    if all(p.is_file() and p.stat().st_mtime >= newest for p in paths.values()):
-        return paths
-    df = None
-    if rec is not None:
-        from sweeps.recording_io import read_recording
-
-        try:
-            df, meta = read_recording(rec, validate=False)
-            df.attrs.setdefault("metadata", meta)
-        except (ValueError, OSError) as exc:  # RecordingError: draw what the result allows
-            e.reason = f"{e.reason}; recording unreadable ({exc})".lstrip("; ")
-            df = None
-    if df is not None and e.result.traces is None:
-        _recompute_traces(e, df)
-    try:
-        return sweep_figures(df, e.result, fig_dir, stem=e.sweep_id)
-    except Exception as exc:  # noqa: BLE001 - one odd sweep must not cost the whole report
-        log.warning("figures of %s failed: %s", e.sweep_id, exc)
-        e.reason = f"{e.reason}; figures failed ({type(exc).__name__}: {exc})".lstrip("; ")
-        return {k: p for k, p in paths.items() if p.is_file()}
-
-
-def _sweep_figures(state: CampaignState, fig_dir: Path, progress=None) -> dict[str, dict[str, Path]]:
-    """Draw (or reuse) every analysed sweep's figures; sweep_id -> kind -> path."""
-    todo = [e for e in state.entries if e.result is not None]
-    out: dict[str, dict[str, Path]] = {}
-    for i, e in enumerate(todo):
-        if progress is not None:
-            progress(i, len(todo), e.sweep_id)
-        out[e.sweep_id] = _entry_figures(state, e, fig_dir)
-    if progress is not None:
-        progress(len(todo), len(todo), None)
-    return out
-
-
-def update_sweep_figures(state_dir, sweep_id: str, out: str | Path | None = None) -> dict[str, Path]:
-    """Draw one analysed sweep's figures into the report's figure cache now.
-
-    For the daemon to call after each stored result, so that the report at the end of
-    a long campaign only assembles the page instead of drawing every figure (about
-    1-2 s per sweep). ``out`` as in :func:`build_report`. Returns kind -> path ({} if
-    the sweep has no result).
-    """
-    state = load_state(state_dir)
-    html_path = Path(out) if out is not None else Path(state_dir) / "report" / "index.html"
-    fig_dir = html_path.parent / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    for e in state.entries:
-        if e.sweep_id == sweep_id and e.result is not None:
-            return _entry_figures(state, e, fig_dir)
-    return {}
 
 
 def _map_section(state: CampaignState, fig_dir: Path, method: str) -> tuple[str, list[Path]]:
@@ -434,4 +288,4 @@ def build_report(state_dir, out: str | Path | None = None, progress=None, embed:
     return atomic_write_text(html_path, body)
 
 
-__all__ = ["build_report", "update_sweep_figures", "accounting", "load_state", "SUPERSEDED"]
+__all__ = ["build_report"]

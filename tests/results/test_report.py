@@ -10,7 +10,7 @@ import pytest
 
 from cellctl.errors import UserError
 from cellctl.report import build_report
-from cellctl.report.html import accounting
+from cellctl.report.accounting import accounting
 from cellctl.report.state import load_state
 from tests.results.conftest import is_png
 

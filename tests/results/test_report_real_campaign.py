@@ -61,7 +61,7 @@ def test_run_ends_with_the_report_path_and_every_figure(real_state):
 
 
 def test_residuals_use_time_traces_recomputed_from_the_recording(real_state):
-    from cellctl.report.html import _recompute_traces
+    from cellctl.report.figure_cache import _recompute_traces
     from cellctl.report.state import load_state
     from sweeps.recording_io import read_recording
 
