@@ -7,398 +7,70 @@ every finished sweep (method.md Sec. 7, thesis Fig. 6.1):
 2. zero-phase low-pass filter every channel used (6.23)-(6.25);
 3. reconstruct the gas temperatures from the thermocouples (5.21);
 4. observe the cylinder flow: offline mass-based UIE (5.7)-(5.13) and the AEKF
-   chain (5.14)-(5.19); the MAF flow used as if it were the cylinder flow; the
-   simulator's truth where recorded;
+   chain (5.14)-(5.19); the MAF flow used as if it were the cylinder flow (8.4); the
+   simulator's truth where recorded (8.1);
 5. split at the maximum of p_im, dual-ramp average on one p_im grid (Sec. 6.7);
 6. quality figures (hysteresis left after the observer, AEKF innovations) and
    errors (8.5)-(8.7) against a reference curve when one is given.
 
-The dataclasses below are the contract with the daemon, the reports and the
-exports; ``to_dict``/``from_dict`` give a lossless JSON round trip (NaN <-> null).
+The result and config dataclasses live in :mod:`sweeps.sweep_result` and are
+re-exported here (the documented import path).
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-#: estimates of eta_v compared throughout (method.md Sec. 5)
-METHODS: tuple[str, ...] = ("observer", "observer_uie", "maf", "actual")
-#: parts of the sweep: single up-ramp, single down-ramp, dual-ramp average
-RAMPS: tuple[str, ...] = ("up", "down", "dra")
-#: the three AEKF filters of the chain, in series order
-FILTERS: tuple[str, ...] = ("intake_pipe", "boost_volume", "manifold")
+from sweeps.errors import RecordingError
+from sweeps.sweep_result import (FILTERS, METHODS, RAMPS, AnalysisConfig, InnovationStats, ReferenceCurve,
+                                 SweepQuality, SweepResult, _float)
+
+__all__ = ["FILTERS", "METHODS", "RAMPS", "AnalysisConfig", "InnovationStats", "ReferenceCurve",
+           "SweepQuality", "SweepResult", "analyze_sweep", "errors_against", "with_reference"]
+
+CHANNELS_USED = ("speed_rpm", "mdot_maf_kg_s", "p1_pa", "t1_k", "p2_pa", "t2_k", "p_im_pa", "t_im_k")
 
 
-# --------------------------------------------------------------------------- JSON helpers
-def _jsonable(x: Any) -> Any:
-    """numpy / NaN -> plain JSON (NaN and inf become ``None``)."""
-    if isinstance(x, np.ndarray):
-        return [_jsonable(v) for v in x.tolist()]
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
+# --------------------------------------------------------------------------- scoring
+def errors_against(curves: dict[str, dict[str, np.ndarray]], p_im_pa: np.ndarray,
+                   reference: ReferenceCurve) -> dict[str, dict[str, dict[str, float]]]:
+    """RMSE (8.6) and MAE (8.7, the maximum) of every curve against a reference [%].
 
-
-def _array(x: Any) -> np.ndarray:
-    """JSON list (``None`` = NaN) -> float array."""
-    return np.array([np.nan if v is None else v for v in x], dtype=float)
-
-
-def _float(x: Any) -> float:
-    return float("nan") if x is None else float(x)
-
-
-# --------------------------------------------------------------------------- config
-@dataclass
-class ReferenceCurve:
-    """A reference eta_v curve over manifold pressure, usually steady state.
-
-    Attributes
-    ----------
-    p_im_pa : ndarray
-        Manifold pressure of each point [Pa], ascending.
-    eta_v : ndarray
-        Reference volumetric efficiency at each point [-].
-    label : str
-        What the reference is ("steady state (simulator)", "steady state (cell)").
+    ``errors[method][ramp] = {"rmse_pct", "mae_pct"}``; the reference is interpolated
+    onto ``p_im_pa`` and points outside it (or without data) are left out.
     """
+    from sweeps import metrics
 
-    p_im_pa: np.ndarray
-    eta_v: np.ndarray
-    label: str = "steady state"
-
-    def __post_init__(self) -> None:
-        self.p_im_pa = np.asarray(self.p_im_pa, dtype=float)
-        self.eta_v = np.asarray(self.eta_v, dtype=float)
-        order = np.argsort(self.p_im_pa)
-        self.p_im_pa, self.eta_v = self.p_im_pa[order], self.eta_v[order]
-
-    def at(self, p_im_pa: np.ndarray) -> np.ndarray:
-        """Reference interpolated linearly onto ``p_im_pa``; NaN outside its range."""
-        return np.interp(p_im_pa, self.p_im_pa, self.eta_v, left=np.nan, right=np.nan)
-
-    def to_dict(self) -> dict:
-        return _jsonable({"p_im_pa": self.p_im_pa, "eta_v": self.eta_v, "label": self.label})
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "ReferenceCurve":
-        return cls(_array(d["p_im_pa"]), _array(d["eta_v"]), d.get("label", "steady state"))
+    ref = reference.at(np.asarray(p_im_pa, dtype=float))
+    return {m: {r: {"rmse_pct": metrics.rmse_pct(v, ref), "mae_pct": metrics.mae_pct(v, ref)}
+                for r, v in by_ramp.items()} for m, by_ramp in curves.items()}
 
 
-@dataclass
-class AnalysisConfig:
-    """Settings of :func:`analyze_sweep`. The defaults work out of the box.
+def with_reference(result: SweepResult, reference: ReferenceCurve) -> SweepResult:
+    """``result`` with ``errors`` and ``reference`` (re)computed against ``reference``.
 
-    Geometry fields left ``None`` are taken from the recording's metadata
-    (``displacement_m3``, ``volumes_m3``, ``gas_constant_j_kg_k``,
-    ``sample_rate_hz``); set them to override.
-
-    Attributes
-    ----------
-    filter_cutoff_hz : float
-        Cut-off of the zero-phase first-order low pass (6.23)-(6.25) applied to every
-        channel before observation. ``0`` or ``None`` disables filtering.
-    p_grid_step_pa : float
-        Spacing of the common p_im grid for dual-ramp averaging [Pa].
-    p_grid_pa : ndarray or None
-        Explicit p_im grid [Pa]; overrides ``p_grid_step_pa``.
-    min_bin_samples : int
-        A ramp's grid point needs at least this many samples in its bin, else NaN.
-    reconstruct_temperatures : bool
-        Reconstruct gas temperatures from the thermocouples (5.21) before the
-        observers. Off: the measured temperatures are used as they are.
-    thermocouple_tau_s : tuple of 3 floats
-        Thermocouple time constants of ``t1_k``, ``t2_k``, ``t_im_k`` at the
-        reference flow [s]; ``tau(mdot) = tau_s * (mdot_ref / mdot) ** exponent``.
-    thermocouple_mdot_ref_kg_s, thermocouple_flow_exponent : float
-        Reference flow [kg/s] and exponent of that law (Forney & Fralick: ~0.5).
-    aekf_q_mass : tuple of 3 floats
-        Process variance of the mass state of each filter [kg^2] (4.19); ~0 because
-        the mass balance is near exact (Sec. 6.3.1).
-    aekf_q_theta : tuple of 3 floats
-        Random-walk variance of each outflow parameter per sample (4.19): intake
-        pipe theta1 = compressor flow [(kg/s)^2], boost volume theta2 = Cd*A_th
-        [m^4], manifold theta3 = eta_v [-]. Tune with :mod:`sweeps.observers.tuning`.
-    aekf_r_pa2 : tuple of 3 floats or None
-        Pressure measurement variance of p1, p2, p_im [Pa^2]; ``None`` estimates it
-        from the recording (white-noise variance of the raw pressure, reduced by the
-        pre-filter's variance gain).
-    aekf_smoother : bool
-        Follow each AEKF by a Rauch-Tung-Striebel smoother (offline analysis: the
-        whole record is there). Removes the lag of the random-walk parameter on the
-        single ramps; ``False`` gives the causal (online) filter of the thesis.
-    reference : ReferenceCurve or None
-        Curve to compute errors (8.5)-(8.7) against; ``None``: no errors.
-    trim_edges_s : float
-        Seconds dropped at each end of the recording before splitting (filter and
-        AEKF start-up transients).
+    For a reference that needs the result's grid first (e.g. the simulator's
+    steady-state curve computed at exactly ``result.p_im_pa``).
     """
-
-    filter_cutoff_hz: float | None = 5.0
-    p_grid_step_pa: float = 5000.0
-    p_grid_pa: np.ndarray | None = None
-    min_bin_samples: int = 3
-    displacement_m3: float | None = None
-    volumes_m3: tuple[float, float, float] | None = None
-    gas_constant_j_kg_k: float | None = None
-    sample_rate_hz: float | None = None
-    reconstruct_temperatures: bool = True
-    thermocouple_tau_s: tuple[float, float, float] = (0.1, 0.1, 0.1)
-    thermocouple_mdot_ref_kg_s: float = 0.05
-    thermocouple_flow_exponent: float = 0.5
-    aekf_q_mass: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    aekf_q_theta: tuple[float, float, float] = (1e-8, 1e-10, 1e-6)
-    aekf_r_pa2: tuple[float, float, float] | None = None
-    aekf_smoother: bool = True
-    reference: ReferenceCurve | None = None
-    trim_edges_s: float = 1.0
-
-    def to_dict(self) -> dict:
-        d = {f.name: getattr(self, f.name) for f in fields(self)}
-        d["reference"] = None if self.reference is None else self.reference.to_dict()
-        return _jsonable(d)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "AnalysisConfig":
-        kw = dict(d)
-        if kw.get("reference") is not None:
-            kw["reference"] = ReferenceCurve.from_dict(kw["reference"])
-        if kw.get("p_grid_pa") is not None:
-            kw["p_grid_pa"] = _array(kw["p_grid_pa"])
-        for name in ("volumes_m3", "thermocouple_tau_s", "aekf_q_mass", "aekf_q_theta", "aekf_r_pa2"):
-            if kw.get(name) is not None:
-                kw[name] = tuple(float(v) for v in kw[name])
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in kw.items() if k in known})
+    on_grid = ReferenceCurve(result.p_im_pa.copy(), reference.at(result.p_im_pa), reference.label)
+    return replace(result, errors=errors_against(result.curves, result.p_im_pa, on_grid), reference=on_grid)
 
 
-# --------------------------------------------------------------------------- result
-@dataclass
-class InnovationStats:
-    """Whiteness check of one AEKF's innovations nu[k] = y[k] - h(x[k|k-1]).
-
-    Computed on the normalised innovation z = nu / sqrt(H P H' + R): a consistent
-    filter gives mean ~0, variance ~1 and lag-1 autocorrelation ~0.
-
-    Attributes
-    ----------
-    mean, variance : float
-        Mean and variance of z.
-    lag1_autocorr : float
-        Lag-1 autocorrelation of z ("whiteness": 0 for white innovations).
-    rms_pa : float
-        RMS of the raw innovation [Pa].
-    """
-
-    mean: float = float("nan")
-    variance: float = float("nan")
-    lag1_autocorr: float = float("nan")
-    rms_pa: float = float("nan")
-
-
-@dataclass
-class SweepQuality:
-    """Quality figures of one analysed sweep.
-
-    Attributes
-    ----------
-    hysteresis_rms_pct, hysteresis_max_pct : float
-        RMS and max of |up - down| / dra * 100 of the AEKF observer's eta_v over the
-        grid points both ramps cover: what the observer left for DRA to cancel.
-    hysteresis_uie_rms_pct, hysteresis_maf_rms_pct : float
-        The same RMS for the UIE observer and for the MAF-based estimate.
-    dra_coverage_fraction : float
-        Fraction of grid points inside [min p_im, max p_im] of the sweep that have a
-        dual-ramp average (both ramps covered).
-    innovations : dict[str, InnovationStats]
-        Per AEKF filter (``FILTERS``).
-    n_samples : int
-        Samples analysed (after trimming).
-    duration_s : float
-        Duration analysed [s].
-    t_split_s : float
-        Time of the maximum of p_im, where up- and down-ramp are split [s].
-    p_im_min_pa, p_im_max_pa : float
-        Range of filtered manifold pressure over the sweep [Pa].
-    """
-
-    hysteresis_rms_pct: float = float("nan")
-    hysteresis_max_pct: float = float("nan")
-    hysteresis_uie_rms_pct: float = float("nan")
-    hysteresis_maf_rms_pct: float = float("nan")
-    dra_coverage_fraction: float = float("nan")
-    innovations: dict[str, InnovationStats] = field(default_factory=dict)
-    n_samples: int = 0
-    duration_s: float = float("nan")
-    t_split_s: float = float("nan")
-    p_im_min_pa: float = float("nan")
-    p_im_max_pa: float = float("nan")
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        return _jsonable(d)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SweepQuality":
-        kw = {f.name: d.get(f.name) for f in fields(cls) if f.name in d}
-        kw["innovations"] = {
-            k: InnovationStats(**{n: _float(v) for n, v in s.items()})
-            for k, s in (d.get("innovations") or {}).items()
-        }
-        for k, v in list(kw.items()):
-            if k not in ("innovations", "n_samples"):
-                kw[k] = _float(v)
-        kw["n_samples"] = int(kw.get("n_samples") or 0)
-        return cls(**kw)
-
-
-@dataclass
-class SweepResult:
-    """Everything one analysed sweep produced.
-
-    Attributes
-    ----------
-    sweep_id : str or None
-        From the recording metadata (daemon recordings), else ``None``.
-    speed_rpm, ivo_deg, evc_deg : float
-        Operating point of the sweep (mean of the measured channels).
-    p_im_pa : ndarray (n_p,)
-        The common manifold-pressure grid [Pa] of all curves.
-    curves : dict[str, dict[str, ndarray]]
-        ``curves[method][ramp]`` = eta_v on ``p_im_pa`` (NaN where not covered);
-        method in ``METHODS`` (``actual`` only when the recording has simulator
-        truth), ramp in ``RAMPS``.
-    coverage : dict[str, ndarray]
-        Samples behind each grid point: ``"up"``, ``"down"``; ``"dra"`` is the
-        smaller of the two (0: no average there).
-    quality : SweepQuality
-        Hysteresis, DRA coverage, AEKF innovation statistics.
-    errors : dict[str, dict[str, dict[str, float]]]
-        ``errors[method][ramp] = {"rmse_pct": .., "mae_pct": ..}`` against
-        ``reference`` (8.5)-(8.7); empty when no reference was given.
-    reference : ReferenceCurve or None
-        The reference, resampled on ``p_im_pa``.
-    metadata : dict
-        The recording's metadata, as read.
-    config : dict
-        ``AnalysisConfig.to_dict()`` of the run, geometry as actually used.
-    traces : pandas.DataFrame or None
-        Time-domain traces (``time_s``, ``p_im_pa``, ``ramp`` (+1 up, -1 down),
-        ``eta_v_<method>``) for plots; not part of ``to_dict`` unless asked.
-    """
-
-    sweep_id: str | None
-    speed_rpm: float
-    ivo_deg: float
-    evc_deg: float
-    p_im_pa: np.ndarray
-    curves: dict[str, dict[str, np.ndarray]]
-    coverage: dict[str, np.ndarray]
-    quality: SweepQuality = field(default_factory=SweepQuality)
-    errors: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
-    reference: ReferenceCurve | None = None
-    metadata: dict = field(default_factory=dict)
-    config: dict = field(default_factory=dict)
-    traces: Any = None
-
-    @property
-    def methods(self) -> tuple[str, ...]:
-        """Methods present in ``curves``, in ``METHODS`` order."""
-        return tuple(m for m in METHODS if m in self.curves)
-
-    def eta_v(self, method: str = "observer", ramp: str = "dra") -> np.ndarray:
-        """eta_v of one method and ramp on ``p_im_pa``."""
-        return self.curves[method][ramp]
-
-    def to_frame(self):
-        """Tidy DataFrame: one row per (method, ramp, grid point)."""
-        import pandas as pd
-
-        rows = []
-        for m, by_ramp in self.curves.items():
-            for r, eta in by_ramp.items():
-                rows.append(pd.DataFrame({"method": m, "ramp": r, "p_im_pa": self.p_im_pa,
-                                          "eta_v": eta, "coverage": self.coverage.get(r)}))
-        return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
-
-    def to_dict(self, include_traces: bool = False) -> dict:
-        """JSON-serialisable dict (NaN -> ``None``); ``from_dict`` inverts it."""
-        d = {
-            "sweep_id": self.sweep_id,
-            "speed_rpm": self.speed_rpm,
-            "ivo_deg": self.ivo_deg,
-            "evc_deg": self.evc_deg,
-            "p_im_pa": self.p_im_pa,
-            "curves": self.curves,
-            "coverage": self.coverage,
-            "quality": self.quality.to_dict(),
-            "errors": self.errors,
-            "reference": None if self.reference is None else self.reference.to_dict(),
-            "metadata": self.metadata,
-            "config": self.config,
-        }
-        if include_traces and self.traces is not None:
-            d["traces"] = {c: self.traces[c].to_numpy() for c in self.traces.columns}
-        return _jsonable(d)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SweepResult":
-        traces = None
-        if d.get("traces"):
-            import pandas as pd
-
-            traces = pd.DataFrame({c: _array(v) for c, v in d["traces"].items()})
-        return cls(
-            sweep_id=d.get("sweep_id"),
-            speed_rpm=_float(d.get("speed_rpm")),
-            ivo_deg=_float(d.get("ivo_deg")),
-            evc_deg=_float(d.get("evc_deg")),
-            p_im_pa=_array(d["p_im_pa"]),
-            curves={m: {r: _array(v) for r, v in by.items()} for m, by in d["curves"].items()},
-            coverage={r: _array(v) for r, v in d["coverage"].items()},
-            quality=SweepQuality.from_dict(d.get("quality") or {}),
-            errors={m: {r: {k: _float(v) for k, v in e.items()} for r, e in by.items()}
-                    for m, by in (d.get("errors") or {}).items()},
-            reference=None if d.get("reference") is None else ReferenceCurve.from_dict(d["reference"]),
-            metadata=d.get("metadata") or {},
-            config=d.get("config") or {},
-            traces=traces,
-        )
-
-
-# --------------------------------------------------------------------------- analysis
+# --------------------------------------------------------------------------- steps
 def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[float, tuple, float, float]:
     """(V_d, (V1, V2, V3), R, Ts) from the config, else the recording metadata."""
-    from sweeps.errors import RecordingError
-
     def pick(name):
         v = getattr(config, name)
-        if v is None:
-            v = meta.get(name)
-        return v
+        return meta.get(name) if v is None else v
 
-    vd = pick("displacement_m3")
-    vols = pick("volumes_m3")
-    gas_r = pick("gas_constant_j_kg_k")
-    fs = pick("sample_rate_hz")
+    vd, vols, gas_r, fs = (pick(k) for k in ("displacement_m3", "volumes_m3", "gas_constant_j_kg_k",
+                                             "sample_rate_hz"))
     for name, v in (("displacement_m3", vd), ("volumes_m3", vols)):
         if v is None:
             raise RecordingError(f"recording metadata has no {name!r}; set it in AnalysisConfig")
-    if gas_r is None:
-        gas_r = 287.05
+    gas_r = 287.05 if gas_r is None else gas_r
     vols = tuple(float(v) for v in vols)
     if len(vols) != 3 or not all(v > 0 for v in vols) or not float(vd) > 0:
         raise RecordingError(f"recording geometry invalid: displacement_m3={vd!r}, volumes_m3={vols!r}")
@@ -421,32 +93,99 @@ def _noise_variance(y: np.ndarray) -> float:
     return (1.4826 * mad) ** 2 / 2.0
 
 
-def errors_against(curves: dict[str, dict[str, np.ndarray]], p_im_pa: np.ndarray,
-                   reference: ReferenceCurve) -> dict[str, dict[str, dict[str, float]]]:
-    """RMSE (8.6) and MAE (8.7, the maximum) of every curve against a reference [%].
+def _preprocess(raw: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float) -> dict[str, np.ndarray]:
+    """Zero-phase low pass (6.23)-(6.25), then gas temperatures by (5.21) with tau(mdot)."""
+    from sweeps.filters import zero_phase_lowpass
+    from sweeps.observers.thermocouple import reconstruct_gas_temperature_offline, thermocouple_time_constant
 
-    ``errors[method][ramp] = {"rmse_pct", "mae_pct"}``; the reference is interpolated
-    onto ``p_im_pa`` and points outside it (or without data) are left out.
+    if cfg.filter_cutoff_hz:
+        sig = {k: zero_phase_lowpass(v, ts, cfg.filter_cutoff_hz) for k, v in raw.items()}
+    else:
+        sig = dict(raw)
+    if np.any(sig["speed_rpm"] <= 0):
+        raise RecordingError("channel 'speed_rpm' is not positive throughout: the engine must run")
+    for k in ("p1_pa", "p2_pa", "p_im_pa"):
+        if np.any(sig[k] <= 0):
+            raise RecordingError(f"channel {k!r} must be an absolute pressure > 0 [Pa]")
+    # tau(mdot) = tau_ref * (mdot_ref/mdot)^n: the flow factor is the same for all three
+    tau_per_s = thermocouple_time_constant(sig["mdot_maf_kg_s"], 1.0, cfg.thermocouple_mdot_ref_kg_s,
+                                           cfg.thermocouple_flow_exponent, tau_min_s=0.0)
+    for k, tau_ref in zip(("t1_k", "t2_k", "t_im_k"), cfg.thermocouple_tau_s):
+        if cfg.reconstruct_temperatures and tau_ref > 0:
+            sig[k] = reconstruct_gas_temperature_offline(sig[k], tau_ref * tau_per_s, ts)
+    return sig
+
+
+def _measurement_variances(raw: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float) -> tuple[float, ...]:
+    """R of the three AEKFs [Pa^2]: configured, or the pressure noise left after the filter.
+
+    Raw white-noise variance times the variance gain a/(2-a) of one first-order pass;
+    floor 1 Pa^2 for clean (synthetic) data.
     """
-    from sweeps import metrics
+    if cfg.aekf_r_pa2 is not None:
+        return tuple(float(v) for v in cfg.aekf_r_pa2)
+    from sweeps.filters import lowpass_coefficient
 
-    ref = reference.at(np.asarray(p_im_pa, dtype=float))
-    return {m: {r: {"rmse_pct": metrics.rmse_pct(v, ref), "mae_pct": metrics.mae_pct(v, ref)}
-                for r, v in by_ramp.items()} for m, by_ramp in curves.items()}
-
-
-def with_reference(result: SweepResult, reference: ReferenceCurve) -> SweepResult:
-    """``result`` with ``errors`` and ``reference`` (re)computed against ``reference``.
-
-    For a reference that needs the result's grid first (e.g. the simulator's
-    steady-state curve computed at exactly ``result.p_im_pa``).
-    """
-    from dataclasses import replace
-
-    on_grid = ReferenceCurve(result.p_im_pa.copy(), reference.at(result.p_im_pa), reference.label)
-    return replace(result, errors=errors_against(result.curves, result.p_im_pa, on_grid), reference=on_grid)
+    gain = 1.0
+    if cfg.filter_cutoff_hz:
+        a = lowpass_coefficient(ts, cfg.filter_cutoff_hz)
+        gain = a / (2.0 - a)
+    return tuple(max(_noise_variance(raw[k]) * gain, 1.0) for k in ("p1_pa", "p2_pa", "p_im_pa"))
 
 
+@dataclass
+class _Observed:
+    eta: dict[str, np.ndarray]  # per METHOD, time domain
+    chain: object  # AekfChainResult
+    r_pa2: tuple[float, ...]
+
+
+def _observe(sig, raw, arrays, cfg: AnalysisConfig, vd, vols, gas_r, ts) -> _Observed:
+    """The four eta_v estimates in the time domain: AEKF, UIE, MAF-based, actual."""
+    from sweeps.observers.aekf import P0_THETA, AekfTuning, aekf_chain
+    from sweeps.observers.mass_uie import eta_v_from_cylinder_flow, mass_uie_chain
+
+    maf, n_rpm = sig["mdot_maf_kg_s"], sig["speed_rpm"]
+    p1, t1, p2, t2, p_im, t_im = (sig[k] for k in ("p1_pa", "t1_k", "p2_pa", "t2_k", "p_im_pa", "t_im_k"))
+    uie = mass_uie_chain(maf, p1, t1, p2, t2, p_im, t_im, vols, gas_r, ts)  # (5.7)-(5.12)
+    r_pa2 = _measurement_variances(raw, cfg, ts)
+    tuning = tuple(AekfTuning(q_m, q_th, r, p0_theta=p0)
+                   for q_m, q_th, r, p0 in zip(cfg.aekf_q_mass, cfg.aekf_q_theta, r_pa2, P0_THETA))
+    chain = aekf_chain(maf, p1, t1, p2, t2, p_im, t_im, n_rpm, vols, vd, gas_r, ts, tuning,
+                       smooth=cfg.aekf_smoother)  # (5.14)-(5.19)
+    eta = {
+        "observer": chain.eta_v,  # theta3 of (5.18)
+        "observer_uie": eta_v_from_cylinder_flow(uie.mdot_cyl_kg_s, p_im, t_im, n_rpm, vd, gas_r),  # (5.13)
+        "maf": eta_v_from_cylinder_flow(maf, p_im, t_im, n_rpm, vd, gas_r),  # (8.4)
+    }
+    if "true_eta_v" in arrays:
+        eta["actual"] = arrays["true_eta_v"]
+    elif "true_mdot_cyl_kg_s" in arrays:  # (8.1) from the true flow
+        eta["actual"] = eta_v_from_cylinder_flow(arrays["true_mdot_cyl_kg_s"], p_im, t_im, n_rpm, vd, gas_r)
+    return _Observed(eta, chain, r_pa2)
+
+
+def _grid(p_an: np.ndarray, cfg: AnalysisConfig) -> np.ndarray:
+    from sweeps import dra
+
+    if cfg.p_grid_pa is not None:
+        return np.asarray(cfg.p_grid_pa, dtype=float)
+    grid = dra.p_im_grid(float(p_an.min()), float(p_an.max()), cfg.p_grid_step_pa)
+    if grid.size < 2:
+        raise RecordingError(f"p_im range {p_an.min():.0f}-{p_an.max():.0f} Pa is narrower than "
+                             f"two grid steps of {cfg.p_grid_step_pa:g} Pa")
+    return grid
+
+
+def _hysteresis(c) -> tuple[float, float]:
+    """RMS and max of |up - down| / dra * 100 over the points both ramps cover [%]."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.abs(c.up - c.down) / c.dra * 100.0
+    h = h[np.isfinite(h)]
+    return (float(np.sqrt(np.mean(h * h))), float(h.max())) if h.size else (float("nan"),) * 2
+
+
+# --------------------------------------------------------------------------- entry point
 def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResult:
     """Analyse one recorded dual-ramp MAP sweep: filter, observe, split, DRA, score.
 
@@ -464,146 +203,75 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
     Raises
     ------
     sweeps.errors.RecordingError
-        Unreadable file, missing / non-finite required channel, bad geometry.
+        Unreadable file, missing / non-finite required channel, bad geometry, not a
+        dual-ramp sweep.
     """
     import pandas as pd
 
     from sweeps import dra
-    from sweeps.filters import lowpass_coefficient, zero_phase_lowpass
-    from sweeps.observers.aekf import P0_THETA, AekfTuning, aekf_chain, innovation_statistics
-    from sweeps.observers.mass_uie import eta_v_from_cylinder_flow, mass_uie_chain
-    from sweeps.observers.thermocouple import reconstruct_gas_temperature_offline, thermocouple_time_constant
-    from sweeps.recording_io import read_recording, validate_recording
-    from sweeps.errors import RecordingError
+    from sweeps.observers.aekf import innovation_statistics
+    from sweeps.recording_io import column_arrays, read_recording, validate_recording
 
     cfg = config or AnalysisConfig()
     df, meta = read_recording(recording, validate=False)
     arrays = validate_recording(df)
+    arrays.update(column_arrays(df, [c for c in ("true_eta_v", "true_mdot_cyl_kg_s") if c in df.columns]))
     t = arrays["time_s"]
     vd, vols, gas_r, ts = _geometry(cfg, meta, t)
 
-    names = ("speed_rpm", "mdot_maf_kg_s", "p1_pa", "t1_k", "p2_pa", "t2_k", "p_im_pa", "t_im_k")
-    raw = {k: arrays[k] for k in names}
-    # 1. zero-phase low pass (6.23)-(6.25)
-    if cfg.filter_cutoff_hz:
-        sig = {k: zero_phase_lowpass(v, ts, cfg.filter_cutoff_hz) for k, v in raw.items()}
-    else:
-        sig = dict(raw)
-    maf, n_rpm, p_im = sig["mdot_maf_kg_s"], sig["speed_rpm"], sig["p_im_pa"]
-    if np.any(n_rpm <= 0):
-        raise RecordingError("channel 'speed_rpm' is not positive throughout: the engine must run")
-    if np.any(p_im <= 0) or np.any(sig["p1_pa"] <= 0) or np.any(sig["p2_pa"] <= 0):
-        raise RecordingError("pressure channels must be absolute and positive [Pa]")
-    # 2. gas temperatures from the thermocouples (5.21), tau from the flow
-    temps = {}
-    # tau(mdot) = tau_ref * (mdot_ref/mdot)^n: the flow factor is the same for all three
-    tau_per_s = thermocouple_time_constant(maf, 1.0, cfg.thermocouple_mdot_ref_kg_s, cfg.thermocouple_flow_exponent,
-                                           tau_min_s=0.0)
-    for k, tau_ref in zip(("t1_k", "t2_k", "t_im_k"), cfg.thermocouple_tau_s):
-        if cfg.reconstruct_temperatures and tau_ref > 0:
-            temps[k] = reconstruct_gas_temperature_offline(sig[k], tau_ref * tau_per_s, ts)
-        else:
-            temps[k] = sig[k]
-    t1, t2, t_im = temps["t1_k"], temps["t2_k"], temps["t_im_k"]
-    p1, p2 = sig["p1_pa"], sig["p2_pa"]
+    raw = {k: arrays[k] for k in CHANNELS_USED}
+    sig = _preprocess(raw, cfg, ts)
+    obs = _observe(sig, raw, arrays, cfg, vd, vols, gas_r, ts)
 
-    # 3. observers
-    uie = mass_uie_chain(maf, p1, t1, p2, t2, p_im, t_im, vols, gas_r, ts)  # (5.7)-(5.12)
-    if cfg.aekf_r_pa2 is not None:
-        r_pa2 = tuple(float(v) for v in cfg.aekf_r_pa2)
-    else:
-        # residual noise left after the filter: raw white-noise variance times the
-        # variance gain a/(2-a) of one first-order pass (floor 1 Pa^2 for clean data)
-        gain = 1.0
-        if cfg.filter_cutoff_hz:
-            a = lowpass_coefficient(ts, cfg.filter_cutoff_hz)
-            gain = a / (2.0 - a)
-        r_pa2 = tuple(max(_noise_variance(raw[k]) * gain, 1.0) for k in ("p1_pa", "p2_pa", "p_im_pa"))
-    tuning = tuple(AekfTuning(q_m, q_th, r, p0_theta=p0)
-                   for q_m, q_th, r, p0 in zip(cfg.aekf_q_mass, cfg.aekf_q_theta, r_pa2, P0_THETA))
-    chain = aekf_chain(maf, p1, t1, p2, t2, p_im, t_im, n_rpm, vols, vd, gas_r, ts, tuning,
-                       smooth=cfg.aekf_smoother)
-
-    eta = {
-        "observer": chain.eta_v,  # theta3 of (5.18)
-        "observer_uie": eta_v_from_cylinder_flow(uie.mdot_cyl_kg_s, p_im, t_im, n_rpm, vd, gas_r),  # (5.13)
-        "maf": eta_v_from_cylinder_flow(maf, p_im, t_im, n_rpm, vd, gas_r),  # (8.4)
-    }
-    if "true_eta_v" in df.columns:
-        eta["actual"] = df["true_eta_v"].to_numpy(dtype=float)
-    elif "true_mdot_cyl_kg_s" in df.columns:  # (8.1) from the true flow
-        eta["actual"] = eta_v_from_cylinder_flow(df["true_mdot_cyl_kg_s"].to_numpy(dtype=float), p_im, t_im,
-                                                 n_rpm, vd, gas_r)
-
-    # 4. split at max p_im, DRA on one grid (Sec. 6.7)
+    # split at max p_im, DRA on one grid (Sec. 6.7); the edges (start-up transients) are left out
     trim = int(round(cfg.trim_edges_s / ts))
     lo, hi = (trim, t.size - trim) if t.size > 4 * trim + 10 else (0, t.size)
-    p_an = p_im[lo:hi]
-    k_split = dra.split_at_peak(p_an)
-    if k_split < 2 or k_split > p_an.size - 3:
+    p_an = sig["p_im_pa"][lo:hi]
+    k = dra.split_at_peak(p_an)
+    if k < 2 or k > p_an.size - 3:
         raise RecordingError("recording is not a dual-ramp sweep: the maximum of p_im is at one end")
-    if cfg.p_grid_pa is not None:
-        grid = np.asarray(cfg.p_grid_pa, dtype=float)
-    else:
-        grid = dra.p_im_grid(float(p_an.min()), float(p_an.max()), cfg.p_grid_step_pa)
-        if grid.size < 2:
-            raise RecordingError(f"p_im range {p_an.min():.0f}-{p_an.max():.0f} Pa is narrower than "
-                                 f"two grid steps of {cfg.p_grid_step_pa:g} Pa")
-    p_up, p_dn = p_an[: k_split + 1], p_an[k_split:]
-    curves: dict[str, dict[str, np.ndarray]] = {}
-    coverage: dict[str, np.ndarray] = {}
-    dra_curves = {}
+    grid = _grid(p_an, cfg)
+    curves, dra_curves = {}, {}
     for m in METHODS:
-        if m not in eta:
-            continue
-        e = eta[m][lo:hi]
-        c = dra.dual_ramp_average(p_up, e[: k_split + 1], p_dn, e[k_split:], grid,
-                                  min_coverage=cfg.min_bin_samples)
-        dra_curves[m] = c
-        curves[m] = {"up": c.up, "down": c.down, "dra": c.dra}
-        if not coverage:
-            coverage = {"up": c.coverage_up.astype(float), "down": c.coverage_down.astype(float),
-                        "dra": np.minimum(c.coverage_up, c.coverage_down).astype(float)}
+        if m in obs.eta:
+            e = obs.eta[m][lo:hi]
+            c = dra.dual_ramp_average(p_an[: k + 1], e[: k + 1], p_an[k:], e[k:], grid,
+                                      min_coverage=cfg.min_bin_samples)
+            dra_curves[m] = c
+            curves[m] = {"up": c.up, "down": c.down, "dra": c.dra}
+    c0 = dra_curves["observer"]
+    coverage = {"up": c0.coverage_up.astype(float), "down": c0.coverage_down.astype(float),
+                "dra": np.minimum(c0.coverage_up, c0.coverage_down).astype(float)}
 
-    # 5. quality
-    def hysteresis(m):
-        c = dra_curves[m]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            h = np.abs(c.up - c.down) / c.dra * 100.0
-        h = h[np.isfinite(h)]
-        return (float(np.sqrt(np.mean(h * h))), float(h.max())) if h.size else (float("nan"),) * 2
-
-    h_rms, h_max = hysteresis("observer")
-    innov = {}
-    for name in FILTERS:
-        mean, var, rho, rms = innovation_statistics(chain.innovation[name][lo:hi], chain.innovation_var[name][lo:hi])
-        innov[name] = InnovationStats(mean, var, rho, rms)
+    h_rms, h_max = _hysteresis(c0)
+    innov = {name: InnovationStats(*innovation_statistics(obs.chain.innovation[name][lo:hi],
+                                                          obs.chain.innovation_var[name][lo:hi]))
+             for name in FILTERS}
     quality = SweepQuality(
         hysteresis_rms_pct=h_rms, hysteresis_max_pct=h_max,
-        hysteresis_uie_rms_pct=hysteresis("observer_uie")[0], hysteresis_maf_rms_pct=hysteresis("maf")[0],
-        dra_coverage_fraction=float(dra_curves["observer"].valid.mean()),
-        innovations=innov, n_samples=int(hi - lo), duration_s=float(t[hi - 1] - t[lo]),
-        t_split_s=float(t[lo + k_split]), p_im_min_pa=float(p_an.min()), p_im_max_pa=float(p_an.max()))
+        hysteresis_uie_rms_pct=_hysteresis(dra_curves["observer_uie"])[0],
+        hysteresis_maf_rms_pct=_hysteresis(dra_curves["maf"])[0],
+        dra_coverage_fraction=float(c0.valid.mean()), innovations=innov, n_samples=int(hi - lo),
+        duration_s=float(t[hi - 1] - t[lo]), t_split_s=float(t[lo + k]),
+        p_im_min_pa=float(p_an.min()), p_im_max_pa=float(p_an.max()))
 
-    # 6. errors against the reference (8.5)-(8.7)
-    errors: dict[str, dict[str, dict[str, float]]] = {}
-    ref_on_grid = None
-    if cfg.reference is not None:
+    errors, ref_on_grid = {}, None
+    if cfg.reference is not None:  # (8.5)-(8.7)
         ref_on_grid = ReferenceCurve(grid.copy(), cfg.reference.at(grid), cfg.reference.label)
         errors = errors_against(curves, grid, ref_on_grid)
 
-    ramp_flag = np.zeros(t.size, dtype=float)
-    ramp_flag[lo: lo + k_split + 1] = 1.0
-    ramp_flag[lo + k_split + 1: hi] = -1.0
-    traces = pd.DataFrame({"time_s": t, "p_im_pa": p_im, "ramp": ramp_flag,
-                           **{f"eta_v_{m}": v for m, v in eta.items()}})
-    used = AnalysisConfig.to_dict(cfg)
+    ramp_flag = np.zeros(t.size)
+    ramp_flag[lo: lo + k + 1] = 1.0
+    ramp_flag[lo + k + 1: hi] = -1.0
+    traces = pd.DataFrame({"time_s": t, "p_im_pa": sig["p_im_pa"], "ramp": ramp_flag,
+                           **{f"eta_v_{m}": v for m, v in obs.eta.items()}})
+    used = cfg.to_dict()
     used.update(displacement_m3=vd, volumes_m3=list(vols), gas_constant_j_kg_k=gas_r,
-                sample_rate_hz=1.0 / ts, aekf_r_pa2=list(r_pa2))
+                sample_rate_hz=1.0 / ts, aekf_r_pa2=list(obs.r_pa2))
     sweep = meta.get("sweep") or {}
     return SweepResult(
         sweep_id=meta.get("sweep_id"),
-        speed_rpm=float(np.mean(n_rpm)),
+        speed_rpm=float(np.mean(sig["speed_rpm"])),
         ivo_deg=float(np.mean(arrays["ivo_deg"])) if "ivo_deg" in arrays else _float(sweep.get("ivo_deg")),
         evc_deg=float(np.mean(arrays["evc_deg"])) if "evc_deg" in arrays else _float(sweep.get("evc_deg")),
         p_im_pa=grid, curves=curves, coverage=coverage, quality=quality, errors=errors,
