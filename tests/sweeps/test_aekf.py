@@ -159,3 +159,16 @@ def test_smoothed_chain_removes_the_lag_on_a_noisy_sweep():
         res = aekf_chain(*cols, vols, vd, r, ts, tun, smooth=smooth)
         err[smooth] = np.sqrt(np.mean((res.eta_v[500:-500] / true[500:-500] - 1) ** 2)) * 100
     assert err[True] < 0.5 * err[False], err
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=15, deadline=None)
+@given(p_im_pa=st.floats(25e3, 230e3), speed_rpm=st.floats(1000.0, 6500.0))
+def test_property_chain_returns_true_eta_v_at_any_steady_point(p_im_pa, speed_rpm):
+    df = lumped_sweep_recording(steady_p_im_pa=p_im_pa, speed_rpm=speed_rpm, duration_s=1.0, sample_rate_hz=200.0)
+    cols, vols, vd, r, ts = _chain_inputs(df)
+    for smooth in (False, True):
+        res = aekf_chain(*cols, vols, vd, r, ts, TUNING, smooth=smooth)
+        np.testing.assert_allclose(res.eta_v, df["true_eta_v"].to_numpy(), rtol=1e-6)
