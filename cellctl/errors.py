@@ -1,7 +1,8 @@
 """User-facing errors: shown as one line and exit code 2, never a traceback.
 
-``sweeps`` and ``simulator`` cannot import cellctl, so each defines its own
-ValueError subclasses; ``user_error_types`` collects them for the CLI.
+``sweeps``, ``simulator`` and ``adapters`` cannot import cellctl, so each defines its
+own error types; ``user_error_types`` collects those that are the user's to fix (a bad
+file, a bad option, an unreachable cell) for the CLI.
 """
 
 from __future__ import annotations
@@ -23,6 +24,12 @@ def user_error_types() -> tuple[type[BaseException], ...]:
         from sweeps.errors import RecordingError, SweepDefinitionError
 
         types += [SweepDefinitionError, RecordingError]
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        from adapters.base import AdapterConfigError, LinkError
+
+        types += [AdapterConfigError, LinkError]
     except ImportError:  # pragma: no cover
         pass
     return tuple(types)
