@@ -69,7 +69,8 @@ def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[floa
                                              "sample_rate_hz"))
     for name, v in (("displacement_m3", vd), ("volumes_m3", vols)):
         if v is None:
-            raise RecordingError(f"recording metadata has no {name!r}; set it in AnalysisConfig")
+            raise RecordingError(f"recording metadata has no {name!r}; set it in AnalysisConfig "
+                                 f"(cellctl analyze: --{name.replace('_', '-')})")
     gas_r = 287.05 if gas_r is None else gas_r
     vols = tuple(float(v) for v in vols)
     if len(vols) != 3 or not all(v > 0 for v in vols) or not float(vd) > 0:

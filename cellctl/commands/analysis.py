@@ -154,6 +154,8 @@ def analyze(
     engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML of a simulated recording (default: shipped)."),
     cutoff_hz: float = typer.Option(5.0, "--cutoff-hz", help="Zero-phase low-pass cut-off (6.23)-(6.25) [Hz]."),
     grid_step_kpa: float = typer.Option(5.0, "--grid-step-kpa", help="p_im grid step for DRA [kPa]."),
+    displacement_m3: Optional[float] = typer.Option(None, "--displacement-m3", help="Swept volume V_d [m^3] (default: recording metadata)."),
+    volumes_m3: Optional[str] = typer.Option(None, "--volumes-m3", help="V1,V2,V3: intake pipe, boost volume, manifold [m^3] (default: metadata)."),
 ) -> None:
     """Analyse one recorded sweep: filter, observe, dual-ramp average, eta_v errors per method."""
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
@@ -166,7 +168,18 @@ def analyze(
         raise UserError(f"--engine: {engine}: no such file")
     from sweeps.recording_io import read_recording
 
-    cfg = AnalysisConfig(filter_cutoff_hz=cutoff_hz, p_grid_step_pa=grid_step_kpa * 1e3)
+    vols = None
+    if volumes_m3 is not None:
+        try:
+            vols = tuple(float(v) for v in volumes_m3.split(","))
+        except ValueError:
+            raise UserError(f"--volumes-m3: {volumes_m3!r} is not three numbers V1,V2,V3") from None
+        if len(vols) != 3 or not all(v > 0 for v in vols):
+            raise UserError(f"--volumes-m3: {volumes_m3!r} must be three positive volumes V1,V2,V3 [m^3]")
+    if displacement_m3 is not None and not displacement_m3 > 0:
+        raise UserError(f"--displacement-m3: {displacement_m3:g} must be > 0")
+    cfg = AnalysisConfig(filter_cutoff_hz=cutoff_hz, p_grid_step_pa=grid_step_kpa * 1e3,
+                         displacement_m3=displacement_m3, volumes_m3=vols)
     df, meta = read_recording(recording)  # RecordingError -> one line, exit 2 (cli.main)
     simulated = is_simulated(meta)
     if simulated:

@@ -94,3 +94,19 @@ def test_analyze_simulator_recording_reports_errors_against_its_steady_state(cap
     assert d["sweep"]["speed_rpm"] == pytest.approx(2000.0, abs=2.0)
     code, out, err = run(capsys, "analyze", str(simulated_mf4))
     assert code == 0 and "RMSE" in out and "observer (AEKF)" in out and "dual-ramp average" in out
+
+
+def test_foreign_recording_without_geometry_is_analysed_with_options(capsys, tmp_path, mf4):
+    df = mf4[1].copy()
+    meta = dict(mf4[1].attrs["metadata"])
+    vols, vd = meta.pop("volumes_m3"), meta.pop("displacement_m3")
+    df.attrs = {"metadata": meta}
+    path = write_recording(df, tmp_path / "foreign.mf4")
+    code, _, err = run(capsys, "analyze", str(path))
+    assert code == 2 and "--displacement-m3" in err and len(err.strip().splitlines()) == 1
+    code, out, err = run(capsys, "analyze", str(path), "--json", "--volumes-m3", ",".join(map(str, vols)),
+                         "--displacement-m3", str(vd))
+    assert code == 0, err
+    assert json.loads(out)["quality"]["dra_coverage_fraction"] > 0.9
+    code, _, err = run(capsys, "analyze", str(path), "--volumes-m3", "1,2")
+    assert code == 2 and "--volumes-m3" in err
