@@ -333,7 +333,8 @@ def fig_map(eta_map, cam: int, path: Path, notes: dict[float, str] | None = None
             ax.text(n, 0.5 * (ye[0] + ye[-1]), note or "no data", rotation=90, ha="center", va="center",
                     fontsize=9, color="tab:red", fontweight="bold", zorder=3,
                     bbox=dict(facecolor="white", alpha=0.85, lw=0))
-    ax.set_xticks(speeds, [f"{n:g}" for n in speeds], fontsize=8)
+    ax.set_xticks(speeds, [f"{n:g}" for n in speeds], fontsize=8,
+                  rotation=60 if speeds.size > 10 else 0)  # 20 speeds would overlap flat
     ax.set_xlabel("engine speed [rpm]")
     ax.set_ylabel("p_im [kPa]")
     ivo, evc = eta_map.cam_points[cam]
@@ -344,14 +345,46 @@ def fig_map(eta_map, cam: int, path: Path, notes: dict[float, str] | None = None
     return _save(fig, path)
 
 
+def fig_map_curves(eta_map, cam: int, path: Path, notes: dict[float, str] | None = None) -> Path:
+    """The map of one cam point as a family of eta_v(p_im) curves, one per speed.
+
+    Speeds without data are listed in the legend as such, so a missing curve is seen.
+    """
+    speeds = np.asarray(eta_map.speeds_rpm, dtype=float)
+    p_kpa = np.asarray(eta_map.p_im_pa, dtype=float) / 1e3
+    z = np.asarray(eta_map.eta_v, dtype=float)[cam]
+    fig, ax = plt.subplots(figsize=(7.5, 5), constrained_layout=True)
+    cmap = plt.get_cmap("plasma")
+    for s, n in enumerate(speeds):
+        colour = cmap(s / max(speeds.size - 1, 1) * 0.9)
+        if np.any(np.isfinite(z[s])):
+            ax.plot(p_kpa, z[s], color=colour, lw=1.6, label=f"{n:g} rpm")
+        else:
+            why = (notes or {}).get(float(n), "no data")
+            ax.plot([], [], color="tab:red", ls=":", label=f"{n:g} rpm: {why}")
+    ivo, evc = eta_map.cam_points[cam]
+    ax.set_title(f"eta_v curves ({getattr(eta_map, 'method', 'observer')}), IVO {ivo:g} / EVC {evc:g} degCA",
+                 fontsize=10)
+    ax.set_xlabel("p_im [kPa]")
+    ax.set_ylabel("eta_v [-]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2 if speeds.size > 8 else 1, loc="lower right")
+    return _save(fig, path)
+
+
 def map_figures(eta_map, out_dir: Path, notes: dict[int, dict[float, str]] | None = None,
-                stem: str = "map") -> list[Path]:
-    """One heatmap per cam point, on a common colour scale; returns the paths."""
+                stem: str = "map", curves: bool = False) -> list[Path]:
+    """One heatmap per cam point, on a common colour scale; returns the paths.
+
+    With ``curves=True`` each heatmap is followed by its curve family (:func:`fig_map_curves`).
+    """
     z = np.asarray(eta_map.eta_v, dtype=float)
     finite = z[np.isfinite(z)]
     vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (None, None)
     out = []
     for c, (ivo, evc) in enumerate(eta_map.cam_points):
-        name = f"{stem}_ivo{ivo:g}_evc{evc:g}.png".replace("-", "m")
-        out.append(fig_map(eta_map, c, Path(out_dir) / name, (notes or {}).get(c), vmin, vmax))
+        name = f"{stem}_ivo{ivo:g}_evc{evc:g}".replace("-", "m")
+        out.append(fig_map(eta_map, c, Path(out_dir) / f"{name}.png", (notes or {}).get(c), vmin, vmax))
+        if curves:
+            out.append(fig_map_curves(eta_map, c, Path(out_dir) / f"{name}_curves.png", (notes or {}).get(c)))
     return out

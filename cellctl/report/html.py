@@ -116,13 +116,16 @@ def _map_section(state: CampaignState, fig_dir: Path, method: str) -> tuple[str,
         return f"<p class='gap'>The map could not be assembled: {_e(exc)}</p>", []
     failed = state.failed_speeds()
     notes = {c: failed.get(tuple(map(float, cp)), {}) for c, cp in enumerate(eta_map.cam_points)}
-    paths = map_figures(eta_map, fig_dir, notes=notes, stem=f"map_{method}")
+    paths = map_figures(eta_map, fig_dir, notes=notes, stem=f"map_{method}", curves=True)
     parts = []
-    for c, (cp, path) in enumerate(zip(eta_map.cam_points, paths)):
+    for c, cp in enumerate(eta_map.cam_points):
+        heat, curves = paths[2 * c], paths[2 * c + 1]
         gaps = [f"{s:g} rpm: {why}" for s, why in sorted(notes.get(c, {}).items())]
         gap_html = (f"<p class='gap'>Gaps: {_e('; '.join(gaps))}</p>" if gaps else "")
-        parts.append(f"<h3>IVO {cp[0]:g} / EVC {cp[1]:g} degCA</h3>{gap_html}"
-                     f"<img alt='eta_v map IVO {cp[0]:g} EVC {cp[1]:g}' src='{_img_src(path, fig_dir, True)}'>")
+        parts.append(f"<h3>IVO {cp[0]:g} / EVC {cp[1]:g} degCA</h3>{gap_html}<div class='figs'>"
+                     f"<img alt='eta_v map IVO {cp[0]:g} EVC {cp[1]:g}' src='{_img_src(heat, fig_dir, True)}'>"
+                     f"<img alt='eta_v curves IVO {cp[0]:g} EVC {cp[1]:g}' "
+                     f"src='{_img_src(curves, fig_dir, True)}'></div>")
     sd = _e(state.state_dir)
     parts.append("<p>Export for calibration tools: <code>cellctl export " + sd + " --format dcm</code>, "
                  "<code>--format cdfx</code> or <code>--format csv</code> (empty cells are flagged in "

@@ -25,13 +25,14 @@ def test_result_without_recording_or_traces_still_draws(tmp_path):
 
 
 def test_map_figure_per_cam_point_and_gap_is_drawn_differently(gappy_map, full_map, tmp_path):
-    paths = map_figures(gappy_map, tmp_path, notes={1: {3000.0: "sweep failed"}})
-    assert [p.name for p in paths] == ["map_ivo20_evc10.png", "map_ivom10.5_evc5.png"]
+    paths = map_figures(gappy_map, tmp_path, notes={1: {3000.0: "sweep failed"}}, curves=True)
+    assert [p.name for p in paths] == ["map_ivo20_evc10.png", "map_ivo20_evc10_curves.png",
+                                       "map_ivom10.5_evc5.png", "map_ivom10.5_evc5_curves.png"]
     assert all(is_png(p) for p in paths)
     # The failed 3000 rpm column must look different from the same map with data there.
     import matplotlib.image as mpimg
 
     full = fig_map(full_map, 1, tmp_path / "full.png")
-    a, b = mpimg.imread(paths[1]), mpimg.imread(full)
+    a, b = mpimg.imread(paths[2]), mpimg.imread(full)
     assert a.shape == b.shape
     assert np.mean(np.abs(a - b)) > 0.01

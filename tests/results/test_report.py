@@ -50,7 +50,7 @@ def test_report_embeds_or_links_every_figure_and_each_exists(report):
         assert f"figures/{f.name}" in p.imgs and f"figures/{f.name}" in p.links
         assert is_png(f)
     embedded = [s for s in p.imgs if s.startswith("data:image/png;base64,")]
-    assert len(embedded) == 1  # the map of the one cam point
+    assert len(embedded) == 2  # the heatmap and the curve family of the one cam point
 
 
 def test_table_and_badges_tell_good_from_bad_at_a_glance(report):
@@ -92,7 +92,7 @@ def test_embed_makes_one_portable_file(state_dir):
     out = build_report(state_dir, out=state_dir / "report" / "one.html", embed=True)  # figures cached
     text = out.read_text()
     assert "src='figures/" not in text
-    assert text.count("data:image/png;base64,") == 1 + 3 * 4 + 2
+    assert text.count("data:image/png;base64,") == 2 + 3 * 4 + 2
 
 
 def test_not_a_state_directory_is_a_user_error(tmp_path):
