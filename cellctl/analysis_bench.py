@@ -199,8 +199,12 @@ def bench_analysis(repeats: int = 5, ramp_s: float = 120.0, hold_s: float = 10.0
     numba_us = (time.perf_counter() - t0) / len(df) * 1e6
     eta_nb = aekf_manifold(*man_args)[1]
     t0 = time.perf_counter()
-    eta_fp = filterpy_manifold(*man_args)
-    fp_us = (time.perf_counter() - t0) / n_fp * 1e6
+    try:
+        eta_fp = filterpy_manifold(*man_args)
+        fp_us = (time.perf_counter() - t0) / n_fp * 1e6
+        fp_diff = float(np.max(np.abs(eta_nb - eta_fp)))
+    except ImportError:  # filterpy is a dev dependency: without it, no reference ratio
+        fp_us = fp_diff = float("nan")
     return {
         "recording_source": source,
         "n_samples": int(len(df)),
@@ -223,5 +227,5 @@ def bench_analysis(repeats: int = 5, ramp_s: float = 120.0, hold_s: float = 10.0
         "manifold_filterpy_us_per_sample": fp_us,
         "filterpy_samples": int(n_fp),
         "filterpy_ratio": fp_us / numba_us,
-        "filterpy_max_abs_diff": float(np.max(np.abs(eta_nb - eta_fp))),
+        "filterpy_max_abs_diff": fp_diff,
     }

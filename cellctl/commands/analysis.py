@@ -225,7 +225,9 @@ def bench_analysis_cmd(
     with console.status("bench analysis: building the recording ...") as status:
         res = bench_analysis(repeats=repeats, ramp_s=ramp_s, on_progress=status.update, source=source)
     if json_out:
-        typer.echo(json.dumps(res, indent=1))
+        from sweeps.sweep_result import _jsonable
+
+        typer.echo(json.dumps(_jsonable(res), indent=1))  # NaN (no filterpy) -> null
         return
     from rich.table import Table
 
@@ -244,8 +246,13 @@ def bench_analysis_cmd(
     for k, v in res["stages_s"].items():
         t.add_row(f"  stage: {k} \\[s]", f"{v:.4f}")
     t.add_row("manifold AEKF, numba \\[us/sample]", f"{res['manifold_numba_us_per_sample']:.3f}")
-    t.add_row("manifold AEKF, plain filterpy \\[us/sample]", f"{res['manifold_filterpy_us_per_sample']:.1f}")
-    t.add_row("speed-up over filterpy", f"{res['filterpy_ratio']:.0f}x")
-    t.add_row("max |eta_v numba - eta_v filterpy|", f"{res['filterpy_max_abs_diff']:.2e}")
+    import math
+
+    if math.isfinite(res["manifold_filterpy_us_per_sample"]):
+        t.add_row("manifold AEKF, plain filterpy \\[us/sample]", f"{res['manifold_filterpy_us_per_sample']:.1f}")
+        t.add_row("speed-up over filterpy", f"{res['filterpy_ratio']:.0f}x")
+        t.add_row("max |eta_v numba - eta_v filterpy|", f"{res['filterpy_max_abs_diff']:.2e}")
+    else:
+        t.add_row("filterpy reference", "not installed (pip install -e '.[dev]')")
     Console().print(t)
     print(f"command: cellctl bench analysis --repeats {repeats} --ramp-s {ramp_s:g} --source {source}", file=sys.stderr)
