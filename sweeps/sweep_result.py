@@ -42,6 +42,9 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+jsonable = _jsonable  # public name, for callers that emit their own JSON
+
+
 def _array(x: Any) -> np.ndarray:
     """JSON list (``None`` = NaN) -> float array."""
     return np.array([np.nan if v is None else v for v in x], dtype=float)

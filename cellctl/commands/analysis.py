@@ -225,9 +225,9 @@ def bench_analysis_cmd(
     with console.status("bench analysis: building the recording ...") as status:
         res = bench_analysis(repeats=repeats, ramp_s=ramp_s, on_progress=status.update, source=source)
     if json_out:
-        from sweeps.sweep_result import _jsonable
+        from sweeps.sweep_result import jsonable
 
-        typer.echo(json.dumps(_jsonable(res), indent=1))  # NaN (no filterpy) -> null
+        typer.echo(json.dumps(jsonable(res), indent=1))  # NaN (no filterpy) -> null
         return
     from rich.table import Table
 
