@@ -145,7 +145,7 @@ def _summary(state: CampaignState, acc: dict) -> str:
                                                  if v in ("pending", "running", "recorded", "skipped"))), ("in the map", acc["n_curves"]),
              ("cell time used", _hms(acc["cell_time_s"])),
              ("steady-state equivalent", _hms(acc["ss_equivalent_s"])),
-             ("time saved", "-" if acc["saving_pct"] is None else f"{acc['saving_pct']:.0f} %"),
+             ("time saved vs steady state", "-" if acc["saving_pct"] is None else f"{acc['saving_pct']:.1f} %"),
              ("attempts not kept (discarded / interrupted / failed)", acc["attempts_not_kept"]),
              ("wall-clock", _hms(acc["wall_s"]))]
     html_cards = "".join(f"<div class='card'><div class='v'>{_e(v)}</div><div class='k'>{_e(k)}</div></div>"

@@ -141,7 +141,8 @@ def _verdict(row, result, load_problem: str) -> tuple[str, str]:
         return SUPERSEDED, f"re-run as {row.superseded_by}" + (f": {row.quality_reason}"
                                                                if row.quality_reason else "")
     if row.quality_ok is not None:
-        return (GOOD if row.quality_ok else BAD), row.quality_reason or ""
+        return (GOOD, row.quality_reason or "passed the quality gate") if row.quality_ok else \
+            (BAD, row.quality_reason or "missed the quality gate")
     err = (result.errors or {}).get("observer", {}).get("dra")
     if err:
         from sweeps.metrics import meets_success
