@@ -12,11 +12,15 @@ Protocol (JSON payloads, all keys under ``cell/<id>/``)::
                                                             result: SweepResult.to_dict() | error}
     sweeps/<sweep_id>/acked      put, daemon -> workers   {sweep_id}  (result stored)
     outbox                       query, worker -> daemon  -> [recorded payloads not yet acked]
+    workers/<name>               liveliness token of each worker
 
 Delivery is at-least-once: the daemon re-publishes every unacknowledged entry every
 ``reoffer_s`` seconds (and answers a worker's ``outbox`` query at start-up), so a
 worker that is down only delays analysis. A claim is a lease: one worker analyses a
-sweep while its lease lasts, so several workers share the work. A result is
+sweep while its lease lasts, so several workers share the work; when a worker's
+liveliness token disappears (the process died) its claims are void at once and its
+sweeps are offered again. An analysis that raises is retried on the next offers and
+marked failed after ``max_analysis_tries``. A result is
 acknowledged by storing it: :meth:`cellctl.journal.Journal.store_result` is
 idempotent per sweep id, so a duplicate delivery never counts twice. A worker keeps
 its recent results and re-sends one when the same sweep is offered again (the daemon
@@ -91,7 +95,8 @@ class Outbox:
     def __init__(self, session, journal: Journal, cell_id: str, results_dir: Path, *,
                  request_for: Callable[[SweepRow], dict] | None = None,
                  on_result=None, on_stored: Callable[[str, dict], None] | None = None,
-                 reoffer_s: float = 15.0, claim_lease_s: float = 120.0,
+                 reoffer_s: float = 15.0, claim_lease_s: float = 600.0,
+                 max_analysis_tries: int = 3,
                  publish: Callable[[str, str, dict], None] | None = None):
         self.session = session
         self.journal = journal
@@ -102,6 +107,7 @@ class Outbox:
         self.on_stored = on_stored or (lambda sid, summary: None)
         self.reoffer_s = reoffer_s
         self.claim_lease_s = claim_lease_s
+        self.max_analysis_tries = max_analysis_tries
         self._publish = publish or (lambda kind, msg, data: None)
         self._claims: dict[str, tuple[str, float]] = {}
         self._last_offer: dict[str, float] = {}
@@ -117,6 +123,7 @@ class Outbox:
             s.declare_subscriber(key(c, "sweeps", "*", "analysed"), self._on_analysed),
             s.declare_queryable(key(c, "sweeps", "*", "claim"), self._on_claim),
             s.declare_queryable(key(c, "outbox"), self._on_outbox_query),
+            s.liveliness().declare_subscriber(key(c, "workers", "*"), self._on_worker_liveliness),
         ]
         self._thread = threading.Thread(target=self._loop, name="outbox", daemon=True)
         self._thread.start()
@@ -194,6 +201,22 @@ class Outbox:
             msgs.append(self._message(self.journal.sweep(e.sweep_id), e))
         query.reply(key(self.cell_id, "outbox"), json.dumps(msgs))
 
+    def _on_worker_liveliness(self, sample) -> None:
+        import zenoh
+
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        worker = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            lost = [sid for sid, (w, _) in self._claims.items() if w == worker]
+            for sid in lost:
+                del self._claims[sid]
+                self._last_offer.pop(sid, None)  # offer again now, not after reoffer_s
+        if lost:
+            self._publish("worker_lost", f"worker {worker} gone; re-offering {', '.join(lost)}",
+                          {"worker": worker, "sweeps": lost})
+            self._kick.set()
+
     def _on_claim(self, query) -> None:
         sid = _sweep_id_of(query.key_expr)
         req = _json(query.payload)
@@ -235,6 +258,15 @@ class Outbox:
             return
         if not msg.get("ok"):
             reason = str(msg.get("error", "unknown error"))
+            tries = 1 + len([e for e in self.journal.events(kind="analysis_error") if e.sweep_id == sid])
+            if tries < self.max_analysis_tries:  # maybe the worker's trouble, not the recording's
+                self.journal.add_event("analysis_error", f"{sid}: analysis try {tries} on {worker} "
+                                       f"failed: {reason}", sid, {"reason": reason, "worker": worker})
+                self._publish("analysis_error", f"{sid}: analysis failed on {worker} (try {tries} of "
+                              f"{self.max_analysis_tries}): {reason}", {"sweep_id": sid})
+                with self._lock:
+                    self._last_offer.pop(sid, None)
+                return
             if self.journal.store_analysis_failure(sid, reason, worker):
                 self._publish("analysis_failed", f"{sid}: analysis failed: {reason}",
                               {"sweep_id": sid, "reason": reason})
@@ -338,8 +370,9 @@ class Worker:
                  cache_size: int = 64, claim_timeout_s: float = 5.0):
         self.session = session
         self.cell_id = cell_id
-        self.name = name
+        self.name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
         self.analyze = analyze or default_analyze
+        self._token = None
         self.claim_timeout_s = claim_timeout_s
         self._queue: queue.Queue = queue.Queue()
         self._queued: set[str] = set()
@@ -354,6 +387,7 @@ class Worker:
         s, c = self.session, self.cell_id
         self._decls = [s.declare_subscriber(key(c, "sweeps", "*", "recorded"), self._on_recorded),
                        s.declare_subscriber(key(c, "sweeps", "*", "acked"), self._on_acked)]
+        self._token = s.liveliness().declare_token(key(c, "workers", self.name))
         self._thread = threading.Thread(target=self._loop, name=f"worker-{self.name}", daemon=True)
         self._thread.start()
         self.fetch_backlog()
@@ -376,7 +410,9 @@ class Worker:
         self._queue.put(None)
         if self._thread is not None:
             self._thread.join(timeout=30)
-        for d in self._decls:
+        for d in [*self._decls, self._token]:
+            if d is None:
+                continue
             try:
                 d.undeclare()
             except Exception:
@@ -439,7 +475,8 @@ class Worker:
         except Exception as exc:  # a bad recording is the sweep's failure, not the worker's
             reply.update(ok=False, error=f"{type(exc).__name__}: {exc}")
         self.analysed_count += 1
-        self._done[sid] = reply
+        if reply["ok"]:  # a failed try is not cached: the next offer tries again
+            self._done[sid] = reply
         while len(self._done) > self._cache_size:
             self._done.popitem(last=False)
         self.session.put(out_key, json.dumps(reply))

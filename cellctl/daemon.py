@@ -38,7 +38,7 @@ log = logging.getLogger("cellctl.daemon")
 
 # Event kinds the journal already logs inside its own transactions.
 _JOURNALED = {"sweep_started", "sweep_recorded", "sweep_discarded", "sweep_failed", "sweep_skipped",
-              "sweep_analysed", "analysis_failed"}
+              "sweep_analysed", "analysis_failed", "analysis_error"}
 DONE_STATUSES = ("recorded", "analysed", "failed", "skipped")
 
 

@@ -151,3 +151,34 @@ def test_duplicate_results_do_not_count_twice(tmp_path, free_port):
         time.sleep(0.3)
         assert len(r.d.journal.events(kind="sweep_analysed")) == 1
         assert r.d.journal.result(sid).worker == "dup"
+
+
+def test_dead_workers_claim_is_released_by_its_liveliness_token(tmp_path, free_port):
+    """A worker that dies mid-analysis holds a claim; its vanished token frees the sweep at once."""
+    cell = FakeCell(sweep_s=0.05)
+    with Running(tmp_path, free_port, cell, speeds=(2000,), in_process_worker=False,
+                 reoffer_s=60.0) as r:
+        wait_for(lambda: r.d.phase == "waiting for analysis", what="sweep recorded")
+        started = threading.Event()
+
+        def hang(request):
+            started.set()
+            time.sleep(30)
+            return fake_analyze(request)
+        s1 = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
+        w1 = Worker(s1, r.camp.cell_id, "doomed", analyze=hang).start()
+        assert started.wait(10)  # w1 holds the claim now
+        s1.close()  # the process "dies": its liveliness token disappears
+        s2 = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
+        w2 = Worker(s2, r.camp.cell_id, "rescuer", analyze=fake_analyze).start()
+        try:
+            # far sooner than the 60 s re-offer period and the claim lease
+            r.t.join(timeout=15)
+            assert r.out.get("outcome") == "completed"
+        finally:
+            w2.stop()
+            s2.close()
+        j = r.d.journal
+        assert [x.worker for x in j.results()] == ["rescuer"]
+        assert j.events(kind="worker_lost")[0].data["worker"] == "doomed"
+        del w1

@@ -41,7 +41,12 @@ def wait_journal(state_dir: Path, cond, proc, timeout=30.0):
         if proc.poll() is not None:
             raise AssertionError(f"daemon exited early:\n{proc.stdout.read()}")
         time.sleep(0.01)
-    raise AssertionError("journal condition not reached")
+    try:
+        j = Journal.open(state_dir, readonly=True)
+        tail = "\n".join(f"{e.kind}: {e.message}" for e in j.events()[-12:])
+    except Exception as exc:
+        tail = f"(no journal: {exc})"
+    raise AssertionError(f"journal condition not reached; last events:\n{tail}")
 
 
 def kill9(proc):

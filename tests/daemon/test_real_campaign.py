@@ -69,7 +69,12 @@ def wait_journal(sd: Path, cond, proc, timeout=60.0):
         if proc.poll() is not None:
             raise AssertionError(f"daemon exited early ({proc.returncode}):\n{proc.stdout.read()}")
         time.sleep(0.01)
-    raise AssertionError("journal condition not reached")
+    try:
+        j = Journal.open(sd, readonly=True)
+        tail = "\n".join(f"{e.kind}: {e.message}" for e in j.events()[-12:])
+    except Exception as exc:
+        tail = f"(no journal: {exc})"
+    raise AssertionError(f"journal condition not reached; last events:\n{tail}")
 
 
 def test_kill_9_mid_sweep_real_campaign_completes_each_sweep_once(tmp_path, free_port):
@@ -113,25 +118,20 @@ def test_kill_9_mid_sweep_real_campaign_completes_each_sweep_once(tmp_path, free
 
 
 def test_second_process_reads_status_pauses_resumes_aborts(tmp_path, free_port):
-    camp = campaign(tmp_path, free_port, speeds=(2500, 3500, 4500), ramp_s=6.0)
+    camp = campaign(tmp_path, free_port, speeds=(2500, 3500, 4500), ramp_s=20.0)
     sd = tmp_path / "state"
-    p = start(camp, "x4")
+    p = start(camp, "x4")  # ~12 s of wall time per sweep: the pause lands mid-ramp
     session = None
     try:
         wait_journal(sd, lambda j: j.sweeps()[0].status == "running", p)
+        cred = (sd / "credential").read_text().strip()
         session = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
         c = CellClient(session, f"real{free_port}", timeout_s=5.0)
         assert c.alive()
         st = c.status()
         assert st["state"] == "running" and st["current"]["sweep_id"] == "n2500_ivo10_evc10"
-        # the CLI, a third process, reads the same status
-        cli = subprocess.run([sys.executable, "-m", "cellctl.cli", "status", "--state-dir", str(sd),
-                              "--json"], cwd=ROOT, capture_output=True, text=True, timeout=60)
-        assert cli.returncode == 0, cli.stderr
-        assert json.loads(cli.stdout)["cell_id"] == f"real{free_port}"
         ok, body = c.command("pause", None)
         assert not ok and "refused" in body["error"]
-        cred = (sd / "credential").read_text().strip()
         ok, body = c.command("pause", cred, reason="operator test")
         assert ok, body
         t0 = time.monotonic()
@@ -140,6 +140,13 @@ def test_second_process_reads_status_pauses_resumes_aborts(tmp_path, free_port):
             time.sleep(0.1)
         j = Journal.open(sd, readonly=True)
         assert j.attempts("n2500_ivo10_evc10")[0].outcome == "discarded"
+        # the CLI, a third process, reads the same status and resumes
+        cli = subprocess.run([sys.executable, "-m", "cellctl.cli", "status", "--state-dir", str(sd),
+                              "--json"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert cli.returncode == 0, cli.stderr
+        doc = json.loads(cli.stdout)
+        assert doc["cell_id"] == f"real{free_port}" and doc["state"] == "paused"
+        assert doc["pause_reasons"] == ["operator: operator test"]
         cli = subprocess.run([sys.executable, "-m", "cellctl.cli", "resume", "--state-dir", str(sd)],
                              cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert cli.returncode == 0 and "resuming" in cli.stdout, cli.stdout + cli.stderr
@@ -152,6 +159,7 @@ def test_second_process_reads_status_pauses_resumes_aborts(tmp_path, free_port):
         assert j.campaign().state == "aborted"
         assert [e.data["command"] for e in j.events(kind="command")] == ["pause", "resume", "abort"]
         assert j.events(kind="command_refused")[0].data["why"] == "no credential"
+        assert j.sweeps()[0].status == "pending"  # resumable later with `cellctl run`
     finally:
         if session is not None:
             session.close()
@@ -179,3 +187,50 @@ def test_stale_sensor_suspends_then_resumes_on_the_simulator(tmp_path, free_port
     assert j.counts()["analysed"] == 1 and j.counts()["failed"] == 0
     states = [e.data["state"] for e in j.events(kind="campaign_state")]
     assert "paused" in states and states[-1] == "completed"  # a pause, reported as a pause
+
+
+def test_separate_worker_down_for_part_of_the_campaign(tmp_path, free_port):
+    """`cellctl run --no-worker` + `cellctl worker` processes: a worker killed mid-campaign only
+    delays analysis; the sweeps wait in the outbox and are analysed once after it returns."""
+    camp = campaign(tmp_path, free_port, speeds=(2500, 3500, 4500))
+    sd = tmp_path / "state"
+    cell = f"real{free_port}"
+    d = subprocess.Popen([sys.executable, "-m", "cellctl.cli", "run", str(camp), "--pace", "x6",
+                          "--no-worker", "--no-report", "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+
+    def worker(name):
+        return subprocess.Popen([sys.executable, "-m", "cellctl.cli", "worker", "--cell", cell,
+                                 "--connect", f"tcp/127.0.0.1:{free_port}", "--name", name,
+                                 "--duration", "120"], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+    procs = [d]
+    try:
+        wait_journal(sd, lambda j: j.sweeps()[0].status == "running", d)
+        w1 = worker("w1")
+        procs.append(w1)
+        wait_journal(sd, lambda j: j.sweeps()[0].status == "analysed", d, timeout=90)
+        os.kill(w1.pid, signal.SIGKILL)
+        w1.wait(timeout=10)
+        wait_journal(sd, lambda j: j.counts()["pending"] + j.counts()["running"] == 0
+                     and len(j.outbox()) >= 1, d, timeout=90)
+        time.sleep(2.5)  # at least one re-offer goes unanswered
+        j = Journal.open(sd, readonly=True)
+        waiting = len(j.outbox())
+        assert waiting >= 1 and j.counts()["analysed"] == 3 - waiting
+        assert all(e.offers >= 1 for e in j.outbox())
+        w2 = worker("w2")
+        procs.append(w2)
+        out, _ = d.communicate(timeout=120)
+        assert d.returncode == 0, out
+    finally:
+        for q in procs:
+            if q.poll() is None:
+                q.kill()
+                q.wait(timeout=10)
+    j = Journal.open(sd, readonly=True)
+    assert [s.status for s in j.sweeps()] == ["analysed"] * 3
+    workers = [r.worker for r in j.results()]
+    assert workers[0] == "w1" and workers.count("w2") == waiting
+    assert len(j.events(kind="sweep_analysed")) == 3
+    assert len(list((sd / "results").glob("*.json"))) == 3
