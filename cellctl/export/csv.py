@@ -42,7 +42,7 @@ def write_csv(grid: ExportGrid, path: Path, header: dict[str, str] | None = None
     """Write the tidy CSV (module docstring) atomically; returns ``path``."""
     buf = io.StringIO()
     for k, v in (header or {}).items():
-        buf.write(f"# {k}: {v}\n")
+        buf.write(f"# {k}: {' '.join(str(v).split())}\n")  # one line each, whatever the name holds
     buf.write(",".join(COLUMNS) + "\n")
     d = grid.decimals
     for c, (ivo, evc) in enumerate(grid.cam_points):

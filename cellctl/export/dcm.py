@@ -41,6 +41,11 @@ FUNCTION = "CELLCTL_ETAV"
 PER_LINE = 6  # values per ST/X / WERT line, as INCA and CANape write them
 
 
+def _ascii_line(text) -> str:
+    """One line of plain ASCII: older DCM readers assume a single-byte code page."""
+    return " ".join(str(text).split()).encode("ascii", "replace").decode("ascii")
+
+
 def _lines(keyword: str, items: list[str]) -> list[str]:
     return [f"  {keyword:<6} " + " ".join(items[i:i + PER_LINE]) for i in range(0, len(items), PER_LINE)]
 
@@ -53,7 +58,7 @@ def dcm_text(grid: ExportGrid, prefix: str = DEFAULT_PREFIX, pressure_unit: str 
     out = [f"* eta_v maps exported by cellctl {stamp}", f"* method: {grid.method}, dual-ramp averaged",
            f"* X: engine speed [rpm]; Y: intake manifold pressure, absolute [{pressure_unit}]; "
            "W: volumetric efficiency [-]"]
-    out += [f"* {k}: {v}" for k, v in (header or {}).items()]
+    out += [f"* {_ascii_line(k)}: {_ascii_line(v)}" for k, v in (header or {}).items()]
     out += ["", "KONSERVIERUNG_FORMAT 2.0", "", "FUNKTIONEN",
             f'  FKT {FUNCTION} "" "eta_v maps measured by cellctl"', "END", ""]
     p_axis = pressure_axis(grid, pressure_unit)

@@ -175,3 +175,17 @@ def test_fill_holds_the_curves_own_last_measured_value_not_a_coarse_breakpoint(t
     g = resample_map(m, speeds_rpm=[2500.0], p_im_pa=[190e3], fill="nearest-p")
     assert g.flag[0, 0, 0] == "filled"
     assert g.eta_v[0, 0, 0] == round(0.5 * (edge + 0.7 + 0.19), 6)
+
+
+def test_odd_campaign_names_cannot_break_the_files(full_map, tmp_path):
+    grid = resample_map(full_map, p_im_pa=[50e3, 100e3])
+    header = {"campaign": "Prüfstand 3 & <night>\nsecond line"}
+    dcm = read_dcm_maps(export_grid(grid, "dcm", tmp_path / "m.dcm", header=header))
+    assert set(dcm) == {"ETAV_IVO20_EVC10", "ETAV_IVOm10p5_EVC5"}
+    text = (tmp_path / "m.dcm").read_text(encoding="ascii")  # plain ASCII throughout
+    assert "* campaign: Pr?fstand 3 & <night> second line" in text
+    root = ET.parse(export_grid(grid, "cdfx", tmp_path / "m.cdfx", header=header)).getroot()
+    assert root.findtext("SHORT-NAME") == "Pr_fstand_3____night__second_line"
+    assert any("Prüfstand 3 & <night>" in (p.text or "") for p in root.iter("P"))
+    csv = read_csv(export_grid(grid, "csv", tmp_path / "m.csv", header=header))
+    assert len(csv) == 2 * 4 * 2
