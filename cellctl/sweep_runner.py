@@ -180,9 +180,9 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     should_abort : polled every period; a returned reason ends the attempt as aborted.
     on_progress : called with (fraction of the sweep 0..1, phase) about every 0.5 s of
         cell time; phases ``approach``, ``sweep``, ``write``.
-    feedforward : FeedForwardMaps, a path to a saved map, or None: built from
-        ``engine`` (or the adapter's engine, for a simulated cell) at this sweep's
-        speed, cams and dp_th.
+    feedforward : FeedForwardMaps, a path to a saved map, None: built from ``engine``
+        (or the adapter's engine, for a simulated cell) at this sweep's speed, cams and
+        dp_th, or False: no feed-forward (PID alone; closed loop only).
     gains : AirPathGains, a gains-file path, or None for the tuned defaults.
     engine : engine definition or path used to build the feed-forward maps.
     stability : the stability criteria of the operating point.
@@ -374,6 +374,8 @@ def _resolve_feedforward(feedforward, engine, adapter, sweep):
     """FeedForwardMaps from the argument, a file, or the engine's steady state (cached)."""
     from cellctl.control.feedforward import FeedForwardMaps
 
+    if feedforward is False:  # explicitly none: PID alone (the thesis's first variant)
+        return None
     if isinstance(feedforward, FeedForwardMaps):
         return feedforward
     if isinstance(feedforward, (str, Path)):

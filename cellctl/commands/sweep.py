@@ -227,7 +227,8 @@ def default_p_max_pa(engine, speed_rpm: float, limits) -> float:
     return p
 
 
-def _bench_sweep(eng, speed: float, ramp: float, controller: str, hold: float, seed: int = 0) -> dict:
+def _bench_sweep(eng, speed: float, ramp: float, controller: str, hold: float, seed: int = 0,
+                 feedforward=None) -> dict:
     import tempfile
 
     from adapters.base import make_adapter
@@ -244,7 +245,9 @@ def _bench_sweep(eng, speed: float, ramp: float, controller: str, hold: float, s
         with make_adapter("sim", engine=eng, pace="max", seed=seed, speed_rpm=speed,
                           p_im_pa=sweep.p_min_pa) as cell:
             out = run_sweep(cell, sweep, controller=controller, limits=limits,
-                            out_path=Path(tmp) / "b.mf4", metadata={}, engine=eng)
+                            out_path=Path(tmp) / "b.mf4", metadata={}, engine=eng, feedforward=feedforward)
+    if feedforward is False:
+        controller = "PID only"
     return {"speed": speed, "ramp": ramp, "controller": controller, "status": out.status,
             "reason": out.reason, "p_max_pa": sweep.p_max_pa, **out.tracking}
 
@@ -255,6 +258,7 @@ def bench_control(
     speeds: str = typer.Option("2000,4000", "--speeds", help="comma-separated speeds, rpm"),
     ramps: str = typer.Option("30,3", "--ramps", help="comma-separated ramp times, s"),
     open_loop: bool = typer.Option(True, "--open-loop/--no-open-loop", help="also run the open-loop law at each speed (30 s ramps)"),
+    pid_only: bool = typer.Option(False, "--pid-only", help="also run the closed loop without feed-forward"),
     json_out: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
 ) -> None:
     """Air-path controller figures on the simulated engine: tracking error, ramp symmetry, transition stall."""
@@ -276,6 +280,8 @@ def bench_control(
         raise UserError(f"--engine {engine}: no such file")
     eng = load_engine(engine)
     runs = [(s, r, "closed") for s in sp for r in rp]
+    if pid_only:
+        runs += [(s, r, "pid") for s in sp for r in rp]
     if open_loop:  # the thesis evaluated the open-loop law at 3000 rpm (Sec. 7.3.1)
         runs += [(s, 30.0, "open") for s in sorted(set(sp) | {3000.0})]
     console = Console(stderr=True)
@@ -283,7 +289,8 @@ def bench_control(
     with console.status("running sweeps on the simulated engine") as st:
         for i, (s, r, c) in enumerate(runs):
             st.update(f"sweep {i + 1}/{len(runs)}: {s:.0f} rpm, {r:g} s ramps, {c} loop")
-            rows.append(_bench_sweep(eng, s, r, c, hold=min(10.0, max(2.0, r / 3))))
+            rows.append(_bench_sweep(eng, s, r, "closed" if c == "pid" else c, hold=min(10.0, max(2.0, r / 3)),
+                                     feedforward=False if c == "pid" else None))
     if json_out:
         print(_json.dumps(rows, indent=1))
         return
@@ -300,7 +307,7 @@ def bench_control(
                   f(r.get("rms_error_pct")), f(r.get("max_error_pct")), f(r.get("rate_up_pa_s"), 1e-3, 1),
                   f(r.get("rate_down_pa_s"), 1e-3, 1), f(r.get("rate_asymmetry_pct")),
                   f(r.get("transition_time_frac"), 100.0, 1))
-    Console(width=max(Console().width, 110)).print(t)
+    Console(width=max(Console().width, 120)).print(t)
     print("RMS/max err: p_im - target in % of (p_max - p_min); asym: (|up| - |down|)/mean of the 20-80 % ramp "
           "slopes; stall: time p_im is stuck near ambient while the target ramps, % of sweep time")
 
