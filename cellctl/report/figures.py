@@ -171,10 +171,8 @@ def fig_residuals(result, path: Path) -> Path:
     fig, (ax, ax_i) = plt.subplots(2, 1, figsize=(8, 6), constrained_layout=True,
                                    gridspec_kw=dict(height_ratios=(3, 2)))
     tr = result.traces
-    against = None
     if tr is not None and len(tr) and "p_im_pa" in tr.columns:
         t, p = tr["time_s"].to_numpy(float), tr["p_im_pa"].to_numpy(float)
-        ref_curve = None
         if "eta_v_actual" in tr.columns:
             against, ref_series = "actual eta_v (simulator truth)", tr["eta_v_actual"].to_numpy(float)
         elif result.reference is not None:
