@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import secrets
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -306,6 +307,11 @@ class Daemon:
         sd = self.state_dir
         c = self.campaign
         session = worker = worker_session = outbox = adapter = None
+        handler = logging.FileHandler(sd / "daemon.log")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        logging.getLogger("cellctl").addHandler(handler)
+        logging.getLogger("cellctl").setLevel(logging.INFO)
+        old_signals = self._install_signals()
         try:
             try:
                 session = open_session(listen=self.listen)
@@ -382,6 +388,28 @@ class Daemon:
                 (sd / "daemon.json").unlink()
             except FileNotFoundError:
                 pass
+            for sig, h in old_signals.items():
+                signal.signal(sig, h)
+            logging.getLogger("cellctl").removeHandler(handler)
+            handler.close()
+
+    def _install_signals(self) -> dict:
+        """SIGTERM / first Ctrl-C: abort cleanly (attempt discarded, cell safe); second: exit now."""
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+
+        def on_signal(signum, frame):
+            name = signal.Signals(signum).name
+            ex = self.executor
+            if ex is None or ex.outcome is not None or getattr(self, "_signalled", False):
+                raise KeyboardInterrupt
+            self._signalled = True
+            self._abort_drain = True
+            ex.request_abort(f"{name} received")
+        old = {}
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            old[sig] = signal.signal(sig, on_signal)
+        return old
 
     def _loop(self, outbox: Outbox) -> str:
         ex = self.executor
