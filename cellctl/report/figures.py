@@ -19,6 +19,7 @@ Every function takes an output path and returns it; nothing is shown on screen.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import matplotlib
@@ -39,10 +40,16 @@ DPI = 90
 
 
 def _save(fig, path: Path) -> Path:
+    """Save as PNG via a temporary name: a report built at the same time never links half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.part.png")
+    try:
+        fig.savefig(tmp, dpi=DPI)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
     return path
 
 
