@@ -66,6 +66,8 @@ class GasDynamics(_Section):
     cooler_length_m: float = F("flow length through the intercooler [m]", gt=0.01, le=2.0)
     boost_pipe2_length_m: float = F("length of the intercooler -> throttle pipe [m]", gt=0.05, le=10.0)
     boost_pipe2_cells: int = F("cells of the intercooler -> throttle pipe [-]", ge=1, le=8)
+    manifold_runner_fraction: float = F("share of V3 in the runners and ports, a cell of its own the cylinders draw from (0: none) [-]", ge=0.0, lt=0.9)
+    runner_length_m: float = F("length of runners + ports (inertance plenum -> runners) [m]", gt=0.02, le=2.0)
     pipe_friction_factor: float = F("Darcy friction factor of the pipes [-]", ge=0.0, le=0.2)
     minor_loss_per_link: float = F("bend / fitting loss coefficient per cell boundary [-]", ge=0.0, le=5.0)
     compressor_duct_length_m: float = F("inertance length of the compressor passage [m]", gt=0.01, le=2.0)
@@ -159,6 +161,7 @@ class HeatTransfer(_Section):
     boost_cold_wall_k: float = F("intercooler -> throttle pipe wall temperature [K]", gt=230.0, le=500.0)
     manifold_w_k: float = F("h*A of the intake manifold [W/K]", ge=0.0, le=500.0)
     manifold_wall_k: float = F("intake manifold wall temperature (engine-heated) [K]", gt=230.0, le=500.0)
+    runner_w_k: float = F("h*A of the runners + ports, whose wall is the port wall of volumetric_efficiency [W/K]", ge=0.0, le=500.0)
 
 
 class Intercooler(_Section):

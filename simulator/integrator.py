@@ -40,7 +40,7 @@ from simulator.layout import (
     S_EVC, S_IVO, S_MAF_F, S_N, S_OMEGA, S_P_C, S_P_ES, S_P_T, S_PI_C, S_Q_AIR, S_Q_CYL,
     S_Q_T, S_Q_TH, S_Q_WG, S_STEPS, S_STUCK_CAM, S_STUCK_N, S_STUCK_TH, S_STUCK_WG,
     S_T_COUT, S_TC1, S_TC2, S_TCCO, S_TCEM, S_TCIM, S_TH, S_TW_EM, S_WG,
-    S_WG_FORCED_CLOSED, Y_C1, Y_C2, Y_EM, Y_IM, Y_LCOMP, Y_NC, Y_NL, Y_OFF_E, Y_OFF_Q,
+    S_WG_FORCED_CLOSED, Y_C1, Y_C2, Y_EM, Y_IM, Y_IR, Y_LCOMP, Y_NC, Y_NL, Y_OFF_E, Y_OFF_Q,
     Y_OFF_S, Y_P2, Y_T2,
 )
 
@@ -84,6 +84,7 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
     oe, oq, os_ = lay[Y_OFF_E], lay[Y_OFF_Q], lay[Y_OFF_S]
     c1, c2, ip2, im, iem, it2 = lay[Y_C1], lay[Y_C2], lay[Y_P2], lay[Y_IM], lay[Y_EM], lay[Y_T2]
     lcomp = lay[Y_LCOMP]
+    ir = lay[Y_IR]
     dt = P[P_DT]
     g = GAMMA_AIR
     ge = P[P_E_GAMMA]
@@ -143,19 +144,20 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             a = int(links[l, L_A])
             b = int(links[l, L_B])
             q = x[oq + l]
-            if q >= 0.0:
-                tup = t_cout if l == lcomp else T[a]
-            else:
-                tup = T[b]
+            tup = T[a] if q >= 0.0 else T[b]
+            # the compressor adds its work: the gas leaves cell a at T_a, enters b at T_c,out
+            tin = t_cout if (l == lcomp and q >= 0.0) else tup
             dm[a] -= q
             dm[b] += q
             dE[a] -= g * q * tup
-            dE[b] += g * q * tup
+            dE[b] += g * q * tin
             thru[a] += abs(q)
             thru[b] += abs(q)
-        # cylinders (3.43)
+        # cylinders (3.43), drawing from the runners; eta_v is then referred to the
+        # plenum state p_im, T_im that the sensors (and the map) use
         p_im, t_im = p[im], T[im]
-        ev = eta_v_true(n, p_im, t_im, p[iem], T[iem], x[os_ + S_IVO], x[os_ + S_EVC], P, g)
+        p_run, t_run = p[ir], T[ir]
+        ev = eta_v_true(n, p_run, t_run, p[iem], T[iem], x[os_ + S_IVO], x[os_ + S_EVC], P, g)
         if P[P_EV_TRANS] > 0.5:
             ev *= 1.0 + P[P_EV_LEAD] * 120.0 / max(n, 100.0) * x[os_ + S_DPDT] / p_im
         if P[P_PW_ON] > 0.5:
@@ -163,10 +165,11 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             tpw = tpw_ss if settle else x[os_ + S_TW_PORT]
             ev *= port_heating_factor(tpw, n, P)
             x[os_ + S_TW_PORT] = tpw + (tpw_ss - tpw) * dt / P[P_PW_TAU]
-        q_cyl = ev * x[im] * P[P_VD] * n / (120.0 * cells[im, C_V])
-        dm[im] -= q_cyl
-        dE[im] -= g * q_cyl * t_im
-        thru[im] += q_cyl
+        q_cyl = ev * x[ir] * P[P_VD] * n / (120.0 * cells[ir, C_V])
+        ev = q_cyl * 120.0 * R_AIR * t_im / (p_im * P[P_VD] * max(n, 1e-6))
+        dm[ir] -= q_cyl
+        dE[ir] -= g * q_cyl * t_run
+        thru[ir] += q_cyl
         q_exin = q_cyl * (1.0 + 1.0 / P[P_AFR])
         dm[iem] += q_exin
         dE[iem] += ge * q_exin * exhaust_gas_temperature(n, p_im, P)
@@ -190,7 +193,10 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             wk[nc + 7] = 1.0
         for i in range(nc - 1):
             if wk[i] > 0.0:
-                dE[i] += wk[i] * (cells[i, C_TW] - T[i]) / cv
+                t_wall = cells[i, C_TW]
+                if i == ir and ir != im and P[P_PW_ON] > 0.5:
+                    t_wall = x[os_ + S_TW_PORT]  # runners and ports: the lagging port wall
+                dE[i] += wk[i] * (t_wall - T[i]) / cv
         hae = wk[nc]
         tw = x[os_ + S_TW_EM]
         t_em = T[iem]

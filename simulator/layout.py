@@ -7,7 +7,7 @@ The numba kernels work on plain float64 arrays; this module turns an
 * ``P``: scalar parameters, indices ``P_*``.
 * ``cells`` (n_cells x C_N): the finite volumes of the air path and exhaust manifold,
   columns ``C_*``. Order: intake cells (0 = filter box), boost cells (pipe 1, cooler,
-  pipe 2), manifold, exhaust manifold.
+  pipe 2), manifold plenum, runners (if resolved), exhaust manifold.
 * ``links`` (n_links x L_N): inertial connections between neighbouring cells
   (gas inertia, 1-D momentum balance), the compressor being one of them.
 * ``lay`` (int64): counts and the indices of the special cells.
@@ -51,7 +51,7 @@ L_A, L_B, L_AOL, L_LOSS, L_N = range(5)
 
 # --- lay (int64) -------------------------------------------------------------------------
 (Y_NC, Y_NL, Y_OFF_E, Y_OFF_Q, Y_OFF_S, Y_C1, Y_C2, Y_COOL, Y_T2, Y_P2, Y_IM, Y_EM,
- Y_LCOMP, Y_N) = range(14)
+ Y_LCOMP, Y_IR, Y_N) = range(15)
 
 # --- scalar states (offset lay[Y_OFF_S]) ---------------------------------------------------
 (S_OMEGA, S_TH, S_WG, S_N, S_IVO, S_EVC,          # turbo [rad/s], actuator positions
@@ -186,8 +186,21 @@ def build_arrays(eng: EngineDefinition):
         i_cool = i_t2 = i_p2 = len(cells)
         cells.append([v.boost_m3, ic.heat_w_k, ic.coolant_k])
         links[i_comp_link][L_LOSS] = c_cool
+    # manifold: the plenum (p_im / T_im sensors, throttle inflow) and, with gas dynamics,
+    # the runners + ports the cylinders draw from
     i_im = len(cells)
-    cells.append([v.manifold_m3, _heat_scale(hot, ht.manifold_w_k), ht.manifold_wall_k])
+    f_run = gd.manifold_runner_fraction if gd.enabled else 0.0
+    if f_run > 0.0:
+        v_pl, v_run = v.manifold_m3 * (1.0 - f_run), v.manifold_m3 * f_run
+        cells.append([v_pl, _heat_scale(hot, ht.manifold_w_k * (1.0 - f_run)), ht.manifold_wall_k])
+        i_ir = len(cells)
+        # its wall temperature is the port-wall state when that is modelled (integrator)
+        cells.append([v_run, _heat_scale(hot, ht.runner_w_k), ht.manifold_wall_k])
+        a_run = v_run / gd.runner_length_m
+        add_link(i_im, i_ir, 0.5 * gd.runner_length_m, a_run, pipe_loss(0.5 * gd.runner_length_m, a_run))
+    else:
+        cells.append([v.manifold_m3, _heat_scale(hot, ht.manifold_w_k), ht.manifold_wall_k])
+        i_ir = i_im
     i_em = len(cells)
     cells.append([v.exhaust_manifold_m3, 0.0, 0.0])  # exhaust wall is a state (S_TW_EM)
 
@@ -199,6 +212,7 @@ def build_arrays(eng: EngineDefinition):
     lay[Y_OFF_E], lay[Y_OFF_Q], lay[Y_OFF_S] = nc, 2 * nc, 2 * nc + nl
     lay[Y_C1], lay[Y_C2], lay[Y_COOL], lay[Y_T2] = n1 - 1, n1, i_cool, i_t2
     lay[Y_P2], lay[Y_IM], lay[Y_EM], lay[Y_LCOMP] = i_p2, i_im, i_em, i_comp_link
+    lay[Y_IR] = i_ir
     return P, cells_a, links_a, lay
 
 

@@ -130,7 +130,7 @@ def state_summary(ce: CompiledEngine, x: np.ndarray) -> dict[str, float]:
         "eta_v": float(x[s + L.S_ETAV]),
         "m1_kg": float(m[:c1 + 1].sum()),
         "m2_kg": float(m[c2:im].sum()),
-        "m3_kg": float(m[im]),
+        "m3_kg": float(m[im:int(lay[L.Y_IR]) + 1].sum()),
         "compressor_power_w": float(x[s + L.S_P_C]),
         "turbine_power_w": float(x[s + L.S_P_T]),
     }
@@ -159,7 +159,10 @@ def read_truth(x, cells, lay, out):
         m2 += x[i]
     out[4] = m1
     out[5] = m2
-    out[6] = x[im]
+    m3 = 0.0
+    for i in range(im, lay[L.Y_IR] + 1):
+        m3 += x[i]
+    out[6] = m3
     out[7] = L.R_AIR * x[nc + im] / cells[im, L.C_V]
     out[8] = x[nc + im] / x[im]
     out[9] = x[nc + c1] / x[c1]

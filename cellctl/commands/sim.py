@@ -132,3 +132,37 @@ def bench_sim(
         v = res[key]
         tab.add_row(escape(label), f"{v:.4g}" if isinstance(v, float) else str(v))
     Console().print(tab)
+
+
+@sim_app.command("fidelity")
+def sim_fidelity(
+    engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: gtdi_1l0)"),
+    as_json: bool = typer.Option(False, "--json", help="print the figures as JSON"),
+) -> None:
+    """What the simulated engine leaves to the observer: MAF, observer and DRA errors."""
+    from rich.console import Console
+
+    from simulator import load_engine
+    from simulator.fidelity import fidelity_table
+
+    eng = load_engine(engine)
+    err = Console(stderr=True)
+    with err.status("simulating dual-ramp sweeps...") as status:
+        rows = fidelity_table(eng, progress=lambda text: status.update(f"simulating {text}..."))
+    if as_json:
+        typer.echo(json.dumps(rows, indent=1))
+        return
+    from rich.markup import escape
+    from rich.table import Table
+
+    tab = Table(title=f"{eng.name}: dual-ramp sweeps, noise-free instruments")
+    for name in ("speed [rpm]", "p_im [bar]", "ramp [s]", "MAF error [%]",
+                 "mass observer error [%]", "DRA true eta_v vs steady [%]", "tracking [kPa]"):
+        tab.add_column(escape(name), justify="right")
+    for r in rows:
+        tab.add_row(f"{r['speed_rpm']:g}", f"{r['p_min_pa'] / 1e5:g}-{r['p_max_pa'] / 1e5:g}",
+                    f"{r['t_ramp_s']:g}", f"{100 * r['maf_error_peak']:.2f}",
+                    f"{100 * r['mass_observer_error_peak']:.2f}",
+                    f"{100 * r['dra_true_eta_v_error_max']:.3f}",
+                    f"{r['p_im_tracking_error_max_pa'] / 1e3:.1f}")
+    Console(width=max(Console().width, 120)).print(tab)
