@@ -102,7 +102,18 @@ def _hms(seconds: float | None) -> str:
     return f"{s // 3600} h {s % 3600 // 60:02d} min" if s >= 3600 else f"{s // 60} min {s % 60:02d} s"
 
 
-def _map_section(state: CampaignState, fig_dir: Path, method: str) -> tuple[str, list[Path]]:
+def _csv_link(state: CampaignState, eta_map, method: str, html_dir: Path, embed: bool) -> str:
+    """Write the map's tidy CSV beside the report and link it (a data URI when embedding)."""
+    from cellctl.export import export_grid, resample_map
+
+    path = html_dir / f"eta_v_{method}.csv"
+    export_grid(resample_map(eta_map), "csv", path,
+                header={"campaign": state.name, "state_dir": str(state.state_dir), "method": method})
+    href = ("data:text/csv;base64," + base64.b64encode(path.read_bytes()).decode()) if embed else path.name
+    return f"<a download='{_e(path.name)}' href='{_e(href)}'>{_e(path.name)}</a>"
+
+
+def _map_section(state: CampaignState, fig_dir: Path, method: str, embed: bool = False) -> tuple[str, list[Path]]:
     from cellctl.report.figures import map_figures
 
     if not state.map_results():
@@ -127,6 +138,8 @@ def _map_section(state: CampaignState, fig_dir: Path, method: str) -> tuple[str,
                      f"<img alt='eta_v curves IVO {cp[0]:g} EVC {cp[1]:g}' "
                      f"src='{_img_src(curves, fig_dir, True)}'></div>")
     sd = _e(state.state_dir)
+    parts.append(f"<p>The map as a tidy CSV, every cell flagged (measured / empty): "
+                 f"{_csv_link(state, eta_map, method, fig_dir.parent, embed)}.</p>")
     parts.append("<p>Export for calibration tools: <code>cellctl export " + sd + " --format dcm</code>, "
                  "<code>--format cdfx</code> or <code>--format csv</code> (empty cells are flagged in "
                  "the CSV and refused in DCM/CDFX unless <code>--fill nearest-p</code>).</p>")
@@ -259,7 +272,7 @@ def build_report(state_dir, out: str | Path | None = None, progress=None, embed:
     fig_dir = html_path.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     figs = _sweep_figures(state, fig_dir, progress)
-    map_html, _ = _map_section(state, fig_dir, method)
+    map_html, _ = _map_section(state, fig_dir, method, embed)
     acc = accounting(state)
     c = state.campaign
     when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")

@@ -196,3 +196,13 @@ def test_accounting_against_every_reference_method(state_dir, report):
     assert rows["dual_slow_ramp"]["t_ref_s"] == pytest.approx(3 * (2 * 10 + 0 + 2 * 1200))
     assert rows["single_slow_ramp"]["t_ref_s"] == pytest.approx(3 * (10 + 1200 + 0))
     assert "<table id='accounting'>" in report[1] and "dual slow ramp" in report[1]
+
+
+def test_report_links_the_map_csv_with_the_gap_flagged(report):
+    import pandas as pd
+
+    path, text, p = report
+    assert "eta_v_observer.csv" in p.links
+    csv = pd.read_csv(path.parent / "eta_v_observer.csv", comment="#")
+    assert set(csv[csv.flag == "empty"].speed_rpm) >= {3000.0}
+    assert (csv[csv.speed_rpm == 3000].flag == "empty").all()
