@@ -94,6 +94,7 @@ class Daemon:
         self.state_dir = campaign.state_path(state_dir).resolve()
         self.adapter_kind = adapter_kind or campaign.adapter.kind
         self.pace = pace or campaign.adapter.pace
+        self._pace_explicit = pace is not None or "pace" in campaign.adapter.model_fields_set
         try:
             self.pace_factor = parse_pace(self.pace)
         except ValueError as exc:
@@ -258,6 +259,8 @@ class Daemon:
             first = self.journal.next_pending()
             if first is not None:
                 opts.setdefault("speed_rpm", first.speed_rpm)
+        elif self._pace_explicit:
+            opts.setdefault("pace", self.pace)  # a real cell keeps its adapter's own default
         opts.setdefault("control_period_s", 1.0 / self.campaign.sweeps.sample_rate_hz)
         try:
             return make_adapter(self.adapter_kind, **opts).open()

@@ -234,3 +234,49 @@ def test_separate_worker_down_for_part_of_the_campaign(tmp_path, free_port):
     assert workers[0] == "w1" and workers.count("w2") == waiting
     assert len(j.events(kind="sweep_analysed")) == 3
     assert len(list((sd / "results").glob("*.json"))) == 3
+
+
+def test_campaign_through_the_zenoh_adapter_and_a_gateway_process(tmp_path, free_port):
+    """`--adapter zenoh`: the simulated engine is served by `cellctl sim-gateway` in another process."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        gw_port = s.getsockname()[1]
+    extra = f'[adapter]\nkind = "zenoh"\noptions = {{ cell_id = "gw{gw_port}", connect = ["tcp/127.0.0.1:{gw_port}"] }}\n'
+    camp = campaign(tmp_path, free_port, speeds=(3000,), extra=extra)
+    gw = subprocess.Popen([sys.executable, "-m", "cellctl.cli", "sim-gateway", "--listen",
+                           f"tcp/127.0.0.1:{gw_port}", "--cell-id", f"gw{gw_port}"], cwd=ROOT,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        res = subprocess.run([sys.executable, "-m", "cellctl.cli", "run", str(camp), "--no-report",
+                              "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stdout + res.stderr
+    finally:
+        gw.terminate()
+        try:
+            gw.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            gw.kill()
+            gw.wait(timeout=10)
+    j = Journal.open(tmp_path / "state", readonly=True)
+    (s,) = j.sweeps()
+    assert s.status == "analysed"
+    res = json.loads(Path(s.result_path).read_text())["result"]
+    assert res["metadata"]["adapter"] == "zenoh"
+    assert res["quality"]["dra_coverage_fraction"] > 0.5
+
+
+def test_demo_command_end_to_end(tmp_path):
+    """The README's first command: every sweep analysed and within the measure of success."""
+    res = subprocess.run([sys.executable, "-m", "cellctl.cli", "demo", "--state-dir",
+                          str(tmp_path / "demo")], cwd=ROOT, capture_output=True, text=True,
+                         timeout=290, env={**os.environ, "COLUMNS": "120"})
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "demo completed" in res.stdout and "eta_v curves" in res.stdout
+    j = Journal.open(tmp_path / "demo", readonly=True)
+    sweeps = j.sweeps()
+    assert len(sweeps) == 4 and all(s.status == "analysed" for s in sweeps)
+    for s in sweeps:
+        obs = json.loads(Path(s.result_path).read_text())["result"]["errors"]["observer"]["dra"]
+        assert obs["rmse_pct"] < 1.0 and obs["mae_pct"] < 2.0, (s.sweep_id, obs)
