@@ -12,6 +12,7 @@ Protocol (JSON payloads, all keys under ``cell/<id>/``)::
                                                             result: SweepResult.to_dict() | error}
     sweeps/<sweep_id>/acked      put, daemon -> workers   {sweep_id}  (result stored)
     outbox                       query, worker -> daemon  -> [recorded payloads not yet acked]
+    sweeps/<sweep_id>/recording  query, worker -> daemon  -> the MDF4 file's bytes
     workers/<name>               liveliness token of each worker
 
 Delivery is at-least-once: the daemon re-publishes every unacknowledged entry every
@@ -26,8 +27,9 @@ idempotent per sweep id, so a duplicate delivery never counts twice. A worker ke
 its recent results and re-sends one when the same sweep is offered again (the daemon
 may have missed the first answer while restarting), without analysing it twice.
 
-The recording travels as a path: workers need the state directory on a shared
-filesystem (or run in the daemon, the default).
+The recording travels as a path; a worker that cannot read that path (another machine,
+no shared filesystem) fetches the file's bytes from the daemon with the ``recording``
+query, so a worker needs nothing but the zenoh network.
 """
 
 from __future__ import annotations
@@ -123,6 +125,7 @@ class Outbox:
             s.declare_subscriber(key(c, "sweeps", "*", "analysed"), self._on_analysed),
             s.declare_queryable(key(c, "sweeps", "*", "claim"), self._on_claim),
             s.declare_queryable(key(c, "outbox"), self._on_outbox_query),
+            s.declare_queryable(key(c, "sweeps", "*", "recording"), self._on_recording_query),
             s.liveliness().declare_subscriber(key(c, "workers", "*"), self._on_worker_liveliness),
         ]
         self._thread = threading.Thread(target=self._loop, name="outbox", daemon=True)
@@ -200,6 +203,17 @@ class Outbox:
         for e in self.journal.outbox(pending_only=True):
             msgs.append(self._message(self.journal.sweep(e.sweep_id), e))
         query.reply(key(self.cell_id, "outbox"), json.dumps(msgs))
+
+    def _on_recording_query(self, query) -> None:
+        sid = _sweep_id_of(query.key_expr)
+        try:
+            row = self.journal.sweep(sid) if sid else None
+        except KeyError:
+            row = None
+        if row is None or not row.recording_path or not Path(row.recording_path).is_file():
+            query.reply_err(json.dumps({"error": f"no recording for sweep {sid}"}))
+            return
+        query.reply(str(query.key_expr), Path(row.recording_path).read_bytes())
 
     def _on_worker_liveliness(self, sample) -> None:
         import zenoh
@@ -367,13 +381,17 @@ class Worker:
     """
 
     def __init__(self, session, cell_id: str, name: str, analyze: Callable[[dict], dict] | None = None,
-                 cache_size: int = 64, claim_timeout_s: float = 5.0):
+                 cache_size: int = 64, claim_timeout_s: float = 5.0, fetch: str = "auto"):
         self.session = session
         self.cell_id = cell_id
         self.name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
         self.analyze = analyze or default_analyze
         self._token = None
         self.claim_timeout_s = claim_timeout_s
+        if fetch not in ("auto", "always"):
+            raise ValueError(f"fetch must be 'auto' or 'always', not {fetch!r}")
+        self.fetch = fetch  # auto: fetch the recording over zenoh only if its path is not readable
+        self.fetched_count = 0
         self._queue: queue.Queue = queue.Queue()
         self._queued: set[str] = set()
         self._done: OrderedDict[str, dict] = OrderedDict()  # sweep_id -> analysed message
@@ -448,6 +466,13 @@ class Worker:
             log.info("claim of %s failed: %s", sid, exc)
         return False
 
+    def _fetch_recording(self, sid: str) -> bytes:
+        for reply in self.session.get(key(self.cell_id, "sweeps", sid, "recording"), timeout=60.0):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            raise RuntimeError(reply.err.payload.to_bytes().decode(errors="replace"))
+        raise RuntimeError(f"recording of {sid}: no reply from the daemon")
+
     def _loop(self) -> None:
         while not self._stop.is_set():
             msg = self._queue.get()
@@ -469,11 +494,23 @@ class Worker:
         if not self._claim(sid):
             return
         reply = {"sweep_id": sid, "attempt": msg.get("attempt"), "worker": self.name}
+        tmp_dir = None
         try:
+            if self.fetch == "always" or not Path(str(msg.get("recording_path"))).is_file():
+                import tempfile
+
+                tmp_dir = tempfile.TemporaryDirectory(prefix="cellctl-worker-")
+                local = Path(tmp_dir.name) / Path(str(msg["recording_path"])).name
+                local.write_bytes(self._fetch_recording(sid))
+                msg = {**msg, "recording_path": str(local)}
+                self.fetched_count += 1
             result = self.analyze(msg)
             reply.update(ok=True, result=result, summary=summarise(result))
         except Exception as exc:  # a bad recording is the sweep's failure, not the worker's
             reply.update(ok=False, error=f"{type(exc).__name__}: {exc}")
+        finally:
+            if tmp_dir is not None:
+                tmp_dir.cleanup()
         self.analysed_count += 1
         if reply["ok"]:  # a failed try is not cached: the next offer tries again
             self._done[sid] = reply

@@ -270,17 +270,23 @@ _make_cmd("skip", "Skip the current (or next) sweep.")
 def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect: str = ConnectOpt,
                name: str = typer.Option(None, "--name", help="worker name (default host-pid)"),
                count: int = typer.Option(1, "--count", min=1, max=16, help="analysis threads"),
-               duration: float = typer.Option(None, "--duration", help="exit after this many seconds")) -> None:
+               duration: float = typer.Option(None, "--duration", help="exit after this many seconds"),
+               fetch: str = typer.Option("auto", "--fetch", help="auto: read the recording from its "
+                                         "path if visible here, else fetch it over zenoh; always: "
+                                         "always fetch it")) -> None:
     """Analyse recorded sweeps of a cell (sweeps.analyze_sweep) as a separate process."""
     import socket
 
     from adapters.zenoh_session import DEFAULT_CELL_ENDPOINT, open_session
     from cellctl.bridge import Worker
 
+    if fetch not in ("auto", "always"):
+        raise UserError(f"--fetch: {fetch!r} is not one of auto, always")
     endpoint = connect or DEFAULT_CELL_ENDPOINT
     base = name or f"{socket.gethostname()}-{os.getpid()}"
     session = open_session(connect=[endpoint])
-    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}") for i in range(count)]
+    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}", fetch=fetch)
+               for i in range(count)]
     for w in workers:
         w.start()
     console = _console()
@@ -295,7 +301,8 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
         for w in workers:
             w.stop()
         session.close()
-        console.print(f"worker {base}: {sum(w.analysed_count for w in workers)} sweeps analysed")
+        console.print(f"worker {base}: {sum(w.analysed_count for w in workers)} sweeps analysed, "
+                      f"{sum(w.fetched_count for w in workers)} recordings fetched over zenoh")
 
 
 @app.command("demo")

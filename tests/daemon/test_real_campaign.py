@@ -199,10 +199,10 @@ def test_separate_worker_down_for_part_of_the_campaign(tmp_path, free_port):
                           "--no-worker", "--no-report", "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True)
 
-    def worker(name):
+    def worker(name, *extra):
         return subprocess.Popen([sys.executable, "-m", "cellctl.cli", "worker", "--cell", cell,
                                  "--connect", f"tcp/127.0.0.1:{free_port}", "--name", name,
-                                 "--duration", "120"], cwd=ROOT, stdout=subprocess.PIPE,
+                                 "--duration", "120", *extra], cwd=ROOT, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
     procs = [d]
     try:
@@ -219,10 +219,13 @@ def test_separate_worker_down_for_part_of_the_campaign(tmp_path, free_port):
         waiting = len(j.outbox())
         assert waiting >= 1 and j.counts()["analysed"] == 3 - waiting
         assert all(e.offers >= 1 for e in j.outbox())
-        w2 = worker("w2")
+        w2 = worker("w2", "--fetch", "always")  # as if on a machine without the state dir
         procs.append(w2)
         out, _ = d.communicate(timeout=120)
         assert d.returncode == 0, out
+        w2.send_signal(signal.SIGINT)
+        w2_out, _ = w2.communicate(timeout=30)
+        assert f"{waiting} sweeps analysed, {waiting} recordings fetched over zenoh" in w2_out, w2_out
     finally:
         for q in procs:
             if q.poll() is None:
