@@ -64,7 +64,7 @@ class StabilityCriteria:
     """
 
     window_s: float = 2.0
-    speed_range_rpm: float = 40.0
+    speed_range_rpm: float = 15.0
     speed_tolerance_rpm: float = 25.0
     p_im_tolerance_pct: float = 1.0
     p_im_tolerance_min_pa: float = 800.0

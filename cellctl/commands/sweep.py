@@ -141,7 +141,7 @@ def sweep_command(
     p_amb_pa = float(getattr(getattr(eng, "ambient", None), "p_amb_pa", 101325.0))
     limits = LimitConfig.for_engine(eng)
     if p_max_kpa is None:
-        p_max_pa = default_p_max_pa(eng, speed, limits)
+        p_max_pa = default_p_max_pa(eng, speed, limits, 1e3 * dp_th_kpa, ivo, evc)
     else:
         p_max_pa = 1e3 * _positive("p-max", p_max_kpa)
     try:
@@ -212,10 +212,14 @@ def sweep_command(
         raise typer.Exit(1)
 
 
-def default_p_max_pa(engine, speed_rpm: float, limits) -> float:
-    """High pressure of a sweep when none is given: the engine's full-load curve at this
-    speed, kept 15 kPa below the manifold-pressure abort limit."""
+def default_p_max_pa(engine, speed_rpm: float, limits, dp_th_pa: float | None = None,
+                     ivo_deg=None, evc_deg=None) -> float:
+    """High pressure of a sweep when none is given [Pa]: the engine's full-load curve at
+    this speed, kept 15 kPa below the manifold-pressure abort limit, and within what the
+    engine holds at steady state here (5 % below it, so the wastegate keeps authority)."""
     import numpy as np
+
+    from cellctl.control.feedforward import max_steady_p_im_pa
 
     lim = getattr(engine, "limits", None)
     p = 2.0e5
@@ -224,7 +228,10 @@ def default_p_max_pa(engine, speed_rpm: float, limits) -> float:
         p = float(np.interp(speed_rpm, fl.speed_rpm, fl.p_im_max_pa))
     if limits.p_im_max_pa.abort_sweep is not None:
         p = min(p, limits.p_im_max_pa.abort_sweep - 15e3)
-    return p
+    if dp_th_pa is None:
+        dp_th_pa = float(getattr(getattr(engine, "control", None), "dp_th_default_pa", 10e3))
+    reach = max_steady_p_im_pa(engine, speed_rpm, dp_th_pa=dp_th_pa, ivo_deg=ivo_deg, evc_deg=evc_deg)
+    return min(p, 0.95 * reach, reach - 5e3)
 
 
 def _bench_sweep(eng, speed: float, ramp: float, controller: str, hold: float, seed: int = 0,

@@ -338,3 +338,19 @@ def maps_from_recording(df, *, speed_bin_rpm: float = 250.0, p_bin_pa: float = 5
     return FeedForwardMaps(Map2D(speeds, p_grid, _fill_rows(th)),
                            Map2D(speeds, b_grid, _fill_rows(wg)), source=source,
                            info={"p_ambient_pa": p_amb})
+
+
+def max_steady_p_im_pa(engine, speed_rpm: float, *, dp_th_pa: float = 0.0, ivo_deg=None, evc_deg=None,
+                       p_hi_pa: float = 3.0e5, steady_curve=None) -> float:
+    """Highest manifold pressure the engine holds at steady state at this speed [Pa].
+
+    At low speed the turbocharger cannot reach the full-load curve even with the
+    wastegate shut; a sweep whose ``p_max`` lies beyond this can only saturate the
+    actuators. The steady solver reports the pressure it got to for an unreachable
+    target, so the largest ``p_im_pa`` of a curve up to ``p_hi_pa`` is the answer.
+    """
+    if steady_curve is None:
+        from simulator import steady_curve
+    p = np.linspace(0.9e5, p_hi_pa, 12)
+    df = steady_curve(engine, float(speed_rpm), p, ivo_deg=ivo_deg, evc_deg=evc_deg, dp_th_pa=dp_th_pa)
+    return float(np.nanmax(df["p_im_pa"].to_numpy(float)))

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from cellctl.control.airpath import GAINS_FILE, AirPathGains, load_gains
+from cellctl.control.feedforward import max_steady_p_im_pa
 from cellctl.control.pid import PidGains
 
 FAILED_COST = 1000.0
@@ -123,6 +124,8 @@ def default_tuning_sweeps(engine, speeds_rpm: Sequence[float] = (2000.0, 4000.0)
     for n in speeds_rpm:
         p_max = min(float(np.interp(n, lim.full_load.speed_rpm, lim.full_load.p_im_max_pa)),
                     lim.p_im_max_pa - 15e3)
+        reach = max_steady_p_im_pa(engine, n, dp_th_pa=float(engine.control.dp_th_default_pa))
+        p_max = min(p_max, 0.95 * reach, reach - 5e3)
         out.append(DualRampSweep(p_min_pa=35e3, p_max_pa=p_max, t_ramp_s=ramp_s, speed_rpm=n,
                                  t_low_s=1.5, t_high_s=1.5, smoothing=0.2, p_ambient_pa=p_amb,
                                  dp_th_pa=float(engine.control.dp_th_default_pa)))
