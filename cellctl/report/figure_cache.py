@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from cellctl.report.state import CampaignState, load_state
+from cellctl.report.state import CampaignState, _resolve, load_state
 
 log = logging.getLogger("cellctl.report")
 
@@ -43,8 +43,8 @@ def _entry_figures(state: CampaignState, e, fig_dir: Path) -> dict[str, Path]:
     if rec is not None:
         kinds = ["tracking", "actuators"] + kinds
     paths = {k: fig_dir / f"{e.sweep_id}_{k}.png" for k in kinds}
-    src = Path(e.row.result_path) if e.row.result_path else state.state_dir / "results" / f"{e.sweep_id}.json"
-    src = src if src.is_absolute() else state.state_dir / src
+    src = _resolve(state.state_dir, e.row.result_path, "results") or \
+        state.state_dir / "results" / f"{e.sweep_id}.json"
     newest = max([p.stat().st_mtime for p in (src, rec) if p is not None and p.is_file()] or [0])
     if all(p.is_file() and p.stat().st_mtime >= newest for p in paths.values()):
         return paths

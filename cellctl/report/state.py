@@ -108,17 +108,25 @@ class CampaignState:
         return ", ".join(f"{n} {k}" for k, n in self.counts.items() if n) or "no sweeps"
 
 
-def _resolve(state_dir: Path, p: str | None) -> Path | None:
+def _resolve(state_dir: Path, p: str | None, subdir: str) -> Path | None:
+    """A path from the journal; a state directory copied elsewhere still finds its files.
+
+    The daemon stores absolute paths; when the directory was moved (say, copied from
+    the cell PC to a laptop) the same file name under ``state_dir/subdir`` is used.
+    """
     if not p:
         return None
     path = Path(p)
-    return path if path.is_absolute() else state_dir / path
+    if not path.is_absolute():
+        return state_dir / path
+    moved = state_dir / subdir / path.name
+    return moved if not path.exists() and moved.exists() else path
 
 
 def _load_result(state_dir: Path, row):
     from sweeps.analysis import SweepResult
 
-    path = _resolve(state_dir, row.result_path) or state_dir / "results" / f"{row.sweep_id}.json"
+    path = _resolve(state_dir, row.result_path, "results") or state_dir / "results" / f"{row.sweep_id}.json"
     if not path.is_file():
         return None, f"result file missing: {path.name}"
     try:
@@ -186,7 +194,7 @@ def load_state(state_dir: str | Path) -> CampaignState:
             result, problem = _load_result(state_dir, row)
         verdict, reason = _verdict(row, result, problem)
         entries.append(SweepEntry(row, result, verdict, reason, attempts.get(row.sweep_id, []),
-                                  _resolve(state_dir, row.recording_path)))
+                                  _resolve(state_dir, row.recording_path, "recordings")))
     return CampaignState(state_dir, campaign, entries, events, counts)
 
 

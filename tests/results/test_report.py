@@ -206,3 +206,19 @@ def test_report_links_the_map_csv_with_the_gap_flagged(report):
     csv = pd.read_csv(path.parent / "eta_v_observer.csv", comment="#")
     assert set(csv[csv.flag == "empty"].speed_rpm) >= {3000.0}
     assert (csv[csv.speed_rpm == 3000].flag == "empty").all()
+
+
+def test_a_state_directory_copied_elsewhere_still_finds_its_recordings(tmp_path):
+    import shutil
+
+    from tests.results.conftest import build_state_dir
+
+    original = build_state_dir(tmp_path / "cell-pc")
+    copy = tmp_path / "laptop" / "campaign"
+    shutil.copytree(original, copy)
+    shutil.rmtree(original)  # the journal still names the old absolute paths
+    st = load_state(copy)
+    assert all(e.recording.parent == copy / "recordings" for e in st.entries
+               if e.recording is not None and e.recording.exists())
+    build_report(copy)
+    assert len(list((copy / "report" / "figures").glob("*_tracking.png"))) == 3
