@@ -9,11 +9,17 @@ is analysed.
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 from cellctl.report.state import CampaignState, _resolve, load_state
 
 log = logging.getLogger("cellctl.report")
+
+
+def file_stem(sweep_id: str) -> str:
+    """A sweep id as a safe file-name stem (ids are operator-chosen in real campaigns)."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", str(sweep_id)).lstrip(".") or "sweep"
 
 
 def _recompute_traces(entry, df) -> None:
@@ -42,7 +48,8 @@ def _entry_figures(state: CampaignState, e, fig_dir: Path) -> dict[str, Path]:
     rec = e.recording if e.recording is not None and e.recording.is_file() else None
     if rec is not None:
         kinds = ["tracking", "actuators"] + kinds
-    paths = {k: fig_dir / f"{e.sweep_id}_{k}.png" for k in kinds}
+    stem = file_stem(e.sweep_id)
+    paths = {k: fig_dir / f"{stem}_{k}.png" for k in kinds}
     src = _resolve(state.state_dir, e.row.result_path, "results") or \
         state.state_dir / "results" / f"{e.sweep_id}.json"
     newest = max([p.stat().st_mtime for p in (src, rec) if p is not None and p.is_file()] or [0])
@@ -61,7 +68,7 @@ def _entry_figures(state: CampaignState, e, fig_dir: Path) -> dict[str, Path]:
     if df is not None and e.result.traces is None:
         _recompute_traces(e, df)
     try:
-        return sweep_figures(df, e.result, fig_dir, stem=e.sweep_id)
+        return sweep_figures(df, e.result, fig_dir, stem=stem)
     except Exception as exc:  # noqa: BLE001 - one odd sweep must not cost the whole report
         log.warning("figures of %s failed: %s", e.sweep_id, exc)
         e.reason = f"{e.reason}; figures failed ({type(exc).__name__}: {exc})".lstrip("; ")

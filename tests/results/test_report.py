@@ -222,3 +222,18 @@ def test_a_state_directory_copied_elsewhere_still_finds_its_recordings(tmp_path)
                if e.recording is not None and e.recording.exists())
     build_report(copy)
     assert len(list((copy / "report" / "figures").glob("*_tracking.png"))) == 3
+
+
+def test_every_in_page_link_has_its_target(report):
+    _, text, p = report
+    ids = set(re.findall(r"id='([^']+)'", text)) | set(re.findall(r'id="([^"]+)"', text))
+    anchors = [h[1:] for h in p.links if h.startswith("#")]
+    assert anchors and all(a in ids for a in anchors)
+
+
+def test_sweep_ids_are_made_safe_as_file_names():
+    from cellctl.report.figure_cache import file_stem
+
+    assert file_stem("n3000_ivo10_evc10") == "n3000_ivo10_evc10"
+    assert file_stem("../etc/passwd") == "_etc_passwd"
+    assert file_stem("a b/c") == "a_b_c"
