@@ -301,7 +301,7 @@ def bench_control(
     if json_out:
         print(_json.dumps(rows, indent=1))
         return
-    t = Table(title=f"air-path control on {eng.name}: smoothing 0.2, p_im 30 kPa .. full load, pace max")
+    t = Table(title=f"air-path control on {eng.name}: smoothing 0.2, p_im 30 kPa .. reachable full load, pace max")
     for col in ("rpm", "ramp s", "loop", "status", "RMS err %rng", "max err %rng",
                 "up kPa/s", "down kPa/s", "asym %", "stall %"):
         t.add_column(col, justify="right", no_wrap=True)
