@@ -127,6 +127,8 @@ class Daemon:
         self.plan = build_plan(self.campaign)
         self.plan.check()
         sd = self.state_dir
+        sd.mkdir(parents=True, exist_ok=True)
+        self._lock_state_dir(sd)
         (sd / "recordings").mkdir(parents=True, exist_ok=True)
         (sd / "results").mkdir(parents=True, exist_ok=True)
         self.journal = Journal.open(sd)
@@ -145,6 +147,34 @@ class Daemon:
         notes += [f"re-queued lost quality re-run {r}" for r in requeue_missed(self.journal, c.quality)]
         self.credential = ensure_credential(c, sd)
         return notes
+
+    def _lock_state_dir(self, sd: Path) -> None:
+        """One daemon per state directory: an flock that dies with the process (kill -9 too)."""
+        import fcntl
+
+        fh = open(sd / "daemon.lock", "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            other = fh.read().strip() or "?"
+            fh.close()
+            raise UserError(f"{sd}: another daemon (pid {other}) is running on this state directory")
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        self._lock_file = fh  # held until this process exits
+
+    def release(self) -> None:
+        """Release the state directory (the process exiting does it too)."""
+        fh = getattr(self, "_lock_file", None)
+        if fh is not None:
+            fh.close()
+            self._lock_file = None
+        if self.journal is not None:
+            self.journal.close()
+            self.journal = None
 
     # -- events and status -----------------------------------------------------------------
     def publish(self, kind: str, message: str, data: dict | None = None) -> None:

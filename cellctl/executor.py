@@ -8,7 +8,8 @@ States (bluesky's RunEngine, reduced to what a test cell needs)::
                     running --limit trip with on_trip = stop_campaign--> failed
 
 Sweep boundaries are the checkpoints: suspenders and operator requests are acted on
-there. A dual ramp is atomic: a pause, suspender, skip or abort *during* a sweep stops
+there. An attempt that fails while a suspender condition holds (its sensor went stale,
+the link dropped) is discarded and re-run after the condition clears, not failed. A dual ramp is atomic: a pause, suspender, skip or abort *during* a sweep stops
 that attempt (``should_abort`` is polled by the sweep runner every control period),
 the attempt is kept in the journal as ``discarded`` and the sweep is re-run from the
 start on resume (skip: marked skipped instead).
@@ -299,6 +300,13 @@ class Executor:
                 self.journal.discard_attempt(row.sweep_id, attempt, why)
                 self._publish("sweep_discarded", f"{row.sweep_id}: attempt {attempt} discarded ({why})",
                               {"sweep_id": row.sweep_id, "attempt": attempt, "reason": why})
+        elif not outcome.stop_campaign and self._observe():
+            # The attempt failed *because* of a condition a suspender covers (sensor stale,
+            # link lost): that is the cell's pause, not the sweep's failure. Re-run it later.
+            why = f"{outcome.reason or 'failed'}; suspended: " + "; ".join(self.suspenders.reasons)
+            self.journal.discard_attempt(row.sweep_id, attempt, why)
+            self._publish("sweep_discarded", f"{row.sweep_id}: attempt {attempt} discarded ({why})",
+                          {"sweep_id": row.sweep_id, "attempt": attempt, "reason": why})
         else:
             reason = outcome.reason or "failed"
             self.journal.fail_sweep(row.sweep_id, attempt, reason)

@@ -114,3 +114,21 @@ def test_kill_9_at_several_points_loses_nothing_and_counts_nothing_twice(tmp_pat
     interrupted = [a for a in j.attempts() if a.outcome == "interrupted"]
     assert len(interrupted) >= 2 and len(j.events(kind="sweep_interrupted")) == len(interrupted)
     assert j.campaign().state == "completed"
+
+
+def test_one_daemon_per_state_directory(tmp_path, free_port):
+    import pytest
+
+    from cellctl.daemon import Daemon
+    from cellctl.errors import UserError
+    from tests.daemon.fakes import fake_campaign
+
+    camp = fake_campaign(tmp_path / "st", free_port)
+    first = Daemon(camp)
+    first.prepare()
+    with pytest.raises(UserError, match=r"another daemon \(pid \d+\) is running"):
+        Daemon(camp).prepare()
+    first.release()
+    second = Daemon(camp)
+    second.prepare()  # free again once the first let go (or died)
+    second.release()

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from cellctl.executor import Executor, State
+from cellctl.executor import AttemptOutcome, Executor, State
 from cellctl.journal import Journal
 from cellctl.suspenders import (LimitWarning, Observation, OperatorLock, SensorStale,
                                 SuspenderSet)
@@ -161,3 +161,24 @@ def test_settle_restarts_when_a_condition_returns(tmp_path):
     lock.unlink()
     assert s.update(Observation(1.0)) and s.update(Observation(1.9))
     assert not s.update(Observation(2.0))  # 1.0 s after the *last* clear
+
+
+def test_attempt_failing_because_its_sensor_went_stale_is_rerun_not_failed(tmp_path):
+    cell = FakeCell(sweep_s=0.05)
+    real = cell.run_attempt
+
+    def stale_mid_sweep(task, should_abort, on_progress):
+        if task.sweep_id == "s1" and task.attempt == 1:
+            cell.stale = True  # the limit monitor trips on the frozen sensor
+            return AttemptOutcome("failed", "limit trip: p_im_pa stale for 0.25 s")
+        return real(task, should_abort, on_progress)
+    j, ex, events = make(tmp_path, cell, settle_s=0.2)
+    ex.run_attempt = stale_mid_sweep
+    t, out = run_in_thread(ex)
+    wait_for(lambda: ex.state is State.PAUSED)
+    cell.stale = False
+    t.join(timeout=10)
+    assert out["outcome"] == "completed" and j.counts()["recorded"] == 3
+    a = j.attempts("s1")
+    assert [(x.attempt, x.outcome) for x in a] == [(1, "discarded"), (2, "recorded")]
+    assert "suspended: sensor stale: p_im_pa" in a[0].reason
