@@ -125,6 +125,8 @@ def throttle_angle_for(cda, P):
 def compressor_map(omega, q, p_in, t_in, P, g):
     """Compressor map regression (3.6)-(3.9): PI_c(omega, mdot), dPI/dmdot, eta_c, head.
 
+    The integrator takes T_c,out (3.8) and the power (3.10) from the head and eta_c.
+
     Corrected speed u = N sqrt(T_ref/T_in) / N_ref, corrected flow qn = mdot sqrt(T_in/T_ref)
     (p_ref/p_in) / q_ref. Head  h = PI^((g-1)/g) - 1 = head (u^2 - qn|qn| / q0^2): monotonically
     falling in flow (no surge branch), shut-off head at zero flow, a pure loss at standstill.
@@ -151,10 +153,10 @@ def compressor_map(omega, q, p_in, t_in, P, g):
 
 @njit(cache=True)
 def turbine_efficiency(omega, p_em, t_em, p_es, P):
-    """Turbine efficiency from the blade speed ratio BSR = omega r / c_s, (3.14)-(3.15).
+    """Turbine efficiency (3.14), here from the blade speed ratio BSR = omega r / c_s.
 
     c_s = sqrt(2 cp T_em (1 - (p_es/p_em)^((g-1)/g))); eta_t = eta_max (1 - ((BSR-opt)/opt)^2).
-    Returns (eta_t, expansion term 1 - pr^((g-1)/g)).
+    Returns (eta_t, the expansion term 1 - pr^((g-1)/g) of (3.13) and (3.15)).
     """
     g = P[P_E_GAMMA]
     if p_em <= p_es:
@@ -218,3 +220,37 @@ def port_heating_factor(t_port_k, speed_rpm, P):
     """
     scale = (1000.0 / max(speed_rpm, 100.0)) ** P[P_PW_NEXP]
     return 1.0 - P[P_PW_SENS] * scale * (t_port_k - P[P_PW_BASE]) / 100.0
+
+
+@njit(cache=True)
+def compressor_outlet(t_in, head, eta_c, mdot, g):
+    """Compressor outlet temperature (3.8) and power (3.10) from the head PI^((g-1)/g) - 1.
+
+    T_out = T_in (1 + head / eta_c); P_c = mdot cp T_in head / eta_c (no work for head <= 0
+    or reverse flow).
+    """
+    h = max(head, 0.0)
+    cp = g * R_AIR / (g - 1.0)
+    return t_in * (1.0 + h / eta_c), max(mdot, 0.0) * cp * t_in * h / eta_c
+
+
+@njit(cache=True)
+def turbine_power(mdot_t, t_em, eta_t, expansion, g):
+    """Turbine power (3.15): P_t = mdot_t cp eta_t T_em (1 - (p_es/p_em)^((g-1)/g))."""
+    cp = g * R_AIR / (g - 1.0)
+    return max(mdot_t, 0.0) * cp * eta_t * t_em * expansion
+
+
+@njit(cache=True)
+def shaft_acceleration(p_turbine, p_compressor, omega, inertia, k_friction, omega_floor):
+    """Turbo shaft (3.16)-(3.17): d(omega)/dt = ((P_t - P_c)/omega - k_fr omega) / J.
+
+    Below ``omega_floor`` the power balance is divided by the floor (finite torque at stall).
+    """
+    return ((p_turbine - p_compressor) / max(omega, omega_floor) - k_friction * omega) / inertia
+
+
+@njit(cache=True)
+def speed_density_flow(eta_v, mass_kg, volume_m3, displacement_m3, speed_rpm):
+    """Cylinder air flow (3.43), mdot = eta_v p V_d n / (120 R T), with p/(R T) = m/V."""
+    return eta_v * mass_kg / volume_m3 * displacement_m3 * speed_rpm / 120.0

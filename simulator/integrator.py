@@ -13,7 +13,7 @@ Scheme, per internal step dt (the engine file's ``numerics.dt_s``):
    dE/dt = g*(sum_in q T_in - sum_out q T) + Qdot/cv, Qdot = hA(mdot) (T_w - T), forward Euler;
 4. inertial links with the NEW pressures (symplectic Euler, stable for the acoustic
    modes), friction and the compressor's falling characteristic implicit;
-5. turbo shaft (3.17), exhaust wall temperature, dp_im/dt filter, sensor dynamics.
+5. turbo shaft (3.16)-(3.17), exhaust wall temperature, dp_im/dt filter, sensor dynamics.
 
 ``mode`` 1 ("settle") adds the steady-state solver's controllers and makes the slow
 exhaust-wall temperature algebraic, so a steady point settles in a few simulated seconds.
@@ -27,14 +27,16 @@ import numpy as np
 from numba import njit
 
 from simulator.components import (
-    compressor_map, eta_v_true, exhaust_gas_temperature, incompressible_flow, port_heating_factor,
-    port_wall_settled_k, psi_constants, psi_flow, restriction_flow, throttle_angle_for, throttle_cda, turbine_efficiency,
+    compressor_map, compressor_outlet, eta_v_true, exhaust_gas_temperature, incompressible_flow, port_heating_factor,
+    port_wall_settled_k, psi_constants, psi_flow, restriction_flow, shaft_acceleration,
+    speed_density_flow, turbine_power, throttle_angle_for, throttle_cda, turbine_efficiency,
 )
 from simulator.layout import (
     C_HA, C_TW, C_V, GAMMA_AIR, L_A, L_AOL, L_B, L_LOSS, P_AFR, P_CAM_RATE, P_CAM_TAU, P_DT,
     P_DY_RATE, P_DY_TAU, P_E_CW, P_E_GAMMA, P_E_HA, P_E_HLOSS, P_E_KBP, P_E_QREF, P_EV_LEAD,
-    P_EV_TRANS, P_E_LAG, P_PW_ON, P_PW_TAU, S_TW_PORT, P_FILT_CDA, P_FILT_LIN, P_HT_EXP, P_HT_FLOOR, P_HT_QREF, P_J, P_KFR,
-    P_MAF_TAU, P_NCYL, P_PAMB, P_T_CDA, P_TAMB, P_TC1_TAU, P_TC2_TAU, P_TC_EXP, P_TC_QREF,
+    P_EV_TRANS, P_E_LAG, P_PW_ON, P_PW_TAU, S_TW_PORT, P_FILT_CDA, P_FILT_LIN, P_HT_EXP,
+    P_HT_FLOOR, P_HT_QREF, P_J, P_KFR,
+    P_MAF_TAU, P_PAMB, P_T_CDA, P_TAMB, P_TC1_TAU, P_TC2_TAU, P_TC_EXP, P_TC_QREF,
     P_TCCO_TAU, P_TCEM_TAU, P_TCIM_TAU, P_TH_RATE, P_TH_TAU, P_VD, P_WFLOOR, P_WG_AMAX,
     P_WG_RATE, P_WG_TAU, R_AIR, S_D_EVC, S_D_IVO, S_D_N, S_D_TH, S_D_WG, S_DPDT, S_ETAV,
     S_EVC, S_IVO, S_MAF_F, S_N, S_OMEGA, S_P_C, S_P_ES, S_P_T, S_PI_C, S_Q_AIR, S_Q_CYL,
@@ -90,8 +92,6 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
     ge = P[P_E_GAMMA]
     cv = R_AIR / (g - 1.0)
     cv_e = R_AIR / (ge - 1.0)
-    cp_e = ge * cv_e
-    cp = g * cv
     p_amb, t_amb = P[P_PAMB], P[P_TAMB]
     p = np.empty(nc)
     T = np.empty(nc)
@@ -137,9 +137,7 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             thru[i] = 0.0
         q_c = x[oq + lcomp]
         pi_c, dpi_c, eta_c, head = compressor_map(omega, q_c, p[c1], T[c1], P, g)
-        hpos = max(head, 0.0)
-        t_cout = T[c1] * (1.0 + hpos / eta_c)
-        p_comp = max(q_c, 0.0) * cp * T[c1] * hpos / eta_c
+        t_cout, p_comp = compressor_outlet(T[c1], head, eta_c, q_c, g)
         for l in range(nl):
             a = int(links[l, L_A])
             b = int(links[l, L_B])
@@ -165,7 +163,7 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             tpw = tpw_ss if settle else x[os_ + S_TW_PORT]
             ev *= port_heating_factor(tpw, n, P)
             x[os_ + S_TW_PORT] = tpw + (tpw_ss - tpw) * dt / P[P_PW_TAU]
-        q_cyl = ev * x[ir] * P[P_VD] * n / (120.0 * cells[ir, C_V])
+        q_cyl = speed_density_flow(ev, x[ir], cells[ir, C_V], P[P_VD], n)
         ev = q_cyl * 120.0 * R_AIR * t_im / (p_im * P[P_VD] * max(n, 1e-6))
         dm[ir] -= q_cyl
         dE[ir] -= g * q_cyl * t_run
@@ -252,7 +250,8 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         thru[ip2] += abs(q_th)
         thru[im] += abs(q_th)
 
-        # turbine + wastegate in parallel, exhaust manifold -> exhaust system
+        # turbine (3.11)-(3.12) + wastegate in parallel, exhaust manifold -> exhaust system;
+        # turbine power (3.15)
         p_es = x[os_ + S_P_ES]
         p_em, t_em = p[iem], T[iem]
         cda_wg = P[P_WG_AMAX] * x[os_ + S_WG]
@@ -271,7 +270,7 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         dE[iem] -= ge * q_out * t_em
         x[os_ + S_P_ES] = p_amb + P[P_E_KBP] * q_out * abs(q_out)
         eta_t, expn = turbine_efficiency(omega, p_em, t_em, p_es, P)
-        p_turb = max(q_t, 0.0) * cp_e * eta_t * t_em * expn
+        p_turb = turbine_power(q_t, t_em, eta_t, expn, ge)
 
         # ---- 3. cells --------------------------------------------------------------------
         for i in range(nc):
@@ -297,8 +296,7 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
                 x[oq + l] = (q + dt * aol * (p[a] - p[b])) / (1.0 + dt * aol * damp)
 
         # ---- 5. shaft, filters, sensors --------------------------------------------------
-        w_eff = max(omega, P[P_WFLOOR])
-        omega += dt * ((p_turb - p_comp) / w_eff - P[P_KFR] * omega) / P[P_J]
+        omega += dt * shaft_acceleration(p_turb, p_comp, omega, P[P_J], P[P_KFR], P[P_WFLOOR])
         x[os_ + S_OMEGA] = max(omega, 0.0)
         t_cyc = 120.0 / max(n, 100.0)
         raw = (p[im] - p_im) / dt
