@@ -165,7 +165,10 @@ def build_state_dir(root, with_recordings=True):
         j.finish_recorded(sid, n, rec)
         out = root / "results" / f"{sid}.json"
         out.parent.mkdir(exist_ok=True)
-        out.write_text(json.dumps(res.to_dict()))
+        # the daemon's documented result file: the bridge message around SweepResult.to_dict()
+        out.write_text(json.dumps({"sweep_id": sid, "attempt": n, "worker": "w1", "recording_path": str(rec),
+                                   "summary": {}, "quality_ok": quality_ok, "quality_reason": reason,
+                                   "result": res.to_dict()}))
         j.store_result(sid, n, {"hysteresis_rms_pct": res.quality.hysteresis_rms_pct}, str(out), "w1",
                        quality_ok, reason)
 
