@@ -270,6 +270,20 @@ class Limits(_Section):
     throttle_wot_deg: float = F("throttle angle of wide open [deg]", gt=10.0, le=90.0)
     full_load: FullLoad = F("full-load manifold pressure limit curve")
 
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.idle_rpm < self.speed_max_rpm:
+            raise ValueError("idle_rpm must be < speed_max_rpm")
+        if not self.speed_min_rpm < self.speed_max_rpm:
+            raise ValueError("speed_min_rpm must be < speed_max_rpm")
+        if not self.p_im_min_pa < self.p_im_max_pa:
+            raise ValueError("p_im_min_pa must be < p_im_max_pa")
+        if not self.throttle_idle_deg < self.throttle_wot_deg:
+            raise ValueError("throttle_idle_deg must be < throttle_wot_deg")
+        if max(self.full_load.p_im_max_pa) > self.p_im_max_pa:
+            raise ValueError("full_load.p_im_max_pa must not exceed p_im_max_pa")
+        return self
+
 
 class Control(_Section):
     dp_th_default_pa: float = F("default throttle pressure reserve dp_th of the boost strategy (6.21) [Pa]", ge=0.0, le=1e5)

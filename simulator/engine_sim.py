@@ -101,7 +101,11 @@ class EngineSimulator:
     def reset(self, speed_rpm: float = 3000.0, ivo_deg: float | None = None,
               evc_deg: float | None = None, p_im_pa: float = 50e3,
               dp_th_pa: float | None = None) -> None:
-        """Settle at the operating point (steady state) and set the clock to 0."""
+        """Settle at the operating point (steady state), clear all faults, clock to 0.
+
+        The actuator demands are the settled positions; ``self.steady_point`` is the
+        :class:`SteadyPoint` (``reached`` False if the engine cannot get there).
+        """
         from simulator.steady import steady_state
 
         pt = steady_state(self.eng, speed_rpm, p_im_pa, ivo_deg, evc_deg, dp_th_pa)

@@ -57,6 +57,7 @@ CASES = [
     ("cylinders = 3", "cylinders = \"three\"", "geometry.cylinders:"),
     ("ivo_default_deg = 10.0", "ivo_default_deg = 70.0", "cams: ivo_default_deg must lie in"),
     ("[numerics]", "[numerics", "TOML syntax error"),
+    ("speed_max_rpm = 6500.0", "speed_max_rpm = 700.0", "limits: idle_rpm must be < speed_max_rpm"),
 ]
 
 
