@@ -223,17 +223,26 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
         if on_progress is not None:
             on_progress(frac, ph)
 
-    def guard(m) -> None:
-        """Limits and operator first, every period: react before computing any command."""
+    def guard(m, record=None) -> None:
+        """Limits and operator first, every period: react before computing any command.
+
+        ``record`` stores the measurement that ended the attempt (sweep phase), so the
+        recording shows what tripped.
+        """
         monitor.check(m)
         if monitor.tripped is not None and monitor.tripped.reaction is not Reaction.WARN:
             adapter.safe_state()
+            if record is not None:
+                record(m)
             raise _Stop(FAILED, f"limit trip: {monitor.tripped.reason}")
         why = should_abort()
         if why:
             adapter.safe_state()
+            if record is not None:
+                record(m)
             raise _Stop(ABORTED, str(why))
 
+    interrupted: BaseException | None = None
     try:
         m = adapter.read()
         t_start = m.time_s
@@ -277,6 +286,15 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
         buf = RecordingBuffer(buf_channels, capacity=int(t_total / dt) + 8)
         t0 = m.time_s
         next_progress = 0.0
+
+        def record_last(m_last) -> None:
+            t_last = m_last.time_s - t0
+            p = float(target_at(sweep, t_last))
+            row = dict(m_last.values)
+            row["p_im_target_pa"] = p
+            row["p_boost_target_pa"] = float(boost_target(p, sweep.dp_th_pa, p_amb))
+            buf.append(t_last, row)
+
         if hasattr(ctrl, "set_schedule"):
             def schedule(t_s: float, _amb=p_amb) -> tuple[float, float]:
                 p = float(target_at(sweep, t_s))
@@ -284,7 +302,7 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
 
             ctrl.set_schedule(schedule)
         while True:
-            guard(m)
+            guard(m, record_last)
             v = m.values
             t_rel = m.time_s - t0
             p_tgt, p_boost = _apply(adapter, ctrl, sweep, float(target_at(sweep, t_rel)), p_amb, v, dt, t_rel)
@@ -306,11 +324,13 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
             adapter.safe_state()
         except Exception as exc2:  # noqa: BLE001 - report both, raise neither
             reason += f" (safe state failed too: {exc2})"
-    except BaseException:  # KeyboardInterrupt: safe first, then let it propagate
+    except BaseException as exc:  # KeyboardInterrupt: safe first, keep the data, then propagate
+        interrupted = exc
+        status, reason = ABORTED, f"{phase}: interrupted ({type(exc).__name__})"
         try:
             adapter.safe_state()
-        finally:
-            raise
+        except Exception:  # noqa: BLE001 - the interrupt is what the caller must see
+            pass
 
     # -------------------------------------------------------------------- write
     from cellctl.control.tracking import tracking_metrics
@@ -338,6 +358,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
         except OSError as exc:
             outcome.status = FAILED
             outcome.reason = (reason + "; " if reason else "") + f"recording not written: {exc}"
+    if interrupted is not None:
+        raise interrupted
     return outcome
 
 

@@ -149,3 +149,38 @@ def test_progress_reported_in_phases(tmp_path):
     assert phases[0] == "approach" and "sweep" in phases and phases[-1] == "write"
     fr = [f for f, p in seen if p == "sweep"]
     assert fr == sorted(fr) and 0.9 < max(fr) <= 1.0 and not any(math.isnan(f) for f in fr)
+
+
+def test_tripping_sample_is_in_the_partial_recording(tmp_path):
+    from sweeps.recording_io import read_recording
+
+    limits = LimitConfig(p_boost_max_pa=Threshold(abort_sweep=1.2e5))
+    out, spy = go(tmp_path, fake_cell(), limits=limits)
+    df, md = read_recording(out.recording_path)
+    assert df["p2_pa"].iloc[-1] > 1.2e5 and (df["p2_pa"].iloc[:-1] <= 1.2e5).all()
+    assert md["trips"][-1]["value"] == pytest.approx(df["p2_pa"].iloc[-1])
+
+
+def test_keyboard_interrupt_goes_safe_keeps_the_data_and_propagates(tmp_path):
+    calls = {"n": 0}
+
+    def should_abort():
+        calls["n"] += 1
+        if calls["n"] > 300:
+            raise KeyboardInterrupt
+        return None
+
+    with pytest.raises(KeyboardInterrupt):
+        go(tmp_path, fake_cell(), should_abort=should_abort)
+    assert (tmp_path / "s.aborted.mf4").exists() and not (tmp_path / "s.mf4").exists()
+    assert read_metadata(tmp_path / "s.aborted.mf4")["reason"].endswith("interrupted (KeyboardInterrupt)")
+
+
+def test_cams_are_moved_and_checked_before_the_sweep(tmp_path):
+    sweep = DualRampSweep(p_min_pa=40e3, p_max_pa=150e3, t_ramp_s=3.0, speed_rpm=2500.0, t_low_s=0.5,
+                          t_high_s=0.5, p_ambient_pa=100e3, ivo_deg=30.0, evc_deg=-5.0)
+    out, spy = go(tmp_path, fake_cell(), sweep=sweep)
+    assert out.status == "recorded", out.reason
+    assert out.stability["ivo_error_deg"] < 1.0 and out.stability["evc_error_deg"] < 1.0
+    applies = [e[1] for e in spy.log if e[0] == "apply"]
+    assert all(c.ivo_deg == 30.0 and c.evc_deg == -5.0 and c.speed_demand_rpm == 2500.0 for c in applies)
