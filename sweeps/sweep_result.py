@@ -159,14 +159,57 @@ class AnalysisConfig:
     reference: ReferenceCurve | None = None
     trim_edges_s: float = 1.0
 
+    def __post_init__(self) -> None:
+        from sweeps.errors import SweepDefinitionError
+
+        def bad(name, why):
+            raise SweepDefinitionError(f"analysis option {name}={getattr(self, name)!r} {why}")
+
+        def positive(name):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
+                bad(name, "must be a finite number > 0")
+
+        for name in ("p_grid_step_pa", "displacement_m3", "gas_constant_j_kg_k", "sample_rate_hz",
+                     "thermocouple_mdot_ref_kg_s"):
+            positive(name)
+        if self.filter_cutoff_hz not in (None, 0, 0.0):
+            positive("filter_cutoff_hz")
+        if not (isinstance(self.min_bin_samples, (int, np.integer)) and self.min_bin_samples >= 1):
+            bad("min_bin_samples", "must be an integer >= 1")
+        if not (math.isfinite(self.trim_edges_s) and self.trim_edges_s >= 0):
+            bad("trim_edges_s", "must be >= 0")
+        for name, lo in (("volumes_m3", 0.0), ("thermocouple_tau_s", None), ("aekf_q_mass", None),
+                         ("aekf_q_theta", None), ("aekf_r_pa2", 0.0)):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            try:
+                vals = [float(x) for x in v]
+            except (TypeError, ValueError):
+                bad(name, "must be three numbers")
+            if len(vals) != 3 or not all(math.isfinite(x) for x in vals):
+                bad(name, "must be three finite numbers (intake pipe, boost volume, manifold)")
+            if any(x < 0 for x in vals) or (lo is not None and any(x <= lo for x in vals)):
+                bad(name, "must be " + ("> 0" if lo is not None else ">= 0"))
+
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["reference"] = None if self.reference is None else self.reference.to_dict()
         return _jsonable(d)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "AnalysisConfig":
+    def from_dict(cls, d: dict, strict: bool = False) -> "AnalysisConfig":
+        """Inverse of :meth:`to_dict`. ``strict``: an unknown key raises (one line, names it)
+        instead of being ignored - use it where a user wrote the options (campaign files)."""
         kw = dict(d)
+        if strict:
+            unknown = sorted(set(kw) - {f.name for f in fields(cls)})
+            if unknown:
+                from sweeps.errors import SweepDefinitionError
+
+                raise SweepDefinitionError(f"unknown analysis option {unknown[0]!r} "
+                                           f"(known: {', '.join(f.name for f in fields(cls))})")
         if kw.get("reference") is not None:
             kw["reference"] = ReferenceCurve.from_dict(kw["reference"])
         if kw.get("p_grid_pa") is not None:

@@ -228,3 +228,26 @@ def test_aekf_chain_on_simulated_steady_state_returns_true_eta_v(simulated_sweep
     eta_true = float(np.mean(df["true_eta_v"].to_numpy()[settled]))
     assert eta_obs == pytest.approx(eta_true, rel=5e-3)
     assert eta_obs == pytest.approx(sp.eta_v, rel=1e-2)
+
+
+@pytest.mark.parametrize("kw, name", [({"filter_cutoff_hz": -1.0}, "filter_cutoff_hz"),
+                                      ({"p_grid_step_pa": 0.0}, "p_grid_step_pa"),
+                                      ({"volumes_m3": (1e-3, 2e-3)}, "volumes_m3"),
+                                      ({"volumes_m3": (1e-3, 0.0, 1e-3)}, "volumes_m3"),
+                                      ({"aekf_q_theta": (1e-8, -1.0, 1e-6)}, "aekf_q_theta"),
+                                      ({"min_bin_samples": 0}, "min_bin_samples"),
+                                      ({"sample_rate_hz": float("nan")}, "sample_rate_hz")])
+def test_bad_analysis_options_name_the_option(kw, name):
+    from sweeps.errors import SweepDefinitionError
+
+    with pytest.raises(SweepDefinitionError, match=name):
+        AnalysisConfig(**kw)
+
+
+def test_strict_from_dict_rejects_unknown_options():
+    from sweeps.errors import SweepDefinitionError
+
+    assert AnalysisConfig.from_dict({"filter_cutof_hz": 3.0}).filter_cutoff_hz == 5.0  # lenient: ignored
+    with pytest.raises(SweepDefinitionError, match="filter_cutof_hz"):
+        AnalysisConfig.from_dict({"filter_cutof_hz": 3.0}, strict=True)
+    assert AnalysisConfig.from_dict({"filter_cutoff_hz": 0}, strict=True).filter_cutoff_hz == 0  # 0: no filter
