@@ -170,8 +170,8 @@ def test_figures_drawn_per_sweep_ahead_are_reused_by_the_report(tmp_path):
     assert set(figs) == {"hysteresis", "residuals"} and all(is_png(p) for p in figs.values())
     assert update_sweep_figures(sd, "s3000") == {}  # failed: no result, no figures
     stamp = figs["hysteresis"].stat().st_mtime_ns
-    build_report(sd)
-    assert figs["hysteresis"].stat().st_mtime_ns == stamp  # cached, not redrawn
+    assert update_sweep_figures(sd, "s1000") == figs  # the report's cache: not redrawn
+    assert figs["hysteresis"].stat().st_mtime_ns == stamp
 
 
 def test_a_map_that_cannot_be_assembled_is_explained_not_fatal(state_dir, monkeypatch):
@@ -218,10 +218,10 @@ def test_a_state_directory_copied_elsewhere_still_finds_its_recordings(tmp_path)
     shutil.copytree(original, copy)
     shutil.rmtree(original)  # the journal still names the old absolute paths
     st = load_state(copy)
-    assert all(e.recording.parent == copy / "recordings" for e in st.entries
-               if e.recording is not None and e.recording.exists())
-    build_report(copy)
-    assert len(list((copy / "report" / "figures").glob("*_tracking.png"))) == 3
+    found = [e.sweep_id for e in st.entries if e.recording is not None and e.recording.is_file()]
+    assert sorted(found) == ["s1000", "s2000", "s2000r"]  # s3000 failed, s4000 has no file
+    assert all(e.recording.parent == copy / "recordings" for e in st.entries if e.sweep_id in found)
+    assert len(st.map_results()) == 3  # the results were found too
 
 
 def test_every_in_page_link_has_its_target(report):

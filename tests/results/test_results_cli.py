@@ -45,7 +45,10 @@ def test_user_mistakes_are_one_line_exit_2(tmp_path, state_dir, capsys):
         assert len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
-def test_export_shows_the_failed_sweep_as_a_gap_and_formats_agree(state_dir, tmp_path):
+def test_export_shows_the_failed_sweep_as_a_gap_and_formats_agree(state_dir, tmp_path, capsys):
+    def cli(*args):  # in process: saves an interpreter start per call
+        return run_in_process(capsys, *args)
+
     res = cli("export", state_dir, "--format", "csv", "--out", tmp_path / "m.csv", "--p-im", "40:180:20")
     assert res.returncode == 0, res.stderr
     assert "3000 rpm" in res.stderr  # the gap is told, not only written
