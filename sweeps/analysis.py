@@ -75,10 +75,12 @@ def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[floa
     vols = tuple(float(v) for v in vols)
     if len(vols) != 3 or not all(v > 0 for v in vols) or not float(vd) > 0:
         raise RecordingError(f"recording geometry invalid: displacement_m3={vd!r}, volumes_m3={vols!r}")
-    ts_data = float(np.median(np.diff(t_s)))
+    # the mean step, not the median: a producer whose clock is quantised finer than the
+    # sample period (a simulator's internal step) alternates short and long steps
+    ts_data = float((t_s[-1] - t_s[0]) / (t_s.size - 1))
     ts = 1.0 / float(fs) if fs else ts_data
     if abs(ts - ts_data) > 0.01 * ts:
-        raise RecordingError(f"sample_rate_hz={fs!r} does not match the time base (median step {ts_data:g} s)")
+        raise RecordingError(f"sample_rate_hz={fs!r} does not match the time base (mean step {ts_data:g} s)")
     return float(vd), vols, float(gas_r), ts
 
 

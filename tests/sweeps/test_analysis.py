@@ -251,3 +251,14 @@ def test_strict_from_dict_rejects_unknown_options():
     with pytest.raises(SweepDefinitionError, match="filter_cutof_hz"):
         AnalysisConfig.from_dict({"filter_cutof_hz": 3.0}, strict=True)
     assert AnalysisConfig.from_dict({"filter_cutoff_hz": 0}, strict=True).filter_cutoff_hz == 0  # 0: no filter
+
+
+def test_time_base_with_alternating_steps_is_accepted(fast_noisy_sweep):
+    """A producer whose clock is quantised finer than the sample period (the simulator's
+    0.4 ms step under a 1 ms period) records 0.8/1.2 ms steps: the mean rate is what counts."""
+    df = fast_noisy_sweep.copy()
+    df.attrs = fast_noisy_sweep.attrs
+    ts = 1.0 / df.attrs["metadata"]["sample_rate_hz"]
+    df["time_s"] = df["time_s"] + np.where(np.arange(len(df)) % 2 == 1, 0.2 * ts, 0.0)
+    res = analyze_sweep(df, AnalysisConfig(reference=lumped_reference()))
+    assert res.errors["observer_uie"]["dra"]["rmse_pct"] < 0.5
