@@ -237,6 +237,9 @@ def with_planned_axes(eta_map, speeds_rpm, cam_points):
             cov[c, si] = np.asarray(old_cov)[c]
         if old_prov is not None and np.shape(old_prov) == np.shape(eta_map.eta_v):
             prov[c, si] = np.asarray(old_prov, dtype=object)[c]
+    order = sorted(range(len(new_c)), key=lambda i: new_c[i])  # cam points in order, as assemble_map
+    new_c = [new_c[i] for i in order]
+    eta, cov, prov = eta[order], cov[order], prov[order]
     fields = dict(speeds_rpm=new_s, cam_points=new_c, eta_v=eta, coverage=cov, provenance=prov)
     if dataclasses.is_dataclass(eta_map):
         if hasattr(eta_map, "cell_method"):

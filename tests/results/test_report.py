@@ -237,3 +237,18 @@ def test_sweep_ids_are_made_safe_as_file_names():
     assert file_stem("n3000_ivo10_evc10") == "n3000_ivo10_evc10"
     assert file_stem("../etc/passwd") == "_etc_passwd"
     assert file_stem("a b/c") == "a_b_c"
+
+
+def test_planned_cam_points_and_speeds_without_results_are_gaps_in_order():
+    import numpy as np
+
+    from cellctl.report.state import with_planned_axes
+    from tests.results.conftest import P_GRID, make_map, smooth_eta
+
+    m = make_map([2000.0, 4000.0], P_GRID, [(20.0, 10.0)], smooth_eta)
+    w = with_planned_axes(m, [1000.0, 2000.0, 3000.0, 4000.0], [(30.0, 0.0), (0.0, 5.0), (20.0, 10.0)])
+    assert w.speeds_rpm.tolist() == [1000.0, 2000.0, 3000.0, 4000.0]
+    assert w.cam_points == [(0.0, 5.0), (20.0, 10.0), (30.0, 0.0)]
+    assert np.isnan(w.eta_v[[0, 2]]).all() and np.isnan(w.eta_v[1, [0, 2]]).all()
+    np.testing.assert_array_equal(w.eta_v[1, [1, 3]], m.eta_v[0])
+    assert (w.provenance[1, 1] == "c0-2000").all() and (w.coverage[0] == 0).all()
