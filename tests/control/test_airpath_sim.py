@@ -119,3 +119,24 @@ def test_frozen_or_dropped_sensor_trips_stale(engine, tmp_path, kind, channel):
     trip = _trip_checks(out, spy, "_s abort_sweep")
     assert trip.limit in ("stale_s", "frozen_s") and trip.channel == channel
     assert 4.0 < trip.time_s <= 4.0 + 0.55
+
+
+def test_feedforward_learnt_from_a_recorded_sweep_tracks_fast_ramps(engine, tmp_path):
+    """The real-cell path: maps from an earlier (slow) recorded sweep, no engine model."""
+    from cellctl.control.feedforward import maps_from_recording
+    from sweeps.recording_io import read_recording
+
+    slow, _ = run(engine, sweep_for(engine, 3000.0, 30.0, hold=2.0), tmp_path / "slow")
+    df, _ = read_recording(slow.recording_path)
+    ff = maps_from_recording(df, source="slow sweep")
+    fast = sweep_for(engine, 3000.0, 3.0)
+    cell = SimAdapter(engine=engine, pace="max", speed_rpm=3000.0, p_im_pa=30e3)
+    with cell:
+        learnt = run_sweep(cell, fast, limits=LimitConfig.for_engine(engine), out_path=tmp_path / "f.mf4",
+                           metadata={}, feedforward=ff)
+    with SimAdapter(engine=engine, pace="max", speed_rpm=3000.0, p_im_pa=30e3) as cell:
+        bare = run_sweep(cell, fast, limits=LimitConfig.for_engine(engine), out_path=tmp_path / "b.mf4",
+                         metadata={}, feedforward=False)
+    assert learnt.status == bare.status == "recorded"
+    assert learnt.tracking["rms_error_pct"] < 2.0
+    assert bare.tracking["rms_error_pct"] > 2 * learnt.tracking["rms_error_pct"]
