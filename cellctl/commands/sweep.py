@@ -255,8 +255,32 @@ def _bench_sweep(eng, speed: float, ramp: float, controller: str, hold: float, s
                             out_path=Path(tmp) / "b.mf4", metadata={}, engine=eng, feedforward=feedforward)
     if feedforward is False:
         controller = "PID only"
+    elif feedforward is not None:
+        controller = "FF from rec."
     return {"speed": speed, "ramp": ramp, "controller": controller, "status": out.status,
             "reason": out.reason, "p_max_pa": sweep.p_max_pa, **out.tracking}
+
+
+def _learnt_feedforward(eng, speed: float):
+    """Feed-forward maps learnt from a recorded 60 s-ramp closed-loop sweep (the real-cell path)."""
+    import tempfile
+
+    from adapters.base import make_adapter
+    from cellctl.control.feedforward import maps_from_recording
+    from cellctl.control.limits import LimitConfig
+    from cellctl.sweep_runner import run_sweep
+    from sweeps.recording_io import read_recording
+    from sweeps.schedule import DualRampSweep
+
+    limits = LimitConfig.for_engine(eng)
+    sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=default_p_max_pa(eng, speed, limits), t_ramp_s=60.0,
+                          speed_rpm=speed, t_low_s=2.0, t_high_s=2.0, smoothing=0.2,
+                          dp_th_pa=float(eng.control.dp_th_default_pa), p_ambient_pa=float(eng.ambient.p_amb_pa))
+    with tempfile.TemporaryDirectory() as tmp:
+        with make_adapter("sim", engine=eng, pace="max", seed=1, speed_rpm=speed, p_im_pa=sweep.p_min_pa) as cell:
+            out = run_sweep(cell, sweep, limits=limits, out_path=Path(tmp) / "learn.mf4", metadata={}, engine=eng)
+        df, _ = read_recording(out.recording_path)
+    return maps_from_recording(df, source=f"60 s sweep at {speed:.0f} rpm")
 
 
 @bench_app.command("control")
@@ -266,6 +290,8 @@ def bench_control(
     ramps: str = typer.Option("30,3", "--ramps", help="comma-separated ramp times, s"),
     open_loop: bool = typer.Option(True, "--open-loop/--no-open-loop", help="also run the open-loop law at each speed (30 s ramps)"),
     pid_only: bool = typer.Option(False, "--pid-only", help="also run the closed loop without feed-forward"),
+    recorded_ff: bool = typer.Option(False, "--recorded-ff", help="also run the closed loop with maps learnt "
+                                     "from a recorded 60 s-ramp sweep at each speed"),
     json_out: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
 ) -> None:
     """Air-path controller figures on the simulated engine: tracking error, ramp symmetry, transition stall."""
@@ -289,6 +315,8 @@ def bench_control(
     runs = [(s, r, "closed") for s in sp for r in rp]
     if pid_only:
         runs += [(s, r, "pid") for s in sp for r in rp]
+    if recorded_ff:
+        runs += [(s, r, "rec") for s in sp for r in rp]
     if open_loop:  # the thesis evaluated the open-loop law at 3000 rpm (Sec. 7.3.1)
         runs += [(s, 30.0, "open") for s in sorted(set(sp) | {3000.0})]
     console = Console(stderr=True)
@@ -296,8 +324,9 @@ def bench_control(
     with console.status("running sweeps on the simulated engine") as st:
         for i, (s, r, c) in enumerate(runs):
             st.update(f"sweep {i + 1}/{len(runs)}: {s:.0f} rpm, {r:g} s ramps, {c} loop")
-            rows.append(_bench_sweep(eng, s, r, "closed" if c == "pid" else c, hold=min(10.0, max(2.0, r / 3)),
-                                     feedforward=False if c == "pid" else None))
+            ff = {"pid": False, "rec": _learnt_feedforward(eng, s) if c == "rec" else None}.get(c)
+            rows.append(_bench_sweep(eng, s, r, "closed" if c in ("pid", "rec") else c,
+                                     hold=min(10.0, max(2.0, r / 3)), feedforward=ff))
     if json_out:
         print(_json.dumps(rows, indent=1))
         return
