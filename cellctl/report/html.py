@@ -271,8 +271,8 @@ def build_report(state_dir, out: str | Path | None = None, progress=None, embed:
         html_path = html_path / "index.html" if html_path.is_dir() or not html_path.suffix else html_path
     fig_dir = html_path.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
+    map_html, _ = _map_section(state, fig_dir, method, embed)  # first: a bad --method fails fast
     figs = _sweep_figures(state, fig_dir, progress)
-    map_html, _ = _map_section(state, fig_dir, method, embed)
     acc = accounting(state)
     c = state.campaign
     when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
