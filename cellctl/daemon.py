@@ -89,7 +89,7 @@ class Daemon:
                  probe: Callable[[], Observation] | None = None, analyze=None,
                  in_process_worker: bool | None = None, drain_timeout_s: float = 900.0,
                  on_update: Callable[[str, str, dict], None] | None = None,
-                 report: bool = False):
+                 report: bool = False, retry_failed: bool = False):
         self.campaign = campaign
         self.state_dir = campaign.state_path(state_dir).resolve()
         self.adapter_kind = adapter_kind or campaign.adapter.kind
@@ -108,6 +108,7 @@ class Daemon:
         self.drain_timeout_s = drain_timeout_s
         self.on_update = on_update or (lambda kind, msg, data: None)
         self.want_report = report
+        self.retry_failed = retry_failed
         self.phase = "starting"
         self.last_result: dict | None = None
         self._changes = 0
@@ -142,6 +143,8 @@ class Daemon:
         if created and c.source_text:
             (sd / "campaign.toml").write_text(c.source_text)
         notes = self.journal.recover()
+        if self.retry_failed:
+            notes += [f"{sid}: failed/skipped, queued again" for sid in self.journal.retry_failed()]
         for n in notes:
             self.journal.add_event("recovery", n)
         notes += [f"re-queued lost quality re-run {r}" for r in requeue_missed(self.journal, c.quality)]

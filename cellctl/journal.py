@@ -421,8 +421,11 @@ class Journal:
                    " WHERE sweep_id=? AND attempt=?", (now, recording_path, sweep_id, attempt))
         db.execute("UPDATE sweeps SET status='recorded', recording_path=?, finished_utc=?, reason=NULL"
                    " WHERE sweep_id=?", (recording_path, now, sweep_id))
-        db.execute("INSERT OR IGNORE INTO outbox (sweep_id, attempt, recording_path, enqueued_utc)"
-                   " VALUES (?,?,?,?)", (sweep_id, attempt, recording_path, now))
+        db.execute("INSERT INTO outbox (sweep_id, attempt, recording_path, enqueued_utc) VALUES (?,?,?,?)"
+                   " ON CONFLICT(sweep_id) DO UPDATE SET attempt=excluded.attempt,"
+                   " recording_path=excluded.recording_path, enqueued_utc=excluded.enqueued_utc,"
+                   " offers=0, last_offer_utc=NULL, acked_utc=NULL",
+                   (sweep_id, attempt, recording_path, now))
         self._event(db, "sweep_recorded", f"{sweep_id}: attempt {attempt} recorded ({note})",
                     sweep_id, {"attempt": attempt, "recording_path": recording_path})
 
@@ -461,6 +464,18 @@ class Journal:
             db.execute("UPDATE sweeps SET status='skipped', reason=? WHERE sweep_id=?",
                        (reason, sweep_id))
             self._event(db, "sweep_skipped", f"{sweep_id}: skipped ({reason})", sweep_id)
+
+    def retry_failed(self) -> list[str]:
+        """Put failed and skipped sweeps back to pending (each runs as a new attempt)."""
+        with self._tx() as db:
+            rows = db.execute("SELECT sweep_id, status FROM sweeps WHERE status IN ('failed', 'skipped')"
+                              " ORDER BY seq").fetchall()
+            for r in rows:
+                db.execute("UPDATE sweeps SET status='pending', reason=? WHERE sweep_id=?",
+                           (f"retry after {r['status']}", r["sweep_id"]))
+                self._event(db, "sweep_retry", f"{r['sweep_id']}: {r['status']} -> pending (retry)",
+                            r["sweep_id"])
+            return [r["sweep_id"] for r in rows]
 
     # -- outbox and results -------------------------------------------------------------
     def mark_offered(self, sweep_id: str) -> None:

@@ -53,6 +53,8 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
             worker: bool = typer.Option(True, "--worker/--no-worker",
                                         help="analyse in the daemon (off: `cellctl worker` does it)"),
             report: bool = typer.Option(True, "--report/--no-report", help="campaign report at the end"),
+            retry_failed: bool = typer.Option(False, "--retry-failed",
+                                              help="run failed and skipped sweeps again"),
             quiet: bool = typer.Option(False, "--quiet", help="no progress display")) -> None:
     """Run a campaign unattended (resumes where it stopped if the state directory has it)."""
     from cellctl.campaign import load_campaign
@@ -61,20 +63,22 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
         raise UserError(f"--adapter: {adapter!r} is not one of sim, can, zenoh")
     camp = load_campaign(campaign)
     outcome, _ = _run_daemon(camp, adapter=adapter, pace=pace, state_dir=state_dir,
-                             listen=listen or None, worker=worker, report=report, quiet=quiet)
+                             listen=listen or None, worker=worker, report=report, quiet=quiet,
+                             retry_failed=retry_failed)
     if outcome != "completed":
         raise typer.Exit(1)
 
 
 def _run_daemon(camp, *, adapter=None, pace=None, state_dir=None, listen=None, worker=None,
-                report=True, quiet=False, title=None, console=None, over_zenoh=False):
+                report=True, quiet=False, title=None, console=None, over_zenoh=False,
+                retry_failed=False):
     """Prepare and run a Daemon with a progress display; returns (outcome, daemon)."""
     from cellctl.daemon import Daemon
     from cellctl.progress import CampaignProgress
 
     console = console or _console()
     daemon = Daemon(camp, state_dir=state_dir, adapter_kind=adapter, pace=pace, listen=listen,
-                    in_process_worker=worker, report=report)
+                    in_process_worker=worker, report=report, retry_failed=retry_failed)
     notes = daemon.prepare()
     console.print(f"[bold]{title or 'campaign ' + camp.name}[/bold]: state in {daemon.state_dir}")
     for n in notes:

@@ -104,3 +104,19 @@ def test_state_dir_of_another_campaign_is_refused(tmp_path):
     assert j.init_campaign(name="c", cell_id="x", campaign_path="c.toml", campaign_sha256="h1",
                            campaign_toml="", engine_name=None, engine_sha256=None,
                            software_version="0", sweeps=[]) is False
+
+
+def test_retry_failed_runs_them_again_as_new_attempts(tmp_path):
+    j = new_journal(tmp_path)
+    n, path = j.start_attempt("s0", lambda a: rec(tmp_path, "s0", a))
+    j.finish_recorded("s0", n, path)
+    j.store_analysis_failure("s0", "RecordingError: p_im_pa has NaN", "w")
+    n, _ = j.start_attempt("s1", lambda a: rec(tmp_path, "s1", a))
+    j.fail_sweep("s1", n, "limit trip")
+    assert j.retry_failed() == ["s0", "s1"]
+    assert j.counts()["pending"] == 3
+    n, path = j.start_attempt("s0", lambda a: rec(tmp_path, "s0", a))
+    assert n == 2
+    j.finish_recorded("s0", n, path)
+    (entry,) = j.outbox()  # offered afresh, for the new attempt
+    assert (entry.attempt, entry.offers, entry.acked_utc) == (2, 0, None)
