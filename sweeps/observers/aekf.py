@@ -19,7 +19,9 @@ Filters:
 * :func:`aekf_intake_pipe` - volume 1, theta1 = compressor flow (5.14)-(5.15);
 * :func:`aekf_boost_volume` - volume 2, theta2 = Cd*A_th (5.16)-(5.17), Psi (3.3)-(3.4);
 * :func:`aekf_manifold` - volume 3, theta3 = eta_v (5.18)-(5.19);
-* :func:`aekf_chain` - the three in series, each one's outflow the next one's inflow.
+* :func:`aekf_chain` - the three in series, each one's outflow the next one's inflow;
+* :func:`rts_smooth` - the backward Rauch-Tung-Striebel pass for offline use (the
+  whole record is known), which removes the random-walk parameter's lag.
 """
 
 from __future__ import annotations
