@@ -12,8 +12,6 @@ is the random-walk parameter (5.22)-(5.24).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -100,8 +98,3 @@ def reconstruct_gas_temperature_online(t_measured_k, tau_s, sample_time_s: float
     t_m = np.ascontiguousarray(t_measured_k, dtype=float)
     a = np.ascontiguousarray(np.broadcast_to(thermocouple_pole(tau_s, sample_time_s), t_m.shape), dtype=float)
     return _online_loop(t_m, a, float(q_sensor_k2), float(q_gas_k2), float(r_k2), float(p0_gas_k2))[1]
-
-
-def lag_error_bound_k(t_gas_rate_k_s: float, tau_s: float) -> float:
-    """Steady lag of an unreconstructed thermocouple on a temperature ramp: tau * dT/dt [K]."""
-    return abs(t_gas_rate_k_s) * tau_s if math.isfinite(tau_s) else float("inf")
