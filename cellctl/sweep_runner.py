@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
@@ -36,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from cellctl.control.limits import LimitConfig, LimitEvent, LimitMonitor, Reaction
+from cellctl.control.stability import StabilityCriteria, StabilityWindow
 from sweeps import schema
 from sweeps.schedule import DualRampSweep, boost_target, breakpoints, target_at
 
@@ -43,36 +43,6 @@ RECORDED = "recorded"
 ABORTED = "aborted"
 FAILED = "failed"
 PROGRESS_EVERY_S = 0.5  # of cell time
-
-
-@dataclass(frozen=True)
-class StabilityCriteria:
-    """When the operating point counts as stable (all over the last ``window_s``).
-
-    Attributes
-    ----------
-    window_s : sliding window [s].
-    speed_range_rpm : max - min of measured speed in the window.
-    speed_tolerance_rpm : |mean speed - sweep speed|.
-    p_im_tolerance_pct : |mean p_im - p_min| in % of the swept range (at least
-        ``p_im_tolerance_min_pa``).
-    p_im_std_pct : standard deviation of p_im in % of the swept range (at least
-        ``p_im_std_min_pa``; sensor noise alone must pass).
-    cam_tolerance_deg : |mean cam - demanded cam| for IVO and EVC.
-    min_time_s : never declare stability earlier than this after the approach starts.
-    timeout_s : give up (sweep failed) after this long [s of cell time].
-    """
-
-    window_s: float = 2.0
-    speed_range_rpm: float = 15.0
-    speed_tolerance_rpm: float = 25.0
-    p_im_tolerance_pct: float = 1.0
-    p_im_tolerance_min_pa: float = 800.0
-    p_im_std_pct: float = 0.5
-    p_im_std_min_pa: float = 500.0
-    cam_tolerance_deg: float = 1.0
-    min_time_s: float = 2.0
-    timeout_s: float = 60.0
 
 
 @dataclass
@@ -110,43 +80,6 @@ class _Stop(Exception):
     def __init__(self, status: str, reason: str):
         super().__init__(reason)
         self.status, self.reason = status, reason
-
-
-class _Stability:
-    def __init__(self, crit: StabilityCriteria, sweep: DualRampSweep, dt: float):
-        self.c, self.s = crit, sweep
-        n = max(2, int(round(crit.window_s / dt)))
-        self.speed, self.p_im = deque(maxlen=n), deque(maxlen=n)
-        self.ivo, self.evc = deque(maxlen=n), deque(maxlen=n)
-        rng = sweep.p_max_pa - sweep.p_min_pa
-        self.p_tol = max(crit.p_im_tolerance_pct / 100 * rng, crit.p_im_tolerance_min_pa)
-        self.p_std = max(crit.p_im_std_pct / 100 * rng, crit.p_im_std_min_pa)
-        self.last: dict = {}
-
-    def add(self, v) -> None:
-        for dq, ch in ((self.speed, "speed_rpm"), (self.p_im, "p_im_pa"), (self.ivo, "ivo_deg"),
-                       (self.evc, "evc_deg")):
-            dq.append(v.get(ch, math.nan))
-
-    def stable(self) -> bool:
-        c, s = self.c, self.s
-        if len(self.speed) < self.speed.maxlen:
-            return False
-        sp, p = np.asarray(self.speed), np.asarray(self.p_im)
-        if not (np.isfinite(sp).all() and np.isfinite(p).all()):
-            return False
-        d = {"speed_range_rpm": float(sp.max() - sp.min()),
-             "speed_error_rpm": float(abs(sp.mean() - s.speed_rpm)),
-             "p_im_error_pa": float(abs(p.mean() - s.p_min_pa)), "p_im_std_pa": float(p.std())}
-        ok = (d["speed_range_rpm"] <= c.speed_range_rpm and d["speed_error_rpm"] <= c.speed_tolerance_rpm
-              and d["p_im_error_pa"] <= self.p_tol and d["p_im_std_pa"] <= self.p_std)
-        for dq, want, key in ((self.ivo, s.ivo_deg, "ivo_error_deg"), (self.evc, s.evc_deg, "evc_error_deg")):
-            if want is not None:
-                err = float(abs(np.nanmean(np.asarray(dq)) - want))
-                d[key] = err
-                ok = ok and err <= c.cam_tolerance_deg
-        self.last = d
-        return ok
 
 
 def _recording_channels(values) -> list[str]:
@@ -213,9 +146,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     t_total = bp.t_sweep
     phase = "approach"
     buf = None
-    stab = _Stability(stability, sweep, dt)
+    stab = StabilityWindow(stability, sweep, dt)
     stab_info: dict = {}
-    ctrl = None
     p_amb = sweep.p_ambient_pa
     status, reason = RECORDED, ""
 
@@ -242,11 +174,11 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
                 record(m)
             raise _Stop(ABORTED, str(why))
 
+    ctrl = _make_controller(controller, sweep, ff, gains, p_amb)  # a bad setup raises here, cell untouched
     interrupted: BaseException | None = None
     try:
         m = adapter.read()
         t_start = m.time_s
-        ctrl = _make_controller(controller, sweep, ff, gains, p_amb)
         next_progress = 0.0
         # ---------------------------------------------------------------- approach
         progress(0.0, phase)
@@ -342,9 +274,6 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
                                         buf.column("p_im_target_pa"), sweep, p_amb)
         except Exception:  # partial data: figures are a courtesy
             tracking = {}
-    if status == RECORDED:
-        if not stab_info:
-            stab_info = {"stable": True}
     outcome = SweepOutcome(status=status, reason=reason, tracking=tracking, trips=list(monitor.events),
                            stop_campaign=monitor.stop_campaign, stability=stab_info)
     if buf is not None and len(buf) > 0:
@@ -355,7 +284,7 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
         path = out_path if status == RECORDED else _side_path(out_path, status)
         try:
             outcome.recording_path = write_recording(buf.to_frame(md), path, md)
-        except OSError as exc:
+        except (OSError, TypeError, ValueError) as exc:  # disk full, unserialisable metadata
             outcome.status = FAILED
             outcome.reason = (reason + "; " if reason else "") + f"recording not written: {exc}"
     if interrupted is not None:
