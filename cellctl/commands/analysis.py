@@ -59,6 +59,8 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
     p = np.asarray(p_im_pa, dtype=float)
     curve = steady_curve(eng, float(speed_rpm), p, ivo_deg=float(ivo_deg), evc_deg=float(evc_deg), **kw)
     ok = np.isfinite(curve["eta_v"].to_numpy(dtype=float))
+    if "reached" in curve.columns:  # a target the engine cannot hold is not a reference point
+        ok &= curve["reached"].to_numpy(dtype=bool)
     if ok.sum() < 2:
         return None, "simulator steady state failed on the sweep's p_im range"
     return ReferenceCurve(curve["p_im_pa"].to_numpy(dtype=float)[ok], curve["eta_v"].to_numpy(dtype=float)[ok],
