@@ -138,6 +138,8 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         q_c = x[oq + lcomp]
         pi_c, dpi_c, eta_c, head = compressor_map(omega, q_c, p[c1], T[c1], P, g)
         t_cout, p_comp = compressor_outlet(T[c1], head, eta_c, q_c, g)
+        if q_c <= 0.0:
+            t_cout = T[c2]  # surge / backflow: the outlet holds boost gas, no work is done
         for l in range(nl):
             a = int(links[l, L_A])
             b = int(links[l, L_B])
