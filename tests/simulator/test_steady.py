@@ -85,3 +85,17 @@ def test_curve_of_200_points_on_the_other_engine(engine):
     assert len(df) == 200 and df["reached"].all()
     assert (df["mdot_maf_kg_s"] / df["mdot_cyl_kg_s"] - 1.0).abs().max() < 1e-3
     assert df["mdot_cyl_kg_s"].max() > 1.5 * steady_curve(engine, 3000.0, [2.2e5])["mdot_cyl_kg_s"][0]
+
+
+@pytest.mark.parametrize("path", sorted(ENGINES_DIR.glob("*.toml")), ids=lambda p: p.stem)
+def test_the_full_load_limit_curve_is_reachable(path):
+    """A campaign inside [limits.full_load] can be run: every curve point settles."""
+    eng = load_engine(path)
+    fl = eng.limits.full_load
+    for speed, p_max in zip(fl.speed_rpm, fl.p_im_max_pa):
+        if speed > eng.limits.speed_max_rpm:
+            continue
+        pt = steady_state(eng, speed, p_max)
+        assert pt.reached, f"{speed} rpm: {p_max} Pa not reached (got {pt.p_im_pa:.0f})"
+        assert pt.n_tc_rpm <= eng.limits.turbo_speed_max_rpm
+        assert pt.t_em_k <= eng.limits.t_exhaust_max_k
