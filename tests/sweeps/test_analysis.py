@@ -130,17 +130,18 @@ SIM_SPEED_RPM = 3000.0
 SIM_P_MIN_PA, SIM_P_MAX_PA = 30e3, 200e3
 
 
-@pytest.fixture(scope="module")
-def simulated_sweep():
-    """3000 rpm, 30 s ramps, smoothing 0.2, 10 s holds, recorded at 100 Hz; and the
-    simulator's steady-state reference on the same 5 kPa grid the analysis uses."""
+@pytest.fixture(scope="module", params=[100.0, 1000.0], ids=["100Hz", "1kHz"])
+def simulated_sweep(request):
+    """3000 rpm, 30 s ramps, smoothing 0.2, 10 s holds, recorded at 100 Hz (the control
+    loop's rate) and at 1 kHz (the thesis's); and the simulator's steady-state reference
+    on the same 5 kPa grid the analysis uses."""
     simulator = pytest.importorskip("simulator")
     drive = pytest.importorskip("simulator.drive")
     eng = simulator.load_engine()
     drv, duration = drive.dual_ramp_driver(eng, SIM_SPEED_RPM, SIM_P_MIN_PA, SIM_P_MAX_PA, 30.0, smoothing=0.2)
     sim = simulator.EngineSimulator(eng, seed=0)
     sim.reset(speed_rpm=SIM_SPEED_RPM, p_im_pa=SIM_P_MIN_PA)
-    df = simulator.run_schedule(sim, duration, drv, sample_rate_hz=100.0)
+    df = simulator.run_schedule(sim, duration, drv, sample_rate_hz=request.param)
     grid = np.arange(SIM_P_MIN_PA, SIM_P_MAX_PA + 1.0, 5e3)
     sc = simulator.steady_curve(eng, SIM_SPEED_RPM, grid, drv.ivo, drv.evc, drv.dp_th)
     ok = sc["reached"].to_numpy()
