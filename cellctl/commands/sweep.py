@@ -56,6 +56,47 @@ def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, 
     raise UserError(f"--adapter must be sim, can or zenoh, not {kind!r}")
 
 
+def _preflight(sweep, limits) -> None:
+    """Refuse a sweep whose own targets cross an abort limit: it could only trip."""
+    from sweeps.schedule import boost_target
+
+    p_boost = float(boost_target(sweep.p_max_pa, sweep.dp_th_pa, sweep.p_ambient_pa))
+    for name, value, what in (("p_im_max_pa", sweep.p_max_pa, "p_max"),
+                              ("p_boost_max_pa", p_boost, "the boost target at p_max")):
+        thr = getattr(limits, name).abort_sweep
+        if thr is not None and value >= thr:
+            raise UserError(f"{what} {value / 1e3:.0f} kPa is at or above the {name} abort limit "
+                            f"{thr / 1e3:.0f} kPa: lower --p-max/--dp-th or raise the limit (--limits)")
+
+
+def _load_limits(path: Optional[Path], eng):
+    """The engine's limits, with the fields of a TOML/JSON file on top (one-line errors)."""
+    import json
+    import tomllib
+
+    from pydantic import ValidationError
+
+    from cellctl.control.limits import LimitConfig
+
+    if path is None:
+        return LimitConfig.for_engine(eng)
+    try:
+        text = path.read_text()
+        data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"--limits {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise UserError(f"--limits {path}: expected a table of limit fields")
+    try:
+        base = LimitConfig.for_engine(eng).model_dump()
+        base.update(data)
+        return LimitConfig.model_validate(base)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(x) for x in err["loc"])
+        raise UserError(f"--limits {path}: {where}: {err['msg']}") from None
+
+
 def open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, channel=None):
     """A CAN cell on python-can's in-process ``virtual`` bus, served by the simulated-ECU
     gateway (adapters.can.CanGateway) in this process: the whole CAN path end to end."""
@@ -93,6 +134,8 @@ def sweep_command(
     ivo: Optional[float] = typer.Option(None, "--ivo", help="IVO, deg (default: engine default)"),
     evc: Optional[float] = typer.Option(None, "--evc", help="EVC, deg (default: engine default)"),
     gains: Optional[Path] = typer.Option(None, "--gains", help="PID gains JSON (default: the tuned gains)"),
+    limits_file: Optional[Path] = typer.Option(None, "--limits", help="limit overrides, TOML or JSON "
+                                               "(LimitConfig fields, e.g. p_boost_max_pa = {abort_sweep = 2.4e5})"),
     feedforward: Optional[Path] = typer.Option(None, "--ff", help="feed-forward map JSON (default: from the engine's steady state)"),
     fault: list[str] = typer.Option([], "--fault", help="sim only: inject KIND[:CHANNEL]@START_S, e.g. wastegate_stuck_closed@30"),
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
@@ -139,7 +182,7 @@ def sweep_command(
     if speed_min is not None and speed < speed_min:
         raise UserError(f"--speed {speed:g} rpm is below the engine's lowest sweep speed {speed_min:g} rpm")
     p_amb_pa = float(getattr(getattr(eng, "ambient", None), "p_amb_pa", 101325.0))
-    limits = LimitConfig.for_engine(eng)
+    limits = _load_limits(limits_file, eng)
     if p_max_kpa is None:
         p_max_pa = default_p_max_pa(eng, speed, limits, 1e3 * dp_th_kpa, ivo, evc)
     else:
@@ -150,6 +193,7 @@ def sweep_command(
                               dp_th_pa=1e3 * dp_th_kpa, ivo_deg=ivo, evc_deg=evc, p_ambient_pa=p_amb_pa)
     except SweepDefinitionError as exc:
         raise UserError(str(exc)) from None
+    _preflight(sweep, limits)
     faults = tuple(_fault_spec(f) for f in fault)
     out.mkdir(parents=True, exist_ok=True)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")

@@ -50,3 +50,17 @@ def test_sweep_with_injected_overboost_fails_with_the_reason(tmp_path):
 def test_bad_fault_spec_is_a_user_error(tmp_path):
     res = cli("sweep", "--out", str(tmp_path), "--fault", "meltdown@x")
     assert res.returncode == 2 and "--fault" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_limits_file_errors_and_preflight_are_user_errors(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("p_boost_max = 3\n")
+    res = cli("sweep", "--out", str(tmp_path), "--limits", str(bad))
+    assert res.returncode == 2 and "p_boost_max" in res.stderr and "Traceback" not in res.stderr
+    tight = tmp_path / "tight.toml"
+    tight.write_text("p_boost_max_pa = { warn = 1.5e5, abort_sweep = 1.6e5 }\n")
+    res = cli("sweep", "--out", str(tmp_path), "--limits", str(tight))
+    assert res.returncode == 2 and "p_boost_max_pa abort limit 160 kPa" in res.stderr
+    res = cli("sweep", "--out", str(tmp_path), "--p-max", "240")
+    assert res.returncode == 2 and "p_im_max_pa" in res.stderr
+    assert not list(tmp_path.glob("*.mf4"))
