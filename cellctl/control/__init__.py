@@ -2,6 +2,6 @@
 
 Modules: ``pid`` (the PID with anti-windup), ``feedforward`` (open-loop law and 2-D
 feed-forward maps), ``airpath`` (open- and closed-loop controllers), ``tuning``
-(automatic gain tuning on the simulator), ``limits`` (the limit monitor), ``tracking``
-(how well a sweep followed its target).
+(automatic gain tuning on the simulator), ``limits`` (the limit monitor), ``stability``
+(when the operating point is stable), ``tracking`` (how well a sweep followed its target).
 """
