@@ -26,10 +26,12 @@ from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 from cellctl import __version__
-from cellctl.bridge import Outbox, Worker
+from cellctl.bridge import Outbox
+from cellctl.worker import Worker
 from cellctl.campaign import Campaign, parse_pace
+from cellctl.cell import make_probe, make_run_attempt, open_adapter
 from cellctl.errors import UserError
-from cellctl.executor import AttemptOutcome, Executor, State
+from cellctl.executor import Executor
 from cellctl.journal import Journal
 from cellctl.preflight import Plan, build_plan, limit_config_for
 from cellctl.quality_gate import maybe_requeue, requeue_missed, verdict
@@ -272,67 +274,6 @@ class Daemon:
                          {"sweep_id": sweep_id, "rerun_id": rerun})
 
     # -- the cell ------------------------------------------------------------------------
-    def _open_adapter(self):
-        from adapters.base import AdapterError, make_adapter
-
-        opts = dict(self.campaign.adapter.options)
-        if self.adapter_kind == "sim":
-            engine = self.campaign.engine_path()
-            opts.setdefault("engine", str(engine) if engine else None)
-            opts.setdefault("pace", self.pace)
-            opts.setdefault("truth", True)
-            faults = opts.get("faults")
-            if faults:  # dry runs inject faults from the campaign file: [adapter.options] faults
-                from simulator import FaultSpec
-
-                try:
-                    opts["faults"] = tuple(FaultSpec(**f) if isinstance(f, dict) else f for f in faults)
-                except TypeError as exc:
-                    raise UserError(f"adapter.options.faults: {exc}") from None
-            first = self.journal.next_pending()
-            if first is not None:
-                opts.setdefault("speed_rpm", first.speed_rpm)
-        elif self._pace_explicit:
-            opts.setdefault("pace", self.pace)  # a real cell keeps its adapter's own default
-        opts.setdefault("control_period_s", 1.0 / self.campaign.sweeps.sample_rate_hz)
-        try:
-            return make_adapter(self.adapter_kind, **opts).open()
-        except AdapterError as exc:
-            raise UserError(f"adapter {self.adapter_kind}: {exc}") from None
-
-    def _real_run_attempt(self, adapter, engine, limits):
-        from cellctl.sweep_runner import run_sweep
-        from sweeps.schedule import DualRampSweep
-
-        def run_attempt(task, should_abort, on_progress) -> AttemptOutcome:
-            sweep = DualRampSweep.from_dict(task.definition)
-            md = {"campaign": self.campaign.name, "cell_id": self.campaign.cell_id,
-                  "sweep_id": task.sweep_id, "attempt": task.attempt, "software_version": __version__}
-            out = run_sweep(adapter, sweep, controller=self.campaign.control.mode, limits=limits,
-                            out_path=task.recording_path, metadata=md, should_abort=should_abort,
-                            on_progress=on_progress, engine=engine)
-            for e in out.trips:
-                d = e.to_dict()
-                self.publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}",
-                             {"sweep_id": task.sweep_id, **d})
-            rec = str(out.recording_path) if out.recording_path is not None else None
-            return AttemptOutcome(out.status, out.reason or None, rec if out.status == "recorded" else None,
-                                  bool(out.stop_campaign))
-        return run_attempt
-
-    @staticmethod
-    def _real_probe(adapter, advance_s: float, channels):
-        n = max(1, int(round(advance_s / adapter.control_period_s)))
-
-        def probe() -> Observation:
-            for _ in range(n):
-                adapter.wait_next()
-            m = adapter.read()
-            h = adapter.health()
-            q = {k: getattr(v, "value", str(v)) for k, v in m.quality.items() if k in channels}
-            return Observation(m.time_s, dict(m.values), q, bool(h.link_ok))
-        return probe
-
     # -- run -------------------------------------------------------------------------------
     def run(self) -> str:
         """Run the campaign to its end; returns completed | aborted | failed."""
@@ -380,11 +321,13 @@ class Daemon:
 
                 engine = load_engine_for(c)
                 limits = limit_config_for(c, engine)
-                adapter = self._open_adapter()
-                run_attempt = self._real_run_attempt(adapter, engine if self.adapter_kind == "sim" else None,
-                                                     limits)
+                first = self.journal.next_pending()
+                adapter = open_adapter(c, self.adapter_kind, self.pace, self._pace_explicit,
+                                       first.speed_rpm if first is not None else None)
+                run_attempt = make_run_attempt(adapter, c, engine if self.adapter_kind == "sim" else None,
+                                               limits, self.publish)
                 stale_channels = tuple(limits.stale_channels)
-                probe = self._real_probe(adapter, 0.1, stale_channels)
+                probe = make_probe(adapter, 0.1, stale_channels)
                 on_pause = adapter.safe_state
                 on_resume = getattr(adapter, "resume", None)
                 limit_map = self.plan.limits
@@ -490,7 +433,3 @@ def build_report_if_available(state_dir: Path, publish=None) -> Path | None:
     if publish:
         publish("report", f"campaign report: {path}", {"path": str(path)})
     return path
-
-
-def executor_state(d: Daemon) -> State | None:
-    return d.executor.state if d.executor is not None else None

@@ -282,7 +282,7 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
     import socket
 
     from adapters.zenoh_session import DEFAULT_CELL_ENDPOINT, open_session
-    from cellctl.bridge import Worker
+    from cellctl.worker import Worker
 
     if fetch not in ("auto", "always"):
         raise UserError(f"--fetch: {fetch!r} is not one of auto, always")

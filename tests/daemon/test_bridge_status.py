@@ -9,10 +9,9 @@ import json
 import threading
 import time
 
-import pytest
 
 from adapters.zenoh_session import open_session
-from cellctl.bridge import Worker
+from cellctl.worker import Worker
 from cellctl.daemon import Daemon
 from cellctl.status import CellClient
 from tests.daemon.fakes import FakeCell, fake_analyze, fake_campaign

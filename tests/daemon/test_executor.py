@@ -8,8 +8,6 @@ journal transitions and the suspenders, not about the physics.
 import threading
 import time
 
-import pytest
-
 from cellctl.executor import AttemptOutcome, Executor, State
 from cellctl.journal import Journal
 from cellctl.suspenders import (LimitWarning, Observation, OperatorLock, SensorStale,

@@ -4,7 +4,6 @@ Runs the daemon on the fake cell with a fake analysis whose hysteresis shrinks w
 the ramp time (injected: these tests are about the re-queue logic and its budget).
 """
 
-import pytest
 
 from cellctl.campaign import QualitySection
 from cellctl.daemon import Daemon

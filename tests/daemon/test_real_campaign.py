@@ -14,7 +14,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from adapters.zenoh_session import open_session
 from cellctl.campaign import parse_campaign

@@ -1,0 +1,85 @@
+"""The real cell behind the executor: the adapter, one sweep attempt, and the idle probe.
+
+:class:`cellctl.executor.Executor` knows nothing of adapters; the daemon gives it the
+two callables made here. ``run_attempt`` runs one attempt of one sweep with
+``cellctl.sweep_runner.run_sweep`` (approach, stabilise, dual ramp under the limit
+monitor, MDF4 recording); ``probe`` looks at the cell between sweeps and while paused
+(on a simulated cell it also advances the virtual clock, so faults end and settle
+times pass in cell time).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from cellctl import __version__
+from cellctl.campaign import Campaign
+from cellctl.errors import UserError
+from cellctl.executor import AttemptOutcome, SweepTask
+from cellctl.suspenders import Observation
+
+
+def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
+                 first_speed_rpm: float | None = None):
+    """Build and open the campaign's adapter (``adapters.make_adapter``)."""
+    from adapters.base import AdapterError, make_adapter
+
+    opts = dict(campaign.adapter.options)
+    if kind == "sim":
+        engine = campaign.engine_path()
+        opts.setdefault("engine", str(engine) if engine else None)
+        opts.setdefault("pace", pace)
+        opts.setdefault("truth", True)
+        faults = opts.get("faults")
+        if faults:  # dry runs inject faults from the campaign file: [adapter.options] faults
+            from simulator import FaultSpec
+
+            try:
+                opts["faults"] = tuple(FaultSpec(**f) if isinstance(f, dict) else f for f in faults)
+            except TypeError as exc:
+                raise UserError(f"adapter.options.faults: {exc}") from None
+        if first_speed_rpm is not None:
+            opts.setdefault("speed_rpm", first_speed_rpm)
+    elif pace_explicit:
+        opts.setdefault("pace", pace)  # a real cell keeps its adapter's own default
+    opts.setdefault("control_period_s", 1.0 / campaign.sweeps.sample_rate_hz)
+    try:
+        return make_adapter(kind, **opts).open()
+    except AdapterError as exc:
+        raise UserError(f"adapter {kind}: {exc}") from None
+
+
+def make_run_attempt(adapter, campaign: Campaign, engine, limits,
+                     publish: Callable[[str, str, dict], None]):
+    """``run_attempt(task, should_abort, on_progress) -> AttemptOutcome`` on a real cell."""
+    from cellctl.sweep_runner import run_sweep
+    from sweeps.schedule import DualRampSweep
+
+    def run_attempt(task: SweepTask, should_abort, on_progress) -> AttemptOutcome:
+        sweep = DualRampSweep.from_dict(task.definition)
+        md = {"campaign": campaign.name, "cell_id": campaign.cell_id, "sweep_id": task.sweep_id,
+              "attempt": task.attempt, "software_version": __version__}
+        out = run_sweep(adapter, sweep, controller=campaign.control.mode, limits=limits,
+                        out_path=task.recording_path, metadata=md, should_abort=should_abort,
+                        on_progress=on_progress, engine=engine)
+        for e in out.trips:
+            d = e.to_dict()
+            publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})
+        rec = str(out.recording_path) if out.recording_path is not None else None
+        return AttemptOutcome(out.status, out.reason or None, rec if out.status == "recorded" else None,
+                              bool(out.stop_campaign))
+    return run_attempt
+
+
+def make_probe(adapter, advance_s: float, channels) -> Callable[[], Observation]:
+    """One look at the cell, ``advance_s`` of cell time after the last one."""
+    n = max(1, int(round(advance_s / adapter.control_period_s)))
+
+    def probe() -> Observation:
+        for _ in range(n):
+            adapter.wait_next()
+        m = adapter.read()
+        h = adapter.health()
+        q = {k: getattr(v, "value", str(v)) for k, v in m.quality.items() if k in channels}
+        return Observation(m.time_s, dict(m.values), q, bool(h.link_ok))
+    return probe

@@ -1,0 +1,236 @@
+"""Analysis workers of the bridge: take offered sweeps, run ``sweeps.analyze_sweep``, answer.
+
+The protocol is described in :mod:`cellctl.bridge` (the daemon's side). A worker runs
+inside the daemon by default or as ``cellctl worker`` processes on any machine that
+reaches the daemon over zenoh. Each worker declares a liveliness token
+``cell/<id>/workers/<name>``, claims a sweep before analysing it, and keeps its recent
+answers so a re-offered sweep is answered again without a second analysis.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
+from pathlib import Path
+
+from cellctl.bridge import _json, key
+
+log = logging.getLogger("cellctl.worker")
+
+
+def summarise(result: dict) -> dict:
+    """The few figures of a SweepResult dict that status, events and the quality gate use."""
+    q = result.get("quality") or {}
+    errs = result.get("errors") or {}
+    out = {"speed_rpm": result.get("speed_rpm"), "ivo_deg": result.get("ivo_deg"),
+           "evc_deg": result.get("evc_deg"),
+           "hysteresis_rms_pct": q.get("hysteresis_rms_pct"),
+           "hysteresis_max_pct": q.get("hysteresis_max_pct"),
+           "dra_coverage_fraction": q.get("dra_coverage_fraction"),
+           "p_im_min_pa": q.get("p_im_min_pa"), "p_im_max_pa": q.get("p_im_max_pa")}
+    for method in ("observer", "maf", "actual"):
+        e = (errs.get(method) or {}).get("dra")
+        if e:
+            out[f"{method}_dra_rmse_pct"] = e.get("rmse_pct")
+            out[f"{method}_dra_mae_pct"] = e.get("mae_pct")
+    curve = ((result.get("curves") or {}).get("observer") or {}).get("dra")
+    if curve:
+        vals = [v for v in curve if v is not None]
+        out["eta_v_dra_mean"] = sum(vals) / len(vals) if vals else None
+    return out
+
+
+def default_analyze(request: dict) -> dict:
+    """Analyse one offered sweep with ``sweeps.analyze_sweep``; returns SweepResult.to_dict().
+
+    ``request["reference"]``, if given, asks for the simulator's steady-state curve at
+    the sweep's operating point (errors (8.5)-(8.7) against it).
+    """
+    from sweeps.analysis import AnalysisConfig, ReferenceCurve, analyze_sweep
+
+    cfg = dict(request.get("analysis") or {})
+    ref = request.get("reference")
+    config = AnalysisConfig.from_dict(cfg) if cfg else AnalysisConfig()
+    if ref:
+        p, eta = simulator_reference(ref)
+        config = AnalysisConfig.from_dict({**config.to_dict(),
+                                           "reference": ReferenceCurve(p, eta, "steady state").to_dict()})
+    result = analyze_sweep(request["recording_path"], config)
+    if result.sweep_id is None:
+        result.sweep_id = request["sweep_id"]
+    return result.to_dict()
+
+
+_REFERENCE_CACHE: dict[tuple, tuple] = {}
+
+
+def simulator_reference(ref: dict):
+    """Steady-state eta_v of the simulated engine along a sweep's p_im range (cached)."""
+    import numpy as np
+
+    k = (ref.get("engine_file"), ref["speed_rpm"], ref["ivo_deg"], ref["evc_deg"], ref["dp_th_pa"],
+         ref["p_min_pa"], ref["p_max_pa"])
+    if k not in _REFERENCE_CACHE:
+        from simulator import load_engine, steady_curve
+
+        eng = load_engine(ref.get("engine_file"))
+        p = np.linspace(ref["p_min_pa"], ref["p_max_pa"], int(ref.get("n_points", 25)))
+        df = steady_curve(eng, ref["speed_rpm"], p, ivo_deg=ref["ivo_deg"], evc_deg=ref["evc_deg"],
+                          dp_th_pa=ref["dp_th_pa"])
+        _REFERENCE_CACHE[k] = (np.asarray(df["p_im_pa"], float), np.asarray(df["eta_v"], float))
+    return _REFERENCE_CACHE[k]
+
+
+class Worker:
+    """Analyses offered sweeps: in the daemon (default) or as ``cellctl worker`` processes.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Connected to the daemon's endpoint.
+    analyze : callable(request: dict) -> dict
+        SweepResult.to_dict() of the offered recording (default :func:`default_analyze`;
+        tests inject a fake to exercise the protocol alone).
+    """
+
+    def __init__(self, session, cell_id: str, name: str, analyze: Callable[[dict], dict] | None = None,
+                 cache_size: int = 64, claim_timeout_s: float = 5.0, fetch: str = "auto"):
+        self.session = session
+        self.cell_id = cell_id
+        self.name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
+        self.analyze = analyze or default_analyze
+        self._token = None
+        self.claim_timeout_s = claim_timeout_s
+        if fetch not in ("auto", "always"):
+            raise ValueError(f"fetch must be 'auto' or 'always', not {fetch!r}")
+        self.fetch = fetch  # auto: fetch the recording over zenoh only if its path is not readable
+        self.fetched_count = 0
+        self._queue: queue.Queue = queue.Queue()
+        self._queued: set[str] = set()
+        self._done: OrderedDict[str, dict] = OrderedDict()  # sweep_id -> analysed message
+        self._cache_size = cache_size
+        self._stop = threading.Event()
+        self._decls: list = []
+        self._thread: threading.Thread | None = None
+        self.analysed_count = 0
+
+    def start(self) -> "Worker":
+        s, c = self.session, self.cell_id
+        self._decls = [s.declare_subscriber(key(c, "sweeps", "*", "recorded"), self._on_recorded),
+                       s.declare_subscriber(key(c, "sweeps", "*", "acked"), self._on_acked)]
+        self._token = s.liveliness().declare_token(key(c, "workers", self.name))
+        self._thread = threading.Thread(target=self._loop, name=f"worker-{self.name}", daemon=True)
+        self._thread.start()
+        self.fetch_backlog()
+        return self
+
+    def fetch_backlog(self) -> int:
+        """Ask the daemon for everything still waiting (a worker that was down catches up)."""
+        n = 0
+        try:
+            for reply in self.session.get(key(self.cell_id, "outbox"), timeout=self.claim_timeout_s):
+                if reply.ok is not None:
+                    for msg in _json(reply.ok.payload) or []:
+                        n += self._enqueue(msg)
+        except Exception as exc:
+            log.info("outbox query failed (daemon not reachable yet?): %s", exc)
+        return n
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._queue.put(None)
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        for d in [*self._decls, self._token]:
+            if d is None:
+                continue
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        self._decls = []
+
+    def _enqueue(self, msg) -> int:
+        if not isinstance(msg, dict) or not isinstance(msg.get("sweep_id"), str):
+            return 0
+        sid = msg["sweep_id"]
+        if sid in self._queued:
+            return 0
+        self._queued.add(sid)
+        self._queue.put(msg)
+        return 1
+
+    def _on_recorded(self, sample) -> None:
+        self._enqueue(_json(sample.payload))
+
+    def _on_acked(self, sample) -> None:
+        msg = _json(sample.payload)
+        if isinstance(msg, dict):
+            self._done.pop(msg.get("sweep_id"), None)
+
+    def _claim(self, sid: str) -> bool:
+        try:
+            for reply in self.session.get(key(self.cell_id, "sweeps", sid, "claim"),
+                                          payload=json.dumps({"worker": self.name}),
+                                          timeout=self.claim_timeout_s):
+                if reply.ok is not None:
+                    return bool((_json(reply.ok.payload) or {}).get("granted"))
+        except Exception as exc:
+            log.info("claim of %s failed: %s", sid, exc)
+        return False
+
+    def _fetch_recording(self, sid: str) -> bytes:
+        for reply in self.session.get(key(self.cell_id, "sweeps", sid, "recording"), timeout=60.0):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            raise RuntimeError(reply.err.payload.to_bytes().decode(errors="replace"))
+        raise RuntimeError(f"recording of {sid}: no reply from the daemon")
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            msg = self._queue.get()
+            if msg is None:
+                return
+            sid = msg["sweep_id"]
+            try:
+                self._handle(sid, msg)
+            except Exception as exc:
+                log.exception("worker %s: %s failed: %s", self.name, sid, exc)
+            finally:
+                self._queued.discard(sid)
+
+    def _handle(self, sid: str, msg: dict) -> None:
+        out_key = key(self.cell_id, "sweeps", sid, "analysed")
+        if sid in self._done:  # offered again: our answer was lost; re-send, do not re-analyse
+            self.session.put(out_key, json.dumps(self._done[sid]))
+            return
+        if not self._claim(sid):
+            return
+        reply = {"sweep_id": sid, "attempt": msg.get("attempt"), "worker": self.name}
+        tmp_dir = None
+        try:
+            if self.fetch == "always" or not Path(str(msg.get("recording_path"))).is_file():
+                import tempfile
+
+                tmp_dir = tempfile.TemporaryDirectory(prefix="cellctl-worker-")
+                local = Path(tmp_dir.name) / Path(str(msg["recording_path"])).name
+                local.write_bytes(self._fetch_recording(sid))
+                msg = {**msg, "recording_path": str(local)}
+                self.fetched_count += 1
+            result = self.analyze(msg)
+            reply.update(ok=True, result=result, summary=summarise(result))
+        except Exception as exc:  # a bad recording is the sweep's failure, not the worker's
+            reply.update(ok=False, error=f"{type(exc).__name__}: {exc}")
+        finally:
+            if tmp_dir is not None:
+                tmp_dir.cleanup()
+        self.analysed_count += 1
+        if reply["ok"]:  # a failed try is not cached: the next offer tries again
+            self._done[sid] = reply
+        while len(self._done) > self._cache_size:
+            self._done.popitem(last=False)
+        self.session.put(out_key, json.dumps(reply))
