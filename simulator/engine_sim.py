@@ -95,6 +95,11 @@ class EngineSimulator:
         self._buf_t = np.zeros(len(TRUTH_CHANNELS))
         self._faults: list[FaultSpec] = []
         self._frozen: dict[int, float] = {}
+        self._dt = float(self._ce.P[L.P_DT])
+        self._speed_hi = 1.1 * eng.limits.speed_max_rpm
+        c = eng.cams
+        self._ivo_lo, self._ivo_hi, self._evc_lo, self._evc_hi = (
+            c.ivo_min_deg, c.ivo_max_deg, c.evc_min_deg, c.evc_max_deg)
         self.reset()
 
     # ---- state -------------------------------------------------------------------------
@@ -113,6 +118,7 @@ class EngineSimulator:
         self._x[self._ce.os + L.S_STEPS] = 0.0
         self._wk = self._ce.new_work()
         self._t_req = 0.0
+        self._steps = 0
         self._faults.clear()
         self._frozen.clear()
         self.steady_point = pt
@@ -120,39 +126,44 @@ class EngineSimulator:
     @property
     def time_s(self) -> float:
         """Simulated time since the last reset [s]."""
-        return float(self._x[self._ce.os + L.S_STEPS]) * float(self._ce.P[L.P_DT])
+        return self._steps * self._dt
 
     @property
     def dt_internal_s(self) -> float:
-        return float(self._ce.P[L.P_DT])
+        """The fixed internal integration step [s]."""
+        return self._dt
 
     def command(self, act: Actuators) -> None:
-        """Set actuator demands (the actuators follow with their lag and rate limits)."""
-        x, s, eng = self._x, self._ce.os, self.eng
-        if act.throttle_deg is not None:
-            x[s + L.S_D_TH] = min(max(float(act.throttle_deg), 0.0), 90.0)
-        if act.wastegate is not None:
-            x[s + L.S_D_WG] = min(max(float(act.wastegate), 0.0), 1.0)
-        if act.speed_demand_rpm is not None:
-            x[s + L.S_D_N] = min(max(float(act.speed_demand_rpm), 0.0), 1.1 * eng.limits.speed_max_rpm)
-        c = eng.cams
-        if act.ivo_deg is not None:
-            x[s + L.S_D_IVO] = min(max(float(act.ivo_deg), c.ivo_min_deg), c.ivo_max_deg)
-        if act.evc_deg is not None:
-            x[s + L.S_D_EVC] = min(max(float(act.evc_deg), c.evc_min_deg), c.evc_max_deg)
+        """Set actuator demands (the actuators follow with their lag and rate limits).
+
+        Demands outside the physical range are clipped; a non-finite demand is refused
+        (ValueError) rather than allowed to poison the state.
+        """
+        x, s = self._x, self._ce.os
+        for value, slot, lo, hi in ((act.throttle_deg, L.S_D_TH, 0.0, 90.0),
+                                    (act.wastegate, L.S_D_WG, 0.0, 1.0),
+                                    (act.speed_demand_rpm, L.S_D_N, 0.0, self._speed_hi),
+                                    (act.ivo_deg, L.S_D_IVO, self._ivo_lo, self._ivo_hi),
+                                    (act.evc_deg, L.S_D_EVC, self._evc_lo, self._evc_hi)):
+            if value is None:
+                continue
+            v = float(value)
+            if not math.isfinite(v):
+                raise ValueError(f"command: non-finite actuator demand {v!r}")
+            x[s + slot] = lo if v < lo else (hi if v > hi else v)
 
     def advance(self, dt_s: float) -> None:
         """Integrate ``dt_s`` seconds (whole internal steps, one compiled call)."""
         if not (dt_s >= 0.0) or math.isinf(dt_s):
             raise ValueError(f"advance: dt_s must be a finite time >= 0 (got {dt_s!r})")
         self._t_req += dt_s
-        ce = self._ce
-        target = int(round(self._t_req / ce.P[L.P_DT]))
-        n = target - int(self._x[ce.os + L.S_STEPS])
+        n = int(round(self._t_req / self._dt)) - self._steps
         if self._faults:
             self._apply_actuator_faults()
         if n > 0:
+            ce = self._ce
             advance_steps(self._x, ce.P, ce.cells, ce.links, ce.lay, n, self._ctl, self._wk)
+            self._steps += n
 
     # ---- readings ----------------------------------------------------------------------
     def sensors(self) -> dict[str, float]:

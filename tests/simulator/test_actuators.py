@@ -58,3 +58,10 @@ def test_maf_gain_error_reads_high_by_that_fraction(quiet_engine):
     sim.advance(0.1)
     ratio = sim.sensors()["mdot_maf_kg_s"] / sim.truth()["true_mdot_cyl_kg_s"]
     assert ratio == pytest.approx(1.01, abs=5e-4)
+
+
+def test_a_non_finite_demand_is_refused_and_the_state_survives(sim):
+    with pytest.raises(ValueError, match="non-finite"):
+        sim.command(Actuators(throttle_deg=float("nan")))
+    sim.advance(0.1)
+    assert all(v == v for v in sim.sensors().values())
