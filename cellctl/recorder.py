@@ -10,7 +10,9 @@ layout"): asammdf, MDF 4.10, one channel group on a common time base (seconds), 
 ``Signal`` per column with the schema's name, unit and description, the metadata as
 JSON in the header comment; written to ``NAME.mf4.part``, flushed, ``fsync``ed, then
 ``os.replace``d to ``NAME.mf4`` and the directory entry fsynced, so a crash leaves
-either no file or a complete one, never a half file that looks complete.
+either no file or a complete one, never a half file that looks complete. During a long
+sweep the runner checkpoints the data so far to ``NAME.mf4.part`` (``checkpoint=True``),
+so a crash loses at most the last few seconds, and what it leaves is named as partial.
 """
 
 from __future__ import annotations
@@ -113,7 +115,8 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def write_recording(df, path: str | Path, metadata: Mapping | None = None) -> Path:
+def write_recording(df, path: str | Path, metadata: Mapping | None = None, *,
+                    checkpoint: bool = False) -> Path:
     """Write a recording DataFrame to MDF4, atomically (see the module docstring).
 
     Parameters
@@ -125,11 +128,15 @@ def write_recording(df, path: str | Path, metadata: Mapping | None = None) -> Pa
         Destination; must end in ``.mf4``. Its directory is created if missing.
     metadata : mapping, optional
         JSON-serialisable metadata; defaults to ``df.attrs["metadata"]``.
+    checkpoint : bool
+        Write the data so far to ``NAME.mf4.part`` instead (via ``NAME.mf4.part.tmp``,
+        so the checkpoint itself is never torn): what a crash mid-sweep leaves behind.
+        The final write replaces it.
 
     Returns
     -------
     Path
-        The final path (``NAME.mf4``).
+        The path written (``NAME.mf4``, or ``NAME.mf4.part`` for a checkpoint).
     """
     from asammdf import MDF, Signal
 
@@ -160,6 +167,8 @@ def write_recording(df, path: str | Path, metadata: Mapping | None = None) -> Pa
 
     path.parent.mkdir(parents=True, exist_ok=True)
     part = path.with_name(path.name + ".part")
+    if checkpoint:
+        path, part = part, part.with_name(part.name + ".tmp")
     try:
         # save into an open file: given a name, asammdf would append its own suffix
         with open(part, "wb") as fh:

@@ -97,7 +97,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
               should_abort: Callable[[], str | None] = lambda: None,
               on_progress: Callable[[float, str], None] | None = None,
               feedforward=None, gains=None, engine=None,
-              stability: StabilityCriteria = StabilityCriteria()) -> SweepOutcome:
+              stability: StabilityCriteria = StabilityCriteria(),
+              checkpoint_s: float | None = 5.0) -> SweepOutcome:
     """Run one dual-ramp sweep on an open adapter and record it (see the module docstring).
 
     Parameters
@@ -119,6 +120,9 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     gains : AirPathGains, a gains-file path, or None for the tuned defaults.
     engine : engine definition or path used to build the feed-forward maps.
     stability : the stability criteria of the operating point.
+    checkpoint_s : every this many seconds of *wall* time, the data so far are written
+        to ``<out_path>.part`` (MDF4), so a crash of the process loses at most that much;
+        None: never. At pace max a sweep takes about a second and is never checkpointed.
 
     Returns
     -------
@@ -218,6 +222,7 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
         buf = RecordingBuffer(buf_channels, capacity=int(t_total / dt) + 8)
         t0 = m.time_s
         next_progress = 0.0
+        next_checkpoint = time.monotonic() + (checkpoint_s or 0.0)
 
         def record_last(m_last) -> None:
             t_last = m_last.time_s - t0
@@ -246,6 +251,9 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
             if t_rel >= next_progress:
                 progress(min(t_rel / t_total, 1.0), phase)
                 next_progress += PROGRESS_EVERY_S
+                if checkpoint_s is not None and time.monotonic() >= next_checkpoint:
+                    _checkpoint(buf, out_path, sweep, metadata)
+                    next_checkpoint = time.monotonic() + checkpoint_s
             adapter.wait_next()
             m = adapter.read()
     except _Stop as stop:
@@ -287,9 +295,23 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
         except (OSError, TypeError, ValueError) as exc:  # disk full, unserialisable metadata
             outcome.status = FAILED
             outcome.reason = (reason + "; " if reason else "") + f"recording not written: {exc}"
+    if status != RECORDED:  # the partial data are in <stem>.<status>.mf4 now
+        Path(str(out_path) + ".part").unlink(missing_ok=True)
     if interrupted is not None:
         raise interrupted
     return outcome
+
+
+def _checkpoint(buf, out_path: Path, sweep, metadata) -> None:
+    """The data so far as ``<out_path>.part``; a failing checkpoint must not stop the sweep."""
+    from cellctl.recorder import write_recording
+
+    md = {**(metadata or {}), "status": "partial", "sweep": sweep.to_dict(),
+          "schema_version": schema.SCHEMA_VERSION}
+    try:
+        write_recording(buf.to_frame(md), out_path, md, checkpoint=True)
+    except Exception:  # noqa: BLE001 - disk trouble shows at the final write
+        pass
 
 
 def _apply(adapter, ctrl, sweep, p_tgt: float, p_amb: float, values, dt: float,

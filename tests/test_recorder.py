@@ -85,3 +85,20 @@ def test_bad_inputs(tmp_path):
         write_recording(df.drop(columns="time_s"), tmp_path / "x.mf4", {})
     with pytest.raises(TypeError, match="JSON"):
         write_recording(df, tmp_path / "x.mf4", {"bad": object()})
+
+
+def test_checkpoint_writes_a_part_file_that_the_final_write_replaces(tmp_path):
+    from asammdf import MDF
+
+    p = tmp_path / "d.mf4"
+    cp = write_recording(make_buffer(50).to_frame({"status": "partial"}), p, checkpoint=True)
+    assert cp == tmp_path / "d.mf4.part" and not p.exists()
+    assert not (tmp_path / "d.mf4.part.tmp").exists()
+    mdf = MDF(str(cp))
+    try:
+        assert len(mdf.get("p_im_pa").samples) == 50  # a readable MDF4 with the rows so far
+    finally:
+        mdf.close()
+    write_recording(make_buffer(80).to_frame({"status": "recorded"}), p)
+    assert p.exists() and not cp.exists()
+    assert read_metadata(p)["status"] == "recorded"

@@ -184,3 +184,18 @@ def test_cams_are_moved_and_checked_before_the_sweep(tmp_path):
     assert out.stability["ivo_error_deg"] < 1.0 and out.stability["evc_error_deg"] < 1.0
     applies = [e[1] for e in spy.log if e[0] == "apply"]
     assert all(c.ivo_deg == 30.0 and c.evc_deg == -5.0 and c.speed_demand_rpm == 2500.0 for c in applies)
+
+
+def test_checkpoints_leave_a_partial_file_during_the_sweep_only(tmp_path):
+    seen = []
+
+    def on_progress(frac, phase):
+        if phase == "sweep" and frac > 0.5:
+            seen.append((tmp_path / "s.mf4.part").exists())
+
+    out, _ = go(tmp_path, fake_cell(), on_progress=on_progress, checkpoint_s=0.0)
+    assert out.status == "recorded" and any(seen)
+    assert (tmp_path / "s.mf4").exists() and not (tmp_path / "s.mf4.part").exists()
+    limits = LimitConfig(p_boost_max_pa=Threshold(abort_sweep=1.2e5))
+    out, _ = go(tmp_path / "f", fake_cell(), limits=limits, checkpoint_s=0.0)
+    assert out.status == "failed" and not (tmp_path / "f" / "s.mf4.part").exists()
