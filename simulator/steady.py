@@ -5,9 +5,11 @@ The actuator positions are found inside the dynamic model itself (integrator mod
 (3.2) passes the cylinder flow at the target p_im, trimmed by an integral term; the
 wastegate is a PI controller on p2 towards the boost target (6.21)-(6.22)
 ``p2 = p_im + dp_th`` (wide open below ambient); the slow exhaust-wall temperature is
-made algebraic. The point is accepted once p_im, the air flows and the turbo speed have
-stopped moving, so MAF flow equals cylinder flow to ~1e-5 and the state is a true
-equilibrium of the dynamic model (``EngineSimulator.reset`` starts from it).
+made algebraic. The point is accepted once the air flows and actuator positions have
+stopped moving (relative change < TOL per 0.1 s, twice) and MAF flow equals cylinder flow
+to TOL, so the state is an equilibrium of the dynamic model (``EngineSimulator.reset``
+starts from it). The turbo speed is not tested itself: at light load it coasts for tens
+of seconds with no effect on the flows beyond what the balance test sees.
 
 A curve warm-starts every point from its neighbour, so 200 points take seconds.
 """
@@ -26,7 +28,7 @@ from simulator.model import CompiledEngine, compiled, initial_state, state_summa
 
 CHUNK_S = 0.1  # simulated time between convergence checks [s]
 MAX_SETTLE_S = 40.0  # give up after this much simulated time [s]
-TOL = 2e-5
+TOL = 2e-5  # relative change per chunk, and MAF / cylinder flow balance, accepted as settled
 # floors of the relative-change test: flows [kg/s], throttle [deg], wastegate, flow [kg/s]
 _CHANGE_FLOOR = np.array([1e-3, 1e-3, 5.0, 0.2, 1e-3])
 WG_GAINS = (8.0, 40.0)  # wastegate PI on the relative p2 error: (kp [-], ki [1/s])
