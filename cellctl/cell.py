@@ -49,16 +49,36 @@ def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
         raise UserError(f"adapter {kind}: {exc}") from None
 
 
+def engine_metadata(engine) -> dict:
+    """Geometry of the campaign's engine file, as recording metadata (schema METADATA_KEYS)."""
+    try:
+        from simulator.layout import R_AIR
+    except ImportError:  # pragma: no cover - the simulator package always ships it
+        R_AIR = 287.05
+    return {"engine_name": engine.name, "engine_file_sha256": getattr(engine, "sha256", None),
+            "displacement_m3": float(engine.displacement_m3),
+            "volumes_m3": [float(v) for v in engine.volumes_m3], "gas_constant_j_kg_k": float(R_AIR)}
+
+
 def make_run_attempt(adapter, campaign: Campaign, engine, limits,
-                     publish: Callable[[str, str, dict], None]):
-    """``run_attempt(task, should_abort, on_progress) -> AttemptOutcome`` on a real cell."""
+                     publish: Callable[[str, str, dict], None], engine_file=None):
+    """``run_attempt(task, should_abort, on_progress) -> AttemptOutcome`` on a real cell.
+
+    ``engine`` builds the feed-forward maps (simulated cells); ``engine_file`` (the
+    campaign's engine definition) fills the geometry a real cell cannot send (a CAN
+    ECU knows no manifold volume), so every recording can be analysed on its own.
+    """
     from cellctl.sweep_runner import run_sweep
     from sweeps.schedule import DualRampSweep
 
+    known = adapter.metadata()
+    base = {k: v for k, v in engine_metadata(engine_file).items() if k not in known} \
+        if engine_file is not None else {}
+
     def run_attempt(task: SweepTask, should_abort, on_progress) -> AttemptOutcome:
         sweep = DualRampSweep.from_dict(task.definition)
-        md = {"campaign": campaign.name, "cell_id": campaign.cell_id, "sweep_id": task.sweep_id,
-              "attempt": task.attempt, "software_version": __version__}
+        md = {**base, "campaign": campaign.name, "cell_id": campaign.cell_id,
+              "sweep_id": task.sweep_id, "attempt": task.attempt, "software_version": __version__}
         out = run_sweep(adapter, sweep, controller=campaign.control.mode, limits=limits,
                         out_path=task.recording_path, metadata=md, should_abort=should_abort,
                         on_progress=on_progress, engine=engine)

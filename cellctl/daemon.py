@@ -325,7 +325,7 @@ class Daemon:
                 adapter = open_adapter(c, self.adapter_kind, self.pace, self._pace_explicit,
                                        first.speed_rpm if first is not None else None)
                 run_attempt = make_run_attempt(adapter, c, engine if self.adapter_kind == "sim" else None,
-                                               limits, self.publish)
+                                               limits, self.publish, engine_file=engine)
                 stale_channels = tuple(limits.stale_channels)
                 probe = make_probe(adapter, 0.1, stale_channels)
                 on_pause = adapter.safe_state

@@ -282,3 +282,27 @@ def test_demo_command_end_to_end(tmp_path):
     for s in sweeps:
         obs = json.loads(Path(s.result_path).read_text())["result"]["errors"]["observer"]["dra"]
         assert obs["rmse_pct"] < 1.0 and obs["mae_pct"] < 2.0, (s.sweep_id, obs)
+
+
+def test_campaign_through_the_can_adapter_and_the_simulated_ecu_gateway(tmp_path, free_port):
+    """`adapter.kind = "can"` on python-can's virtual bus, the simulated ECU gateway in this process."""
+    import uuid
+
+    from adapters.can.gateway import CanGateway
+    from simulator import EngineSimulator, load_engine
+
+    channel = f"daemon-{uuid.uuid4().hex[:8]}"
+    extra = f'[adapter]\nkind = "can"\noptions = {{ interface = "virtual", channel = "{channel}" }}\npace = "max"\n'
+    f = campaign(tmp_path, free_port, speeds=(3000,), extra=extra)
+    camp = parse_campaign(f.read_text(), "camp.toml", str(f))
+    sim = EngineSimulator(load_engine(None), seed=1)
+    sim.reset(speed_rpm=3000.0, p_im_pa=50e3)
+    with CanGateway(sim, interface="virtual", channel=channel):
+        d = Daemon(camp)
+        d.prepare()
+        assert d.run() == "completed"
+    (s,) = d.journal.sweeps()
+    assert s.status == "analysed", s.reason
+    res = json.loads(Path(s.result_path).read_text())["result"]
+    assert res["metadata"]["adapter"] == "can"
+    assert res["quality"]["dra_coverage_fraction"] > 0.5
