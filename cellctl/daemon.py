@@ -405,6 +405,9 @@ class Daemon:
             if not drained:
                 self.publish("phase", f"{outbox.pending()} sweeps still wait for analysis; they are "
                              "offered again when the daemon runs on this state directory", {})
+                if self._abort_drain:  # the operator stopped the wait: not a completed campaign
+                    outcome = "aborted"
+                    self.journal.set_campaign_state("aborted", "aborted while waiting for analysis")
                 break
             if self.journal.next_pending() is None:
                 break  # no quality-gate re-runs queued meanwhile
