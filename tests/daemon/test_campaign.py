@@ -88,3 +88,22 @@ def test_run_refuses_failing_campaign_with_exit_2(tmp_path):
     assert res.stderr.strip() == ("cellctl: error: pre-flight failed: sweeps.speeds_rpm[1]: 9000 rpm "
                                   "exceeds engine limit 6500")
     assert not (tmp_path / "st").exists()  # nothing was created, nothing moved
+
+
+def test_plan_command_lists_sweeps_duration_and_violations(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('name = "c"\n[adapter]\npace = "x10"\n[sweeps]\nspeeds_rpm = [2000, 3000]\n'
+                 'cam_points = [[10, 10]]\nramp_s = 30\nt_low_s = 5\nt_high_s = 5\n')
+    env = {"COLUMNS": "120", "PATH": "/usr/bin:/bin"}
+    res = subprocess.run([sys.executable, "-m", "cellctl.cli", "plan", str(f)], capture_output=True,
+                         text=True, timeout=120, env=env)
+    assert res.returncode == 0, res.stderr
+    assert "n2000_ivo10_evc10" in res.stdout and "n3000_ivo10_evc10" in res.stdout
+    # 2 x (sweep (9.3) 2*5 + 5 + 2*30 = 75 s, + 2 s settle + 5 s move) = 164 s
+    assert "estimated cell time 0:02:44" in res.stdout
+    assert "at pace x10: finishes around" in res.stdout and "pre-flight passed" in res.stdout
+    f.write_text(f.read_text().replace("[2000, 3000]", "[2000, 3000, 7000]"))
+    res = subprocess.run([sys.executable, "-m", "cellctl.cli", "plan", str(f)], capture_output=True,
+                         text=True, timeout=120, env=env)
+    assert res.returncode == 2
+    assert "sweeps.speeds_rpm[2]: 7000 rpm exceeds engine limit 6500" in res.stdout
