@@ -151,10 +151,16 @@ def dual_ramp_driver(eng: EngineDefinition, speed_rpm: float, p_min_pa: float, p
     """A :class:`FeedForwardDriver` on :func:`dual_ramp_profile`; returns (driver, duration_s)."""
     t, p = dual_ramp_profile(p_min_pa, p_max_pa, t_ramp_s, t_low_s, t_high_s, smoothing)
     drv = FeedForwardDriver(eng, speed_rpm, t, p, **kw)
-    drv.sweep.update({"t_ramp_s": t_ramp_s, "t_low_s": t_low_s, "t_high_s": t_high_s,
+    t1 = t_low_s
+    t3 = t1 + t_ramp_s
+    t4 = t3 + t_high_s
+    t6 = t4 + t_ramp_s
+    p_amb = eng.ambient.p_amb_pa
+    above = np.flatnonzero(p >= p_amb)
+    t2 = float(t[above[0]]) if len(above) else None  # ambient crossings (throttled <-> boosted)
+    t5 = float(t[above[-1]]) if len(above) else None
+    drv.sweep.update({"p_min_pa": float(p_min_pa), "p_max_pa": float(p_max_pa), "t_ramp_s": t_ramp_s, "t_low_s": t_low_s, "t_high_s": t_high_s,
                       "smoothing": smoothing,
-                      "breakpoints_s": [0.0, t_low_s, t_low_s + t_ramp_s,
-                                        t_low_s + t_ramp_s + t_high_s,
-                                        t_low_s + 2 * t_ramp_s + t_high_s,
-                                        2 * t_low_s + 2 * t_ramp_s + t_high_s]})
+                      "breakpoints_s": {"t0": 0.0, "t1": t1, "t2": t2, "t3": t3, "t4": t4, "t5": t5,
+                                        "t6": t6, "t7": float(t[-1]), "t_sweep": float(t[-1])}})
     return drv, float(t[-1])
