@@ -72,3 +72,21 @@ def test_run_schedule_records_a_schema_recording(eng):
                 "engine_name", "engine_file_sha256", "producer"):
         assert key in meta
     assert set(schema.REQUIRED) <= set(df.columns)
+
+
+def test_air_mass_is_conserved_through_a_transient(eng):
+    """sum of the volume masses changes by exactly (MAF flow - cylinder flow) * dt, step by step."""
+    sim = EngineSimulator(eng, seed=0)
+    sim.reset(speed_rpm=3000.0, p_im_pa=60e3)
+    sim.command(Actuators(throttle_deg=40.0, wastegate=0.2))
+    dt = sim.dt_internal_s
+    t = sim.truth()
+    mass = t["true_m1_kg"] + t["true_m2_kg"] + t["true_m3_kg"]
+    for _ in range(1000):
+        sim.advance(dt)
+        s, t = sim.state_summary(), sim.truth()
+        new = t["true_m1_kg"] + t["true_m2_kg"] + t["true_m3_kg"]
+        assert new - mass == pytest.approx(dt * (s["mdot_maf_kg_s"] - s["mdot_cyl_kg_s"]),
+                                           rel=1e-6, abs=1e-12)
+        mass = new
+    assert sim.truth()["true_p_im_pa"] > 90e3  # it was a real transient
