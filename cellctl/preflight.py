@@ -87,7 +87,16 @@ def limit_config_for(campaign: Campaign, engine):
     from cellctl.control.limits import LimitConfig, Threshold
 
     lim = campaign.limits
+    el = getattr(engine, "limits", None)
     over = {}
+    # Engine-file names LimitConfig.for_engine does not know (yet): map them here so the
+    # monitor enforces the engine's own boost and exhaust-temperature limits.
+    boost = getattr(el, "boost_max_pa", None)
+    if boost is not None:
+        over["p_boost_max_pa"] = Threshold(warn=0.96 * boost, abort_sweep=boost, stop_campaign=1.12 * boost)
+    t_exh = getattr(el, "t_exhaust_max_k", None)
+    if t_exh is not None:
+        over["t_em_max_k"] = Threshold(warn=0.96 * t_exh, abort_sweep=t_exh)
     if lim.p_im_max_pa is not None:
         over["p_im_max_pa"] = Threshold(warn=0.96 * lim.p_im_max_pa, abort_sweep=lim.p_im_max_pa,
                                         stop_campaign=1.12 * lim.p_im_max_pa)
