@@ -287,11 +287,11 @@ class Outbox:
         summary = msg.get("summary") or {}
         verdict, why = self.on_result(row, summary)
         path = self.results_dir / f"{sid}.json"
-        if not path.exists():
-            write_json_atomic(path, {"sweep_id": sid, "attempt": msg.get("attempt"), "worker": worker,
-                                     "received_utc": utc_now(), "recording_path": row.recording_path,
-                                     "summary": summary, "quality_ok": verdict,
-                                     "quality_reason": why, "result": msg.get("result")})
+        # No result is stored yet, so a file here is one a crash left before the commit: replace it.
+        write_json_atomic(path, {"sweep_id": sid, "attempt": msg.get("attempt"), "worker": worker,
+                                 "received_utc": utc_now(), "recording_path": row.recording_path,
+                                 "summary": summary, "quality_ok": verdict,
+                                 "quality_reason": why, "result": msg.get("result")})
         if self.journal.store_result(sid, int(msg.get("attempt") or row.attempt), summary, str(path),
                                      worker, verdict, why):
             self._publish("sweep_analysed", f"{sid}: analysed by {worker}",
