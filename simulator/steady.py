@@ -191,10 +191,11 @@ def steady_state(eng: EngineDefinition, speed_rpm: float, p_im_pa: float,
 
 def steady_curve(eng: EngineDefinition, speed_rpm: float, p_im_pa_array,
                  ivo_deg: float | None = None, evc_deg: float | None = None,
-                 dp_th_pa: float | None = None) -> pd.DataFrame:
+                 dp_th_pa: float | None = None, progress=None) -> pd.DataFrame:
     """Steady-state points along p_im at one speed, one row per point (input order).
 
     Points are solved in increasing p_im, each warm-started from the previous one.
+    ``progress(done, total)`` is called after each point, if given.
     """
     targets = np.asarray(p_im_pa_array, dtype=float).ravel()
     order = np.argsort(targets, kind="stable")
@@ -205,4 +206,6 @@ def steady_curve(eng: EngineDefinition, speed_rpm: float, p_im_pa_array,
         if np.all(np.isfinite(pt.state)):
             prev = pt.state
         rows[i] = pt.as_dict()
+        if progress is not None:
+            progress(sum(r is not None for r in rows), len(rows))
     return pd.DataFrame(rows)

@@ -43,6 +43,12 @@ def parse_range_bar(text: str) -> list[float]:
     return [round(v, 9) * 1e5 for v in out]
 
 
+def _stderr_console():
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
 @sim_app.command("steady")
 def sim_steady(
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: gtdi_1l0)"),
@@ -69,7 +75,12 @@ def sim_steady(
     if dp_th is not None and not (0.0 <= dp_th <= 100.0):
         raise UserError(f"--dp-th: {dp_th:g} kPa is outside 0 .. 100 kPa")
     targets = parse_range_bar(p_im)
-    df = steady_curve(eng, speed, targets, ivo, evc, None if dp_th is None else dp_th * 1e3)
+    from rich.progress import Progress
+
+    with Progress(transient=True, console=_stderr_console(), disable=len(targets) < 50) as bar:
+        task = bar.add_task("settling steady-state points", total=len(targets))
+        df = steady_curve(eng, speed, targets, ivo, evc, None if dp_th is None else dp_th * 1e3,
+                          progress=lambda done, total: bar.update(task, completed=done))
     if as_json:
         typer.echo(json.dumps(json.loads(df.to_json(orient="records")), indent=1))
         return
