@@ -112,6 +112,7 @@ class Outbox:
         self._claims: dict[str, tuple[str, float]] = {}
         self._last_offer: dict[str, float] = {}
         self._lock = threading.Lock()
+        self._store_lock = threading.Lock()
         self._kick = threading.Event()
         self._stop = threading.Event()
         self._decls: list = []
@@ -253,7 +254,8 @@ class Outbox:
             log.warning("ignoring malformed analysis result on %s", sample.key_expr)
             return
         try:
-            self._store(sid, msg)
+            with self._store_lock:  # two deliveries of one result must not interleave
+                self._store(sid, msg)
         except Exception as exc:  # never let one bad message kill the subscriber
             log.exception("storing the result of %s failed: %s", sid, exc)
         with self._lock:
