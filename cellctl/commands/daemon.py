@@ -183,6 +183,24 @@ def _offline_status(state_dir: Path, console, as_json: bool) -> None:
         return
     console.print(f"{doc['campaign']}: daemon not running (campaign {doc['campaign_state']}); sweeps: "
                   + ", ".join(f"{v} {k}" for k, v in counts.items() if v))
+    _print_sweeps(j, console)
+
+
+def _print_sweeps(j, console) -> None:
+    """The journal's sweep table: status, attempts and quality of every sweep."""
+    from rich.table import Table
+
+    t = Table(title="sweeps")
+    for col in ("sweep id", "status", "att.", "ramp s", "quality", "reason"):
+        t.add_column(col, overflow="fold")
+    colour = {"analysed": "green", "failed": "red", "running": "cyan", "skipped": "yellow"}
+    for s in j.sweeps():
+        q = "-" if s.quality_ok is None else ("ok" if s.quality_ok else "missed")
+        if s.superseded_by:
+            q += f" -> {s.superseded_by}"
+        st = f"[{colour[s.status]}]{s.status}[/]" if s.status in colour else s.status
+        t.add_row(s.sweep_id, st, str(s.attempt), f"{s.t_ramp_s:g}", q, s.reason or s.quality_reason or "")
+    console.print(t)
 
 
 CellOpt = typer.Option(None, "--cell", help="cell id")
@@ -194,6 +212,8 @@ TimeoutOpt = typer.Option(5.0, "--timeout", help="seconds to wait for the daemon
 @app.command("status")
 def status_cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect: str = ConnectOpt,
                watch: bool = typer.Option(False, "--watch", help="follow status and events"),
+               sweeps: bool = typer.Option(False, "--sweeps", help="also list every sweep "
+                                           "(needs --state-dir)"),
                as_json: bool = typer.Option(False, "--json"), timeout: float = TimeoutOpt) -> None:
     """Status of a cell over zenoh (or from its journal when the daemon is not running)."""
     console = _console()
@@ -213,6 +233,10 @@ def status_cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect
             print(json.dumps(st))
             return
         _print_status(st, console)
+        if sweeps and sd is not None:
+            from cellctl.journal import Journal
+
+            _print_sweeps(Journal.open(sd, readonly=True), console)
         if watch:
             subs = [client.subscribe("events", lambda ev: console.print(
                         f"[dim]{time.strftime('%H:%M:%S', time.localtime(ev.get('time', 0)))}[/dim] "
