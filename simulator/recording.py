@@ -49,12 +49,12 @@ def run_schedule(sim: EngineSimulator, duration_s: float, controller: Controller
     every = max(1, int(sample_rate_hz))
     for k in range(n):
         s = sim.sensors()
+        row = data[k]
+        row[1:j_tgt] = [s[c] for c in CHANNELS]  # before the controller sees (and may edit) it
         t = sim.time_s - t0
         act = controller(t, s)
         sim.command(act)
-        row = data[k]
         row[0] = t
-        row[1:j_tgt] = list(s.values())
         tg = getattr(controller, "targets", None)
         if tg:
             for i, name in enumerate(TARGETS):
