@@ -41,8 +41,8 @@ def _check_args(speeds, ramps, smoothings, workers) -> None:
         if not 0 < n <= 20000:
             raise UserError(f"--speeds: {n:g} rpm is not a valid engine speed")
     for r in ramps:
-        if not 0 < r <= 3600:
-            raise UserError(f"--ramps: {r:g} s is not a valid ramp time (0 < ramp <= 3600 s)")
+        if not 1 <= r <= 3600:
+            raise UserError(f"--ramps: {r:g} s is not a valid ramp time (1 .. 3600 s)")
     for f in smoothings:
         if not 0 <= f <= 1:
             raise UserError(f"--smoothing: {f:g} is outside [0, 1]")

@@ -117,8 +117,8 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
 
     if d.get("asymmetric"):
         t = Table(title="Asymmetric ramps: DRA error [%], asymmetric vs symmetric twin", box=box.SIMPLE_HEAD)
-        for col in ("speed rpm", "up/down s", "observer RMSE", "observer MAE", "obs sym MAE",
-                    "MAF RMSE", "MAF MAE", "MAF sym MAE"):
+        for col in ("rpm", "up/down\ns", "obs\nRMSE", "obs\nMAE", "obs sym\nMAE",
+                    "MAF\nRMSE", "MAF\nMAE", "MAF sym\nMAE"):
             t.add_column(col, justify="right")
         for a in d["asymmetric"]:
             o, m = a["observer"], a["maf"]
