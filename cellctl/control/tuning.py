@@ -22,7 +22,8 @@ instability) costs 1000.
 The feed-forward preview times of :class:`~cellctl.control.airpath.AirPathGains` are
 searched the same way (the turbo lag the wastegate feed-forward must lead by).
 
-The search: start from the current gains, try each gain x and / by ``step`` (2 at first),
+The search: start from the current gains (the gains file, so running the tuner again
+continues from where the last run stopped; ``start_gains`` in the file records it), try each gain x and / by ``step`` (2 at first),
 keep any improvement, shrink the step to its square root when no move helps, stop at
 ``min_step`` or after ``budget`` evaluations. Deterministic (fixed sensor seed).
 The result is written as JSON (:data:`cellctl.control.airpath.GAINS_FILE` by default),
@@ -65,11 +66,12 @@ class TuningResult:
     evaluations: int
     history: list[dict] = field(default_factory=list)
     per_sweep: list[dict] = field(default_factory=list)
+    start: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d = self.gains.to_dict()
         d.update(cost=self.cost, start_cost=self.start_cost, evaluations=self.evaluations,
-                 per_sweep=self.per_sweep, history=self.history)
+                 start_gains=self.start, per_sweep=self.per_sweep, history=self.history)
         return d
 
 
@@ -173,6 +175,7 @@ def tune_gains(make_cell: Callable, sweeps, *, limits, start: AirPathGains | Non
                ff_dp_th_pa: float | None = None) -> TuningResult:
     """Pattern search over the PID gains (see the module docstring and :func:`evaluate`)."""
     g = start or load_gains()
+    start_gains = g.to_dict()
     for name, v in PREVIEW_START_S.items():  # a multiplicative search cannot leave zero
         if _get(g, "preview", name) <= 0.0:
             g = _with(g, "preview", name, v)
@@ -206,7 +209,7 @@ def tune_gains(make_cell: Callable, sweeps, *, limits, start: AirPathGains | Non
         if not improved:
             step = math.sqrt(step)
     return TuningResult(gains=replace(g, source="tuned"), cost=best, start_cost=start_cost,
-                        evaluations=n_eval, history=history, per_sweep=parts)
+                        evaluations=n_eval, history=history, per_sweep=parts, start=start_gains)
 
 
 def save_gains(result: TuningResult, path: str | Path = GAINS_FILE, provenance: dict | None = None) -> Path:
