@@ -142,7 +142,10 @@ def bench_sim(
                        ("internal_step_s", "internal step [s]")):
         v = res[key]
         tab.add_row(escape(label), f"{v:.4g}" if isinstance(v, float) else str(v))
-    Console().print(tab)
+    met = res["realtime_factor"] >= 300.0
+    tab.add_row("target >= 300x real time, 100 Hz loop", "met" if met else
+                "not met (is the machine busy? compare the CPU-time figure)")
+    Console(width=max(Console().width, 100)).print(tab)
 
 
 @sim_app.command("fidelity")
