@@ -141,6 +141,7 @@ def sweep_command(
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
     endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448)"),
     can_channel: Optional[str] = typer.Option(None, "--can-channel", help="can: python-can channel of the virtual bus"),
+    json_out: bool = typer.Option(False, "--json", help="print the outcome as JSON instead of the table"),
 ) -> None:
     """Run one smoothed dual-ramp MAP sweep under control, record it to MDF4, print the tracking."""
     from rich.console import Console
@@ -225,6 +226,13 @@ def sweep_command(
         if closer is not None:
             closer()
 
+    if json_out:
+        import json
+
+        print(json.dumps(outcome.to_dict(), indent=1, default=str))
+        if outcome.status != "recorded":
+            raise typer.Exit(1)
+        return
     tr = outcome.tracking
     table = Table(title=f"sweep {speed:.0f} rpm, {ramp:g} s ramps, f={smoothing:g}, {controller} loop, {adapter}")
     table.add_column("figure")

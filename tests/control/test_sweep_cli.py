@@ -38,6 +38,17 @@ def test_sweep_on_sim_records_and_prints_the_tracking(tmp_path):
 
 
 @pytest.mark.slow
+def test_sweep_json_outcome(tmp_path):
+    import json
+
+    res = cli("sweep", "--ramp", "3", "--hold", "1", "--out", str(tmp_path), "--json")
+    assert res.returncode == 0, res.stderr
+    d = json.loads(res.stdout)
+    assert d["status"] == "recorded" and d["tracking"]["rms_error_pct"] < 2.0
+    assert d["recording_path"].endswith(".mf4") and d["trips"] == []
+
+
+@pytest.mark.slow
 def test_sweep_with_injected_overboost_fails_with_the_reason(tmp_path):
     res = cli("sweep", "--speed", "3000", "--ramp", "10", "--hold", "2", "--out", str(tmp_path),
               "--fault", "wastegate_stuck_closed@3")
