@@ -114,7 +114,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     should_abort : polled every period; a returned reason ends the attempt as aborted.
     on_progress : called with (fraction of the sweep 0..1, phase) about every 0.5 s of
         cell time; phases ``approach``, ``sweep``, ``write``.
-    feedforward : FeedForwardMaps, a path to a saved map, None: built from ``engine``
+    feedforward : FeedForwardMaps, a path to a saved map (.json) or to an earlier
+        recording (.mf4, maps learnt by ``maps_from_recording``), None: built from ``engine``
         (or the adapter's engine, for a simulated cell) at this sweep's speed, cams and
         dp_th, or False: no feed-forward (PID alone; closed loop only).
     gains : AirPathGains, a gains-file path, or None for the tuned defaults.
@@ -352,6 +353,12 @@ def _resolve_feedforward(feedforward, engine, adapter, sweep):
     if isinstance(feedforward, FeedForwardMaps):
         return feedforward
     if isinstance(feedforward, (str, Path)):
+        if str(feedforward).lower().endswith(".mf4"):  # learn the maps from an earlier sweep
+            from cellctl.control.feedforward import maps_from_recording
+            from sweeps.recording_io import read_recording
+
+            df, _ = read_recording(feedforward)
+            return maps_from_recording(df, source=str(feedforward))
         return FeedForwardMaps.load(feedforward)
     if engine is None:
         sim = getattr(adapter, "simulator", None)

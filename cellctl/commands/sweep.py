@@ -136,7 +136,7 @@ def sweep_command(
     gains: Optional[Path] = typer.Option(None, "--gains", help="PID gains JSON (default: the tuned gains)"),
     limits_file: Optional[Path] = typer.Option(None, "--limits", help="limit overrides, TOML or JSON "
                                                "(LimitConfig fields, e.g. p_boost_max_pa = {abort_sweep = 2.4e5})"),
-    feedforward: Optional[Path] = typer.Option(None, "--ff", help="feed-forward map JSON (default: from the engine's steady state)"),
+    feedforward: Optional[Path] = typer.Option(None, "--ff", help="feed-forward: a map JSON, or an earlier recording .mf4 to learn it from (default: the engine's steady state)"),
     fault: list[str] = typer.Option([], "--fault", help="sim only: inject KIND[:CHANNEL]@START_S, e.g. wastegate_stuck_closed@30"),
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
     endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448)"),
