@@ -38,7 +38,8 @@ def _fault_spec(text: str):
 
 
 def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, speed_rpm: float,
-                  p_im_pa: float, faults: tuple, endpoint: Optional[str], can_channel: Optional[str]):
+                  p_im_pa: float, faults: tuple, endpoint: Optional[str], can_channel: Optional[str],
+                  can_interface: str = "virtual"):
     from adapters.base import make_adapter
 
     if kind == "sim":
@@ -46,6 +47,18 @@ def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, 
                             seed=seed, speed_rpm=speed_rpm, p_im_pa=p_im_pa, faults=faults), None
     if faults:
         raise UserError("--fault works with --adapter sim only (inject faults at the gateway otherwise)")
+    if kind == "can" and can_interface != "virtual":
+        # a real bus: the cell is out there; CAN does not carry the engine's geometry, so
+        # the recording's metadata come from the engine file
+        from adapters.sim import build_simulator, simulator_metadata
+
+        eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
+        md = simulator_metadata(sim, eng)
+        md["producer"] = "can"
+        if can_channel is None:
+            raise UserError(f"--can-interface {can_interface} needs --can-channel (e.g. can0)")
+        return make_adapter("can", interface=can_interface, channel=can_channel, pace="realtime",
+                            metadata=md), None
     if kind == "can":
         return open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel)
     if kind == "zenoh":
@@ -140,7 +153,10 @@ def sweep_command(
     fault: list[str] = typer.Option([], "--fault", help="sim only: inject KIND[:CHANNEL]@START_S, e.g. wastegate_stuck_closed@30"),
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
     endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448)"),
-    can_channel: Optional[str] = typer.Option(None, "--can-channel", help="can: python-can channel of the virtual bus"),
+    can_interface: str = typer.Option("virtual", "--can-interface", help="can: python-can interface; virtual "
+                                      "(default) runs the simulated ECU on an in-process bus, anything else "
+                                      "(socketcan, pcan, vector, kvaser...) talks to a real cell"),
+    can_channel: Optional[str] = typer.Option(None, "--can-channel", help="can: python-can channel (e.g. can0)"),
     json_out: bool = typer.Option(False, "--json", help="print the outcome as JSON instead of the table"),
 ) -> None:
     """Run one smoothed dual-ramp MAP sweep under control, record it to MDF4, print the tracking."""
@@ -202,7 +218,7 @@ def sweep_command(
 
     try:
         cell, closer = _open_adapter(adapter, engine, pace, seed, speed, sweep.p_min_pa, faults,
-                                     endpoint, can_channel)
+                                     endpoint, can_channel, can_interface)
     except AdapterError as exc:
         raise UserError(str(exc)) from None
     try:
