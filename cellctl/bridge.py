@@ -27,6 +27,11 @@ idempotent per sweep id, so a duplicate delivery never counts twice. A worker ke
 its recent results and re-sends one when the same sweep is offered again (the daemon
 may have missed the first answer while restarting), without analysing it twice.
 
+With a credential (the daemon always has one), every query of a worker carries it
+(``{"worker", "credential"}``) and every ``analysed`` message is signed: its zenoh
+attachment is HMAC-SHA256(credential, payload). Unsigned or forged results are refused
+and logged (``result_refused``): a peer on the network cannot write into the map.
+
 The worker side is :mod:`cellctl.worker`. The recording travels as a path; a worker that cannot read that path (another machine,
 no shared filesystem) fetches the file's bytes from the daemon with the ``recording``
 query, so a worker needs nothing but the zenoh network.
@@ -34,6 +39,8 @@ query, so a worker needs nothing but the zenoh network.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import logging
 import os
@@ -63,6 +70,18 @@ def _json(payload) -> dict | list | None:
         return json.loads(payload.to_bytes().decode())
     except (ValueError, UnicodeDecodeError):
         return None
+
+
+def sign(credential: str, payload: bytes) -> bytes:
+    """HMAC-SHA256 of a payload with the cell's credential (hex, as bytes)."""
+    return hmac.new(credential.encode(), payload, hashlib.sha256).hexdigest().encode()
+
+
+def _authorised(credential: str | None, req) -> bool:
+    if credential is None:
+        return True
+    given = req.get("credential") if isinstance(req, dict) else None
+    return isinstance(given, str) and hmac.compare_digest(given.encode(), credential.encode())
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -96,7 +115,7 @@ class Outbox:
                  request_for: Callable[[SweepRow], dict] | None = None,
                  on_result=None, on_stored: Callable[[str, dict], None] | None = None,
                  reoffer_s: float = 15.0, claim_lease_s: float = 600.0,
-                 max_analysis_tries: int = 3,
+                 max_analysis_tries: int = 3, credential: str | None = None,
                  publish: Callable[[str, str, dict], None] | None = None):
         self.session = session
         self.journal = journal
@@ -108,6 +127,7 @@ class Outbox:
         self.reoffer_s = reoffer_s
         self.claim_lease_s = claim_lease_s
         self.max_analysis_tries = max_analysis_tries
+        self.credential = credential
         self._publish = publish or (lambda kind, msg, data: None)
         self._claims: dict[str, tuple[str, float]] = {}
         self._last_offer: dict[str, float] = {}
@@ -197,13 +217,28 @@ class Outbox:
                 except Exception as exc:
                     log.warning("offering %s failed: %s", e.sweep_id, exc)
 
+    def _refuse(self, query, what: str) -> bool:
+        """Reply with an error and log it unless the query carries the credential."""
+        req = _json(query.payload)
+        if _authorised(self.credential, req):
+            return False
+        who = req.get("worker") if isinstance(req, dict) else None
+        self._publish("worker_refused", f"{what} refused: no or wrong credential (worker {who})",
+                      {"what": what, "worker": who})
+        query.reply_err(json.dumps({"error": "refused: no or wrong credential"}))
+        return True
+
     def _on_outbox_query(self, query) -> None:
+        if self._refuse(query, "outbox query"):
+            return
         msgs = []
         for e in self.journal.outbox(pending_only=True):
             msgs.append(self._message(self.journal.sweep(e.sweep_id), e))
         query.reply(key(self.cell_id, "outbox"), json.dumps(msgs))
 
     def _on_recording_query(self, query) -> None:
+        if self._refuse(query, "recording query"):
+            return
         sid = _sweep_id_of(query.key_expr)
         try:
             row = self.journal.sweep(sid) if sid else None
@@ -236,6 +271,8 @@ class Outbox:
         if sid is None or not isinstance(req, dict) or not isinstance(req.get("worker"), str):
             query.reply_err(json.dumps({"error": "malformed claim"}))
             return
+        if self._refuse(query, f"claim of {sid}"):
+            return
         worker = req["worker"]
         now = time.monotonic()
         with self._lock:
@@ -253,6 +290,13 @@ class Outbox:
         if sid is None or not isinstance(msg, dict) or msg.get("sweep_id") != sid:
             log.warning("ignoring malformed analysis result on %s", sample.key_expr)
             return
+        if self.credential is not None:
+            att = sample.attachment.to_bytes() if sample.attachment is not None else b""
+            if not hmac.compare_digest(att, sign(self.credential, sample.payload.to_bytes())):
+                self._publish("result_refused", f"{sid}: result from {msg.get('worker')} refused "
+                              "(not signed with the cell's credential)",
+                              {"sweep_id": sid, "worker": msg.get("worker")})
+                return
         try:
             with self._store_lock:  # two deliveries of one result must not interleave
                 self._store(sid, msg)

@@ -306,11 +306,11 @@ class Daemon:
             outbox = Outbox(session, self.journal, c.cell_id, sd / "results",
                             request_for=self._request_for, on_result=self._on_result,
                             on_stored=self._on_stored, reoffer_s=c.bridge.reoffer_s,
-                            publish=self.publish).start()
+                            credential=self.credential, publish=self.publish).start()
             if self.in_process_worker:
                 worker_session = open_session(connect=[connect_endpoint(self.listen[0])])
                 worker = Worker(worker_session, c.cell_id, f"daemon-{os.getpid()}",
-                                analyze=self.analyze).start()
+                                analyze=self.analyze, credential=self.credential).start()
             if self._fake_run_attempt is not None:
                 run_attempt, probe = self._fake_run_attempt, self._fake_probe
                 on_pause = on_resume = None

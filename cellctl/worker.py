@@ -17,7 +17,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
-from cellctl.bridge import _json, key
+from cellctl.bridge import _json, key, sign
 
 log = logging.getLogger("cellctl.worker")
 
@@ -98,7 +98,8 @@ class Worker:
     """
 
     def __init__(self, session, cell_id: str, name: str, analyze: Callable[[dict], dict] | None = None,
-                 cache_size: int = 64, claim_timeout_s: float = 5.0, fetch: str = "auto"):
+                 cache_size: int = 64, claim_timeout_s: float = 5.0, fetch: str = "auto",
+                 credential: str | None = None):
         self.session = session
         self.cell_id = cell_id
         self.name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
@@ -108,6 +109,8 @@ class Worker:
         if fetch not in ("auto", "always"):
             raise ValueError(f"fetch must be 'auto' or 'always', not {fetch!r}")
         self.fetch = fetch  # auto: fetch the recording over zenoh only if its path is not readable
+        self.credential = credential
+        self.refused_count = 0
         self.fetched_count = 0
         self._queue: queue.Queue = queue.Queue()
         self._queued: set[str] = set()
@@ -132,10 +135,13 @@ class Worker:
         """Ask the daemon for everything still waiting (a worker that was down catches up)."""
         n = 0
         try:
-            for reply in self.session.get(key(self.cell_id, "outbox"), timeout=self.claim_timeout_s):
+            for reply in self.session.get(key(self.cell_id, "outbox"), payload=self._auth(),
+                                          timeout=self.claim_timeout_s):
                 if reply.ok is not None:
                     for msg in _json(reply.ok.payload) or []:
                         n += self._enqueue(msg)
+                else:
+                    self._refused(reply, "outbox query")
         except Exception as exc:
             log.info("outbox query failed (daemon not reachable yet?): %s", exc)
         return n
@@ -172,19 +178,38 @@ class Worker:
         if isinstance(msg, dict):
             self._done.pop(msg.get("sweep_id"), None)
 
+    def _auth(self) -> str:
+        req = {"worker": self.name}
+        if self.credential is not None:
+            req["credential"] = self.credential
+        return json.dumps(req)
+
+    def _refused(self, reply, what: str) -> None:
+        self.refused_count += 1
+        err = reply.err.payload.to_bytes().decode(errors="replace") if reply.err is not None else "?"
+        log.warning("worker %s: %s: %s (does this worker have the cell's credential?)",
+                    self.name, what, err)
+
+    def _put_result(self, out_key: str, reply: dict) -> None:
+        body = json.dumps(reply).encode()
+        att = sign(self.credential, body) if self.credential is not None else None
+        self.session.put(out_key, body, attachment=att)
+
     def _claim(self, sid: str) -> bool:
         try:
             for reply in self.session.get(key(self.cell_id, "sweeps", sid, "claim"),
-                                          payload=json.dumps({"worker": self.name}),
-                                          timeout=self.claim_timeout_s):
+                                          payload=self._auth(), timeout=self.claim_timeout_s):
                 if reply.ok is not None:
                     return bool((_json(reply.ok.payload) or {}).get("granted"))
+                self._refused(reply, f"claim of {sid}")
+                return False
         except Exception as exc:
             log.info("claim of %s failed: %s", sid, exc)
         return False
 
     def _fetch_recording(self, sid: str) -> bytes:
-        for reply in self.session.get(key(self.cell_id, "sweeps", sid, "recording"), timeout=60.0):
+        for reply in self.session.get(key(self.cell_id, "sweeps", sid, "recording"),
+                                      payload=self._auth(), timeout=60.0):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
             raise RuntimeError(reply.err.payload.to_bytes().decode(errors="replace"))
@@ -206,7 +231,7 @@ class Worker:
     def _handle(self, sid: str, msg: dict) -> None:
         out_key = key(self.cell_id, "sweeps", sid, "analysed")
         if sid in self._done:  # offered again: our answer was lost; re-send, do not re-analyse
-            self.session.put(out_key, json.dumps(self._done[sid]))
+            self._put_result(out_key, self._done[sid])
             return
         if not self._claim(sid):
             return
@@ -233,4 +258,4 @@ class Worker:
             self._done[sid] = reply
         while len(self._done) > self._cache_size:
             self._done.popitem(last=False)
-        self.session.put(out_key, json.dumps(reply))
+        self._put_result(out_key, reply)

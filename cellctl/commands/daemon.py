@@ -301,7 +301,12 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
                duration: float = typer.Option(None, "--duration", help="exit after this many seconds"),
                fetch: str = typer.Option("auto", "--fetch", help="auto: read the recording from its "
                                          "path if visible here, else fetch it over zenoh; always: "
-                                         "always fetch it")) -> None:
+                                         "always fetch it"),
+               credential: str = typer.Option(None, "--credential", help="the cell's credential "
+                                              "(prefer --credential-file or CELLCTL_CREDENTIAL)"),
+               credential_file: Path = typer.Option(None, "--credential-file"),
+               state_dir: Path = typer.Option(None, "--state-dir", help="read the credential from a "
+                                              "state directory on this machine")) -> None:
     """Analyse recorded sweeps of a cell (sweeps.analyze_sweep) as a separate process."""
     import socket
 
@@ -311,9 +316,13 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
     if fetch not in ("auto", "always"):
         raise UserError(f"--fetch: {fetch!r} is not one of auto, always")
     endpoint = connect or DEFAULT_CELL_ENDPOINT
+    cred = _credential(state_dir, credential, credential_file)
+    if not cred:
+        raise UserError("no credential: the daemon refuses unsigned results; use --credential-file, "
+                        "CELLCTL_CREDENTIAL or --state-dir")
     base = name or f"{socket.gethostname()}-{os.getpid()}"
     session = open_session(connect=[endpoint])
-    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}", fetch=fetch)
+    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}", fetch=fetch, credential=cred)
                for i in range(count)]
     for w in workers:
         w.start()
@@ -331,6 +340,10 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
         session.close()
         console.print(f"worker {base}: {sum(w.analysed_count for w in workers)} sweeps analysed, "
                       f"{sum(w.fetched_count for w in workers)} recordings fetched over zenoh")
+        refused = sum(w.refused_count for w in workers)
+        if refused:
+            console.print(f"[red]worker {base}: {refused} requests refused by the daemon "
+                          "(wrong credential?)[/red]")
 
 
 @app.command("demo")

@@ -11,10 +11,14 @@ import time
 
 
 from adapters.zenoh_session import open_session
+from cellctl.bridge import sign
 from cellctl.worker import Worker
 from cellctl.daemon import Daemon
 from cellctl.status import CellClient
 from tests.daemon.fakes import FakeCell, fake_analyze, fake_campaign
+
+
+CRED = "s3cret-cred"  # fakes.campaign_text's credential
 
 
 def wait_for(cond, timeout=15.0, what="condition"):
@@ -116,7 +120,7 @@ def test_worker_down_sweeps_wait_in_outbox_then_analysed_once(tmp_path, free_por
         assert all(e.offers >= 2 for e in j.outbox())  # re-offered while nobody listened
         # two workers come up: they share the backlog by claims, each sweep analysed once
         sessions = [open_session(connect=[f"tcp/127.0.0.1:{free_port}"]) for _ in range(2)]
-        workers = [Worker(s, r.camp.cell_id, f"w{i}", analyze=fake_analyze).start()
+        workers = [Worker(s, r.camp.cell_id, f"w{i}", analyze=fake_analyze, credential=CRED).start()
                    for i, s in enumerate(sessions)]
         try:
             r.t.join(timeout=20)
@@ -144,8 +148,9 @@ def test_duplicate_results_do_not_count_twice(tmp_path, free_port):
         sid = r.d.journal.outbox()[0].sweep_id
         msg = {"sweep_id": sid, "attempt": 1, "worker": "dup", "ok": True,
                "result": {"quality": {"hysteresis_rms_pct": 0.1}}, "summary": {"x": 1}}
+        body = json.dumps(msg).encode()
         for _ in range(3):
-            r.session.put(f"cell/{r.camp.cell_id}/sweeps/{sid}/analysed", json.dumps(msg))
+            r.session.put(f"cell/{r.camp.cell_id}/sweeps/{sid}/analysed", body, attachment=sign(CRED, body))
         wait_for(lambda: r.d.journal.result(sid) is not None, what="result stored")
         time.sleep(0.3)
         assert len(r.d.journal.events(kind="sweep_analysed")) == 1
@@ -165,11 +170,11 @@ def test_dead_workers_claim_is_released_by_its_liveliness_token(tmp_path, free_p
             time.sleep(30)
             return fake_analyze(request)
         s1 = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
-        w1 = Worker(s1, r.camp.cell_id, "doomed", analyze=hang).start()
+        w1 = Worker(s1, r.camp.cell_id, "doomed", analyze=hang, credential=CRED).start()
         assert started.wait(10)  # w1 holds the claim now
         s1.close()  # the process "dies": its liveliness token disappears
         s2 = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
-        w2 = Worker(s2, r.camp.cell_id, "rescuer", analyze=fake_analyze).start()
+        w2 = Worker(s2, r.camp.cell_id, "rescuer", analyze=fake_analyze, credential=CRED).start()
         try:
             # far sooner than the 60 s re-offer period and the claim lease
             r.t.join(timeout=15)
@@ -181,3 +186,28 @@ def test_dead_workers_claim_is_released_by_its_liveliness_token(tmp_path, free_p
         assert [x.worker for x in j.results()] == ["rescuer"]
         assert j.events(kind="worker_lost")[0].data["worker"] == "doomed"
         del w1
+
+
+def test_forged_results_and_workers_without_credential_are_refused(tmp_path, free_port):
+    cell = FakeCell(sweep_s=0.05)
+    with Running(tmp_path, free_port, cell, speeds=(2000,), in_process_worker=False,
+                 reoffer_s=0.3) as r:
+        wait_for(lambda: r.d.phase == "waiting for analysis", what="sweep recorded")
+        sid = r.d.journal.outbox()[0].sweep_id
+        topic = f"cell/{r.camp.cell_id}/sweeps/{sid}/analysed"
+        forged = json.dumps({"sweep_id": sid, "attempt": 1, "worker": "mallory", "ok": True,
+                             "result": {}, "summary": {"eta_v_dra_mean": 9.9}}).encode()
+        r.session.put(topic, forged)  # unsigned
+        r.session.put(topic, forged, attachment=sign("guess-guess", forged))  # wrong key
+        s1 = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
+        w = Worker(s1, r.camp.cell_id, "nokey", analyze=fake_analyze).start()
+        try:
+            wait_for(lambda: w.refused_count >= 2, what="worker refused")  # backlog + claim
+        finally:
+            w.stop()
+            s1.close()
+        assert w.analysed_count == 0
+        j = r.d.journal
+        assert j.result(sid) is None and j.sweep(sid).status == "recorded"
+        assert [e.data["worker"] for e in j.events(kind="result_refused")] == ["mallory", "mallory"]
+        assert j.events(kind="worker_refused")

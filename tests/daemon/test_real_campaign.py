@@ -201,7 +201,8 @@ def test_separate_worker_down_for_part_of_the_campaign(tmp_path, free_port):
     def worker(name, *extra):
         return subprocess.Popen([sys.executable, "-m", "cellctl.cli", "worker", "--cell", cell,
                                  "--connect", f"tcp/127.0.0.1:{free_port}", "--name", name,
-                                 "--duration", "120", *extra], cwd=ROOT, stdout=subprocess.PIPE,
+                                 "--duration", "120", "--state-dir", str(sd), *extra], cwd=ROOT,
+                                stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
     procs = [d]
     try:
