@@ -15,6 +15,10 @@ import typer
 from cellctl.cli_app import app
 from cellctl.errors import UserError
 
+# Exit codes of `cellctl run` (2 is every user mistake; 1 an unexpected crash): a service
+# manager restarts on crashes, not on an operator's abort or a limit stop.
+EXIT_CODES = {"completed": 0, "aborted": 3, "failed": 4}
+
 CampaignArg = typer.Argument(..., help="campaign TOML file", show_default=False)
 AdapterOpt = typer.Option(None, "--adapter", help="sim | can | zenoh (default: the campaign's)")
 PaceOpt = typer.Option(None, "--pace", help="sim only: max | realtime | xN (default: the campaign's)")
@@ -56,7 +60,11 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
             retry_failed: bool = typer.Option(False, "--retry-failed",
                                               help="run failed and skipped sweeps again"),
             quiet: bool = typer.Option(False, "--quiet", help="no progress display")) -> None:
-    """Run a campaign unattended (resumes where it stopped if the state directory has it)."""
+    """Run a campaign unattended (resumes where it stopped if the state directory has it).
+
+    Exit code 0 completed, 3 aborted (command, SIGTERM, Ctrl-C), 4 stopped by a limit,
+    2 a user mistake.
+    """
     from cellctl.campaign import load_campaign
 
     if adapter is not None and adapter not in ("sim", "can", "zenoh"):
@@ -66,7 +74,7 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
                              listen=listen or None, worker=worker, report=report, quiet=quiet,
                              retry_failed=retry_failed)
     if outcome != "completed":
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_CODES[outcome])
 
 
 def _run_daemon(camp, *, adapter=None, pace=None, state_dir=None, listen=None, worker=None,

@@ -153,7 +153,7 @@ def test_second_process_reads_status_pauses_resumes_aborts(tmp_path, free_port):
         ok, body = c.command("abort", cred)
         assert ok, body
         out, _ = p.communicate(timeout=60)
-        assert p.returncode == 1  # aborted: not a success
+        assert p.returncode == 3  # aborted: not a success, and not a crash
         j = Journal.open(sd, readonly=True)
         assert j.campaign().state == "aborted"
         assert [e.data["command"] for e in j.events(kind="command")] == ["pause", "resume", "abort"]
