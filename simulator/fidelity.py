@@ -9,7 +9,9 @@ are the physics, not the noise):
   Euler (4.6)) fed the exact lumped volumes and the true temperatures at the sensors:
   what the gas dynamics leave even to a perfect lumped observer;
 * max |DRA(true eta_v) / steady-state eta_v - 1|: the transient volumetric efficiency
-  that dual-ramp averaging does not cancel.
+  that dual-ramp averaging does not cancel;
+* the same on the single up- and down-ramps (the larger of the two): the transient
+  volumetric efficiency itself (method.md 2.4: up to ~0.3 % at 30 s ramps).
 """
 
 from __future__ import annotations
@@ -65,9 +67,16 @@ def mass_observer_error(df: pd.DataFrame, volumes_m3) -> float:
     return float(np.abs((cyl_obs - cyl) / cyl)[5:].max())
 
 
-def dra_eta_v_error(df: pd.DataFrame, eng: EngineDefinition, speed_rpm: float,
-                    grid_pa: np.ndarray) -> float:
-    """max |dual-ramp average of the true eta_v / steady-state eta_v - 1| on ``grid_pa``."""
+def ramp_eta_v_errors(df: pd.DataFrame, eng: EngineDefinition, speed_rpm: float,
+                      grid_pa: np.ndarray) -> dict[str, float]:
+    """max |true eta_v / steady-state eta_v - 1| on ``grid_pa``: up-ramp, down-ramp, DRA.
+
+    Both sides are referred to the same state: the truth channel ``true_eta_v`` and the
+    steady-state eta_v are both referred to the plenum's mean gas p_im and T_im, and the
+    steady state is solved at the sweep's own cams and throttle reserve dp_th (the
+    driver's, recorded in the metadata), so the difference is the transient physics only.
+    The sweep is split at the centre of the p_max plateau.
+    """
     tgt = df["p_im_target_pa"].to_numpy()
     top = np.flatnonzero(tgt >= tgt.max() - 1.0)
     k = (top[0] + top[-1]) // 2
@@ -77,12 +86,22 @@ def dra_eta_v_error(df: pd.DataFrame, eng: EngineDefinition, speed_rpm: float,
         order = np.argsort(p)
         return np.interp(grid_pa, p[order], part["true_eta_v"].to_numpy()[order])
 
-    avg = 0.5 * (on_grid(df.iloc[:k]) + on_grid(df.iloc[k:]))
-    ss = steady_curve(eng, speed_rpm, grid_pa)
-    return float(np.abs(avg / ss["eta_v"].to_numpy() - 1.0).max())
+    up, down = on_grid(df.iloc[:k]), on_grid(df.iloc[k:])
+    sw = (df.attrs.get("metadata") or {}).get("sweep") or {}
+    ss = steady_curve(eng, speed_rpm, grid_pa, sw.get("ivo_deg"), sw.get("evc_deg"), sw.get("dp_th_pa"))
+    ref = ss["eta_v"].to_numpy()
+    return {name: float(np.abs(v / ref - 1.0).max())
+            for name, v in (("up", up), ("down", down), ("dra", 0.5 * (up + down)))}
 
 
-CASES = ((3000.0, 0.3e5, 2.0e5, 3.0), (3000.0, 0.3e5, 2.0e5, 30.0), (3000.0, 0.3e5, 2.0e5, 120.0),
+def dra_eta_v_error(df: pd.DataFrame, eng: EngineDefinition, speed_rpm: float,
+                    grid_pa: np.ndarray) -> float:
+    """max |dual-ramp average of the true eta_v / steady-state eta_v - 1| on ``grid_pa``."""
+    return ramp_eta_v_errors(df, eng, speed_rpm, grid_pa)["dra"]
+
+
+CASES = ((3000.0, 0.3e5, 2.0e5, 3.0), (3000.0, 0.3e5, 2.0e5, 10.0), (3000.0, 0.3e5, 2.0e5, 30.0),
+         (3000.0, 0.3e5, 2.0e5, 120.0),
          (1000.0, 0.3e5, 0.95e5, 30.0))
 
 
@@ -96,11 +115,13 @@ def fidelity_table(eng: EngineDefinition, cases=CASES,
             progress(f"{speed:g} rpm, {t_ramp:g} s ramps")
         df = sweep_recording(quiet, speed, p_min, p_max, t_ramp)
         grid = np.linspace(p_min + 0.05e5, p_max - 0.05e5, 17)
+        eta = ramp_eta_v_errors(df, quiet, speed, grid)
         rows.append({
             "speed_rpm": speed, "p_min_pa": p_min, "p_max_pa": p_max, "t_ramp_s": t_ramp,
             "maf_error_peak": peak_maf_error(df),
             "mass_observer_error_peak": mass_observer_error(df, quiet.volumes_m3),
-            "dra_true_eta_v_error_max": dra_eta_v_error(df, quiet, speed, grid),
+            "dra_true_eta_v_error_max": eta["dra"],
+            "single_ramp_true_eta_v_error_max": max(eta["up"], eta["down"]),
             "p_im_tracking_error_max_pa": float((df["true_p_im_pa"] - df["p_im_target_pa"]).abs().max()),
         })
     return rows

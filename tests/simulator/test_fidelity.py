@@ -9,7 +9,9 @@ feed-forward driver. What the thesis's 1-D reference model did:
   (thesis: up to 6 %) because of the gas dynamics it cannot see;
 * the MAF error shrinks roughly in proportion to the ramp rate (30 s), and further at 120 s;
 * 30 s ramps: the true (transient) eta_v, dual-ramp averaged, is within 0.05-0.5 % of the
-  steady-state eta_v at its worst point, and worse at 1000 rpm than at 3000 rpm.
+  steady-state eta_v at its worst point, and worse at 1000 rpm than at 3000 rpm;
+* method.md 2.4: on a single 30 s ramp at 3000 rpm the true eta_v is within ~0.3 % of
+  steady state, rising sharply for shorter ramps and at low speed.
 """
 
 import numpy as np
@@ -48,8 +50,9 @@ def mass_observer_error(df, volumes):
     return float(np.abs((cyl_obs - cyl) / cyl)[5:].max())
 
 
-def dra_error(df, eng, speed_rpm, grid):
-    """Max |DRA(true eta_v) / steady eta_v - 1| on the p_im grid (split at the plateau centre)."""
+def ramp_errors(df, eng, speed_rpm, grid):
+    """Max |true eta_v / steady eta_v - 1| on the p_im grid: up, down and DRA (split at the
+    plateau centre); the steady state at the driver's own cams and dp_th."""
     tgt = df["p_im_target_pa"].to_numpy()
     top = np.flatnonzero(tgt >= tgt.max() - 1.0)
     k = (top[0] + top[-1]) // 2
@@ -59,10 +62,22 @@ def dra_error(df, eng, speed_rpm, grid):
         order = np.argsort(p)
         return np.interp(grid, p[order], part["true_eta_v"].to_numpy()[order])
 
-    avg = 0.5 * (on_grid(df.iloc[:k]) + on_grid(df.iloc[k:]))
-    ss = steady_curve(eng, speed_rpm, grid)
+    up, down = on_grid(df.iloc[:k]), on_grid(df.iloc[k:])
+    sw = df.attrs["metadata"]["sweep"]
+    ss = steady_curve(eng, speed_rpm, grid, sw["ivo_deg"], sw["evc_deg"], sw["dp_th_pa"])
     assert ss["reached"].all()
-    return float(np.abs(avg / ss["eta_v"].to_numpy() - 1.0).max())
+    ref = ss["eta_v"].to_numpy()
+    return {n: float(np.abs(v / ref - 1.0).max()) for n, v in (("up", up), ("down", down),
+                                                                ("dra", 0.5 * (up + down)))}
+
+
+def dra_error(df, eng, speed_rpm, grid):
+    """Max |DRA(true eta_v) / steady eta_v - 1| on the p_im grid."""
+    return ramp_errors(df, eng, speed_rpm, grid)["dra"]
+
+
+GRID_3000 = np.linspace(0.35e5, 1.95e5, 17)
+GRID_1000 = np.linspace(0.35e5, 0.9e5, 12)
 
 
 @pytest.fixture(scope="module")
@@ -103,28 +118,55 @@ def test_observer_residual_comes_from_the_unmodelled_gas_dynamics(quiet_engine):
 
 @pytest.fixture(scope="module")
 def dra_3000(runs, quiet_engine):
-    return dra_error(runs[30.0], quiet_engine, 3000.0, np.linspace(0.35e5, 1.95e5, 17))
+    return dra_error(runs[30.0], quiet_engine, 3000.0, GRID_3000)
+
+
+@pytest.fixture(scope="module")
+def run_1000(quiet_engine):
+    return sweep(quiet_engine, 1000.0, 0.95e5, 30.0)
 
 
 def test_30s_ramp_dual_ramp_averaged_true_eta_v_is_near_steady_state(dra_3000):
     assert 0.0005 <= dra_3000 <= 0.005
 
 
-def test_transient_eta_v_is_worse_at_1000_rpm(dra_3000, quiet_engine):
-    df = sweep(quiet_engine, 1000.0, 0.95e5, 30.0)
-    dra_1000 = dra_error(df, quiet_engine, 1000.0, np.linspace(0.35e5, 0.9e5, 12))
+def test_transient_eta_v_is_worse_at_1000_rpm(dra_3000, quiet_engine, run_1000):
+    dra_1000 = dra_error(run_1000, quiet_engine, 1000.0, GRID_1000)
     assert dra_1000 > dra_3000
     assert dra_1000 <= 0.01
 
 
-def test_switching_the_transient_effects_off_leaves_a_quasi_steady_eta_v(quiet_engine, dra_3000):
-    """Without the lagging exhaust wall, port walls and slope term, DRA ~ steady state."""
+def test_single_30s_ramp_true_eta_v_within_about_0p3_percent_of_steady_state(runs, quiet_engine, run_1000):
+    """method.md 2.4: ~0.3 % at 30 s ramps (3000 rpm), rising sharply below 30 s and at low speed.
+
+    Measured (engine file as shipped): 0.22 % up / 0.36 % down at 30 s; 0.60 / 0.91 % at
+    10 s; 0.82 / 0.97 % at 1000 rpm, 30 s. The old calibration (port wall 40 K/bar,
+    exponent 2, exhaust wall 100 J/K, slope lead 0.25 cycle) gave 0.48 / 0.81 % at 30 s.
+    """
+    e30 = ramp_errors(runs[30.0], quiet_engine, 3000.0, GRID_3000)
+    single_30 = max(e30["up"], e30["down"])
+    assert 0.001 <= single_30 <= 0.004, e30
+    e10 = ramp_errors(sweep(quiet_engine, 3000.0, 2.0e5, 10.0), quiet_engine, 3000.0, GRID_3000)
+    assert max(e10["up"], e10["down"]) > 2.0 * single_30, (e10, e30)
+    e1000 = ramp_errors(run_1000, quiet_engine, 1000.0, GRID_1000)
+    assert max(e1000["up"], e1000["down"]) > 2.0 * single_30, (e1000, e30)
+
+
+def test_switching_the_transient_effects_off_leaves_a_quasi_steady_eta_v(quiet_engine, run_1000):
+    """Without the lagging exhaust wall, port walls and slope term, eta_v ~ steady state.
+
+    At 1000 rpm (no boost, so no turbo lag in p_em) these three are all of the transient
+    eta_v: measured 0.27 % DRA / 0.97 % single ramp with them, 0.04 % / 0.07 % without.
+    (At 3000 rpm the turbo's spool-up lag of p_em, 0.3-0.4 % on a single 30 s ramp at the
+    throttled-to-boosted knee, remains and partly cancels against the thermal lags.)
+    """
     steady_like = with_changes(
         quiet_engine, exhaust={"wall_lag_enabled": False},
         volumetric_efficiency={"port_wall_enabled": False, "transient_enabled": False})
-    df = sweep(steady_like, 3000.0, 2.0e5, 30.0)
-    off = dra_error(df, steady_like, 3000.0, np.linspace(0.35e5, 1.95e5, 17))
-    assert off < 0.5 * dra_3000
+    on = ramp_errors(run_1000, quiet_engine, 1000.0, GRID_1000)
+    off = ramp_errors(sweep(steady_like, 1000.0, 0.95e5, 30.0), steady_like, 1000.0, GRID_1000)
+    assert off["dra"] < 0.5 * on["dra"], (on, off)
+    assert max(off["up"], off["down"]) < 0.25 * max(on["up"], on["down"]), (on, off)
 
 
 def test_the_internal_step_is_converged(quiet_engine):
