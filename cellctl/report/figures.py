@@ -62,7 +62,8 @@ def _shade_ramps(ax, metadata: dict) -> None:
     bp = ((metadata or {}).get("sweep") or {}).get("breakpoints_s")
     if isinstance(bp, dict):
         bp = [bp.get(f"t{i}") for i in range(8)]
-    if not bp or len(bp) < 7 or any(b is None for b in bp[:7]):
+    # t2 / t5 (ambient crossings) are None for a sweep that stays throttled: not needed here
+    if not bp or len(bp) < 7 or any(bp[i] is None for i in (1, 3, 4, 6)):
         return
     for a, b in ((bp[1], bp[3]), (bp[4], bp[6])):
         ax.axvspan(a, b, color="0.92", zorder=0)

@@ -36,3 +36,20 @@ def test_map_figure_per_cam_point_and_gap_is_drawn_differently(gappy_map, full_m
     a, b = mpimg.imread(paths[2]), mpimg.imread(full)
     assert a.shape == b.shape
     assert np.mean(np.abs(a - b)) > 0.01
+
+
+def test_ramp_bands_follow_the_breakpoints_as_the_schedule_writes_them():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cellctl.report.figures import _shade_ramps
+
+    for bp in ([0, 3, None, 63, 66, None, 126, 129],  # list, never crosses ambient
+               {"t0": 0, "t1": 3, "t2": None, "t3": 63, "t4": 66, "t5": None, "t6": 126, "t7": 129}):
+        fig, ax = plt.subplots()
+        _shade_ramps(ax, {"sweep": {"breakpoints_s": bp}})
+        spans = sorted((p.get_x(), p.get_x() + p.get_width()) for p in ax.patches)
+        assert spans == [(3, 63), (66, 126)]
+        plt.close(fig)
