@@ -89,7 +89,8 @@ def export_cmd(
               "sweeps_in_map": str(sum(1 for e in state.entries if e.in_map)),
               "empty_cells": str(int((grid.flag == "empty").sum())),
               "filled_cells": str(int((grid.flag == "filled").sum()))}
-    path = out or Path(state_dir) / "export" / f"eta_v_{method}{FORMATS[fmt]}"
+    path = (out.expanduser().resolve() if out is not None
+            else state.state_dir / "export" / f"eta_v_{method}{FORMATS[fmt]}")
     written = export_grid(grid, fmt, path, prefix=prefix, pressure_unit=pressure_unit, header=header)
     n_empty = int((grid.flag == "empty").sum())
     if n_empty:

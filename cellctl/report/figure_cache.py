@@ -97,7 +97,7 @@ def update_sweep_figures(state_dir, sweep_id: str, out: str | Path | None = None
     the sweep has no result).
     """
     state = load_state(state_dir)
-    html_path = Path(out) if out is not None else Path(state_dir) / "report" / "index.html"
+    html_path = Path(out).expanduser().resolve() if out is not None else state.state_dir / "report" / "index.html"
     fig_dir = html_path.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     for e in state.entries:

@@ -266,7 +266,7 @@ def build_report(state_dir, out: str | Path | None = None, progress=None, embed:
         eta_v estimate of the map ("observer" or "maf").
     """
     state = load_state(state_dir)
-    html_path = Path(out) if out is not None else Path(state_dir) / "report" / "index.html"
+    html_path = Path(out).expanduser().resolve() if out is not None else state.state_dir / "report" / "index.html"
     if html_path.suffix.lower() not in (".html", ".htm"):
         html_path = html_path / "index.html" if html_path.is_dir() or not html_path.suffix else html_path
     fig_dir = html_path.parent / "figures"
