@@ -86,8 +86,10 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
             d = e.to_dict()
             publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})
         rec = str(out.recording_path) if out.recording_path is not None else None
+        tripped = out.status == "failed" and (out.reason or "").startswith("limit trip")
+        stop = bool(out.stop_campaign) or (campaign.limits.on_trip == "stop_campaign" and tripped)
         return AttemptOutcome(out.status, out.reason or None, rec if out.status == "recorded" else None,
-                              bool(out.stop_campaign))
+                              stop)
     return run_attempt
 
 

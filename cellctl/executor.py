@@ -8,8 +8,9 @@ States (bluesky's RunEngine, reduced to what a test cell needs)::
                     running --limit trip with on_trip = stop_campaign--> failed
 
 Sweep boundaries are the checkpoints: suspenders and operator requests are acted on
-there. An attempt that fails while a suspender condition holds (its sensor went stale,
-the link dropped) is discarded and re-run after the condition clears, not failed. A dual ramp is atomic: a pause, suspender, skip or abort *during* a sweep stops
+there. An attempt that fails while the cell has lost a sensor or its link (a suspender
+condition) is discarded and re-run after the condition clears, up to
+``max_cell_reruns`` times; a limit trip is a failure of the sweep. A dual ramp is atomic: a pause, suspender, skip or abort *during* a sweep stops
 that attempt (``should_abort`` is polled by the sweep runner every control period),
 the attempt is kept in the journal as ``discarded`` and the sweep is re-run from the
 start on resume (skip: marked skipped instead).
@@ -87,6 +88,9 @@ class _Requests:
 
 Publish = Callable[[str, str, dict], None]
 
+#: Suspenders whose condition explains a failed attempt (the cell's fault, not the sweep's).
+RERUN_SUSPENDERS = ("sensor_stale", "adapter_link")
+
 
 class Executor:
     """Runs the pending sweeps of a journal, one attempt at a time, with checkpoints."""
@@ -96,7 +100,8 @@ class Executor:
                  publish: Publish | None = None, on_pause: Callable[[], None] | None = None,
                  on_resume: Callable[[], None] | None = None, paused_poll_s: float = 0.05,
                  after_sweep: Callable[[SweepRow], None] | None = None,
-                 recording_path_for: Callable[[str, int], str] | None = None):
+                 recording_path_for: Callable[[str, int], str] | None = None,
+                 max_cell_reruns: int = 3):
         self.journal = journal
         self.run_attempt = run_attempt
         self.probe = probe
@@ -108,6 +113,7 @@ class Executor:
         self.paused_poll_s = paused_poll_s
         self.after_sweep = after_sweep or (lambda row: None)
         self.recording_path_for = recording_path_for or (lambda sid, n: f"{sid}.a{n}.mf4")
+        self.max_cell_reruns = max_cell_reruns
         self._lock = threading.RLock()
         self._req = _Requests()
         self._state = State.IDLE
@@ -300,9 +306,9 @@ class Executor:
                 self.journal.discard_attempt(row.sweep_id, attempt, why)
                 self._publish("sweep_discarded", f"{row.sweep_id}: attempt {attempt} discarded ({why})",
                               {"sweep_id": row.sweep_id, "attempt": attempt, "reason": why})
-        elif not outcome.stop_campaign and self._observe():
-            # The attempt failed *because* of a condition a suspender covers (sensor stale,
-            # link lost): that is the cell's pause, not the sweep's failure. Re-run it later.
+        elif not outcome.stop_campaign and self._failed_for_the_cell(row.sweep_id):
+            # The attempt failed *because* the cell lost a sensor or its link (a suspender
+            # condition): that is the cell's pause, not the sweep's failure. Re-run it later.
             why = f"{outcome.reason or 'failed'}; suspended: " + "; ".join(self.suspenders.reasons)
             self.journal.discard_attempt(row.sweep_id, attempt, why)
             self._publish("sweep_discarded", f"{row.sweep_id}: attempt {attempt} discarded ({why})",
@@ -313,6 +319,20 @@ class Executor:
             self._publish("sweep_failed", f"{row.sweep_id}: failed: {reason}",
                           {"sweep_id": row.sweep_id, "attempt": attempt, "reason": reason})
         return outcome
+
+    def _failed_for_the_cell(self, sweep_id: str) -> bool:
+        """True if a failed attempt is explained by a lost sensor or link (re-run it, a few times).
+
+        A limit warning does not count: a sweep that trips a limit has failed, and re-running
+        it would only trip again. Nor does a fault that persists: after
+        ``max_cell_reruns`` such attempts the sweep fails.
+        """
+        self._observe()
+        if not any(n in RERUN_SUSPENDERS for n in self.suspenders.active):
+            return False
+        earlier = [a for a in self.journal.attempts(sweep_id)
+                   if a.outcome == "discarded" and "; suspended: " in (a.reason or "")]
+        return len(earlier) < self.max_cell_reruns
 
     def _abort_reason(self) -> str:
         return self.should_abort() or "stopped by the sweep runner"

@@ -180,3 +180,28 @@ def test_attempt_failing_because_its_sensor_went_stale_is_rerun_not_failed(tmp_p
     a = j.attempts("s1")
     assert [(x.attempt, x.outcome) for x in a] == [(1, "discarded"), (2, "recorded")]
     assert "suspended: sensor stale: p_im_pa" in a[0].reason
+
+
+def test_a_fault_that_returns_with_every_attempt_fails_the_sweep_after_a_few_reruns(tmp_path):
+    cell = FakeCell(sweep_s=0.01)
+    probes_since_fault = {"n": 0}
+    real_probe = cell.probe
+
+    def probe():
+        probes_since_fault["n"] += 1
+        if probes_since_fault["n"] > 3:
+            cell.stale = False  # clears while paused ...
+        return real_probe()
+
+    def always_goes_stale(task, should_abort, on_progress):
+        if task.sweep_id != "s0":
+            return FakeCell.run_attempt(cell, task, should_abort, on_progress)
+        cell.stale = True  # ... and comes back with every attempt of s0
+        probes_since_fault["n"] = 0
+        return AttemptOutcome("failed", "limit trip: p_im_pa stale")
+    j, ex, _ = make(tmp_path, cell, settle_s=0.0)
+    ex.run_attempt, ex.probe = always_goes_stale, probe
+    assert ex.run() == "completed"
+    outcomes = [a.outcome for a in j.attempts("s0")]
+    assert outcomes == ["discarded"] * 3 + ["failed"]  # max_cell_reruns = 3, then give up
+    assert j.sweep("s0").status == "failed" and j.counts()["recorded"] == 2

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 
 from adapters.zenoh_session import open_session
 from cellctl.campaign import parse_campaign
@@ -307,3 +308,23 @@ def test_campaign_through_the_can_adapter_and_the_simulated_ecu_gateway(tmp_path
     res = json.loads(Path(s.result_path).read_text())["result"]
     assert res["metadata"]["adapter"] == "can"
     assert res["quality"]["dra_coverage_fraction"] > 0.5
+
+
+@pytest.mark.parametrize("on_trip,outcome", [("next_sweep", "completed"), ("stop_campaign", "failed")])
+def test_overboost_trip_fails_the_sweep_and_on_trip_decides_the_campaign(tmp_path, free_port, on_trip,
+                                                                          outcome):
+    extra = ('[adapter.options]\nfaults = [{kind = "wastegate_stuck_closed", start_s = 0.0}]\n'
+             f'[limits]\non_trip = "{on_trip}"\n[suspenders]\nsettle_s = 0.5\n')
+    f = campaign(tmp_path, free_port, speeds=(3000, 3500), extra=extra)
+    f.write_text(f.read_text().replace("p_max_pa = 110000", "p_max_pa = 200000"))
+    camp = parse_campaign(f.read_text(), "camp.toml", str(f))
+    events = []
+    d = Daemon(camp, on_update=lambda k, m, data: events.append((k, data)))
+    d.prepare()
+    assert d.run() == outcome
+    first = d.journal.sweeps()[0]
+    assert first.status == "failed" and first.reason.startswith("limit trip: p_boost_max_pa abort_sweep")
+    assert [a.outcome for a in d.journal.attempts(first.sweep_id)] == ["failed"]  # not re-run
+    assert any(k == "limit_trip" and data.get("reaction") == "abort_sweep" for k, data in events)
+    second = d.journal.sweeps()[1].status
+    assert second == ("failed" if on_trip == "next_sweep" else "pending")
