@@ -280,7 +280,10 @@ def _command(name: str, state_dir, cell, connect, credential, credential_file, r
     finally:
         session.close()
     if not ok:
-        raise UserError(f"{name} refused by cell {cell_id}: {body.get('error') or body}")
+        err = body.get("error") or body
+        if "command" not in body:  # nobody answered
+            raise UserError(f"{name}: {err}")
+        raise UserError(f"{name} refused by cell {cell_id}: {err}")
     console.print(f"{name}: {body.get('message')} (state {body.get('state')})")
 
 
