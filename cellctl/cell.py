@@ -77,8 +77,9 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
 
     def run_attempt(task: SweepTask, should_abort, on_progress) -> AttemptOutcome:
         sweep = DualRampSweep.from_dict(task.definition)
-        md = {**base, "campaign": campaign.name, "cell_id": campaign.cell_id,
-              "sweep_id": task.sweep_id, "attempt": task.attempt, "software_version": __version__}
+        md = {**base, "campaign": campaign.name, "campaign_sha256": campaign.sha256,
+              "cell_id": campaign.cell_id, "sweep_id": task.sweep_id, "attempt": task.attempt,
+              "software_version": __version__}
         out = run_sweep(adapter, sweep, controller=campaign.control.mode, limits=limits,
                         out_path=task.recording_path, metadata=md, should_abort=should_abort,
                         on_progress=on_progress, engine=engine)
