@@ -31,7 +31,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 from cellctl.journal import Journal, SweepRow
@@ -83,7 +83,7 @@ class _Requests:
     pause: str | None = None  # reason of an operator pause
     abort: str | None = None
     skip: str | None = None
-    events: list = field(default_factory=list)
+    skip_target: str | None = None  # the sweep a skip is meant for (not the one after it)
 
 
 Publish = Callable[[str, str, dict], None]
@@ -184,7 +184,7 @@ class Executor:
                 self._publish("sweep_skipped", f"{nxt.sweep_id} skipped", {"sweep_id": nxt.sweep_id})
                 self._bump()
                 return True, f"skipped {nxt.sweep_id}"
-            self._req.skip = reason
+            self._req.skip, self._req.skip_target = reason, self.progress.sweep_id
             self._bump()
             return True, f"skipping {self.progress.sweep_id}"
 
@@ -193,7 +193,7 @@ class Executor:
         r = self._req
         if r.abort is not None:
             return f"campaign aborted ({r.abort})"
-        if r.skip is not None:
+        if r.skip is not None and r.skip_target == self.progress.sweep_id:
             return f"sweep skipped ({r.skip})"
         if r.pause is not None:
             return f"paused by operator ({r.pause})"
@@ -288,6 +288,12 @@ class Executor:
             outcome = AttemptOutcome("failed", f"{type(exc).__name__}: {exc}")
         self.progress = Progress()
         self._bump()
+        with self._lock:
+            if self._req.skip_target == row.sweep_id:  # too late or done: do not skip the next one
+                skip_now = self._req.skip
+                self._req.skip = self._req.skip_target = None
+            else:
+                skip_now = None
         if outcome.status == "recorded":
             path = outcome.recording_path or rec
             self.journal.finish_recorded(row.sweep_id, attempt, path)
@@ -296,8 +302,7 @@ class Executor:
             self.on_recorded(row.sweep_id)
             self.after_sweep(self.journal.sweep(row.sweep_id))
         elif outcome.status == "aborted":
-            with self._lock:
-                skip, self._req.skip = self._req.skip, None
+            skip = skip_now
             if skip is not None:
                 self.journal.skip_sweep(row.sweep_id, f"skipped by {skip}")
                 self._publish("sweep_skipped", f"{row.sweep_id}: skipped", {"sweep_id": row.sweep_id})

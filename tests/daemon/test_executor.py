@@ -205,3 +205,21 @@ def test_a_fault_that_returns_with_every_attempt_fails_the_sweep_after_a_few_rer
     outcomes = [a.outcome for a in j.attempts("s0")]
     assert outcomes == ["discarded"] * 3 + ["failed"]  # max_cell_reruns = 3, then give up
     assert j.sweep("s0").status == "failed" and j.counts()["recorded"] == 2
+
+
+def test_a_skip_that_comes_too_late_does_not_skip_the_next_sweep(tmp_path):
+    cell = FakeCell(sweep_s=0.05)
+    real = cell.run_attempt
+    ex_box = {}
+
+    def finishes_despite_skip(task, should_abort, on_progress):
+        if task.sweep_id == "s0":
+            ex_box["ex"].request_skip("late")  # arrives as s0 is being written
+            write = real(task, lambda: None, on_progress)
+            return write
+        return real(task, should_abort, on_progress)
+    j, ex, _ = make(tmp_path, cell)
+    ex_box["ex"] = ex
+    ex.run_attempt = finishes_despite_skip
+    assert ex.run() == "completed"
+    assert [s.status for s in j.sweeps()] == ["recorded"] * 3  # s1 was not skipped instead
