@@ -114,6 +114,7 @@ class Executor:
         self.after_sweep = after_sweep or (lambda row: None)
         self.recording_path_for = recording_path_for or (lambda sid, n: f"{sid}.a{n}.mf4")
         self.max_cell_reruns = max_cell_reruns
+        self._probe_failing = False
         self._lock = threading.RLock()
         self._req = _Requests()
         self._state = State.IDLE
@@ -238,9 +239,12 @@ class Executor:
             return self.suspenders.suspended
         try:
             obs = self.probe()
+            self._probe_failing = False
         except Exception as exc:  # a probe that raises means the link is gone
             obs = Observation(time_s=time.monotonic(), link_ok=False)
-            self._publish("probe_error", f"adapter probe failed: {exc}", {})
+            if not self._probe_failing:  # once per outage, not every poll all night
+                self._publish("probe_error", f"adapter probe failed: {exc}", {})
+            self._probe_failing = True
         return self.suspenders.update(obs)
 
     def _checkpoint(self) -> bool:
