@@ -75,6 +75,14 @@ class FeedForwardDriver:
         self.dp_th = eng.control.dp_th_default_pa if dp_th_pa is None else float(dp_th_pa)
         self.p_amb = eng.ambient.p_amb_pa
         grid = np.linspace(self.p_tgt.min(), self.p_tgt.max(), n_grid)
+        # The steady strategy (6.21)-(6.22) has a kink where p_im + dp_th reaches ambient:
+        # wastegate wide open below, boost control above (steep at first). Without grid
+        # points there, interpolation would close the wastegate up to a grid cell early,
+        # a boost strategy the steady-state reference does not have (p_em and eta_v off).
+        knee = self.p_amb - self.dp_th
+        extra = knee + np.array([0.0, 250.0, 1000.0, 2500.0])
+        extra = extra[(extra > grid[0]) & (extra < grid[-1])]
+        grid = np.unique(np.concatenate([grid, extra]))
         curve = steady_curve(eng, speed_rpm, grid, self.ivo, self.evc, self.dp_th)
         ok = curve["reached"].to_numpy()
         if ok.sum() < 2:

@@ -139,9 +139,10 @@ def test_transient_eta_v_is_worse_at_1000_rpm(dra_3000, quiet_engine, run_1000):
 def test_single_30s_ramp_true_eta_v_within_about_0p3_percent_of_steady_state(runs, quiet_engine, run_1000):
     """method.md 2.4: ~0.3 % at 30 s ramps (3000 rpm), rising sharply below 30 s and at low speed.
 
-    Measured (engine file as shipped): 0.22 % up / 0.36 % down at 30 s; 0.60 / 0.91 % at
-    10 s; 0.82 / 0.97 % at 1000 rpm, 30 s. The old calibration (port wall 40 K/bar,
-    exponent 2, exhaust wall 100 J/K, slope lead 0.25 cycle) gave 0.48 / 0.81 % at 30 s.
+    Measured (engine file as shipped): 0.21 % up / 0.35 % down at 30 s; 0.68 / 0.88 % at
+    10 s; 0.81 / 0.94 % at 1000 rpm, 30 s. The previous calibration (port wall 40 K/bar,
+    0.12/100 K, exponent 2, exhaust-temperature sensitivity 0.25, slope lead 0.25 cycle)
+    gave 0.49 / 0.81 % at 30 s, so this fails on it.
     """
     e30 = ramp_errors(runs[30.0], quiet_engine, 3000.0, GRID_3000)
     single_30 = max(e30["up"], e30["down"])
@@ -155,18 +156,19 @@ def test_single_30s_ramp_true_eta_v_within_about_0p3_percent_of_steady_state(run
 def test_switching_the_transient_effects_off_leaves_a_quasi_steady_eta_v(quiet_engine, run_1000):
     """Without the lagging exhaust wall, port walls and slope term, eta_v ~ steady state.
 
-    At 1000 rpm (no boost, so no turbo lag in p_em) these three are all of the transient
-    eta_v: measured 0.27 % DRA / 0.97 % single ramp with them, 0.04 % / 0.07 % without.
-    (At 3000 rpm the turbo's spool-up lag of p_em, 0.3-0.4 % on a single 30 s ramp at the
-    throttled-to-boosted knee, remains and partly cancels against the thermal lags.)
+    At 1000 rpm below the boost knee (so no turbo lag in p_em) these three are all of the
+    transient eta_v: measured 0.28 % DRA / 0.94 % single ramp with them, 0.001 % / 0.07 %
+    without. (At 3000 rpm the turbo's spool-up lag of p_em, 0.3-0.4 % on a single 30 s ramp
+    at the throttled-to-boosted knee, remains and partly cancels against the thermal lags.)
     """
+    below_knee = np.linspace(0.35e5, 0.85e5, 11)
     steady_like = with_changes(
         quiet_engine, exhaust={"wall_lag_enabled": False},
         volumetric_efficiency={"port_wall_enabled": False, "transient_enabled": False})
-    on = ramp_errors(run_1000, quiet_engine, 1000.0, GRID_1000)
-    off = ramp_errors(sweep(steady_like, 1000.0, 0.95e5, 30.0), steady_like, 1000.0, GRID_1000)
-    assert off["dra"] < 0.5 * on["dra"], (on, off)
-    assert max(off["up"], off["down"]) < 0.25 * max(on["up"], on["down"]), (on, off)
+    on = ramp_errors(run_1000, quiet_engine, 1000.0, below_knee)
+    off = ramp_errors(sweep(steady_like, 1000.0, 0.95e5, 30.0), steady_like, 1000.0, below_knee)
+    assert off["dra"] < 0.2 * on["dra"], (on, off)
+    assert max(off["up"], off["down"]) < 0.2 * max(on["up"], on["down"]), (on, off)
 
 
 def test_the_internal_step_is_converged(quiet_engine):
