@@ -158,7 +158,7 @@ def test_switching_the_transient_effects_off_leaves_a_quasi_steady_eta_v(quiet_e
 
     At 1000 rpm below the boost knee (so no turbo lag in p_em) these three are all of the
     transient eta_v: measured 0.28 % DRA / 0.94 % single ramp with them, 0.001 % / 0.07 %
-    without. (At 3000 rpm the turbo's spool-up lag of p_em, 0.3-0.4 % on a single 30 s ramp
+    without. (At 3000 rpm the turbo's spool-up lag of p_em, 0.3-0.5 % on a single 30 s ramp
     at the throttled-to-boosted knee, remains and partly cancels against the thermal lags.)
     """
     below_knee = np.linspace(0.35e5, 0.85e5, 11)
