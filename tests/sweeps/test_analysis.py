@@ -174,8 +174,8 @@ def test_simulated_sweep_dra_meets_the_measure_of_success(simulated_result):
     assert e["rmse_pct"] < 1.0 and e["mae_pct"] < 2.0, e
 
 
-# Measured with the simulator calibrated to method.md 2.4 (true eta_v within 0.24 % up / 0.35 % down
-# of steady state on this single 30 s ramp, interpolated on the true p_im): 100 Hz observer MAE 0.65 % up
+# Measured with the simulator calibrated to method.md 2.4 (true eta_v within 0.26 % up / 0.39 % down
+# of steady state on this single 30 s ramp, interpolated on the true p_im at the 5 kPa grid points): 100 Hz observer MAE 0.65 % up
 # / 0.58 % down against MAF 1.82 / 1.48 % (2.8x, 2.6x); 1 kHz 0.46 / 0.60 % against 1.78 / 1.55 %
 # (3.9x passes, 2.6x). Where the observer's MAE sits: up, the 0.35 bar bin at the start of the ramp,
 # where the bin mean of an unevenly sampled, steep eta_v (5 %/5 kPa) reads 0.4-0.5 % low for any
@@ -188,7 +188,7 @@ def test_simulated_sweep_dra_meets_the_measure_of_success(simulated_result):
 SINGLE_RAMP_GAP = (
     "single-ramp observer MAE 0.58-0.65 % against MAF 1.48-1.82 % (2.6-2.8x): the bin-mean resampling "
     "bias at the 0.35 bar ramp end (0.4-0.5 %, the binned truth shows it too) and the observer's +0.33 % "
-    "at the throttled-to-boosted knee add to a true transient eta_v of at most 0.35 %; what the observer "
+    "at the throttled-to-boosted knee add to a true transient eta_v of at most 0.39 %; what the observer "
     "removes is checked against truth (test_..._against_truth) and DRA against steady state "
     "(test_..._measure_of_success)")
 
