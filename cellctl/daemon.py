@@ -142,8 +142,9 @@ class Daemon:
             engine_sha256=self.plan.engine_sha256, software_version=__version__,
             sweeps=[{"sweep_id": s.sweep_id, "seq": s.seq, "definition": s.definition,
                      "est_duration_s": s.est_duration_s} for s in self.plan.sweeps])
-        if created and c.source_text:
-            (sd / "campaign.toml").write_text(c.source_text)
+        copy = sd / "campaign.toml"
+        if c.source_text and (created or not copy.exists() or copy.read_text() != c.source_text):
+            copy.write_text(c.source_text)  # the file as last run (the journal keeps it too)
         notes = self.journal.recover()
         if self.retry_failed:
             notes += [f"{sid}: failed/skipped, queued again" for sid in self.journal.retry_failed()]

@@ -225,16 +225,24 @@ class Journal:
                       software_version: str, sweeps: list[dict]) -> bool:
         """Record a new campaign and its planned sweeps; ``False`` if it is already there.
 
-        A state directory belongs to one campaign: resuming with a different campaign
-        file is refused (an edited plan must not silently mix with recorded sweeps).
+        A state directory belongs to one campaign. Resuming with an edited campaign file
+        is accepted only if the plan is unchanged (same sweeps, same definitions: a new
+        credential or description is fine); a changed plan is refused, naming the first
+        difference, because it must not silently mix with recorded sweeps.
         """
         with self._tx() as db:
             row = db.execute("SELECT campaign_sha256, campaign_path FROM campaign").fetchone()
             if row is not None:
                 if row["campaign_sha256"] != campaign_sha256:
-                    raise UserError(
-                        f"{self.path.parent}: state directory holds campaign {row['campaign_path']}"
-                        " with different content; use a new --state-dir for a changed campaign")
+                    diff = self._plan_difference(db, sweeps)
+                    if diff:
+                        raise UserError(
+                            f"{self.path.parent}: the campaign's plan changed ({diff}); use a new "
+                            "--state-dir for a changed campaign")
+                    db.execute("UPDATE campaign SET campaign_sha256=?, campaign_toml=?, campaign_path=?,"
+                               " updated_utc=?", (campaign_sha256, campaign_toml, campaign_path, utc_now()))
+                    self._event(db, "campaign_file_changed",
+                                f"campaign file {campaign_path} edited; the plan is unchanged")
                 return False
             now = utc_now()
             db.execute("INSERT INTO campaign VALUES (1,?,?,?,?,?,?,?,?,?,?,?)",
@@ -245,6 +253,25 @@ class Journal:
             self._event(db, "campaign_created", f"campaign {name}: {len(sweeps)} sweeps planned",
                         data={"n_sweeps": len(sweeps)})
             return True
+
+    @staticmethod
+    def _plan_difference(db, sweeps: list[dict]) -> str | None:
+        """First difference between the stored plan (quality re-runs aside) and ``sweeps``."""
+        stored = db.execute("SELECT sweep_id, definition_json FROM sweeps WHERE parent_id IS NULL"
+                            " ORDER BY seq").fetchall()
+        old = {r["sweep_id"]: json.loads(r["definition_json"]) for r in stored}
+        new = {s["sweep_id"]: s["definition"] for s in sweeps}
+        for sid in old.keys() | new.keys():
+            if sid not in new:
+                return f"sweep {sid} removed"
+            if sid not in old:
+                return f"sweep {sid} added"
+            for k in sorted(old[sid].keys() | new[sid].keys()):
+                if old[sid].get(k) != new[sid].get(k):
+                    return f"sweep {sid}: {k} {old[sid].get(k)!r} -> {new[sid].get(k)!r}"
+        if [r["sweep_id"] for r in stored] != [s["sweep_id"] for s in sweeps]:
+            return "sweep order"
+        return None
 
     @staticmethod
     def _insert_sweep(db, s: dict) -> None:

@@ -94,16 +94,26 @@ def test_rerun_is_queued_right_behind_its_parent(tmp_path):
     assert j.sweep("s0_q1").t_ramp_s == 60.0
 
 
-def test_state_dir_of_another_campaign_is_refused(tmp_path):
+def test_changed_plan_is_refused_but_an_edited_file_with_the_same_plan_resumes(tmp_path):
     new_journal(tmp_path).close()
     j = Journal.open(tmp_path)
-    with pytest.raises(UserError, match="different content"):
+    with pytest.raises(UserError, match=r"plan changed \(sweep s\d removed\)"):
         j.init_campaign(name="c", cell_id="x", campaign_path="c.toml", campaign_sha256="OTHER",
                         campaign_toml="", engine_name=None, engine_sha256=None, software_version="0",
                         sweeps=[])
-    assert j.init_campaign(name="c", cell_id="x", campaign_path="c.toml", campaign_sha256="h1",
-                           campaign_toml="", engine_name=None, engine_sha256=None,
-                           software_version="0", sweeps=[]) is False
+    same = [{"sweep_id": s.sweep_id, "seq": s.seq, "definition": s.definition} for s in j.sweeps()]
+    changed = [dict(x) for x in same]
+    changed[1] = {**changed[1], "definition": {**changed[1]["definition"], "t_ramp_s": 60.0}}
+    with pytest.raises(UserError, match=r"sweep s1: t_ramp_s 30.0 -> 60.0"):
+        j.init_campaign(name="c", cell_id="x", campaign_path="c.toml", campaign_sha256="OTHER",
+                        campaign_toml="", engine_name=None, engine_sha256=None, software_version="0",
+                        sweeps=changed)
+    # a new credential or description: same plan, the file is accepted and noted
+    assert j.init_campaign(name="c", cell_id="x", campaign_path="c.toml", campaign_sha256="EDITED",
+                           campaign_toml="# edited", engine_name=None, engine_sha256=None,
+                           software_version="0", sweeps=same) is False
+    assert j.campaign().campaign_sha256 == "EDITED"
+    assert len(j.events(kind="campaign_file_changed")) == 1
 
 
 def test_retry_failed_runs_them_again_as_new_attempts(tmp_path):
