@@ -106,4 +106,7 @@ def run_demo(state_dir: Path | None = None, pace: str = "max", console=None) -> 
     console.print(err)
     console.print(cur)
     console.print(f"demo {outcome} in {wall:.0f} s wall time; state directory {daemon.state_dir}")
+    if daemon.report_path is not None:
+        # The last line is the report: what the user opens next.
+        console.print(f"report: {daemon.report_path}", soft_wrap=True)
     return outcome

@@ -278,6 +278,9 @@ def test_demo_command_end_to_end(tmp_path):
                          timeout=290, env={**os.environ, "COLUMNS": "120"})
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "demo completed" in res.stdout and "eta_v curves" in res.stdout
+    last = res.stdout.strip().splitlines()[-1]
+    assert last.startswith("report: ") and last.endswith("index.html"), last
+    assert Path(last.removeprefix("report: ")).stat().st_size > 0
     j = Journal.open(tmp_path / "demo", readonly=True)
     sweeps = j.sweeps()
     assert len(sweeps) == 4 and all(s.status == "analysed" for s in sweeps)
