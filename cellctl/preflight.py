@@ -83,30 +83,26 @@ def load_engine_for(campaign: Campaign):
 
 
 def limit_config_for(campaign: Campaign, engine):
-    """The limit monitor's configuration: engine limits, then the campaign's overrides."""
+    """The limit monitor's configuration: engine limits, then the campaign's overrides.
+
+    ``LimitConfig.for_engine`` reads the engine file's own limits (p_im, boost, turbo
+    speed, exhaust temperature); a value in the campaign's ``[limits]`` replaces the
+    engine's, graded as there: warn 4 % below, abort at the limit, and for pressures
+    stop the campaign 12 % above it.
+    """
     from cellctl.control.limits import LimitConfig, Threshold
 
+    def graded(limit: float, stop: bool) -> Threshold:
+        return Threshold(warn=0.96 * limit, abort_sweep=limit, stop_campaign=1.12 * limit if stop else None)
+
     lim = campaign.limits
-    el = getattr(engine, "limits", None)
     over = {}
-    # Engine-file names LimitConfig.for_engine does not know (yet): map them here so the
-    # monitor enforces the engine's own boost and exhaust-temperature limits.
-    boost = getattr(el, "boost_max_pa", None)
-    if boost is not None:
-        over["p_boost_max_pa"] = Threshold(warn=0.96 * boost, abort_sweep=boost, stop_campaign=1.12 * boost)
-    t_exh = getattr(el, "t_exhaust_max_k", None)
-    if t_exh is not None:
-        over["t_em_max_k"] = Threshold(warn=0.96 * t_exh, abort_sweep=t_exh)
-    if lim.p_im_max_pa is not None:
-        over["p_im_max_pa"] = Threshold(warn=0.96 * lim.p_im_max_pa, abort_sweep=lim.p_im_max_pa,
-                                        stop_campaign=1.12 * lim.p_im_max_pa)
-    if lim.p2_max_pa is not None:
-        over["p_boost_max_pa"] = Threshold(warn=0.96 * lim.p2_max_pa, abort_sweep=lim.p2_max_pa,
-                                           stop_campaign=1.12 * lim.p2_max_pa)
-    if lim.n_tc_max_rpm is not None:
-        over["n_tc_max_rpm"] = Threshold(warn=0.96 * lim.n_tc_max_rpm, abort_sweep=lim.n_tc_max_rpm)
-    if lim.t_em_max_k is not None:
-        over["t_em_max_k"] = Threshold(warn=0.96 * lim.t_em_max_k, abort_sweep=lim.t_em_max_k)
+    for key, value, stop in (("p_im_max_pa", lim.p_im_max_pa, True),
+                             ("p_boost_max_pa", lim.p2_max_pa, True),
+                             ("n_tc_max_rpm", lim.n_tc_max_rpm, False),
+                             ("t_em_max_k", lim.t_em_max_k, False)):
+        if value is not None:
+            over[key] = graded(value, stop)
     if lim.stale_timeout_s is not None:
         over["stale_s"] = Threshold(warn=0.2 * lim.stale_timeout_s, abort_sweep=lim.stale_timeout_s)
     return LimitConfig.for_engine(engine, **over)
