@@ -31,10 +31,11 @@ from __future__ import annotations
 import importlib
 import inspect
 import math
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, fields
 from enum import Enum
-from typing import Any, ClassVar, Mapping
+from typing import Any, Callable, ClassVar, Mapping
 
 from sweeps import schema
 
@@ -412,3 +413,20 @@ def make_adapter(kind: str, **config: Any) -> CellAdapter:
     except TypeError as exc:
         raise AdapterConfigError(f"{kind} adapter: {exc}") from None
     return cls(**config)
+
+
+def first_round_trip(exchange: Callable[[float], bool], timeout_s: float, try_s: float = 0.25) -> bool:
+    """Retry a remote cell's first command/measurement round trip in short tries.
+
+    Right after a link opens, the first command (or its answer) can go nowhere: zenoh
+    declarations are still propagating, and a CAN cell that kept running while the host
+    restarted rejects our first frame as a repeated counter. ``exchange(timeout)`` sends
+    one command and returns whether its answer came; a retry costs one control period.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if exchange(min(try_s, timeout_s)):
+            return True
+        if time.monotonic() >= deadline:
+            return False
+

@@ -22,7 +22,7 @@ import time
 from typing import Any, Mapping, Sequence
 
 from adapters.base import (ActuatorCommand, AdapterConfigError, AdapterError, CellAdapter, Health, LinkError,
-                           SafeState)
+                           SafeState, first_round_trip)
 from adapters.pacing import Pacer
 from adapters.zenoh_protocol import (ENCODING, Keys, ProtocolError, channels_crc, check_cell_id, decode_meas,
                                      encode_command, to_json_dict)
@@ -176,20 +176,13 @@ class ZenohAdapter(CellAdapter):
         return seq
 
     def _first_exchange(self, timeout_s: float) -> bool:
-        """The first command/measurement round trip, retried in short tries until ``timeout_s``.
-
-        Right after the session opens, the declarations of both sides are still propagating
-        and the very first command (or its answer) can go nowhere; seen once as a 10 s open
-        failure from ``cellctl sweep --adapter zenoh``. A retry costs one simulated period.
-        """
-        deadline = time.monotonic() + timeout_s
-        while True:
-            if self._exchange(min(0.25, timeout_s)):
-                with self._cond:
-                    self._counters["reply_timeouts"] = 0  # tries before the first answer are not faults
-                return True
-            if time.monotonic() >= deadline:
-                return False
+        """The first round trip (:func:`adapters.base.first_round_trip`); tries before the
+        first answer are not counted as reply timeouts."""
+        if not first_round_trip(self._exchange, timeout_s):
+            return False
+        with self._cond:
+            self._counters["reply_timeouts"] = 0
+        return True
 
     def _exchange(self, timeout_s: float) -> bool:
         seq = self._send()

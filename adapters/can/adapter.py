@@ -36,7 +36,8 @@ from typing import Any, Mapping
 
 import can
 
-from adapters.base import ActuatorCommand, AdapterConfigError, CellAdapter, Health, LinkError, SafeState
+from adapters.base import (ActuatorCommand, AdapterConfigError, CellAdapter, Health, LinkError, SafeState,
+                           first_round_trip)
 from adapters.can import layout
 from adapters.can.codec import FRAME_ERRORS, CounterCheck, DecodedFrame, FrameCodec
 from adapters.pacing import Pacer
@@ -243,16 +244,13 @@ class CanAdapter(CellAdapter):
         return True
 
     def _first_exchange(self, timeout_s: float) -> bool:
-        """The first round trip, in short tries until ``timeout_s``: a cell that kept running
-        while the host restarted may reject our first frame as a repeated counter."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            if self._exchange(min(0.25, timeout_s)):
-                with self._cond:
-                    self._counters["reply_timeouts"] = 0  # tries before the first answer are not faults
-                return True
-            if time.monotonic() >= deadline:
-                return False
+        """The first round trip (:func:`adapters.base.first_round_trip`); tries before the
+        first answer are not counted as reply timeouts."""
+        if not first_round_trip(self._exchange, timeout_s):
+            return False
+        with self._cond:
+            self._counters["reply_timeouts"] = 0
+        return True
 
     def _exchange(self, timeout_s: float) -> bool:
         """Lock-step: send the command once, wait for the status echoing its counter."""
