@@ -9,13 +9,13 @@ real simulator, sweep runner and analysis.
 import json
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from cellctl.journal import Journal
+from tests.daemon.journal_wait import wait_journal
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -24,29 +24,6 @@ def start(state_dir: Path, port: int, sweep_s: float, *extra: str) -> subprocess
     return subprocess.Popen([sys.executable, "-m", "tests.daemon.fake_cell_daemon", str(state_dir),
                              str(port), str(sweep_s), *extra], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
-
-
-def wait_journal(state_dir: Path, cond, proc, timeout=30.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if (state_dir / "journal.sqlite").exists():
-            j = Journal.open(state_dir, readonly=True)
-            try:
-                if cond(j):
-                    return
-            except (sqlite3.OperationalError, IndexError):
-                pass  # the daemon is still creating the journal
-            finally:
-                j.close()
-        if proc.poll() is not None:
-            raise AssertionError(f"daemon exited early:\n{proc.stdout.read()}")
-        time.sleep(0.01)
-    try:
-        j = Journal.open(state_dir, readonly=True)
-        tail = "\n".join(f"{e.kind}: {e.message}" for e in j.events()[-12:])
-    except Exception as exc:
-        tail = f"(no journal: {exc})"
-    raise AssertionError(f"journal condition not reached; last events:\n{tail}")
 
 
 def kill9(proc):

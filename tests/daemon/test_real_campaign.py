@@ -8,7 +8,6 @@ reads its status and commands it over zenoh (loopback, a free port).
 import json
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from cellctl.campaign import parse_campaign
 from cellctl.daemon import Daemon
 from cellctl.journal import Journal
 from cellctl.status import CellClient
+from tests.daemon.journal_wait import wait_journal
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -52,29 +52,6 @@ def start(camp: Path, pace: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "cellctl.cli", "run", str(camp), "--pace", pace,
                              "--no-report", "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
-
-
-def wait_journal(sd: Path, cond, proc, timeout=60.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if (sd / "journal.sqlite").exists():
-            j = Journal.open(sd, readonly=True)
-            try:
-                if cond(j):
-                    return
-            except (sqlite3.OperationalError, IndexError):
-                pass
-            finally:
-                j.close()
-        if proc.poll() is not None:
-            raise AssertionError(f"daemon exited early ({proc.returncode}):\n{proc.stdout.read()}")
-        time.sleep(0.01)
-    try:
-        j = Journal.open(sd, readonly=True)
-        tail = "\n".join(f"{e.kind}: {e.message}" for e in j.events()[-12:])
-    except Exception as exc:
-        tail = f"(no journal: {exc})"
-    raise AssertionError(f"journal condition not reached; last events:\n{tail}")
 
 
 def test_kill_9_mid_sweep_real_campaign_completes_each_sweep_once(tmp_path, free_port):
