@@ -230,6 +230,25 @@ def _wastegate_rows(speeds, p_boost_grid, p2_rows, wg_rows, p_ambient_pa: float)
     return _fill_rows(z)
 
 
+#: Offsets from the throttled-to-boosted knee p_im = p_amb - dp_th [Pa] added to a map's grid.
+KNEE_OFFSETS_PA = (-2500.0, -1000.0, 0.0, 250.0, 1000.0, 2500.0)
+
+
+def _with_knee_points(p_grid: np.ndarray, knee_pa: float) -> np.ndarray:
+    """``p_grid`` plus points at and around the knee of the steady strategy (6.21)-(6.22).
+
+    At p_im = p_amb - dp_th the throttle stops opening (the reserve is reached) and the
+    wastegate starts to close, steeply at first. A coarse grid cell across the knee
+    interpolates both straight through the kink: measured on the default engine at
+    3000 rpm with a 24-point grid, the map read the throttle 1.4 deg low at the knee and
+    the wastegate 0.13 too open 1 kPa above it, which the PIDs then had to correct on
+    the ramp. Only points inside the grid's range are added (never extrapolated).
+    """
+    extra = knee_pa + np.asarray(KNEE_OFFSETS_PA)
+    extra = extra[(extra > p_grid[0]) & (extra < p_grid[-1])]
+    return np.unique(np.concatenate([p_grid, extra]))
+
+
 def maps_from_steady_state(engine, speeds_rpm, p_im_pa, *, dp_th_pa: float = 0.0,
                            ivo_deg=None, evc_deg=None, p_ambient_pa: float | None = None,
                            steady_curve=None) -> FeedForwardMaps:
@@ -250,7 +269,8 @@ def maps_from_steady_state(engine, speeds_rpm, p_im_pa, *, dp_th_pa: float = 0.0
     if steady_curve is None:
         from simulator import steady_curve
     speeds = np.asarray(sorted(float(s) for s in speeds_rpm))
-    p_grid = np.asarray(sorted(float(p) for p in p_im_pa))
+    p_amb = p_ambient_pa if p_ambient_pa is not None else _engine_ambient(engine)
+    p_grid = _with_knee_points(np.asarray(sorted(float(p) for p in p_im_pa)), p_amb - dp_th_pa)
     th = np.full((len(speeds), len(p_grid)), np.nan)
     p2_rows, wg_rows = [], []
     for i, n in enumerate(speeds):
@@ -272,7 +292,6 @@ def maps_from_steady_state(engine, speeds_rpm, p_im_pa, *, dp_th_pa: float = 0.0
                 th[i, j] = float(df["throttle_deg"].iloc[k[0]])
         p2_rows.append(p2)
         wg_rows.append(wg)
-    p_amb = p_ambient_pa if p_ambient_pa is not None else _engine_ambient(engine)
     p_boost_grid = np.unique(np.r_[p_grid, p_grid + dp_th_pa])
     p_boost_grid = p_boost_grid[p_boost_grid >= 0.9 * p_amb]
     p_boost_grid = np.unique(np.r_[p_amb, p_boost_grid])

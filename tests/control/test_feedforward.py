@@ -109,3 +109,38 @@ def test_maps_from_recording_recover_the_actuator_law():
     with pytest.raises(ValueError, match="wastegate"):
         maps_from_recording(pd.DataFrame({"speed_rpm": [1.0], "p_im_pa": [1.0], "p2_pa": [1.0],
                                           "throttle_deg": [1.0]}))
+
+
+def knee_steady_curve(engine, n, p_grid, **kw):
+    """A steady strategy with the kink of (6.21)-(6.22) at p_im = p_amb - dp_th: below it the
+    throttle opens with p_im and the wastegate is open; above it the throttle holds the reserve
+    and the wastegate closes, steeply at first (square-root law, as on the simulated engine)."""
+    p = np.asarray(p_grid, float)
+    dp = kw.get("dp_th_pa", 0.0)
+    knee = 1.0e5 - dp
+    th = np.where(p < knee, 5 + 20 * (p - 0.2e5) / (knee - 0.2e5), 25 + 1e-5 * (p - knee))
+    p2 = np.maximum(p + dp, 1.0e5)
+    wg = 1 - 0.5 * np.sqrt((p2 - 1.0e5) / 1.0e5)
+    return pd.DataFrame({"p_im_pa": p, "throttle_deg": th, "p2_pa": p2, "wastegate": wg})
+
+
+def test_maps_are_exact_at_the_throttled_to_boosted_knee():
+    """A coarse grid cell across the knee must not smear the kink: the map has points there.
+
+    With the 24-point grid alone the knee sits inside a ~8 kPa cell and the map reads this
+    curve's throttle 0.17 deg low at the knee (measured; the simulated engine: 1.4 deg)."""
+    dp_th = 10e3
+    grid = np.linspace(0.25e5, 2.1e5, 24)
+    ff = maps_from_steady_state(object(), [3000], grid, dp_th_pa=dp_th, p_ambient_pa=1.0e5,
+                                steady_curve=knee_steady_curve)
+    knee = 1.0e5 - dp_th
+    ref = knee_steady_curve(None, 3000.0, [knee - 1e3, knee, knee + 500.0, knee + 1e3, knee + 2e3],
+                            dp_th_pa=dp_th)
+    for p, th, p2, wg in ref[["p_im_pa", "throttle_deg", "p2_pa", "wastegate"]].itertuples(index=False):
+        assert ff.throttle(3000.0, p) == pytest.approx(th, abs=0.02), p
+        assert ff.wastegate_opening(3000.0, p2) == pytest.approx(wg, abs=0.005), p
+    # the grid the caller gave is kept; nothing is added outside its range
+    assert set(grid) <= set(ff.throttle_deg.y) and min(ff.throttle_deg.y) == grid[0]
+    narrow = maps_from_steady_state(object(), [3000], np.linspace(0.3e5, 0.8e5, 6), dp_th_pa=dp_th,
+                                    p_ambient_pa=1.0e5, steady_curve=knee_steady_curve)
+    assert len(narrow.throttle_deg.y) == 6
