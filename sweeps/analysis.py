@@ -239,7 +239,7 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
         if m in obs.eta:
             e = obs.eta[m][lo:hi]
             c = dra.dual_ramp_average(p_an[: k + 1], e[: k + 1], p_an[k:], e[k:], grid,
-                                      min_coverage=cfg.min_bin_samples)
+                                      min_coverage=cfg.min_bin_samples, local_fit=cfg.dra_local_fit)
             dra_curves[m] = c
             curves[m] = {"up": c.up, "down": c.down, "dra": c.dra}
     c0 = dra_curves["observer"]

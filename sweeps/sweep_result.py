@@ -110,6 +110,12 @@ class AnalysisConfig:
         Explicit p_im grid [Pa]; overrides ``p_grid_step_pa``.
     min_bin_samples : int
         A ramp's grid point needs at least this many samples in its bin, else NaN.
+    dra_local_fit : bool
+        Resample each ramp on the grid by a least-squares line through each bin's
+        samples, evaluated at the grid point (:func:`sweeps.dra.bin_on_grid`), instead
+        of the bin mean. Where eta_v is steep and the samples sit unevenly in a bin (the
+        slow smoothed corners at the ramp ends) the mean reads the curve at the
+        samples' mean pressure, not at the grid point; the line does not.
     reconstruct_temperatures : bool
         Reconstruct gas temperatures from the thermocouples (5.21) before the
         observers. Off: the measured temperatures are used as they are.
@@ -144,6 +150,7 @@ class AnalysisConfig:
     p_grid_step_pa: float = 5000.0
     p_grid_pa: np.ndarray | None = None
     min_bin_samples: int = 3
+    dra_local_fit: bool = True
     displacement_m3: float | None = None
     volumes_m3: tuple[float, float, float] | None = None
     gas_constant_j_kg_k: float | None = None

@@ -101,6 +101,16 @@ def test_no_reference_no_errors_and_no_truth_no_actual(fast_noisy_sweep):
     assert "actual" not in res.curves and res.methods == ("observer", "observer_uie", "maf")
 
 
+def test_dra_resamples_by_local_line_by_default(fast_noisy_sweep, result):
+    """The default is the local fit (see test_dra's steep-curve test for the bias it removes)."""
+    assert AnalysisConfig().dra_local_fit is True and result.config["dra_local_fit"] is True
+    means = analyze_sweep(fast_noisy_sweep, AnalysisConfig(reference=lumped_reference(), dra_local_fit=False))
+    assert means.config["dra_local_fit"] is False
+    ok = np.isfinite(result.curves["observer"]["up"])
+    assert not np.allclose(means.curves["observer"]["up"][ok], result.curves["observer"]["up"][ok], rtol=0, atol=1e-6)
+    assert AnalysisConfig.from_dict(means.config).dra_local_fit is False
+
+
 def test_geometry_from_config_overrides_metadata(fast_noisy_sweep):
     df = fast_noisy_sweep.copy()
     df.attrs = {"metadata": {k: v for k, v in fast_noisy_sweep.attrs["metadata"].items() if k != "volumes_m3"}}
@@ -174,27 +184,29 @@ def test_simulated_sweep_dra_meets_the_measure_of_success(simulated_result):
     assert e["rmse_pct"] < 1.0 and e["mae_pct"] < 2.0, e
 
 
-# Measured with the simulator calibrated to method.md 2.4 (true eta_v within 0.26 % up / 0.39 % down
-# of steady state on this single 30 s ramp, interpolated on the true p_im at the 5 kPa grid points): 100 Hz observer MAE 0.65 % up
-# / 0.58 % down against MAF 1.82 / 1.48 % (2.8x, 2.6x); 1 kHz 0.46 / 0.60 % against 1.78 / 1.55 %
-# (3.9x passes, 2.6x). Where the observer's MAE sits: up, the 0.35 bar bin at the start of the ramp,
-# where the bin mean of an unevenly sampled, steep eta_v (5 %/5 kPa) reads 0.4-0.5 % low for any
-# estimate (the truth itself, binned the same way: -0.41 %; interpolated: +0.1 %); down, the 0.95 bar
-# bin just past the throttled-to-boosted knee: the observer's own error there (+0.33 %, gas dynamics
-# of the boost path) plus the turbo's spool-down lag of p_em (truth +0.25 %). The cellctl closed-loop
-# sweep meets 3x on both ramps with seed 0 (0.49 vs 2.00 %, 0.61 vs 1.97 %) but not with seeds 1-2
-# (down 0.85-0.93 % vs 1.93-1.96 %, again the 0.35 bar bin). So what is left is the binning bias
-# of the analysis and the observer at the knee, not the simulator's transient eta_v.
+# Issue 3 acceptance as worded, at the default analysis settings (bins resampled by a local line,
+# AnalysisConfig.dra_local_fit). Measured (simulator at 6db5613, controller feed-forward with knee
+# points for the closed loop), observer MAE vs MAF MAE against steady state, single 30 s ramps at 3000 rpm:
+#   simulator.drive helper, seeds 0/1/2, 100 Hz: up 0.49/0.42/0.47 vs 1.82/1.83/1.80 % (3.7/4.3/3.8x),
+#                                      down 0.58/0.48/0.49 vs 1.48/1.54/1.58 % (2.6/3.2/3.2x);
+#                             1 kHz:   up 0.45/0.46/0.41 vs 1.78/1.78/1.79 % (3.9/3.9/4.4x),
+#                                      down 0.51/0.53/0.51 vs 1.54/1.53/1.55 % (3.1/2.9/3.0x);
+#   `cellctl sweep` closed loop, seeds 0-4: up 4.3/4.8/4.0/4.4/4.1x,
+#                                      down 0.51/0.67/0.54/0.60/0.65 vs 1.88/1.87/1.86/2.00/1.86 % (3.7/2.8/3.4/3.3/2.9x).
+# The up-ramp meets 3x in every case (>= 3.7x); the down-ramp in 7 of 11. The down-ramp's MAE is the
+# simulator's own transient eta_v (+0.3-0.4 % past the throttled-to-boosted knee at 0.95 bar, where
+# the turbo spools down; -0.4-0.5 % at the 0.35 bar end) plus the observer's bin-to-bin noise
+# (+-0.15 %); the MAF's down-ramp MAE is only 1.5-2.0 %, so 3x leaves the observer 0.5-0.67 %.
+# (Bin means instead of the local line: up 2.8x, down 2.6x with the 100 Hz drive helper.)
 SINGLE_RAMP_GAP = (
-    "single-ramp observer MAE 0.58-0.65 % against MAF 1.48-1.82 % (2.6-2.8x): the bin-mean resampling "
-    "bias at the 0.35 bar ramp end (0.4-0.5 %, the binned truth shows it too) and the observer's +0.33 % "
-    "at the throttled-to-boosted knee add to a true transient eta_v of at most 0.39 %; what the observer "
-    "removes is checked against truth (test_..._against_truth) and DRA against steady state "
-    "(test_..._measure_of_success)")
+    "down-ramp only: observer MAE 0.48-0.67 % against MAF 1.48-2.00 % (2.6-3.7x; 3x in 7 of 11 "
+    "measured cases, drive helper seed 0 at 100 Hz: 0.58 vs 1.48 %, 2.6x): the simulator's true "
+    "transient eta_v is itself 0.4-0.5 % off steady state on that ramp, the observer's bin noise "
+    "adds +-0.15 %")
 
 
-@pytest.mark.xfail(strict=False, reason=SINGLE_RAMP_GAP)
-@pytest.mark.parametrize("ramp", ["up", "down"])
+@pytest.mark.parametrize("ramp", ["up", pytest.param("down", marks=pytest.mark.xfail(strict=False,
+                                                                                        reason=SINGLE_RAMP_GAP))])
 def test_simulated_single_ramps_observer_beats_maf_threefold(simulated_result, ramp):
     """Issue 3 acceptance as worded: on the single ramps, MAE(observer) <= MAE(MAF) / 3 against steady state."""
     e = simulated_result.errors

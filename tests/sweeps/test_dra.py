@@ -156,3 +156,26 @@ def test_property_binning_ignores_sample_order(seed, fold_pa):
     b = dual_ramp_average(p[perm], y[perm], p[::-1], y[::-1], g, local_fit=True)
     assert np.array_equal(a.coverage_up, b.coverage_up)
     assert np.allclose(a.dra, b.dra, rtol=0, atol=1e-9, equal_nan=True)
+
+
+def test_local_fit_removes_the_ramp_end_bias_of_a_steep_curve():
+    """At the smoothed ramp ends the samples crowd towards p_min inside the first bins; on a
+    steep eta_v (~1.7 %/kPa at 35 kPa, as the simulated engine's) the bin mean then reads the
+    curve where the samples are, not at the grid point. Measured: mean -0.48 %, local fit -0.12 %."""
+    from sweeps.dra import p_im_grid_for, split_ramps
+    from sweeps.schedule import DualRampSweep, dual_ramp_target
+
+    sw = DualRampSweep(p_min_pa=30e3, p_max_pa=200e3, t_ramp_s=30.0, speed_rpm=3000.0, smoothing=0.2,
+                       sample_time_s=0.01)
+    _, p = dual_ramp_target(sw)
+
+    def steep(x):
+        return 0.9 - 0.5 * np.exp(-(x - 20e3) / 15e3)
+
+    (pu, eu), (pd, ed) = split_ramps(p, steep(p))
+    g = p_im_grid_for(sw, step_pa=5e3)
+    err = {lf: (dual_ramp_average(pu, eu, pd, ed, g, local_fit=lf).up / steep(g) - 1) * 100 for lf in (False, True)}
+    at35 = int(np.flatnonzero(np.isclose(g, 35e3))[0])
+    assert err[False][at35] < -0.3
+    assert abs(err[True][at35]) < 0.15
+    assert np.nanmax(np.abs(err[True])) < 0.5 * np.nanmax(np.abs(err[False]))
