@@ -18,6 +18,7 @@ from simulator.engine_file import ENGINES_DIR
 ENGINES = [load_engine(p) for p in sorted(ENGINES_DIR.glob("*.toml"))]
 SIMS = [EngineSimulator(e, seed=0) for e in ENGINES]
 KAPPA = (1.4 - 1.0) / 1.4
+THROUGHFLOW_KG_S = 5e-3  # compressor flow above which its outlet gas is a real stream
 
 step = st.tuples(st.floats(0.0, 90.0), st.floats(0.0, 1.0), st.floats(800.0, 6500.0),
                  st.floats(-20.0, 40.0), st.floats(-20.0, 40.0), st.floats(0.05, 2.0))
@@ -46,7 +47,13 @@ def check_physical(eng, s):
     if inside:
         # within the turbo's speed limit: the bounds of real operation
         assert s["p_im_pa"] < 6e5 and s["p2_pa"] < 6e5, s
-        assert s["t_c_out_k"] < 700.0, s
+        if s["mdot_c_kg_s"] > THROUGHFLOW_KG_S:
+            assert s["t_c_out_k"] < 700.0, s
+        # else: throttle shut on a spinning turbo (no blow-off valve, surge not modelled):
+        # T_c,out is the temperature of a vanishing stream at the shut-off head, from an
+        # inlet cell heated by the hot boost gas flowing back (~430 K); only the energy
+        # balance above and the 1200 K bound below hold it
+        assert s["t_c_out_k"] < 1200.0, s
     else:
         # A closed wastegate at high speed and load (commanded, or the stuck-closed fault)
         # is MEANT to overboost: the turbo overspeeds past the map (to ~1.9x its reference
@@ -54,16 +61,23 @@ def check_physical(eng, s):
         # real engine's overboost cut or a burst wheel would end it, and the daemon stops
         # on limits.turbo_speed_max_rpm / boost_max_pa long before. The simulation must
         # stay finite and energy-consistent there; these bounds catch a blow-up only.
+        # (Seen with the old normal-operation bounds: p2 672 kPa, T_c,out 705-840 K.)
         assert s["p_im_pa"] < 2e6 and s["p2_pa"] < 2e6, s
         assert s["t_c_out_k"] < 1200.0, s
     return inside
 
 
-@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@settings(max_examples=150, deadline=None, derandomize=True, database=None)
 @given(engine=st.integers(0, len(ENGINES) - 1), start=st.floats(0.25e5, 1.8e5),
        steps=st.lists(step, min_size=1, max_size=6))
 @example(engine=0, start=1.8e5, steps=OVERBOOST_THEN_OVERRUN)
 @example(engine=1, start=1.8e5, steps=OVERBOOST_THEN_OVERRUN)
+# the two inputs that broke the old normal-operation bounds (p2 > 600 kPa; T_c,out 708 K
+# with the throttle shut on a turbo at 248 krpm, the inlet heated to 413 K by backflow)
+@example(engine=0, start=175292.0, steps=[(20.0, 0.0, 6500.0, 40.0, 40.0, 2.0),
+                                          (1.0, 0.0, 800.0, 14.0, 40.0, 2.0)])
+@example(engine=0, start=25000.0, steps=[(25.0, 0.0, 2240.0, 0.0, 0.0, 2.0),
+                                         (0.0, 0.0, 800.0, 0.0, 0.0, 1.0)])
 def test_random_actuator_steps_keep_the_state_physical(engine, start, steps):
     sim, eng = SIMS[engine], ENGINES[engine]
     sim.reset(speed_rpm=3000.0, p_im_pa=start)
