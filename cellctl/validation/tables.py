@@ -164,13 +164,13 @@ BENCH_FIGURES = {
                       ("sweeps", "sweeps recorded and analysed", "{}"),
                       ("simulated_s", "simulated cell time [s]", "{:.0f}")],
     "control_loop": [("period_ms_p50", "100 Hz loop at real time: period p50 [ms]", "{:.2f}"),
-                     ("period_ms_p99", "period p99 [ms]", "{:.2f}"),
-                     ("jitter_ms_p50", "period jitter |period - 10 ms| p50 [ms]", "{:.3f}"),
-                     ("jitter_ms_p99", "period jitter p99 [ms]", "{:.2f}"),
+                     ("period_ms_p99", "100 Hz loop: period p99 [ms]", "{:.2f}"),
+                     ("jitter_ms_p50", "period jitter abs(period - 10 ms) p50 [ms]", "{:.3f}"),
+                     ("jitter_ms_p99", "100 Hz loop: period jitter p99 [ms]", "{:.2f}"),
                      ("compute_ms_p99", "read + control step + apply p99 [ms]", "{:.2f}"),
                      ("late_periods", "periods longer than 20 ms (of 6000)", "{}")],
     "zenoh_status": [("latency_ms_p50", "zenoh status query, 2 processes, loopback: p50 [ms]", "{:.3f}"),
-                     ("latency_ms_p99", "p99 [ms]", "{:.3f}")],
+                     ("latency_ms_p99", "zenoh status query: p99 [ms]", "{:.3f}")],
 }
 
 
