@@ -42,6 +42,23 @@ def test_can_and_sim_recordings_have_the_same_channels_and_tracking(tmp_path):
     assert can_out.tracking["rms_error_pct"] == pytest.approx(sim_out.tracking["rms_error_pct"], abs=0.3)
     rng = sweep.p_max_pa - sweep.p_min_pa
     assert np.nanmax(np.abs(a["p_im_pa"] - b["p_im_pa"])) < 0.05 * rng
+    assert_same_eta_v_curves(sim_out.recording_path, can_out.recording_path)
+
+
+def assert_same_eta_v_curves(path_a, path_b, tol_pct=1.0):
+    """The analysis of two recordings of the same sweep gives the same eta_v curves within
+    noise: observer and MAF-based, every ramp, where both cover the grid point."""
+    from sweeps.analysis import analyze_sweep
+
+    ra, rb = analyze_sweep(path_a), analyze_sweep(path_b)
+    assert np.array_equal(ra.p_im_pa, rb.p_im_pa)
+    for method in ("observer", "maf"):
+        for ramp in ("up", "down", "dra"):
+            x, y = ra.curves[method][ramp], rb.curves[method][ramp]
+            both = np.isfinite(x) & np.isfinite(y)
+            assert both.sum() >= 0.6 * len(x), (method, ramp, both.sum())
+            dev = np.max(np.abs(x[both] - y[both]) / x[both]) * 100
+            assert dev < tol_pct, (method, ramp, dev)
 
 
 def test_zenoh_two_processes_records_the_same_channels(tmp_path):
@@ -73,3 +90,4 @@ def test_zenoh_two_processes_records_the_same_channels(tmp_path):
                         metadata={}, engine=eng)
     ref_df, _ = read_recording(ref.recording_path)
     assert list(df.columns) == list(ref_df.columns) and len(df) == len(ref_df)
+    assert_same_eta_v_curves(ref.recording_path, out.recording_path)
