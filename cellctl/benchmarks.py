@@ -221,9 +221,9 @@ def bench_control_loop(duration_s: float = 60.0, rate_hz: float = 100.0, speed_r
     ``|period - 1/rate_hz|``; ``compute`` is the wall time of read + step + apply.
     """
     from adapters.base import ActuatorCommand, make_adapter
-    from cellctl.commands.sweep import default_p_max_pa
     from cellctl.control.airpath import ClosedLoopController, load_gains
     from cellctl.control.limits import LimitConfig
+    from cellctl.sweep_range import default_p_max_pa
     from cellctl.sweep_runner import feedforward_for_sweep
     from simulator import load_engine
     from sweeps.schedule import DualRampSweep, boost_target, target_at

@@ -4,7 +4,7 @@
 the eta_v errors per method and ramp. When the recording came from the simulated
 engine (metadata ``producer`` names the simulator), the simulator's own steady-state
 curve at the recording's speed and cams is the reference, as in the thesis's
-simulation study (Sec. 8.1.1).
+simulation study (Sec. 8.1.1) (:mod:`cellctl.sim_reference`).
 
 ``bench analysis`` times ``analyze_sweep`` on a 1 kHz recording of a sweep with two
 120 s ramps and 10 s holds, and the same manifold AEKF written plainly with filterpy.
@@ -22,6 +22,7 @@ import typer
 
 from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
+from cellctl.sim_reference import simulator_reference, simulator_sensor_config
 
 METHOD_LABELS = {"observer": "observer (AEKF)", "observer_uie": "observer (UIE)", "maf": "MAF-based",
                  "actual": "actual (truth)"}
@@ -32,55 +33,6 @@ def is_simulated(meta: dict) -> bool:
     """Did the simulated engine produce this recording (metadata ``producer``)?"""
     prod = str(meta.get("producer", "")).lower()
     return "simulator" in prod or prod.startswith("sim")
-
-
-def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: float, p_im_pa,
-                        engine_path: Optional[Path] = None):
-    """The simulator's steady-state eta_v at the recording's operating point, or ``None``.
-
-    Returns ``(ReferenceCurve, note)``; ``note`` says why there is no reference or
-    warns when the engine file's hash differs from the one recorded.
-    """
-    import numpy as np
-
-    from simulator import load_engine, steady_curve
-    from sweeps.analysis import ReferenceCurve
-
-    eng = load_engine(engine_path)
-    note = ""
-    recorded = meta.get("engine_file_sha256")
-    current = getattr(eng, "file_sha256", None) or getattr(eng, "sha256", None)
-    if recorded and current and recorded != current:
-        note = "engine file differs from the one recorded (hash mismatch); reference may not match"
-    sweep = meta.get("sweep") or {}
-    kw = {}
-    if sweep.get("dp_th_pa") is not None:
-        kw["dp_th_pa"] = float(sweep["dp_th_pa"])
-    p = np.asarray(p_im_pa, dtype=float)
-    curve = steady_curve(eng, float(speed_rpm), p, ivo_deg=float(ivo_deg), evc_deg=float(evc_deg), **kw)
-    ok = np.isfinite(curve["eta_v"].to_numpy(dtype=float))
-    if "reached" in curve.columns:  # a target the engine cannot hold is not a reference point
-        ok &= curve["reached"].to_numpy(dtype=bool)
-    if ok.sum() < 2:
-        return None, "simulator steady state failed on the sweep's p_im range"
-    return ReferenceCurve(curve["p_im_pa"].to_numpy(dtype=float)[ok], curve["eta_v"].to_numpy(dtype=float)[ok],
-                          f"steady state ({eng.name}, simulator)"), note
-
-
-def simulator_sensor_config(cfg, engine_path: Optional[Path] = None):
-    """``cfg`` with the thermocouple time constants of the simulated engine's sensors.
-
-    A real cell identifies tau(mdot) of its thermocouples once (thesis Sec. 5.4);
-    for the simulated engine they are in its engine file.
-    """
-    from dataclasses import replace
-
-    from simulator import load_engine
-
-    s = load_engine(engine_path).sensors
-    tau = {"bare": s.tc_bare_tau_s, "shielded": s.tc_shielded_tau_s}
-    return replace(cfg, thermocouple_tau_s=(tau[s.t1_type], tau[s.t2_type], tau[s.t_im_type]),
-                   thermocouple_mdot_ref_kg_s=s.tc_ref_flow_kg_s, thermocouple_flow_exponent=s.tc_flow_exponent)
 
 
 # --------------------------------------------------------------------------- output

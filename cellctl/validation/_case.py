@@ -7,7 +7,7 @@ controller and the engine's limit monitor, an MDF4 recording, then
 for a simulated recording (default settings plus the thermocouple time constants of
 the engine file: what a real cell identifies once), scored against the simulator's
 steady-state eta_v at the same speed, cams and throttle reserve
-(:func:`cellctl.commands.analysis.simulator_reference`).
+(:func:`cellctl.sim_reference.simulator_reference`).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def _engine(engine_path: str | None):
 def build_sweep(case: StudyCase):
     """The case's DualRampSweep: p_min 30 kPa up to the engine's full-load p_im at this
     speed (the rule of ``cellctl sweep``), the engine's default cams and throttle reserve."""
-    from cellctl.commands.sweep import default_p_max_pa
+    from cellctl.sweep_range import default_p_max_pa
     from cellctl.control.limits import LimitConfig
     from sweeps.schedule import DualRampSweep
 
@@ -80,7 +80,7 @@ def _reference(engine_path, metadata_key, speed_rpm, ivo_deg, evc_deg, p_grid):
 
     import numpy as np
 
-    from cellctl.commands.analysis import simulator_reference
+    from cellctl.sim_reference import simulator_reference
 
     meta = json.loads(metadata_key)
     return simulator_reference(meta, speed_rpm, ivo_deg, evc_deg, np.asarray(p_grid),
@@ -92,7 +92,7 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
     import json
 
     from adapters.base import make_adapter
-    from cellctl.commands.analysis import simulator_sensor_config
+    from cellctl.sim_reference import simulator_sensor_config
     from cellctl.sweep_runner import run_sweep
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
 

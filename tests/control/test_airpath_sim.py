@@ -28,7 +28,7 @@ def engine():
 
 
 def sweep_for(engine, speed, ramp, hold=None):
-    from cellctl.commands.sweep import default_p_max_pa
+    from cellctl.sweep_range import default_p_max_pa
 
     limits = LimitConfig.for_engine(engine)
     hold = min(10.0, max(2.0, ramp / 3)) if hold is None else hold
