@@ -56,9 +56,15 @@ def default_analyze(request: dict) -> dict:
     ref = request.get("reference")
     config = AnalysisConfig.from_dict(cfg) if cfg else AnalysisConfig()
     if ref:
-        p, eta = simulator_reference(ref)
-        config = AnalysisConfig.from_dict({**config.to_dict(),
-                                           "reference": ReferenceCurve(p, eta, "steady state").to_dict()})
+        if not any(k.startswith("thermocouple_") for k in cfg):
+            # as `cellctl analyze` does: the simulated thermocouples' tau(mdot) from the engine file
+            from cellctl.sim_reference import simulator_sensor_config
+
+            config = simulator_sensor_config(config, ref.get("engine_file"))
+        p, eta = cached_steady_reference(ref)
+        if len(p) >= 2:
+            config = AnalysisConfig.from_dict({**config.to_dict(),
+                                               "reference": ReferenceCurve(p, eta, "steady state").to_dict()})
     result = analyze_sweep(request["recording_path"], config)
     if result.sweep_id is None:
         result.sweep_id = request["sweep_id"]
@@ -68,20 +74,22 @@ def default_analyze(request: dict) -> dict:
 _REFERENCE_CACHE: dict[tuple, tuple] = {}
 
 
-def simulator_reference(ref: dict):
-    """Steady-state eta_v of the simulated engine along a sweep's p_im range (cached)."""
+def cached_steady_reference(ref: dict):
+    """Steady-state eta_v of the simulated engine along a sweep's p_im range, cached per
+    operating point: :func:`cellctl.sim_reference.simulator_reference`, which also drops
+    targets the engine cannot hold. Returns ``(p_im_pa, eta_v)`` arrays (empty if none)."""
     import numpy as np
+
+    from cellctl.sim_reference import simulator_reference
 
     k = (ref.get("engine_file"), ref["speed_rpm"], ref["ivo_deg"], ref["evc_deg"], ref["dp_th_pa"],
          ref["p_min_pa"], ref["p_max_pa"])
     if k not in _REFERENCE_CACHE:
-        from simulator import load_engine, steady_curve
-
-        eng = load_engine(ref.get("engine_file"))
         p = np.linspace(ref["p_min_pa"], ref["p_max_pa"], int(ref.get("n_points", 25)))
-        df = steady_curve(eng, ref["speed_rpm"], p, ivo_deg=ref["ivo_deg"], evc_deg=ref["evc_deg"],
-                          dp_th_pa=ref["dp_th_pa"])
-        _REFERENCE_CACHE[k] = (np.asarray(df["p_im_pa"], float), np.asarray(df["eta_v"], float))
+        curve, _ = simulator_reference({"sweep": {"dp_th_pa": ref["dp_th_pa"]}}, ref["speed_rpm"],
+                                       ref["ivo_deg"], ref["evc_deg"], p, engine_path=ref.get("engine_file"))
+        _REFERENCE_CACHE[k] = (np.asarray(curve.p_im_pa, float), np.asarray(curve.eta_v, float)) \
+            if curve is not None else (np.array([]), np.array([]))
     return _REFERENCE_CACHE[k]
 
 
