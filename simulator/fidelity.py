@@ -89,6 +89,8 @@ def ramp_eta_v_errors(df: pd.DataFrame, eng: EngineDefinition, speed_rpm: float,
     up, down = on_grid(df.iloc[:k]), on_grid(df.iloc[k:])
     sw = (df.attrs.get("metadata") or {}).get("sweep") or {}
     ss = steady_curve(eng, speed_rpm, grid_pa, sw.get("ivo_deg"), sw.get("evc_deg"), sw.get("dp_th_pa"))
+    if not ss["reached"].all():  # a closest-settled state is no reference
+        raise ValueError(f"{speed_rpm:.0f} rpm: steady state not reachable on the whole p_im grid")
     ref = ss["eta_v"].to_numpy()
     return {name: float(np.abs(v / ref - 1.0).max())
             for name, v in (("up", up), ("down", down), ("dra", 0.5 * (up + down)))}

@@ -17,11 +17,13 @@ feed-forward driver. What the thesis's 1-D reference model did:
 import numpy as np
 import pytest
 
-from simulator import EngineSimulator, run_schedule, steady_curve
+from simulator import EngineSimulator, run_schedule
 from simulator.drive import dual_ramp_driver
+# one implementation of the figures: the same functions `cellctl sim fidelity` prints
+from simulator.fidelity import dra_eta_v_error as dra_error
+from simulator.fidelity import mass_observer_error, peak_maf_error
+from simulator.fidelity import ramp_eta_v_errors as ramp_errors
 from tests.simulator.conftest import with_changes
-
-R = 287.05
 
 
 def sweep(eng, speed_rpm, p_max_pa, t_ramp_s, t_hold_s=10.0):
@@ -30,50 +32,6 @@ def sweep(eng, speed_rpm, p_max_pa, t_ramp_s, t_hold_s=10.0):
     sim = EngineSimulator(eng, seed=1)
     sim.reset(speed_rpm=speed_rpm, p_im_pa=0.3e5)
     return run_schedule(sim, duration, drv, 100.0)
-
-
-def peak_maf_error(df):
-    cyl = df["true_mdot_cyl_kg_s"]
-    return float(((df["mdot_maf_kg_s"] - cyl) / cyl).abs().max())
-
-
-def mass_observer_error(df, volumes):
-    """Peak error of method.md 3.1 (masses p V / (R T), backward Euler) fed true temperatures."""
-    dt = np.diff(df["time_s"].to_numpy()).mean()
-    v1, v2, v3 = volumes
-    masses = (df["p1_pa"] * v1 / (R * df["true_t1_k"]), df["p2_pa"] * v2 / (R * df["true_t2_k"]),
-              df["p_im_pa"] * v3 / (R * df["true_t_im_k"]))
-    cyl_obs = df["mdot_maf_kg_s"].to_numpy().copy()
-    for m in masses:
-        cyl_obs -= np.concatenate([[0.0], np.diff(m.to_numpy()) / dt])
-    cyl = df["true_mdot_cyl_kg_s"].to_numpy()
-    return float(np.abs((cyl_obs - cyl) / cyl)[5:].max())
-
-
-def ramp_errors(df, eng, speed_rpm, grid):
-    """Max |true eta_v / steady eta_v - 1| on the p_im grid: up, down and DRA (split at the
-    plateau centre); the steady state at the driver's own cams and dp_th."""
-    tgt = df["p_im_target_pa"].to_numpy()
-    top = np.flatnonzero(tgt >= tgt.max() - 1.0)
-    k = (top[0] + top[-1]) // 2
-
-    def on_grid(part):
-        p = part["true_p_im_pa"].to_numpy()
-        order = np.argsort(p)
-        return np.interp(grid, p[order], part["true_eta_v"].to_numpy()[order])
-
-    up, down = on_grid(df.iloc[:k]), on_grid(df.iloc[k:])
-    sw = df.attrs["metadata"]["sweep"]
-    ss = steady_curve(eng, speed_rpm, grid, sw["ivo_deg"], sw["evc_deg"], sw["dp_th_pa"])
-    assert ss["reached"].all()
-    ref = ss["eta_v"].to_numpy()
-    return {n: float(np.abs(v / ref - 1.0).max()) for n, v in (("up", up), ("down", down),
-                                                                ("dra", 0.5 * (up + down)))}
-
-
-def dra_error(df, eng, speed_rpm, grid):
-    """Max |DRA(true eta_v) / steady eta_v - 1| on the p_im grid."""
-    return ramp_errors(df, eng, speed_rpm, grid)["dra"]
 
 
 GRID_3000 = np.linspace(0.35e5, 1.95e5, 17)
