@@ -113,7 +113,10 @@ class SimAdapter(CellAdapter):
             self._engine, self._sim = build_simulator(self._engine_arg, self._seed)
         self._sim.reset(**self._initial)
         for fault in self._faults:
-            self._sim.inject(fault)
+            try:
+                self._sim.inject(fault)
+            except ValueError as exc:  # a fault given with the adapter's configuration
+                raise AdapterConfigError(f"sim adapter: fault {fault.kind!r}: {exc}") from None
         meta = simulator_metadata(self._sim, self._engine)
         meta["adapter"] = "sim"
         meta["control_period_s"] = self.control_period_s
