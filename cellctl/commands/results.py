@@ -35,8 +35,15 @@ def report_cmd(
         def progress(done, total, sweep_id):
             bar.update(task, completed=done, total=total, description=sweep_id or "")
 
-        path = build_report(state_dir, out=out, progress=progress, embed=embed, method=method)
+        try:
+            path = build_report(state_dir, out=out, progress=progress, embed=embed, method=method)
+        except OSError as exc:  # --out in a missing/unwritable place, or a read-only state dir
+            raise UserError(_write_error("report", exc)) from None
     typer.echo(str(path))
+
+
+def _write_error(what: str, exc: OSError) -> str:
+    return f"cannot write the {what}: {exc.filename or ''}: {exc.strerror or exc}"
 
 
 def _check_method(method: str) -> None:
@@ -79,6 +86,10 @@ def export_cmd(
         p_axis = parse_axis(p_im, "--p-im", scale=1e3)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    for axis, name, unit in ((speed_axis, "--speeds", "rpm"), (p_axis, "--p-im", "kPa absolute")):
+        if axis is not None and axis.min() <= 0:
+            raise UserError(f"{name}: {axis.min() / (1e3 if name == '--p-im' else 1):g} {unit} "
+                            "is not a breakpoint; every value must be > 0")
     if p_axis is not None and p_axis.max() > 1e6:
         raise UserError(f"--p-im: {p_axis.max() / 1e3:g} kPa is not a manifold pressure; "
                         "--p-im takes kPa (e.g. 30:230:10)")
@@ -91,7 +102,12 @@ def export_cmd(
               "filled_cells": str(int((grid.flag == "filled").sum()))}
     path = (out.expanduser().resolve() if out is not None
             else state.state_dir / "export" / f"eta_v_{method}{FORMATS[fmt]}")
-    written = export_grid(grid, fmt, path, prefix=prefix, pressure_unit=pressure_unit, header=header)
+    if path.is_dir():
+        raise UserError(f"--out {path}: is a directory; give the file to write")
+    try:
+        written = export_grid(grid, fmt, path, prefix=prefix, pressure_unit=pressure_unit, header=header)
+    except OSError as exc:  # --out a directory, in a missing or unwritable place
+        raise UserError(_write_error("export", exc)) from None
     n_empty = int((grid.flag == "empty").sum())
     if n_empty:
         typer.echo(f"cellctl: {n_empty} cells without data, flagged 'empty': {grid.describe('empty')}",
