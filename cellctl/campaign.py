@@ -374,6 +374,10 @@ def load_campaign(path: str | Path) -> Campaign:
         raise UserError(f"{p}: campaign file not found") from None
     except OSError as exc:
         raise UserError(f"{p}: cannot read campaign file: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        # a binary file given by mistake, most often a recording in place of the campaign
+        kind = "an MDF4 recording" if p.read_bytes()[:3] == b"MDF" else "binary, not UTF-8 text"
+        raise UserError(f"{p}: not a campaign TOML file ({kind})") from None
     return parse_campaign(text, source=p.name, path=str(p.resolve()))
 
 

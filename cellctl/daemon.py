@@ -130,7 +130,12 @@ class Daemon:
         self.plan = build_plan(self.campaign)
         self.plan.check()
         sd = self.state_dir
-        sd.mkdir(parents=True, exist_ok=True)
+        try:
+            sd.mkdir(parents=True, exist_ok=True)
+        except FileExistsError:
+            raise UserError(f"{sd}: state directory is a file, not a directory") from None
+        except OSError as exc:
+            raise UserError(f"{sd}: cannot create the state directory: {exc.strerror}") from None
         self._lock_state_dir(sd)
         (sd / "recordings").mkdir(parents=True, exist_ok=True)
         (sd / "results").mkdir(parents=True, exist_ok=True)

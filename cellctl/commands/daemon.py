@@ -45,8 +45,9 @@ def plan_cmd(campaign: Path = CampaignArg, pace: str = PaceOpt) -> None:
     except ValueError as exc:
         raise UserError(f"--pace: {exc}") from None
     print_plan(plan, _console(), pace=factor)
-    if plan.violations:
-        raise typer.Exit(2)
+    if plan.violations:  # the table above lists them all; stderr gets the one-line verdict
+        more = f" (and {len(plan.violations) - 1} more, listed above)" if len(plan.violations) > 1 else ""
+        raise UserError(f"{campaign.name}: pre-flight failed: {plan.violations[0]}{more}")
 
 
 @app.command("run")
