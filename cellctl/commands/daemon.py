@@ -71,11 +71,26 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
     if adapter is not None and adapter not in ("sim", "can", "zenoh"):
         raise UserError(f"--adapter: {adapter!r} is not one of sim, can, zenoh")
     camp = load_campaign(campaign)
+    if listen:
+        _check_listen(listen)
     outcome, _ = _run_daemon(camp, adapter=adapter, pace=pace, state_dir=state_dir,
                              listen=listen or None, worker=worker, report=report, quiet=quiet,
                              retry_failed=retry_failed)
     if outcome != "completed":
         raise typer.Exit(EXIT_CODES[outcome])
+
+
+def _check_listen(listen: list[str]) -> None:
+    """--listen endpoints: the campaign file's format check (the loopback rule stays the daemon's)."""
+    from pydantic import ValidationError
+
+    from cellctl.campaign import OperatorSection
+
+    try:
+        OperatorSection(endpoints=list(listen), allow_remote=True)
+    except ValidationError as exc:
+        msg = str(exc.errors()[0]["msg"]).removeprefix("Value error, ")
+        raise UserError(f"--listen: {msg}") from None
 
 
 def _run_daemon(camp, *, adapter=None, pace=None, state_dir=None, listen=None, worker=None,

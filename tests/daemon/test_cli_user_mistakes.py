@@ -71,3 +71,12 @@ def test_plan_that_fails_preflight_says_so_on_stderr(tmp_path):
     line = one_line_error(res, "camp.toml")
     assert "9000 rpm" in line and "speeds_rpm[1]" in line
     assert "n9000" in res.stdout  # the sweep table is still shown
+
+
+def test_run_with_a_malformed_listen_endpoint_names_it_before_creating_anything(tmp_path):
+    camp = tmp_path / "camp.toml"
+    camp.write_text(CAMPAIGN.format(speed=3000))
+    state = tmp_path / "state"
+    line = one_line_error(cli("run", camp, "--listen", "bogus", "--state-dir", state, "--quiet"), "--listen")
+    assert "'bogus'" in line and ".cargo" not in line
+    assert not state.exists()
