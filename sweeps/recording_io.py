@@ -12,8 +12,10 @@ naming the file or the channel.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -44,6 +46,26 @@ def parse_metadata_comment(comment: str | None) -> dict:
     return meta if isinstance(meta, dict) else {"comment": meta}
 
 
+def _open_mdf(mdf_class, path: Path):
+    """``(MDF, None)`` or ``(None, exception type name)`` for a file asammdf cannot open.
+
+    A truncated file leaves asammdf a half-built object whose ``__del__`` fails; Python
+    prints that as "Exception ignored in ..." with a traceback after our one-line error.
+    It is asammdf's clean-up of a file we already reject, so it is silenced here.
+    """
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _unraisable: None
+    try:
+        try:
+            return mdf_class(str(path)), None
+        except Exception as exc:  # asammdf raises many types for a non-MDF file
+            failure = type(exc).__name__
+        gc.collect()  # run the half-built object's __del__ while the hook is silenced
+        return None, failure
+    finally:
+        sys.unraisablehook = hook
+
+
 def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
     if not path.exists():
         raise RecordingError(f"recording not found: {path}")
@@ -51,10 +73,9 @@ def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
         raise RecordingError(f"recording is a directory, not an MDF4 file: {path}")
     from asammdf import MDF  # heavy import, only for files
 
-    try:
-        mdf = MDF(str(path))
-    except Exception as exc:  # asammdf raises many types for a non-MDF file
-        raise RecordingError(f"not a readable MDF4 recording: {path} ({type(exc).__name__})") from None
+    mdf, failure = _open_mdf(MDF, path)
+    if mdf is None:
+        raise RecordingError(f"not a readable MDF4 recording: {path} ({failure})")
     try:
         meta = parse_metadata_comment(mdf.header.comment)
         wanted: list[tuple[str, int, int]] = []
