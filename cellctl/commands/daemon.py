@@ -80,8 +80,8 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
         raise typer.Exit(EXIT_CODES[outcome])
 
 
-def _check_listen(listen: list[str]) -> None:
-    """--listen endpoints: the campaign file's format check (the loopback rule stays the daemon's)."""
+def _check_listen(listen: list[str], option: str = "--listen") -> None:
+    """Endpoints of an option: the campaign file's format check (the loopback rule stays the daemon's)."""
     from pydantic import ValidationError
 
     from cellctl.campaign import OperatorSection
@@ -90,7 +90,9 @@ def _check_listen(listen: list[str]) -> None:
         OperatorSection(endpoints=list(listen), allow_remote=True)
     except ValidationError as exc:
         msg = str(exc.errors()[0]["msg"]).removeprefix("Value error, ")
-        raise UserError(f"--listen: {msg}") from None
+        if len(listen) == 1:
+            msg = msg.removeprefix("endpoints[0]: ")
+        raise UserError(f"{option}: {msg}") from None
 
 
 def _run_daemon(camp, *, adapter=None, pace=None, state_dir=None, listen=None, worker=None,
@@ -164,6 +166,7 @@ def _client(cell: str, endpoint: str, timeout_s: float):
     from adapters.zenoh_session import open_session
     from cellctl.status import CellClient
 
+    _check_listen([endpoint], "--connect")
     try:
         session = open_session(connect=[endpoint])
     except Exception as exc:
@@ -347,6 +350,7 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
     if not cred:
         raise UserError("no credential: the daemon refuses unsigned results; use --credential-file, "
                         "CELLCTL_CREDENTIAL or --state-dir")
+    _check_listen([endpoint], "--connect")
     base = name or f"{socket.gethostname()}-{os.getpid()}"
     session = open_session(connect=[endpoint])
     workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}", fetch=fetch, credential=cred)

@@ -80,3 +80,13 @@ def test_run_with_a_malformed_listen_endpoint_names_it_before_creating_anything(
     line = one_line_error(cli("run", camp, "--listen", "bogus", "--state-dir", state, "--quiet"), "--listen")
     assert "'bogus'" in line and ".cargo" not in line
     assert not state.exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ("status", "--cell", "qa", "--connect", "bogus", "--timeout", "1"),
+    ("pause", "--cell", "qa", "--connect", "bogus", "--credential", "12345678", "--timeout", "1"),
+    ("worker", "--cell", "qa", "--connect", "bogus", "--credential", "12345678", "--duration", "1"),
+])
+def test_a_malformed_connect_endpoint_is_one_line(argv):
+    line = one_line_error(cli(*argv), "--connect")
+    assert "'bogus'" in line and ".cargo" not in line
