@@ -39,7 +39,8 @@ def parse_range_bar(text: str) -> list[float]:
     else:
         raise UserError(f"--p-im: expected start:stop:step in bar, e.g. 0.3:2.0:0.1 (got {text!r})")
     if any(not (0.05 <= v <= 5.0) for v in out):
-        raise UserError("--p-im: pressures must lie within 0.05 .. 5.0 bar")
+        hint = " (this --p-im takes bar, not kPa: e.g. 0.4:1.6:0.1)" if max(out) > 5.0 else ""
+        raise UserError(f"--p-im: pressures must lie within 0.05 .. 5.0 bar, got {text!r}{hint}")
     return [round(v, 9) * 1e5 for v in out]
 
 
