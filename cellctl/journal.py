@@ -40,6 +40,7 @@ Read API (used by ``cellctl report``, ``cellctl status`` and the tests)::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
 import threading
@@ -106,11 +107,14 @@ class Journal:
                 raise UserError(f"{self.path.parent}: no campaign journal ({JOURNAL_FILE}) there")
             uri = f"file:{self.path}?mode=ro"
             self._db = sqlite3.connect(uri, uri=True, check_same_thread=False, timeout=10.0)
+            with self._not_a_journal():  # no table check: a daemon may be creating them right now
+                self._db.execute("SELECT name FROM sqlite_master LIMIT 1").fetchall()
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(str(self.path), check_same_thread=False, timeout=10.0,
                                        isolation_level=None)
-            self._db.execute("PRAGMA journal_mode=WAL")
+            with self._not_a_journal():
+                self._db.execute("PRAGMA journal_mode=WAL")
             # FULL: a committed transaction survives power loss too, not only kill -9.
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.executescript(_SCHEMA)
@@ -118,6 +122,17 @@ class Journal:
                              (str(SCHEMA_VERSION),))
         self._db.row_factory = sqlite3.Row
         self._db.execute("PRAGMA busy_timeout=10000")
+
+    @contextlib.contextmanager
+    def _not_a_journal(self):
+        """A file that is not an SQLite database at all (garbage, a recording) is the user's."""
+        try:
+            yield
+        except sqlite3.DatabaseError as exc:
+            if isinstance(exc, sqlite3.OperationalError):  # locked, I/O: not a user mistake
+                raise
+            self._db.close()
+            raise UserError(f"{self.path}: cannot read the journal (not a cellctl journal: {exc})") from None
 
     @classmethod
     def open(cls, state_dir: str | Path, readonly: bool = False) -> "Journal":

@@ -90,3 +90,19 @@ def test_run_with_a_malformed_listen_endpoint_names_it_before_creating_anything(
 def test_a_malformed_connect_endpoint_is_one_line(argv):
     line = one_line_error(cli(*argv), "--connect")
     assert "'bogus'" in line and ".cargo" not in line
+
+
+@pytest.mark.parametrize("content", ["garbage", "recording"])
+@pytest.mark.parametrize("command", ["status", "run", "report"])
+def test_a_journal_that_is_not_one(tmp_path, recording, content, command):
+    state = tmp_path / "state"
+    state.mkdir()
+    journal = state / "journal.sqlite"
+    journal.write_bytes(b"garbage\n" if content == "garbage" else recording.read_bytes())
+    camp = tmp_path / "camp.toml"
+    camp.write_text(CAMPAIGN.format(speed=3000))
+    argv = {"status": ("status", "--state-dir", state), "report": ("report", state),
+            "run": ("run", camp, "--state-dir", state, "--quiet")}[command]
+    line = one_line_error(cli(*argv), "journal.sqlite")
+    assert "not a cellctl journal" in line
+
