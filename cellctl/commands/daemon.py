@@ -72,7 +72,7 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
         raise UserError(f"--adapter: {adapter!r} is not one of sim, can, zenoh")
     camp = load_campaign(campaign)
     if listen:
-        _check_listen(listen)
+        _check_listen(listen, allow_remote=camp.operator.allow_remote)
     outcome, _ = _run_daemon(camp, adapter=adapter, pace=pace, state_dir=state_dir,
                              listen=listen or None, worker=worker, report=report, quiet=quiet,
                              retry_failed=retry_failed)
@@ -80,14 +80,15 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
         raise typer.Exit(EXIT_CODES[outcome])
 
 
-def _check_listen(listen: list[str], option: str = "--listen") -> None:
-    """Endpoints of an option: the campaign file's format check (the loopback rule stays the daemon's)."""
+def _check_listen(listen: list[str], option: str = "--listen", allow_remote: bool = True) -> None:
+    """Endpoints of an option, checked as the campaign file's: format, and loopback only
+    unless ``allow_remote`` (the campaign's ``[operator] allow_remote``) permits others."""
     from pydantic import ValidationError
 
     from cellctl.campaign import OperatorSection
 
     try:
-        OperatorSection(endpoints=list(listen), allow_remote=True)
+        OperatorSection(endpoints=list(listen), allow_remote=allow_remote)
     except ValidationError as exc:
         msg = str(exc.errors()[0]["msg"]).removeprefix("Value error, ")
         if len(listen) == 1:

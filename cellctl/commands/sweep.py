@@ -199,6 +199,11 @@ def sweep_command(
         raise UserError(f"--speed {speed:g} rpm exceeds the engine limit {speed_max:g} rpm")
     if speed_min is not None and speed < speed_min:
         raise UserError(f"--speed {speed:g} rpm is below the engine's lowest sweep speed {speed_min:g} rpm")
+    cams = getattr(eng, "cams", None)
+    for name, value in (("ivo", ivo), ("evc", evc)):
+        lo, hi = (getattr(cams, f"{name}_min_deg", None), getattr(cams, f"{name}_max_deg", None))
+        if value is not None and lo is not None and hi is not None and not lo <= value <= hi:
+            raise UserError(f"--{name} {value:g} deg is outside the engine's phaser range [{lo:g}, {hi:g}] deg")
     p_amb_pa = float(getattr(getattr(eng, "ambient", None), "p_amb_pa", 101325.0))
     limits = _load_limits(limits_file, eng)
     if p_max_kpa is None:
@@ -213,7 +218,10 @@ def sweep_command(
         raise UserError(str(exc)) from None
     _preflight(sweep, limits)
     faults = tuple(_fault_spec(f) for f in fault)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out: cannot create {out}: {exc.strerror or exc}") from None
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out_path = out / f"sweep_{speed:.0f}rpm_{ramp:g}s_{controller}_{adapter}_{stamp}.mf4"
 

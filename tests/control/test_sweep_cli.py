@@ -18,13 +18,24 @@ def cli(*args, timeout=300):
     (["--speed", "0"], "--speed"),
     (["--pace", "slow"], "pace"),
     (["--engine", "/no/such/engine.toml"], "no such file"),
+    (["--ivo", "500"], "--ivo 500"),
+    (["--evc", "-100"], "--evc -100"),
 ])
 def test_bad_arguments_are_one_line_exit_2(tmp_path, args, needle):
+    """Checked before the cell is opened, so nothing moves."""
     res = cli("sweep", "--out", str(tmp_path), *args)
     assert res.returncode == 2, res.stderr
     assert "Traceback" not in res.stderr
     err = [line for line in res.stderr.strip().splitlines() if line.strip()]
     assert len(err) == 1 and err[0].startswith("cellctl: error:") and needle in err[0]
+
+
+def test_an_out_that_is_a_file_is_one_line_exit_2(tmp_path):
+    target = tmp_path / "a_file"
+    target.write_text("")
+    res = cli("sweep", "--out", str(target))
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.strip().startswith("cellctl: error: --out: cannot create")
 
 
 @pytest.mark.slow

@@ -82,6 +82,17 @@ def test_run_with_a_malformed_listen_endpoint_names_it_before_creating_anything(
     assert not state.exists()
 
 
+def test_run_listen_obeys_the_campaigns_loopback_rule(tmp_path):
+    """--listen cannot open the cell to other machines unless the campaign allows it."""
+    camp = tmp_path / "camp.toml"
+    camp.write_text(CAMPAIGN.format(speed=3000))
+    state = tmp_path / "state"
+    line = one_line_error(cli("run", camp, "--listen", "tcp/0.0.0.0:7479", "--state-dir", state, "--quiet"),
+                          "--listen")
+    assert "not loopback" in line and "allow_remote" in line
+    assert not state.exists()
+
+
 @pytest.mark.parametrize("argv", [
     ("status", "--cell", "qa", "--connect", "bogus", "--timeout", "1"),
     ("pause", "--cell", "qa", "--connect", "bogus", "--credential", "12345678", "--timeout", "1"),
