@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from cellctl.journal import Journal
-from tests.daemon.journal_wait import wait_journal
+from tests.daemon.daemon_process import kill_leftovers, wait_journal
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -62,10 +62,7 @@ def test_kill_9_at_several_points_loses_nothing_and_counts_nothing_twice(tmp_pat
         out, _ = p.communicate(timeout=90)
         assert p.returncode == 0 and "OUTCOME completed" in out, out
     finally:
-        for q in procs:
-            if q.poll() is None:
-                q.kill()
-                q.wait(timeout=10)
+        kill_leftovers(procs)
 
     j = Journal.open(sd, readonly=True)
     sweeps = j.sweeps()

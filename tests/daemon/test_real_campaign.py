@@ -20,7 +20,7 @@ from cellctl.campaign import parse_campaign
 from cellctl.daemon import Daemon
 from cellctl.journal import Journal
 from cellctl.status import CellClient
-from tests.daemon.journal_wait import wait_journal
+from tests.daemon.daemon_process import kill_leftovers, wait_journal
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -71,10 +71,7 @@ def test_kill_9_mid_sweep_real_campaign_completes_each_sweep_once(tmp_path, free
         out, _ = p.communicate(timeout=180)
         assert p.returncode == 0, out
     finally:
-        for q in procs:
-            if q.poll() is None:
-                q.kill()
-                q.wait(timeout=10)
+        kill_leftovers(procs)
     j = Journal.open(sd, readonly=True)
     sweeps = j.sweeps()
     assert [s.status for s in sweeps] == ["analysed"] * 3
@@ -205,10 +202,7 @@ def test_separate_worker_down_for_part_of_the_campaign(tmp_path, free_port):
         w2_out, _ = w2.communicate(timeout=30)
         assert f"{waiting} sweeps analysed, {waiting} recordings fetched over zenoh" in w2_out, w2_out
     finally:
-        for q in procs:
-            if q.poll() is None:
-                q.kill()
-                q.wait(timeout=10)
+        kill_leftovers(procs)
     j = Journal.open(sd, readonly=True)
     assert [s.status for s in j.sweeps()] == ["analysed"] * 3
     workers = [r.worker for r in j.results()]

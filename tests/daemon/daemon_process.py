@@ -1,4 +1,7 @@
-"""Waiting on a daemon subprocess's journal, shared by the crash and real-campaign tests."""
+"""Daemon (and worker) subprocesses in tests: wait on their journal, kill what is left.
+
+Shared by the crash and real-campaign tests.
+"""
 
 from __future__ import annotations
 
@@ -34,3 +37,11 @@ def wait_journal(state_dir: Path, cond, proc, timeout: float = 60.0) -> None:
     except Exception as exc:
         tail = f"(no journal: {exc})"
     raise AssertionError(f"journal condition not reached; last events:\n{tail}")
+
+
+def kill_leftovers(procs) -> None:
+    """SIGKILL every process of ``procs`` still running (a test's ``finally``)."""
+    for q in procs:
+        if q.poll() is None:
+            q.kill()
+            q.wait(timeout=10)
