@@ -20,6 +20,7 @@ from cellctl.campaign import parse_campaign
 from cellctl.daemon import Daemon
 from cellctl.journal import Journal
 from cellctl.status import CellClient
+from tests.adapters.conftest import stop_process
 from tests.daemon.daemon_process import kill_leftovers, wait_journal
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -228,12 +229,7 @@ def test_campaign_through_the_zenoh_adapter_and_a_gateway_process(tmp_path, free
                               "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, res.stdout + res.stderr
     finally:
-        gw.terminate()
-        try:
-            gw.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            gw.kill()
-            gw.wait(timeout=10)
+        stop_process(gw)
     j = Journal.open(tmp_path / "state", readonly=True)
     (s,) = j.sweeps()
     assert s.status == "analysed"
