@@ -38,6 +38,14 @@ def _grid_rows(rows: Iterable[Mapping], smoothing: float) -> list[Mapping]:
             and abs(float(r["smoothing"]) - smoothing) < 1e-9]
 
 
+def _save(plt, fig, path: Path) -> Path:
+    """Lay out, write (PNG, 110 dpi) and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _series(rows: Iterable[Mapping], measure: str) -> dict[tuple, tuple[list, list]]:
     pts: dict[tuple, dict[float, float]] = defaultdict(dict)
     for r in rows:
@@ -80,11 +88,7 @@ def plot_speed(rows: Iterable[Mapping], speed_rpm: float, out_dir: Path, *,
         _decorate(ax, measure, {float(r["ramp_s"]) for r in sel})
     axes[1].legend(fontsize=7, ncol=2)
     fig.suptitle(f"{engine} {speed_rpm:g} rpm, smoothing {smoothing:g}: error vs steady state")
-    fig.tight_layout()
-    path = Path(out_dir) / f"errors_{speed_rpm:g}rpm.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, Path(out_dir) / f"errors_{speed_rpm:g}rpm.png")
 
 
 def plot_by_speed(rows: Iterable[Mapping], out_dir: Path, *, method: str = "observer",
@@ -103,11 +107,7 @@ def plot_by_speed(rows: Iterable[Mapping], out_dir: Path, *, method: str = "obse
         _decorate(ax, measure, {float(r["ramp_s"]) for r in sel})
     axes[1].legend(fontsize=8)
     fig.suptitle(f"{engine} {method} DRA over ramp time per speed (smoothing {smoothing:g})")
-    fig.tight_layout()
-    path = Path(out_dir) / f"dra_{method}_by_speed.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, Path(out_dir) / f"dra_{method}_by_speed.png")
 
 
 def plot_smoothing(rows: Iterable[Mapping], out_dir: Path, *, engine: str = "") -> Path | None:
@@ -132,11 +132,7 @@ def plot_smoothing(rows: Iterable[Mapping], out_dir: Path, *, engine: str = "") 
     _decorate(ax, "mae_pct", ramps)
     ax.legend(fontsize=8)
     ax.set_title(f"{engine} {speed:g} rpm: DRA MAE per smoothing factor")
-    fig.tight_layout()
-    path = Path(out_dir) / "smoothing.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, Path(out_dir) / "smoothing.png")
 
 
 def plot_study(rows: list[Mapping], out_dir: str | Path, *, smoothing: float = 0.2,
