@@ -52,5 +52,8 @@ def test_bench_sim_reports_its_figures():
     assert res.returncode == 0, res.stderr
     fig = json.loads(res.stdout)
     assert fig["sweep_sim_s"] == pytest.approx(2 * 10 + 10 + 2 * 3, abs=0.02)
-    assert fig["realtime_factor"] > 0 and fig["kernel_realtime_factor"] > fig["realtime_factor"]
+    # Wall-clock figures are reported, not judged (a loaded CI machine may slow either
+    # measurement); what must hold is that each figure is the ratio it claims to be.
+    assert fig["realtime_factor"] == pytest.approx(fig["sweep_sim_s"] / fig["loop_wall_s"])
+    assert fig["kernel_realtime_factor"] > 0 and fig["kernel_realtime_factor_cpu"] > 0
     assert fig["us_per_period"] == pytest.approx(1e6 * fig["loop_wall_s"] / 3600, rel=0.01)
