@@ -57,7 +57,9 @@ def engine_metadata(engine) -> dict:
         R_AIR = 287.05
     return {"engine_name": engine.name, "engine_file_sha256": getattr(engine, "sha256", None),
             "displacement_m3": float(engine.displacement_m3),
-            "volumes_m3": [float(v) for v in engine.volumes_m3], "gas_constant_j_kg_k": float(R_AIR)}
+            "volumes_m3": [float(v) for v in engine.volumes_m3],
+            "boost_hot_volume_m3": float(getattr(engine, "boost_hot_volume_m3", 0.0)),
+            "gas_constant_j_kg_k": float(R_AIR)}
 
 
 def make_run_attempt(adapter, campaign: Campaign, engine, limits,

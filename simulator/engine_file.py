@@ -334,6 +334,13 @@ class EngineDefinition(_Section):
         v = self.volumes
         return (v.intake_m3, v.boost_m3, v.manifold_m3)
 
+    @property
+    def boost_hot_volume_m3(self) -> float:
+        """Part of V2 from the compressor outlet to the intercooler [m^3] (its charge is at
+        compressor outlet temperature); 0 when the boost volume is one lumped cell."""
+        gd = self.gas_dynamics
+        return self.volumes.boost_m3 * gd.boost_pipe1_fraction if gd.enabled else 0.0
+
 
 def _format_error(fname: str, exc: ValidationError) -> str:
     err = exc.errors()[0]

@@ -194,6 +194,7 @@ class EngineSimulator:
             "engine_file_sha256": eng.sha256,
             "displacement_m3": eng.displacement_m3,
             "volumes_m3": list(eng.volumes_m3),
+            "boost_hot_volume_m3": eng.boost_hot_volume_m3,
             "gas_constant_j_kg_k": L.R_AIR,
             "seed": self.seed,
         }

@@ -19,6 +19,7 @@ re-exported here (the documented import path).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -59,6 +60,29 @@ def with_reference(result: SweepResult, reference: ReferenceCurve) -> SweepResul
 
 
 # --------------------------------------------------------------------------- steps
+def _optional_channel(df, name: str) -> np.ndarray | None:
+    """An optional channel as a float array, or None if absent or not finite and > 0
+    throughout (a broken optional sensor falls back to what works without it)."""
+    if name not in df.columns:
+        return None
+    v = np.ascontiguousarray(df[name].to_numpy(dtype=float))
+    return v if np.all(np.isfinite(v)) and np.all(v > 0) else None
+
+
+def _boost_hot_fraction(config: AnalysisConfig, meta: dict, v2_m3: float, has_t_c_out: bool) -> float:
+    """Share of V2 at compressor outlet temperature: config, else metadata, else 0."""
+    v = config.boost_hot_volume_m3
+    if v is None:
+        v = meta.get("boost_hot_volume_m3") or 0.0
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise RecordingError(f"recording metadata boost_hot_volume_m3={v!r} is not a number") from None
+    if not (math.isfinite(v) and 0.0 <= v < v2_m3):
+        raise RecordingError(f"boost_hot_volume_m3={v!r} must be >= 0 and smaller than V2={v2_m3:g} m^3")
+    return v / v2_m3 if has_t_c_out else 0.0
+
+
 def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[float, tuple, float, float]:
     """(V_d, (V1, V2, V3), R, Ts) from the config, else the recording metadata."""
     def pick(name):
@@ -113,8 +137,10 @@ def _preprocess(raw: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float) -> d
     # tau(mdot) = tau_ref * (mdot_ref/mdot)^n: the flow factor is the same for all three
     tau_per_s = thermocouple_time_constant(sig["mdot_maf_kg_s"], 1.0, cfg.thermocouple_mdot_ref_kg_s,
                                            cfg.thermocouple_flow_exponent, tau_min_s=0.0)
-    for k, tau_ref in zip(("t1_k", "t2_k", "t_im_k"), cfg.thermocouple_tau_s):
-        if cfg.reconstruct_temperatures and tau_ref > 0:
+    taus = dict(zip(("t1_k", "t2_k", "t_im_k"), cfg.thermocouple_tau_s))
+    taus["t_c_out_k"] = taus["t2_k"]
+    for k, tau_ref in taus.items():
+        if k in sig and cfg.reconstruct_temperatures and tau_ref > 0:
             sig[k] = reconstruct_gas_temperature_offline(sig[k], tau_ref * tau_per_s, ts)
     return sig
 
@@ -143,19 +169,20 @@ class _Observed:
     r_pa2: tuple[float, ...]
 
 
-def _observe(sig, raw, arrays, cfg: AnalysisConfig, vd, vols, gas_r, ts) -> _Observed:
+def _observe(sig, raw, arrays, cfg: AnalysisConfig, vd, vols, gas_r, ts, hot_fraction: float) -> _Observed:
     """The four eta_v estimates in the time domain: AEKF, UIE, MAF-based, actual."""
     from sweeps.observers.aekf import P0_THETA, AekfTuning, aekf_chain
-    from sweeps.observers.mass_uie import eta_v_from_cylinder_flow, mass_uie_chain
+    from sweeps.observers.mass_uie import boost_volume_temperature, eta_v_from_cylinder_flow, mass_uie_chain
 
     maf, n_rpm = sig["mdot_maf_kg_s"], sig["speed_rpm"]
     p1, t1, p2, t2, p_im, t_im = (sig[k] for k in ("p1_pa", "t1_k", "p2_pa", "t2_k", "p_im_pa", "t_im_k"))
-    uie = mass_uie_chain(maf, p1, t1, p2, t2, p_im, t_im, vols, gas_r, ts)  # (5.7)-(5.12)
+    t2_mass = boost_volume_temperature(t2, sig.get("t_c_out_k"), hot_fraction)
+    uie = mass_uie_chain(maf, p1, t1, p2, t2_mass, p_im, t_im, vols, gas_r, ts)  # (5.7)-(5.12)
     r_pa2 = _measurement_variances(raw, cfg, ts)
     tuning = tuple(AekfTuning(q_m, q_th, r, p0_theta=p0)
                    for q_m, q_th, r, p0 in zip(cfg.aekf_q_mass, cfg.aekf_q_theta, r_pa2, P0_THETA))
     chain = aekf_chain(maf, p1, t1, p2, t2, p_im, t_im, n_rpm, vols, vd, gas_r, ts, tuning,
-                       smooth=cfg.aekf_smoother)  # (5.14)-(5.19)
+                       smooth=cfg.aekf_smoother, t2_mass_k=t2_mass)  # (5.14)-(5.19)
     eta = {
         "observer": chain.eta_v,  # theta3 of (5.18)
         "observer_uie": eta_v_from_cylinder_flow(uie.mdot_cyl_kg_s, p_im, t_im, n_rpm, vd, gas_r),  # (5.13)
@@ -223,8 +250,12 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
     vd, vols, gas_r, ts = _geometry(cfg, meta, t)
 
     raw = {k: arrays[k] for k in CHANNELS_USED}
+    t_c_out = _optional_channel(df, "t_c_out_k")
+    hot_fraction = _boost_hot_fraction(cfg, meta, vols[1], t_c_out is not None)
+    if hot_fraction > 0:
+        raw["t_c_out_k"] = t_c_out
     sig = _preprocess(raw, cfg, ts)
-    obs = _observe(sig, raw, arrays, cfg, vd, vols, gas_r, ts)
+    obs = _observe(sig, raw, arrays, cfg, vd, vols, gas_r, ts, hot_fraction)
 
     # split at max p_im, DRA on one grid (Sec. 6.7); the edges (start-up transients) are left out
     trim = int(round(cfg.trim_edges_s / ts))
@@ -270,6 +301,7 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
                            **{f"eta_v_{m}": v for m, v in obs.eta.items()}})
     used = cfg.to_dict()
     used.update(displacement_m3=vd, volumes_m3=list(vols), gas_constant_j_kg_k=gas_r,
+                boost_hot_volume_m3=hot_fraction * vols[1],
                 sample_rate_hz=1.0 / ts, aekf_r_pa2=list(obs.r_pa2))
     sweep = meta.get("sweep") or {}
     return SweepResult(

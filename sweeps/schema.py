@@ -110,6 +110,8 @@ METADATA_KEYS: dict[str, str] = {
     "engine_file_sha256": "hash of the engine definition file",
     "displacement_m3": "total swept volume V_d [m^3]",
     "volumes_m3": "[V1, V2, V3]: intake pipe, boost volume, manifold [m^3]",
+    "boost_hot_volume_m3": "optional: part of V2 from the compressor outlet to the intercooler [m^3] "
+                           "(charge at t_c_out_k; 0 or absent: one temperature for V2)",
     "gas_constant_j_kg_k": "specific gas constant of air used [J/(kg K)]",
     "sample_rate_hz": "recording sample rate [Hz]",
     "sweep": "the sweep definition (dict): speed_rpm, ivo_deg, evc_deg, p_min_pa, "

@@ -116,12 +116,21 @@ class AnalysisConfig:
         of the bin mean. Where eta_v is steep and the samples sit unevenly in a bin (the
         slow smoothed corners at the ramp ends) the mean reads the curve at the
         samples' mean pressure, not at the grid point; the line does not.
+    boost_hot_volume_m3 : float or None
+        Part of V2 between the compressor outlet and the intercooler [m^3], whose
+        charge is at compressor outlet temperature. With ``t_c_out_k`` recorded, the
+        boost volume's mass is counted in two zones
+        (:func:`sweeps.observers.mass_uie.boost_volume_temperature`); ``None`` takes it
+        from the recording's metadata, ``0`` (or no ``t_c_out_k``) is the single-zone
+        volume of (5.10).
     reconstruct_temperatures : bool
         Reconstruct gas temperatures from the thermocouples (5.21) before the
         observers. Off: the measured temperatures are used as they are.
     thermocouple_tau_s : tuple of 3 floats
         Thermocouple time constants of ``t1_k``, ``t2_k``, ``t_im_k`` at the
         reference flow [s]; ``tau(mdot) = tau_s * (mdot_ref / mdot) ** exponent``.
+        The compressor outlet thermocouple ``t_c_out_k`` is taken to be of the
+        boost volume's kind (``t2_k``'s constant).
     thermocouple_mdot_ref_kg_s, thermocouple_flow_exponent : float
         Reference flow [kg/s] and exponent of that law (Forney & Fralick: ~0.5).
     aekf_q_mass : tuple of 3 floats
@@ -155,6 +164,7 @@ class AnalysisConfig:
     volumes_m3: tuple[float, float, float] | None = None
     gas_constant_j_kg_k: float | None = None
     sample_rate_hz: float | None = None
+    boost_hot_volume_m3: float | None = None
     reconstruct_temperatures: bool = True
     thermocouple_tau_s: tuple[float, float, float] = (0.1, 0.1, 0.1)
     thermocouple_mdot_ref_kg_s: float = 0.05
@@ -184,6 +194,9 @@ class AnalysisConfig:
             positive("filter_cutoff_hz")
         if not (isinstance(self.min_bin_samples, (int, np.integer)) and self.min_bin_samples >= 1):
             bad("min_bin_samples", "must be an integer >= 1")
+        v = self.boost_hot_volume_m3
+        if v is not None and not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v >= 0):
+            bad("boost_hot_volume_m3", "must be a finite number >= 0")
         if not (math.isfinite(self.trim_edges_s) and self.trim_edges_s >= 0):
             bad("trim_edges_s", "must be >= 0")
         for name, lo in (("volumes_m3", 0.0), ("thermocouple_tau_s", None), ("aekf_q_mass", None),

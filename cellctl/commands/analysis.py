@@ -109,6 +109,7 @@ def analyze(
     grid_step_kpa: float = typer.Option(5.0, "--grid-step-kpa", help="p_im grid step for DRA [kPa]."),
     displacement_m3: Optional[float] = typer.Option(None, "--displacement-m3", help="Swept volume V_d [m^3] (default: recording metadata)."),
     volumes_m3: Optional[str] = typer.Option(None, "--volumes-m3", help="V1,V2,V3: intake pipe, boost volume, manifold [m^3] (default: metadata)."),
+    boost_hot_volume_m3: Optional[float] = typer.Option(None, "--boost-hot-volume-m3", help="Part of V2 from compressor outlet to intercooler, counted at t_c_out_k [m^3] (default: metadata; 0: one temperature for V2)."),
 ) -> None:
     """Analyse one recorded sweep: filter, observe, dual-ramp average, eta_v errors per method."""
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
@@ -131,8 +132,11 @@ def analyze(
             raise UserError(f"--volumes-m3: {volumes_m3!r} must be three positive volumes V1,V2,V3 [m^3]")
     if displacement_m3 is not None and not displacement_m3 > 0:
         raise UserError(f"--displacement-m3: {displacement_m3:g} must be > 0")
+    if boost_hot_volume_m3 is not None and not boost_hot_volume_m3 >= 0:
+        raise UserError(f"--boost-hot-volume-m3: {boost_hot_volume_m3:g} must be >= 0")
     cfg = AnalysisConfig(filter_cutoff_hz=cutoff_hz, p_grid_step_pa=grid_step_kpa * 1e3,
-                         displacement_m3=displacement_m3, volumes_m3=vols)
+                         displacement_m3=displacement_m3, volumes_m3=vols,
+                         boost_hot_volume_m3=boost_hot_volume_m3)
     df, meta = read_recording(recording)  # RecordingError -> one line, exit 2 (cli.main)
     simulated = is_simulated(meta)
     if simulated:

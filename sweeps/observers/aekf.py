@@ -229,11 +229,15 @@ def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta,
 
 
 @njit(cache=True)
-def aekf_boost_volume(mdot_c, p2, t2, p3, v2, gas_r, ts, q_m, q_theta, r, p0_theta, gamma, smooth=False):
+def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, r, p0_theta, gamma,
+                      smooth=False):
     """Boost-volume AEKF (5.16)-(5.17): theta2 = effective throttle area Cd*A_th [m^2].
 
     m2[k] = m2[k-1] + Ts*(mdot_c[k-1] - theta2[k-1] * p2[k]/sqrt(R*T2[k]) * Psi(p3[k]/p2[k])),
-    y = p2 = m2*R*T2/V2. ``mdot_c`` is the intake-pipe filter's theta1.
+    y = p2 = m2*R*T_m/V2. ``mdot_c`` is the intake-pipe filter's theta1. ``t2`` is the
+    gas temperature at the throttle (its flow law); ``t2_mass`` the mass-mean temperature
+    of the volume (:func:`sweeps.observers.mass_uie.boost_volume_temperature`; pass
+    ``t2`` again for the single-zone volume of (5.17)).
     Returns (m2_hat, theta2_hat, mdot_th_hat, nu, s); mdot_th_hat = theta2 * g[k].
     """
     n = p2.shape[0]
@@ -244,7 +248,7 @@ def aekf_boost_volume(mdot_c, p2, t2, p3, v2, gas_r, ts, q_m, q_theta, r, p0_the
     ss = np.zeros(n)
     c00, c01, c11, mp, fa, fb = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     inv_g, gm1_g, coef, pr_crit, psi_choked = _psi_constants(gamma)
-    m = p2[0] * v2 / (gas_r * t2[0])
+    m = p2[0] * v2 / (gas_r * t2_mass[0])
     g = p2[0] / math.sqrt(gas_r * t2[0]) * _psi_fast(p3[0] / p2[0], inv_g, gm1_g, coef, pr_crit, psi_choked)
     t = mdot_c[0] / g if g > 0.0 else 0.0
     p00, p01, p11 = 0.0, 0.0, p0_theta
@@ -253,7 +257,7 @@ def aekf_boost_volume(mdot_c, p2, t2, p3, v2, gas_r, ts, q_m, q_theta, r, p0_the
         g = p2[k] / math.sqrt(gas_r * t2[k]) * _psi_fast(p3[k] / p2[k], inv_g, gm1_g, coef, pr_crit, psi_choked)
         m_pred = m + ts * (mdot_c[k - 1] - t * g)
         m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
-            m_pred, t, p00, p01, p11, 1.0, -ts * g, q_m, q_theta, p2[k], gas_r * t2[k] / v2, r)
+            m_pred, t, p00, p01, p11, 1.0, -ts * g, q_m, q_theta, p2[k], gas_r * t2_mass[k] / v2, r)
         ms[k], th[k], gs[k], c00[k], c01[k], c11[k], mp[k], fa[k], fb[k] = m, t, g, p00, p01, p11, m_pred, 1.0, -ts * g
     if smooth:
         ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
@@ -317,7 +321,7 @@ class AekfChainResult:
 def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_rpm,
                volumes_m3, displacement_m3, gas_constant_j_kg_k, sample_time_s,
                tuning: tuple[AekfTuning, AekfTuning, AekfTuning],
-               gamma: float = GAMMA_AIR, smooth: bool = False) -> AekfChainResult:
+               gamma: float = GAMMA_AIR, smooth: bool = False, t2_mass_k=None) -> AekfChainResult:
     """The online air-path observer (5.14)-(5.19): three AEKFs in series.
 
     Intake pipe -> boost volume -> manifold; the estimated outflow of each is the
@@ -334,16 +338,20 @@ def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_r
         Offline: follow each filter by the RTS smoother (:func:`rts_smooth`) before
         its outflow feeds the next one. Removes the random-walk lag; innovations
         (and so the consistency checks) stay those of the forward filters.
+    t2_mass_k : array_like, optional
+        Mass-mean temperature of the boost volume (two zones,
+        :func:`sweeps.observers.mass_uie.boost_volume_temperature`); default ``t2_k``.
     """
     f = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     maf, p1, t1, p2, t2, p3, t3, n = map(f, (mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k,
                                              p_im_pa, t_im_k, speed_rpm))
+    t2m = t2 if t2_mass_k is None else f(t2_mass_k)
     v1, v2, v3 = (float(v) for v in volumes_m3)
     gr, ts = float(gas_constant_j_kg_k), float(sample_time_s)
     a, b, c = tuning
     sm = bool(smooth)
     m1, mdot_c, nu1, s1 = aekf_intake_pipe(maf, p1, t1, v1, gr, ts, a.q_m, a.q_theta, a.r, a.p0_theta, sm)
-    m2, area, mdot_th, nu2, s2 = aekf_boost_volume(mdot_c, p2, t2, p3, v2, gr, ts, b.q_m, b.q_theta,
+    m2, area, mdot_th, nu2, s2 = aekf_boost_volume(mdot_c, p2, t2, t2m, p3, v2, gr, ts, b.q_m, b.q_theta,
                                                    b.r, b.p0_theta, float(gamma), sm)
     m3, eta, mdot_cyl, nu3, s3 = aekf_manifold(mdot_th, p3, t3, n, v3, float(displacement_m3), gr, ts,
                                                c.q_m, c.q_theta, c.r, c.p0_theta, sm)

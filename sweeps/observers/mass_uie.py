@@ -22,6 +22,32 @@ def volume_mass(p_pa, t_k, volume_m3: float, gas_constant_j_kg_k: float) -> np.n
     return np.asarray(p_pa, dtype=float) * volume_m3 / (gas_constant_j_kg_k * np.asarray(t_k, dtype=float))
 
 
+def boost_volume_temperature(t2_k, t_c_out_k, hot_fraction: float) -> np.ndarray:
+    """Mass-mean gas temperature of a boost volume in two zones, extending (5.10) [K].
+
+    Between the compressor and the intercooler the charge is at compressor outlet
+    temperature, downstream of the cooler at ``t2_k``: one temperature for all of V2
+    (5.10) counts the hot part as dense as the cold one and overstates how much mass
+    V2 stores per pascal (about 14 % on the default engine at 3000 rpm: the error the
+    observer leaves on the boosted part of a single ramp). With ``hot_fraction`` f of
+    V2 at ``t_c_out_k`` and the rest (the cooler core counted at its outlet
+    temperature: an efficient core drops most of the temperature in its first part)
+    at ``t2_k``,
+
+        m2 = p2/R * (f V2 / T_c,out + (1 - f) V2 / T2) = p2 V2 / (R T_m),
+        1/T_m = f / T_c,out + (1 - f) / T2.
+
+    ``hot_fraction = 0`` returns ``t2_k``: the single-zone volume of the thesis.
+    """
+    t2 = np.asarray(t2_k, dtype=float)
+    f = float(hot_fraction)
+    if not 0.0 <= f < 1.0:
+        raise ValueError(f"hot_fraction={hot_fraction!r} must be in [0, 1)")
+    if f == 0.0:
+        return t2
+    return 1.0 / (f / np.asarray(t_c_out_k, dtype=float) + (1.0 - f) / t2)
+
+
 def mass_balance_outflow(mdot_in_kg_s, mass_kg, sample_time_s: float) -> np.ndarray:
     """Outflow of a volume, mdot_out = mdot_in - dm/dt with backward Euler (5.4), (4.6)."""
     return np.asarray(mdot_in_kg_s, dtype=float) - backward_difference(mass_kg, sample_time_s)

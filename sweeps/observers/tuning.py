@@ -142,7 +142,7 @@ def tune_aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, sp
     # in series: 1 intake pipe (theta1 = mdot_c), 2 boost volume (Cd*A_th), 3 manifold (eta_v)
     res1 = tune(lambda q: aekf_intake_pipe(maf, p1, t1, v1, gr, ts, q_mass[0], q, r_pa2[0], P0_THETA[0])[1], 0)
     mdot_c = aekf_intake_pipe(maf, p1, t1, v1, gr, ts, q_mass[0], res1.q_theta, r_pa2[0], P0_THETA[0])[1]
-    boost = lambda q: aekf_boost_volume(mdot_c, p2, t2, p3, v2, gr, ts, q_mass[1], q, r_pa2[1], P0_THETA[1], 1.4)  # noqa: E731
+    boost = lambda q: aekf_boost_volume(mdot_c, p2, t2, t2, p3, v2, gr, ts, q_mass[1], q, r_pa2[1], P0_THETA[1], 1.4)  # noqa: E731
     res2 = tune(lambda q: boost(q)[1], 1)
     mdot_th = boost(res2.q_theta)[2]
     res3 = tune(lambda q: aekf_manifold(mdot_th, p3, t3, n, v3, vd, gr, ts, q_mass[2], q, r_pa2[2], P0_THETA[2])[1], 2)

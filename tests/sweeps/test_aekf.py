@@ -97,7 +97,7 @@ def test_smaller_q_theta_gives_smoother_estimate_on_noisy_steady_data():
     p2, t2, p3, maf = cols[3], cols[4], cols[5], cols[0]
     spreads = []
     for q in (1e-12, 1e-11, 1e-10):
-        _, area, _, _, _ = aekf_boost_volume(maf, p2, t2, p3, vols[1], r, ts, 0.0, q, 50.0 ** 2, 1e-8, 1.4)
+        _, area, _, _, _ = aekf_boost_volume(maf, p2, t2, t2, p3, vols[1], r, ts, 0.0, q, 50.0 ** 2, 1e-8, 1.4)
         spreads.append(np.std(area[1000:]))
     assert spreads[0] < spreads[1] < spreads[2]
 

@@ -225,6 +225,39 @@ def test_simulated_single_ramps_observer_beats_maf_threefold_against_truth(simul
     assert 3.0 * e["observer_uie"][ramp]["mae_pct"] <= e["maf"][ramp]["mae_pct"], e
 
 
+def test_two_zone_boost_volume_removes_the_boosted_single_ramp_residual(simulated_sweep, simulated_result):
+    """Counting V2 at one (cooled) temperature overstates its storage; on the boosted part
+    of the single ramps that is most of what the observer leaves against the truth."""
+    from sweeps.analysis import errors_against
+
+    df, ref, _ = simulated_sweep
+    one_zone = analyze_sweep(df, AnalysisConfig(reference=ref, boost_hot_volume_m3=0.0))
+    assert one_zone.config["boost_hot_volume_m3"] == 0.0
+    assert simulated_result.config["boost_hot_volume_m3"] == df.attrs["metadata"]["boost_hot_volume_m3"] > 0
+
+    def boosted_error(r, ramp):
+        keep = r.p_im_pa >= 110e3
+        truth = ReferenceCurve(r.p_im_pa[keep], r.curves["actual"][ramp][keep], "actual")
+        return errors_against({"o": {ramp: r.curves["observer"][ramp][keep]}}, r.p_im_pa[keep], truth)["o"][ramp]
+
+    for ramp in ("up", "down"):
+        two, one = boosted_error(simulated_result, ramp), boosted_error(one_zone, ramp)
+        assert two["rmse_pct"] < 0.6 * one["rmse_pct"], (ramp, two, one)
+
+
+def test_without_a_usable_compressor_outlet_temperature_the_boost_volume_is_one_zone(simulated_sweep):
+    df, _, _ = simulated_sweep
+    assert analyze_sweep(df.drop(columns=["t_c_out_k"])).config["boost_hot_volume_m3"] == 0.0
+    broken = df.copy()
+    broken.attrs = df.attrs
+    broken.loc[broken.index[100:110], "t_c_out_k"] = np.nan  # a dropped-out optional sensor
+    assert analyze_sweep(broken).config["boost_hot_volume_m3"] == 0.0
+    bad = df.copy()
+    bad.attrs = {"metadata": {**df.attrs["metadata"], "boost_hot_volume_m3": 1.0}}
+    with pytest.raises(RecordingError, match="boost_hot_volume_m3"):
+        analyze_sweep(bad)
+
+
 @pytest.mark.parametrize("p_im_pa", [50e3, 150e3])
 def test_aekf_chain_on_simulated_steady_state_returns_true_eta_v(simulated_sweep, p_im_pa):
     simulator = pytest.importorskip("simulator")

@@ -88,3 +88,44 @@ def test_with_lagging_thermocouples_mass_observer_is_still_no_worse_than_isother
     args_i = (ci["mdot_maf_kg_s"], ci["p1_pa"], ci["t1_k"], ci["p2_pa"], ci["t2_k"], ci["p_im_pa"], ci["t_im_k"],
               vols, r, ts)
     assert rms(mass_uie_chain(*args_i).mdot_cyl_kg_s) < 0.2 * err_mass
+
+
+def test_boost_volume_temperature_is_the_mass_mean_of_two_zones():
+    from sweeps.observers.mass_uie import boost_volume_temperature
+
+    t2, tc = np.array([300.0, 310.0]), np.array([400.0, 450.0])
+    np.testing.assert_array_equal(boost_volume_temperature(t2, tc, 0.0), t2)
+    tm = boost_volume_temperature(t2, tc, 0.25)
+    # the two zones hold the mass p V2/(R T_m) together
+    np.testing.assert_allclose(1.0 / tm, 0.25 / tc + 0.75 / t2)
+    assert np.all((tm > t2) & (tm < tc))
+    with pytest.raises(ValueError, match="hot_fraction"):
+        boost_volume_temperature(t2, tc, 1.0)
+
+
+def test_two_zone_boost_mass_follows_the_simulated_engines_stored_mass():
+    """Where it matters, the rate of change of m2 on a boosted ramp: one temperature (the
+    cooled T2) for V2 overstates it; the two zones follow the simulator's true mass."""
+    simulator = pytest.importorskip("simulator")
+    drive = pytest.importorskip("simulator.drive")
+    from sweeps.observers.mass_uie import boost_volume_temperature
+
+    eng = simulator.load_engine()
+    drv, duration = drive.dual_ramp_driver(eng, 3000.0, 1.0e5, 2.0e5, 10.0, smoothing=0.2)
+    sim = simulator.EngineSimulator(eng, seed=0)
+    sim.reset(speed_rpm=3000.0, p_im_pa=1.0e5)
+    df = simulator.run_schedule(sim, duration, drv, sample_rate_hz=100.0)
+    md = df.attrs["metadata"]
+    v2, r = md["volumes_m3"][1], md["gas_constant_j_kg_k"]
+    assert 0 < md["boost_hot_volume_m3"] < v2
+    p2, t2 = df["p2_pa"].to_numpy(), df["true_t2_k"].to_numpy()
+    true_rate = np.gradient(df["true_m2_kg"].to_numpy(), 0.01)
+    busy = np.abs(true_rate) > 0.3 * np.abs(true_rate).max()
+
+    def rate_ratio(hot_fraction):
+        tm = boost_volume_temperature(t2, df["t_c_out_k"].to_numpy(), hot_fraction)
+        rate = np.gradient(volume_mass(p2, tm, v2, r), 0.01)
+        return float(np.median(rate[busy] / true_rate[busy]))
+
+    assert rate_ratio(0.0) > 1.08
+    assert rate_ratio(md["boost_hot_volume_m3"] / v2) == pytest.approx(1.0, abs=0.04)
