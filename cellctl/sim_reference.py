@@ -61,4 +61,5 @@ def simulator_sensor_config(cfg, engine_path: Optional[Path] = None):
     s = load_engine(engine_path).sensors
     tau = {"bare": s.tc_bare_tau_s, "shielded": s.tc_shielded_tau_s}
     return replace(cfg, thermocouple_tau_s=(tau[s.t1_type], tau[s.t2_type], tau[s.t_im_type]),
+                   thermocouple_tau_c_out_s=tau[s.t_c_out_type],
                    thermocouple_mdot_ref_kg_s=s.tc_ref_flow_kg_s, thermocouple_flow_exponent=s.tc_flow_exponent)

@@ -138,7 +138,7 @@ def _preprocess(raw: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float) -> d
     tau_per_s = thermocouple_time_constant(sig["mdot_maf_kg_s"], 1.0, cfg.thermocouple_mdot_ref_kg_s,
                                            cfg.thermocouple_flow_exponent, tau_min_s=0.0)
     taus = dict(zip(("t1_k", "t2_k", "t_im_k"), cfg.thermocouple_tau_s))
-    taus["t_c_out_k"] = taus["t2_k"]
+    taus["t_c_out_k"] = taus["t2_k"] if cfg.thermocouple_tau_c_out_s is None else cfg.thermocouple_tau_c_out_s
     for k, tau_ref in taus.items():
         if k in sig and cfg.reconstruct_temperatures and tau_ref > 0:
             sig[k] = reconstruct_gas_temperature_offline(sig[k], tau_ref * tau_per_s, ts)

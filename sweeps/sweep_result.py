@@ -103,7 +103,11 @@ class AnalysisConfig:
     ----------
     filter_cutoff_hz : float
         Cut-off of the zero-phase first-order low pass (6.23)-(6.25) applied to every
-        channel before observation. ``0`` or ``None`` disables filtering.
+        channel before observation. ``0`` or ``None`` disables filtering. The default,
+        2 Hz, sits far above what a smoothed ramp contains (a 3 s ramp's 0.6 s corners)
+        and, being zero-phase, adds no lag; measured with ``cellctl validate`` it gave
+        equal or lower single-ramp and DRA errors than 5 Hz on nearly every speed x
+        ramp case (README, "Are the defaults well chosen?").
     p_grid_step_pa : float
         Spacing of the common p_im grid for dual-ramp averaging [Pa].
     p_grid_pa : ndarray or None
@@ -129,8 +133,9 @@ class AnalysisConfig:
     thermocouple_tau_s : tuple of 3 floats
         Thermocouple time constants of ``t1_k``, ``t2_k``, ``t_im_k`` at the
         reference flow [s]; ``tau(mdot) = tau_s * (mdot_ref / mdot) ** exponent``.
-        The compressor outlet thermocouple ``t_c_out_k`` is taken to be of the
-        boost volume's kind (``t2_k``'s constant).
+    thermocouple_tau_c_out_s : float or None
+        The same for the compressor outlet thermocouple ``t_c_out_k`` (two-zone boost
+        volume); ``None``: that of ``t2_k``.
     thermocouple_mdot_ref_kg_s, thermocouple_flow_exponent : float
         Reference flow [kg/s] and exponent of that law (Forney & Fralick: ~0.5).
     aekf_q_mass : tuple of 3 floats
@@ -155,7 +160,7 @@ class AnalysisConfig:
         AEKF start-up transients).
     """
 
-    filter_cutoff_hz: float | None = 5.0
+    filter_cutoff_hz: float | None = 2.0
     p_grid_step_pa: float = 5000.0
     p_grid_pa: np.ndarray | None = None
     min_bin_samples: int = 3
@@ -167,6 +172,7 @@ class AnalysisConfig:
     boost_hot_volume_m3: float | None = None
     reconstruct_temperatures: bool = True
     thermocouple_tau_s: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    thermocouple_tau_c_out_s: float | None = None
     thermocouple_mdot_ref_kg_s: float = 0.05
     thermocouple_flow_exponent: float = 0.5
     aekf_q_mass: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -194,9 +200,10 @@ class AnalysisConfig:
             positive("filter_cutoff_hz")
         if not (isinstance(self.min_bin_samples, (int, np.integer)) and self.min_bin_samples >= 1):
             bad("min_bin_samples", "must be an integer >= 1")
-        v = self.boost_hot_volume_m3
-        if v is not None and not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v >= 0):
-            bad("boost_hot_volume_m3", "must be a finite number >= 0")
+        for name in ("boost_hot_volume_m3", "thermocouple_tau_c_out_s"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v >= 0):
+                bad(name, "must be a finite number >= 0")
         if not (math.isfinite(self.trim_edges_s) and self.trim_edges_s >= 0):
             bad("trim_edges_s", "must be >= 0")
         for name, lo in (("volumes_m3", 0.0), ("thermocouple_tau_s", None), ("aekf_q_mass", None),

@@ -105,7 +105,7 @@ def analyze(
     recording: Path = typer.Argument(..., help="Recorded sweep, MDF4 (.mf4)."),
     json_out: bool = typer.Option(False, "--json", help="Print errors, curves and quality as JSON."),
     engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML of a simulated recording (default: shipped)."),
-    cutoff_hz: float = typer.Option(5.0, "--cutoff-hz", help="Zero-phase low-pass cut-off (6.23)-(6.25) [Hz]."),
+    cutoff_hz: Optional[float] = typer.Option(None, "--cutoff-hz", help="Zero-phase low-pass cut-off (6.23)-(6.25) [Hz] (default: the analysis default, 2 Hz)."),
     grid_step_kpa: float = typer.Option(5.0, "--grid-step-kpa", help="p_im grid step for DRA [kPa]."),
     displacement_m3: Optional[float] = typer.Option(None, "--displacement-m3", help="Swept volume V_d [m^3] (default: recording metadata)."),
     volumes_m3: Optional[str] = typer.Option(None, "--volumes-m3", help="V1,V2,V3: intake pipe, boost volume, manifold [m^3] (default: metadata)."),
@@ -114,7 +114,7 @@ def analyze(
     """Analyse one recorded sweep: filter, observe, dual-ramp average, eta_v errors per method."""
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
 
-    if not cutoff_hz > 0:
+    if cutoff_hz is not None and not cutoff_hz > 0:
         raise UserError(f"--cutoff-hz: {cutoff_hz:g} must be > 0")
     if not grid_step_kpa > 0:
         raise UserError(f"--grid-step-kpa: {grid_step_kpa:g} must be > 0")
@@ -134,7 +134,8 @@ def analyze(
         raise UserError(f"--displacement-m3: {displacement_m3:g} must be > 0")
     if boost_hot_volume_m3 is not None and not boost_hot_volume_m3 >= 0:
         raise UserError(f"--boost-hot-volume-m3: {boost_hot_volume_m3:g} must be >= 0")
-    cfg = AnalysisConfig(filter_cutoff_hz=cutoff_hz, p_grid_step_pa=grid_step_kpa * 1e3,
+    cutoff = {} if cutoff_hz is None else {"filter_cutoff_hz": cutoff_hz}
+    cfg = AnalysisConfig(**cutoff, p_grid_step_pa=grid_step_kpa * 1e3,
                          displacement_m3=displacement_m3, volumes_m3=vols,
                          boost_hot_volume_m3=boost_hot_volume_m3)
     df, meta = read_recording(recording)  # RecordingError -> one line, exit 2 (cli.main)

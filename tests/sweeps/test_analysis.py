@@ -184,29 +184,15 @@ def test_simulated_sweep_dra_meets_the_measure_of_success(simulated_result):
     assert e["rmse_pct"] < 1.0 and e["mae_pct"] < 2.0, e
 
 
-# Issue 3 acceptance as worded, at the default analysis settings (bins resampled by a local line,
-# AnalysisConfig.dra_local_fit). Measured (simulator at 6db5613, controller feed-forward with knee
-# points for the closed loop), observer MAE vs MAF MAE against steady state, single 30 s ramps at 3000 rpm:
-#   simulator.drive helper, seeds 0/1/2, 100 Hz: up 0.49/0.42/0.47 vs 1.82/1.83/1.80 % (3.7/4.3/3.8x),
-#                                      down 0.58/0.48/0.49 vs 1.48/1.54/1.58 % (2.6/3.2/3.2x);
-#                             1 kHz:   up 0.45/0.46/0.41 vs 1.78/1.78/1.79 % (3.9/3.9/4.4x),
-#                                      down 0.51/0.53/0.51 vs 1.54/1.53/1.55 % (3.1/2.9/3.0x);
-#   `cellctl sweep` closed loop, seeds 0-4: up 4.3/4.8/4.0/4.4/4.1x,
-#                                      down 0.51/0.67/0.54/0.60/0.65 vs 1.88/1.87/1.86/2.00/1.86 % (3.7/2.8/3.4/3.3/2.9x).
-# The up-ramp meets 3x in every case (>= 3.7x); the down-ramp in 7 of 11. The down-ramp's MAE is the
-# simulator's own transient eta_v (+0.3-0.4 % past the throttled-to-boosted knee at 0.95 bar, where
-# the turbo spools down; -0.4-0.5 % at the 0.35 bar end) plus the observer's bin-to-bin noise
-# (+-0.15 %); the MAF's down-ramp MAE is only 1.5-2.0 %, so 3x leaves the observer 0.5-0.67 %.
-# (Bin means instead of the local line: up 2.8x, down 2.6x with the 100 Hz drive helper.)
-SINGLE_RAMP_GAP = (
-    "down-ramp only: observer MAE 0.48-0.67 % against MAF 1.48-2.00 % (2.6-3.7x; 3x in 7 of 11 "
-    "measured cases, drive helper seed 0 at 100 Hz: 0.58 vs 1.48 %, 2.6x): the simulator's true "
-    "transient eta_v is itself 0.4-0.5 % off steady state on that ramp, the observer's bin noise "
-    "adds +-0.15 %")
-
-
-@pytest.mark.parametrize("ramp", ["up", pytest.param("down", marks=pytest.mark.xfail(strict=False,
-                                                                                        reason=SINGLE_RAMP_GAP))])
+# Issue 3 acceptance as worded, at the default analysis settings (two-zone boost volume, 2 Hz
+# pre-filter, local-line bins). Measured on this fixture's drive-helper sweep (observer MAE vs MAF
+# MAE against steady state, single 30 s ramps at 3000 rpm; /tmp scans of analyze_sweep):
+#   seed 0, 100 Hz: up 0.41 vs 1.81 % (4.4x), down 0.46 vs 1.48 % (3.2x)
+#   seed 0, 1 kHz:  up 0.35 vs 1.78 % (5.1x), down 0.37 vs 1.54 % (4.2x)
+# Other seeds of the same sweep are in the README ("Gaps and caveats"): the down-ramp is the
+# tight one, because the simulator's own transient eta_v is 0.4-0.5 % off steady state at its
+# low end and the MAF-based error there is only ~1.5 %.
+@pytest.mark.parametrize("ramp", ["up", "down"])
 def test_simulated_single_ramps_observer_beats_maf_threefold(simulated_result, ramp):
     """Issue 3 acceptance as worded: on the single ramps, MAE(observer) <= MAE(MAF) / 3 against steady state."""
     e = simulated_result.errors
@@ -304,7 +290,7 @@ def test_bad_analysis_options_name_the_option(kw, name):
 def test_strict_from_dict_rejects_unknown_options():
     from sweeps.errors import SweepDefinitionError
 
-    assert AnalysisConfig.from_dict({"filter_cutof_hz": 3.0}).filter_cutoff_hz == 5.0  # lenient: ignored
+    assert AnalysisConfig.from_dict({"filter_cutof_hz": 3.0}).filter_cutoff_hz == AnalysisConfig().filter_cutoff_hz  # lenient: ignored
     with pytest.raises(SweepDefinitionError, match="filter_cutof_hz"):
         AnalysisConfig.from_dict({"filter_cutof_hz": 3.0}, strict=True)
     assert AnalysisConfig.from_dict({"filter_cutoff_hz": 0}, strict=True).filter_cutoff_hz == 0  # 0: no filter
