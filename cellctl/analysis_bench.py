@@ -26,7 +26,7 @@ import numpy as np
 
 # what a cell records for analysis, plus the truth needed for "actual" (~15 channels)
 SENSOR_CHANNELS = ("speed_rpm", "mdot_maf_kg_s", "p_amb_pa", "t_amb_k", "p1_pa", "t1_k", "p2_pa", "t2_k",
-                   "p_im_pa", "t_im_k", "ivo_deg", "evc_deg", "throttle_deg", "wastegate", "p_im_target_pa",
+                   "t_c_out_k", "p_im_pa", "t_im_k", "ivo_deg", "evc_deg", "throttle_deg", "wastegate", "p_im_target_pa",
                    "true_eta_v")
 
 
@@ -43,7 +43,7 @@ def _simulated_recording(ramp_s: float, hold_s: float, sample_rate_hz: float, sa
     """A simulator sweep (3000 rpm, 30-200 kPa, smoothing 0.2), cached on disk as MDF4.
 
     Simulating 270 s at 1 kHz takes ~30 s; the file is reused while the engine file,
-    the simulator version and the sweep are the same.
+    the simulator's source, its recording metadata and the sweep are the same.
     """
     import hashlib
     import json
@@ -54,7 +54,12 @@ def _simulated_recording(ramp_s: float, hold_s: float, sample_rate_hz: float, sa
     from sweeps.recording_io import read_recording
 
     eng = load_engine()
-    key = json.dumps([eng.sha256, ramp_s, hold_s, sample_rate_hz, EngineSimulator(eng).metadata().get("producer")])
+    import simulator
+
+    # the simulator's version string does not change with its code during development
+    source = hashlib.sha256(b"".join(f.read_bytes() for f in sorted(Path(simulator.__file__).parent.glob("*.py"))))
+    key = json.dumps([eng.sha256, ramp_s, hold_s, sample_rate_hz, SENSOR_CHANNELS, EngineSimulator(eng).metadata(),
+                      source.hexdigest()], sort_keys=True, default=str)
     cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cellctl"
     path = cache / f"bench_analysis_{hashlib.sha256(key.encode()).hexdigest()[:16]}.mf4"
     if path.is_file():
@@ -75,6 +80,9 @@ def _simulated_recording(ramp_s: float, hold_s: float, sample_rate_hz: float, sa
         from cellctl.recorder import write_recording
 
         write_recording(out, path)
+        for old in cache.glob("bench_analysis_*.mf4"):  # 37 MB each: keep only the current one
+            if old != path:
+                old.unlink(missing_ok=True)
     except OSError:
         pass  # no cache directory: fine, next run simulates again
     return out, "simulator"
@@ -171,10 +179,12 @@ def bench_analysis(repeats: int = 5, ramp_s: float = 120.0, hold_s: float = 10.0
     ts = 1.0 / meta["sample_rate_hz"]
     vols, vd, gas_r = meta["volumes_m3"], meta["displacement_m3"], meta["gas_constant_j_kg_k"]
     names = ("speed_rpm", "mdot_maf_kg_s", "p1_pa", "t1_k", "p2_pa", "t2_k", "p_im_pa", "t_im_k")
+    if result.config.get("boost_hot_volume_m3"):
+        names += ("t_c_out_k",)  # the two-zone boost volume filters it too
     stages: dict[str, float] = {}
     t0 = time.perf_counter()
     sig = {k: zero_phase_lowpass(df[k].to_numpy(dtype=float), ts, cfg.filter_cutoff_hz) for k in names}
-    stages["zero-phase filter, 8 channels"] = time.perf_counter() - t0
+    stages[f"zero-phase filter, {len(names)} channels"] = time.perf_counter() - t0
     args = (sig["mdot_maf_kg_s"], sig["p1_pa"], sig["t1_k"], sig["p2_pa"], sig["t2_k"], sig["p_im_pa"], sig["t_im_k"])
     t0 = time.perf_counter()
     mass_uie_chain(*args, vols, gas_r, ts)
