@@ -37,7 +37,8 @@ def is_simulated(meta: dict) -> bool:
 
 # --------------------------------------------------------------------------- output
 def result_json(result) -> dict:
-    """The JSON of ``cellctl analyze --json``: errors, curves, coverage, quality, sweep."""
+    """The JSON of ``cellctl analyze --json``: errors, curves, coverage, quality, sweep, and
+    the analysis settings as used (``config``, the reference left out: it is ``reference``)."""
     d = result.to_dict()
     return {
         "sweep": {"sweep_id": d["sweep_id"], "speed_rpm": d["speed_rpm"], "ivo_deg": d["ivo_deg"],
@@ -47,6 +48,7 @@ def result_json(result) -> dict:
         "coverage": d["coverage"],
         "reference": d["reference"],
         "quality": d["quality"],
+        "config": {k: v for k, v in d["config"].items() if k != "reference"},
     }
 
 
@@ -91,6 +93,9 @@ def print_result(result, path: Path, note: str = "") -> None:
     t.add_row("hysteresis after observer, RMS / max \\[%]", f"{_fmt(q.hysteresis_rms_pct)} / {_fmt(q.hysteresis_max_pct)}")
     t.add_row("hysteresis UIE / MAF-based, RMS \\[%]", f"{_fmt(q.hysteresis_uie_rms_pct)} / {_fmt(q.hysteresis_maf_rms_pct)}")
     t.add_row("DRA coverage of the grid", f"{_fmt(100 * q.dra_coverage_fraction, '.0f')} %")
+    hot = result.config.get("boost_hot_volume_m3") or 0.0
+    t.add_row("boost volume", f"two zones, {hot * 1e3:.2f} l at t_c_out_k" if hot > 0 else "one zone (T2)")
+    t.add_row("pre-filter cut-off", f"{_fmt(result.config.get('filter_cutoff_hz'), 'g')} Hz")
     for name, s in q.innovations.items():
         t.add_row(f"AEKF {name}: innovation z mean / var / lag-1",
                   f"{_fmt(s.mean, '.3f')} / {_fmt(s.variance, '.2f')} / {_fmt(s.lag1_autocorr, '.2f')}")

@@ -94,8 +94,20 @@ def test_analyze_simulator_recording_reports_errors_against_its_steady_state(cap
     assert d["errors"]["observer"]["dra"]["rmse_pct"] < d["errors"]["maf"]["up"]["rmse_pct"]
     assert d["reference"]["label"].startswith("steady state")
     assert d["sweep"]["speed_rpm"] == pytest.approx(2000.0, abs=2.0)
+    # the settings as used: the recording's two-zone boost volume, the default cut-off
+    from sweeps.analysis import AnalysisConfig
+
+    assert d["config"]["filter_cutoff_hz"] == AnalysisConfig().filter_cutoff_hz
+    assert d["config"]["boost_hot_volume_m3"] > 0 and "reference" not in d["config"]
     code, out, err = run(capsys, "analyze", str(simulated_mf4))
     assert code == 0 and "RMSE" in out and "observer (AEKF)" in out and "dual-ramp average" in out
+    assert "two zones" in out
+    code, out, err = run(capsys, "analyze", str(simulated_mf4), "--json", "--boost-hot-volume-m3", "0")
+    assert code == 0 and json.loads(out)["config"]["boost_hot_volume_m3"] == 0.0
+    code, out, err = run(capsys, "analyze", str(simulated_mf4), "--boost-hot-volume-m3", "-1")
+    assert code == 2 and "--boost-hot-volume-m3" in err and len(err.strip().splitlines()) == 1
+    code, out, err = run(capsys, "analyze", str(simulated_mf4), "--boost-hot-volume-m3", "1")
+    assert code == 2 and "boost_hot_volume_m3" in err and len(err.strip().splitlines()) == 1
 
 
 def test_foreign_recording_without_geometry_is_analysed_with_options(capsys, tmp_path, mf4):
