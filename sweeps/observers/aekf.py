@@ -259,9 +259,17 @@ def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, 
         m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
             m_pred, t, p00, p01, p11, 1.0, -ts * g, q_m, q_theta, p2[k], gas_r * t2_mass[k] / v2, r)
         ms[k], th[k], gs[k], c00[k], c01[k], c11[k], mp[k], fa[k], fb[k] = m, t, g, p00, p01, p11, m_pred, 1.0, -ts * g
-    if smooth:
-        ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
-    return ms, th, th * gs, nus, ss
+    if not smooth:
+        return ms, th, th * gs, nus, ss
+    ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
+    # The smoothed theta[k] is the parameter of the interval k -> k+1, whose outflow the
+    # model writes with g[k+1]; th[k] * g[k] would lag the flow by one sample of g and,
+    # while p2 moves, misstate the storage by ~3 % (tests/sweeps/test_aekf.py).
+    flow = np.empty(n)
+    for k in range(n - 1):
+        flow[k] = th[k] * gs[k + 1]
+    flow[n - 1] = th[n - 1] * gs[n - 1]
+    return ms, th, flow, nus, ss
 
 
 @njit(cache=True)

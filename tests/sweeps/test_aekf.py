@@ -172,3 +172,28 @@ def test_property_chain_returns_true_eta_v_at_any_steady_point(p_im_pa, speed_rp
     for smooth in (False, True):
         res = aekf_chain(*cols, vols, vd, r, ts, TUNING, smooth=smooth)
         np.testing.assert_allclose(res.eta_v, df["true_eta_v"].to_numpy(), rtol=1e-6)
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_boost_filter_recovers_the_throttle_flow_while_the_volume_fills_and_empties(smooth):
+    """Exact, noise-free mass balance: p2 rises and falls, the throttle flow is constant.
+
+    The smoothed theta[k] belongs to the interval k -> k+1, whose outflow the model writes
+    with g[k+1]; reporting theta[k] * g[k] instead misstated the storage by ~3 % (the
+    observer's throttled-region residual on the single ramps of the simulated engine).
+    """
+    ts, n = 0.01, 9000
+    t = np.arange(n) * ts
+    v2, r_gas, temp = 0.006, 287.05, 300.0
+    p2 = 1.0e5 + 0.5e5 * np.sin(np.pi * t / t[-1]) ** 2
+    m2 = p2 * v2 / (r_gas * temp)
+    mdot_th = np.full(n, 0.03)
+    mdot_c = np.empty(n)
+    mdot_c[:-1] = mdot_th[:-1] + np.diff(m2) / ts  # the discrete balance of the filter's model
+    mdot_c[-1] = mdot_c[-2]
+    temps = np.full(n, temp)
+    _, _, flow, _, _ = aekf_boost_volume(mdot_c, p2, temps, temps, 0.8 * p2, v2, r_gas, ts, 0.0, 1e-10, 100.0,
+                                         1e-8, 1.4, smooth)
+    storage = np.abs(np.diff(m2) / ts)[1000:8000].mean()
+    for part in (slice(1000, 4000), slice(5000, 8000)):  # filling, emptying
+        assert abs((flow[part] - mdot_th[part]).mean()) < 1e-3 * storage
