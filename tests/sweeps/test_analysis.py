@@ -185,10 +185,11 @@ def test_simulated_sweep_dra_meets_the_measure_of_success(simulated_result):
 
 
 # Issue 3 acceptance as worded, at the default analysis settings (two-zone boost volume, 2 Hz
-# pre-filter, local-line bins). Measured on this fixture's drive-helper sweep (observer MAE vs MAF
-# MAE against steady state, single 30 s ramps at 3000 rpm; /tmp scans of analyze_sweep):
-#   seed 0, 100 Hz: up 0.41 vs 1.81 % (4.4x), down 0.46 vs 1.48 % (3.2x)
-#   seed 0, 1 kHz:  up 0.35 vs 1.78 % (5.1x), down 0.37 vs 1.54 % (4.2x)
+# pre-filter, local-line bins, the boost filter's smoothed flow at g[k+1]). Measured on this
+# fixture's drive-helper sweep (observer MAE vs MAF MAE against steady state, single 30 s ramps
+# at 3000 rpm; analyze_sweep on the same recordings):
+#   seed 0, 100 Hz: up 0.40 vs 1.81 % (4.5x), down 0.45 vs 1.48 % (3.3x)
+#   seed 0, 1 kHz:  up 0.36 vs 1.78 % (5.0x), down 0.37 vs 1.54 % (4.2x)
 # Other seeds of the same sweep are in the README ("Gaps and caveats"): the down-ramp is the
 # tight one, because the simulator's own transient eta_v is 0.4-0.5 % off steady state at its
 # low end and the MAF-based error there is only ~1.5 %.
