@@ -238,7 +238,9 @@ def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, 
     gas temperature at the throttle (its flow law); ``t2_mass`` the mass-mean temperature
     of the volume (:func:`sweeps.observers.mass_uie.boost_volume_temperature`; pass
     ``t2`` again for the single-zone volume of (5.17)).
-    Returns (m2_hat, theta2_hat, mdot_th_hat, nu, s); mdot_th_hat = theta2 * g[k].
+    Returns (m2_hat, theta2_hat, mdot_th_hat, nu, s); mdot_th_hat = theta2[k|k] * g[k]
+    (forward), or theta2[k|N] * g[k+1] with ``smooth`` (the smoothed parameter belongs to
+    the interval k -> k+1).
     """
     n = p2.shape[0]
     ms = np.empty(n)
