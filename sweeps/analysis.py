@@ -63,9 +63,11 @@ def with_reference(result: SweepResult, reference: ReferenceCurve) -> SweepResul
 def _optional_channel(df, name: str) -> np.ndarray | None:
     """An optional channel as a float array, or None if absent or not finite and > 0
     throughout (a broken optional sensor falls back to what works without it)."""
+    from sweeps.recording_io import column_arrays
+
     if name not in df.columns:
         return None
-    v = np.ascontiguousarray(df[name].to_numpy(dtype=float))
+    v = column_arrays(df, [name])[name]
     return v if np.all(np.isfinite(v)) and np.all(v > 0) else None
 
 
