@@ -27,7 +27,8 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
     from simulator import load_engine, steady_curve
     from sweeps.analysis import ReferenceCurve
 
-    eng = load_engine(engine_path)
+    # the reference is the engine the recording was made on: same file, same realism
+    eng = load_engine(engine_path, profile=meta.get("simulator_profile") or "ideal")
     note = ""
     recorded = meta.get("engine_file_sha256")
     current = getattr(eng, "file_sha256", None) or getattr(eng, "sha256", None)

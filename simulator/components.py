@@ -17,6 +17,7 @@ from simulator.layout import (
     P_EV_IVCCURV, P_EV_IVCN, P_EV_NCURV, P_EV_NPEAK, P_EV_OV, P_EV_PEAK, P_EV_TEMK,
     P_EV_TEMREF, P_EV_TIMREF, P_IDUR, P_RC, P_T_BSR, P_T_EMAX, P_T_RAD, P_TH_A0, P_TH_CD,
     P_TH_D, P_TH_LEAK, P_PW_BASE, P_PW_NEXP, P_PW_RISE, P_PW_SENS, R_AIR,
+    P_PW_LEXP, P_ENR_TTHR, P_ENR_SLOPE, P_ENR_LMIN, P_ENR_COOL, P_CAT_TREF, P_E_KBP, P_PAMB,
 )
 
 # Psi (3.3) has an infinite slope at pr -> 1; above PR_LIN it is replaced by its chord
@@ -211,15 +212,44 @@ def port_wall_settled_k(p_im_pa, P):
 
 
 @njit(cache=True)
-def port_heating_factor(t_port_k, speed_rpm, P):
-    """Charge heating by the port walls: eta_v factor 1 - s (1000/n)^k (T_w - T_base)/100.
+def port_heating_factor(t_port_k, speed_rpm, p_im_pa, P):
+    """Charge heating by the port walls: eta_v factor
+    1 - s (1000/n)^k (1e5/p_im)^l (T_w - T_base)/100.
 
-    Heating per kg of charge grows with the residence time, hence (1000/n)^k. The wall
+    Heating per kg of charge grows with the residence time, hence (1000/n)^k, and with a
+    smaller charge, hence (1 bar/p_im)^l (l = 0 in the ideal profile). The wall
     temperature is a state that lags the load (tau ``port_wall_tau_s``), so during a
     ramp eta_v differs from the settled value; at steady state T_w is settled.
     """
     scale = (1000.0 / max(speed_rpm, 100.0)) ** P[P_PW_NEXP]
-    return 1.0 - P[P_PW_SENS] * scale * (t_port_k - P[P_PW_BASE]) / 100.0
+    if P[P_PW_LEXP] > 0.0:
+        scale *= (1e5 / max(p_im_pa, 5e3)) ** P[P_PW_LEXP]
+    return max(1.0 - P[P_PW_SENS] * scale * (t_port_k - P[P_PW_BASE]) / 100.0, 0.5)
+
+
+@njit(cache=True)
+def enrichment_lambda(t_model_k, P):
+    """Lambda of the ECU's component protection: 1 below the threshold of its modelled
+    exhaust temperature, then falling linearly per K above it, down to the richest."""
+    over = t_model_k - P[P_ENR_TTHR]
+    if over <= 0.0:
+        return 1.0
+    return max(1.0 - P[P_ENR_SLOPE] * over, P[P_ENR_LMIN])
+
+
+@njit(cache=True)
+def charge_cooling_factor(lam, P):
+    """GDI charge cooling by the extra fuel of an enriched mixture: eta_v factor
+    1 + c (1/lambda - 1) (the evaporating fuel cools, so densifies, the trapped charge)."""
+    return 1.0 + P[P_ENR_COOL] * (1.0 / lam - 1.0)
+
+
+@njit(cache=True)
+def exhaust_back_pressure(mdot_kg_s, t_cat_k, P):
+    """Pressure after the turbine [Pa]: p_amb + k mdot|mdot| (T_cat / T_ref), the
+    downstream system's quadratic loss scaled by the gas density in the catalyst
+    (T_cat = T_ref when the catalyst is not a state)."""
+    return P[P_PAMB] + P[P_E_KBP] * mdot_kg_s * abs(mdot_kg_s) * t_cat_k / P[P_CAT_TREF]
 
 
 @njit(cache=True)

@@ -285,6 +285,74 @@ class Limits(_Section):
         return self
 
 
+class CellRealism(_Section):
+    """What a real test cell adds to the engine: the ``cell`` realism profile.
+
+    Each effect can be switched off on its own; with ``--profile ideal`` none of them
+    acts (the simulated engine behaves as the thesis's simulation chapter). Capacities
+    and conductances are physical sizes; the time constant of each state is C / UA.
+    Defaults are sized for a 1.0 l engine; :func:`scaled_cell_realism` sizes them for
+    an engine file without a ``[cell]`` section.
+    """
+
+    # --- thermal transients -----------------------------------------------------------
+    intercooler_loop_enabled: bool = Field(True, description="intercooler core + coolant loop are a slow thermal state (false: coolant at intercooler.coolant_k)")
+    intercooler_loop_capacity_j_k: float = Field(30e3, description="heat capacity of the intercooler core and its coolant loop [J/K]", gt=0.0, le=1e7)
+    intercooler_loop_ua_w_k: float = Field(900.0, description="heat removed by the cell's coolant conditioning, per K above intercooler.coolant_k [W/K]", gt=0.0, le=1e5)
+    port_wall_tau_s: float = Field(10.0, description="time constant of the port / combustion-chamber wall temperature at 3000 rpm [s]", gt=0.0, le=3600.0)
+    port_wall_tau_speed_exponent: float = Field(0.8, description="tau ~ (3000 rpm / n)^exponent: gas-side heat transfer grows with gas velocity^0.8 [-]", ge=0.0, le=2.0)
+    port_wall_rise_k_per_bar: float = Field(60.0, description="rise of the settled port / chamber wall temperature per bar of p_im (valve heads and chamber surfaces swing by ~100 K over a sweep) [K]", ge=0.0, le=200.0)
+    port_heating_per_100k: float = Field(0.26, description="relative eta_v loss per 100 K of port / chamber wall above base, at 1000 rpm and 1 bar: charge heating by the walls and by the hotter residual gas they leave [-]", ge=0.0, le=0.5)
+    port_heating_speed_exponent: float = Field(1.5, description="the loss scales as (1000 rpm / n)^exponent (residence time) [-]", ge=0.0, le=3.0)
+    port_heating_load_exponent: float = Field(1.0, description="the loss scales as (1 bar / p_im)^exponent (heat per kg of a smaller charge) [-]", ge=0.0, le=2.0)
+    manifold_wall_follows_port: float = Field(0.5, description="share of the port wall's excursion that the intake manifold wall follows (heated by the head) [-]", ge=0.0, le=1.0)
+    exhaust_wall_capacity_j_k: float = Field(2500.0, description="heat capacity of the exhaust manifold wall (cast / head-integrated: minutes) [J/K]", gt=0.0, le=1e6)
+    catalyst_enabled: bool = Field(True, description="turbine housing + catalyst are a slow thermal state that sets the exhaust back-pressure")
+    catalyst_capacity_j_k: float = Field(3000.0, description="heat capacity of the turbine housing and catalyst [J/K]", gt=0.0, le=1e6)
+    catalyst_heat_w_k: float = Field(40.0, description="gas-to-catalyst h*A at exhaust.ref_flow_kg_s [W/K]", gt=0.0, le=1e4)
+    catalyst_loss_w_k: float = Field(4.0, description="catalyst-to-cell heat loss [W/K]", ge=0.0, le=1e4)
+    catalyst_ref_k: float = Field(850.0, description="catalyst temperature at which exhaust.backpressure_pa_s2_kg2 holds; back-pressure ~ T_cat / ref (gas density) [K]", gt=300.0, le=1500.0)
+    # --- the ECU of a calibrated engine at high load ----------------------------------
+    enrichment_enabled: bool = Field(True, description="component-protection enrichment above an exhaust-temperature threshold of the ECU's model")
+    enrichment_threshold_k: float = Field(1120.0, description="ECU-modelled exhaust temperature above which the mixture is enriched [K]", gt=500.0, le=1600.0)
+    enrichment_lambda_per_100k: float = Field(0.12, description="lambda reduction per 100 K of modelled exhaust temperature above the threshold [-]", ge=0.0, le=1.0)
+    enrichment_lambda_min: float = Field(0.82, description="richest lambda of the protection [-]", gt=0.5, le=1.0)
+    enrichment_model_tau_s: float = Field(20.0, description="time constant of the ECU's exhaust-temperature model (component temperature) [s]", gt=0.0, le=600.0)
+    charge_cooling_per_rich: float = Field(0.05, description="GDI charge cooling: relative eta_v gain per unit of (1/lambda - 1) [-]", ge=0.0, le=0.5)
+    enrichment_t_exhaust_drop_k: float = Field(350.0, description="exhaust gas temperature drop per unit of (1/lambda - 1) [K]", ge=0.0, le=2000.0)
+    # --- measurement realities ----------------------------------------------------------
+    maf_pulsation_bias_at_1000rpm: float = Field(0.004, description="MAF reverse-flow / pulsation over-reading at 1000 rpm and p_im = ambient, relative; ~ (p_im/p_amb)^2 (1000/n)^2 [-]", ge=0.0, le=0.1)
+    pressure_drift_pa: float = Field(60.0, description="amplitude of the slow zero drift of each gauge pressure transducer [Pa]", ge=0.0, le=5000.0)
+    pressure_drift_period_s: float = Field(1800.0, description="period of that drift [s]", gt=10.0, le=1e6)
+    cycle_variation_at_1000rpm_frac: float = Field(0.006, description="cycle-to-cycle variation of p_im / MAF at 1000 rpm, std relative; falls as 1000/n to sensors.cycle_variation_frac [-]", ge=0.0, le=0.1)
+    dyno_speed_variation_at_1000rpm: float = Field(4.0, description="amplitude of the dyno's speed oscillation at 1000 rpm, falling as 1000/n [rpm]", ge=0.0, le=100.0)
+
+
+def scaled_cell_realism(displacement_m3: float) -> "CellRealism":
+    """The default ``[cell]`` section sized for an engine of ``displacement_m3``.
+
+    Heat capacities and conductances scale with displacement (metal and coolant mass,
+    heat flows both grow with engine size), so time constants stay those of the 1.0 l
+    defaults; intensive quantities (temperatures, fractions) are unchanged.
+    """
+    base = CellRealism()
+    k = max(displacement_m3 / 1.0e-3, 0.1)
+    return base.model_copy(update={
+        "intercooler_loop_capacity_j_k": base.intercooler_loop_capacity_j_k * k,
+        "intercooler_loop_ua_w_k": base.intercooler_loop_ua_w_k * k,
+        "exhaust_wall_capacity_j_k": base.exhaust_wall_capacity_j_k * k,
+        "catalyst_capacity_j_k": base.catalyst_capacity_j_k * k,
+        "catalyst_heat_w_k": base.catalyst_heat_w_k * k,
+        "catalyst_loss_w_k": base.catalyst_loss_w_k * k,
+    })
+
+
+#: realism profiles of the simulated engine: ``ideal`` is the thesis's simulation chapter,
+#: ``cell`` adds what a real test cell adds (the engine file's ``[cell]`` section)
+PROFILES: tuple[str, ...] = ("cell", "ideal")
+DEFAULT_PROFILE = "cell"
+
+
 class Control(_Section):
     dp_th_default_pa: float = F("default throttle pressure reserve dp_th of the boost strategy (6.21) [Pa]", ge=0.0, le=1e5)
 
@@ -319,8 +387,31 @@ class EngineDefinition(_Section):
     limits: Limits
     control: Control
     numerics: Numerics
+    cell: CellRealism | None = Field(None, description="what a real test cell adds (the `cell` profile); absent: sized from the displacement")
+    profile: Literal["ideal", "cell"] = Field("ideal", description="realism profile in force (set by with_profile, not in the file)")
     path: str = Field("", description="file the definition was read from (set by load_engine)")
     sha256: str = Field("", description="SHA-256 of the file bytes (set by load_engine)")
+
+    @property
+    def realism(self) -> CellRealism | None:
+        """The ``[cell]`` effects in force: None under the ``ideal`` profile."""
+        if self.profile != "cell":
+            return None
+        return self.cell if self.cell is not None else scaled_cell_realism(self.displacement_m3)
+
+    def with_profile(self, profile: str | None) -> "EngineDefinition":
+        """This engine under realism ``profile`` (``"ideal"`` or ``"cell"``; None: unchanged).
+
+        Raises
+        ------
+        EngineFileError
+            For an unknown profile name (one line naming the valid ones).
+        """
+        if profile is None or profile == self.profile:
+            return self
+        if profile not in PROFILES:
+            raise EngineFileError(f"unknown simulator profile {profile!r} (one of {', '.join(PROFILES)})")
+        return self.model_copy(update={"profile": profile})
 
     @property
     def displacement_m3(self) -> float:
@@ -366,12 +457,15 @@ def _format_error(fname: str, exc: ValidationError) -> str:
     return f"{fname}: {loc}: {problem}{suffix}"
 
 
-def load_engine(path: str | Path | None = None) -> EngineDefinition:
+def load_engine(path: str | Path | None = None, profile: str | None = None) -> EngineDefinition:
     """Read and validate an engine definition file.
 
     Parameters
     ----------
     path : file path, or None for :func:`default_engine_path`.
+    profile : realism profile, ``"cell"`` or ``"ideal"`` (see :class:`CellRealism`);
+        None: ``"ideal"``, the plain physics (commands that plan from the result pass
+        ``DEFAULT_PROFILE``).
 
     Raises
     ------
@@ -391,12 +485,14 @@ def load_engine(path: str | Path | None = None) -> EngineDefinition:
         raise EngineFileError(f"{p.name}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise EngineFileError(f"{p.name}: TOML syntax error: {exc}") from None
-    for key in ("path", "sha256"):
+    for key in ("path", "sha256", "profile"):
         if key in data:
-            raise EngineFileError(f"{p.name}: {key}: unknown key (set by the loader)")
+            raise EngineFileError(f"{p.name}: {key}: unknown key (set by the loader"
+                                  f"{'; choose it with --profile or [engine] profile' if key == 'profile' else ''})")
     data["path"] = str(p.resolve())
     data["sha256"] = hashlib.sha256(raw).hexdigest()
     try:
-        return EngineDefinition.model_validate(data)
+        eng = EngineDefinition.model_validate(data)
     except ValidationError as exc:
         raise EngineFileError(_format_error(p.name, exc)) from None
+    return eng.with_profile(profile)

@@ -197,6 +197,7 @@ class EngineSimulator:
             "boost_hot_volume_m3": eng.boost_hot_volume_m3,
             "gas_constant_j_kg_k": L.R_AIR,
             "seed": self.seed,
+            "simulator_profile": eng.profile,
         }
 
     # ---- faults --------------------------------------------------------------------------

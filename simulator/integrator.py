@@ -15,8 +15,15 @@ Scheme, per internal step dt (the engine file's ``numerics.dt_s``):
    modes), friction and the compressor's falling characteristic implicit;
 5. turbo shaft (3.16)-(3.17), exhaust wall temperature, dp_im/dt filter, sensor dynamics.
 
-``mode`` 1 ("settle") adds the steady-state solver's controllers and makes the slow
-exhaust-wall temperature algebraic, so a steady point settles in a few simulated seconds.
+The ``cell`` profile (:class:`simulator.engine_file.CellRealism`) adds slow thermal states
+(intercooler core + coolant loop, catalyst + turbine housing; the port and exhaust walls
+get real heat capacities), the ECU's component-protection enrichment driven by its
+lagging exhaust-temperature model, and the dyno's speed ripple; under ``ideal`` their
+switches in ``P`` are 0 and the kernel is the thesis's simulation.
+
+``mode`` 1 ("settle") adds the steady-state solver's controllers and makes every slow
+thermal state algebraic (its settled value), so a steady point settles in a few
+simulated seconds and is an equilibrium of the dynamic model.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from simulator.components import (
+    charge_cooling_factor, enrichment_lambda, exhaust_back_pressure,
     compressor_map, compressor_outlet, eta_v_true, exhaust_gas_temperature, incompressible_flow, port_heating_factor,
     port_wall_settled_k, psi_constants, psi_flow, restriction_flow, shaft_acceleration,
     speed_density_flow, turbine_power, throttle_angle_for, throttle_cda, turbine_efficiency,
@@ -44,6 +52,9 @@ from simulator.layout import (
     S_T_COUT, S_TC1, S_TC2, S_TCCO, S_TCEM, S_TCIM, S_TH, S_TW_EM, S_WG,
     S_WG_FORCED_CLOSED, Y_C1, Y_C2, Y_EM, Y_IM, Y_IR, Y_LCOMP, Y_NC, Y_NL, Y_OFF_E, Y_OFF_Q,
     Y_OFF_S, Y_P2, Y_T2,
+    P_CAT_C, P_CAT_HA, P_CAT_LOSS, P_CAT_ON, P_CAT_TREF, P_DYN_VAR, P_ENR_ON, P_ENR_TAU,
+    P_ENR_TDROP, P_ICL_C, P_ICL_ON, P_ICL_UA, P_IMW_FOLLOW, P_PW_BASE, P_PW_TEXP, S_LAMBDA, S_N_OSC,
+    S_T_CAT, S_T_ECU_EM, S_T_ICL, Y_COOL,
 )
 
 REFRESH = 10  # steps between refreshes of the slow coefficients in ``wk``
@@ -126,6 +137,14 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             x[os_ + S_IVO] = _lag_rate(x[os_ + S_IVO], x[os_ + S_D_IVO], P[P_CAM_TAU], P[P_CAM_RATE], dt)
             x[os_ + S_EVC] = _lag_rate(x[os_ + S_EVC], x[os_ + S_D_EVC], P[P_CAM_TAU], P[P_CAM_RATE], dt)
         n = x[os_ + S_N]
+        if P[P_DYN_VAR] > 0.0 and not settle:
+            # the dyno's speed control ripple, larger at low speed (two incommensurate tones)
+            t_now = x[os_ + S_STEPS] * dt
+            x[os_ + S_N_OSC] = P[P_DYN_VAR] * 1000.0 / max(n, 300.0) * (
+                0.8 * math.sin(2.0 * math.pi * 0.7 * t_now) + 0.6 * math.sin(2.0 * math.pi * 2.3 * t_now + 1.0))
+            n += x[os_ + S_N_OSC]
+        else:
+            x[os_ + S_N_OSC] = 0.0
         omega = x[os_ + S_OMEGA]
 
         # ---- 2. flows ------------------------------------------------------------------
@@ -163,16 +182,29 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         if P[P_PW_ON] > 0.5:
             tpw_ss = port_wall_settled_k(p_im, P)
             tpw = tpw_ss if settle else x[os_ + S_TW_PORT]
-            ev *= port_heating_factor(tpw, n, P)
-            x[os_ + S_TW_PORT] = tpw + (tpw_ss - tpw) * dt / P[P_PW_TAU]
+            ev *= port_heating_factor(tpw, n, p_im, P)
+            tau_pw = P[P_PW_TAU]
+            if P[P_PW_TEXP] > 0.0:
+                tau_pw *= (3000.0 / max(n, 300.0)) ** P[P_PW_TEXP]
+            x[os_ + S_TW_PORT] = tpw + (tpw_ss - tpw) * min(dt / tau_pw, 1.0)
+        t_exh = exhaust_gas_temperature(n, p_im, P)
+        lam = 1.0
+        if P[P_ENR_ON] > 0.5:
+            # the ECU protects the turbine from its own lagging model of T_exhaust
+            t_mod = t_exh if settle else x[os_ + S_T_ECU_EM] + (t_exh - x[os_ + S_T_ECU_EM]) * dt / P[P_ENR_TAU]
+            x[os_ + S_T_ECU_EM] = t_mod
+            lam = enrichment_lambda(t_mod, P)
+            ev *= charge_cooling_factor(lam, P)
+            t_exh -= P[P_ENR_TDROP] * (1.0 / lam - 1.0)
+        x[os_ + S_LAMBDA] = lam
         q_cyl = speed_density_flow(ev, x[ir], cells[ir, C_V], P[P_VD], n)
         ev = q_cyl * 120.0 * R_AIR * t_im / (p_im * P[P_VD] * max(n, 1e-6))
         dm[ir] -= q_cyl
         dE[ir] -= g * q_cyl * t_run
         thru[ir] += q_cyl
-        q_exin = q_cyl * (1.0 + 1.0 / P[P_AFR])
+        q_exin = q_cyl * (1.0 + 1.0 / (P[P_AFR] * lam))
         dm[iem] += q_exin
-        dE[iem] += ge * q_exin * exhaust_gas_temperature(n, p_im, P)
+        dE[iem] += ge * q_exin * t_exh
 
         # wall heat transfer (3.24), the intercooler one of these cells; before the implicit
         # restrictions so that their 'other flows' terms are complete (exact steady state)
@@ -191,12 +223,27 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             wk[nc + 4] = _tc_tau(P[P_TCIM_TAU], q_cyl, P)
             wk[nc + 5] = _tc_tau(P[P_TCEM_TAU], q_out_prev, P)
             wk[nc + 7] = 1.0
+        icool = lay[Y_COOL]
+        q_to_loop = 0.0
         for i in range(nc - 1):
             if wk[i] > 0.0:
                 t_wall = cells[i, C_TW]
                 if i == ir and ir != im and P[P_PW_ON] > 0.5:
                     t_wall = x[os_ + S_TW_PORT]  # runners and ports: the lagging port wall
+                elif i == im and P[P_IMW_FOLLOW] > 0.0:
+                    # the manifold wall is bolted to the head: it follows the port wall
+                    t_wall += P[P_IMW_FOLLOW] * (x[os_ + S_TW_PORT] - P[P_PW_BASE])
+                elif i == icool and P[P_ICL_ON] > 0.5:
+                    t_wall = x[os_ + S_T_ICL]  # the core and its coolant loop warm up
+                    q_to_loop = wk[i] * (T[i] - t_wall)
                 dE[i] += wk[i] * (t_wall - T[i]) / cv
+        if P[P_ICL_ON] > 0.5:
+            # C dT/dt = heat from the charge air - conditioning UA (T - T_supply)
+            t_sup = cells[icool, C_TW]
+            if settle:
+                x[os_ + S_T_ICL] = (wk[icool] * T[icool] + P[P_ICL_UA] * t_sup) / (wk[icool] + P[P_ICL_UA])
+            else:
+                x[os_ + S_T_ICL] += dt * (q_to_loop - P[P_ICL_UA] * (x[os_ + S_T_ICL] - t_sup)) / P[P_ICL_C]
         hae = wk[nc]
         tw = x[os_ + S_TW_EM]
         t_em = T[iem]
@@ -270,9 +317,23 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         q_wg = fw * scale
         dm[iem] -= q_out
         dE[iem] -= ge * q_out * t_em
-        x[os_ + S_P_ES] = p_amb + P[P_E_KBP] * q_out * abs(q_out)
         eta_t, expn = turbine_efficiency(omega, p_em, t_em, p_es, P)
         p_turb = turbine_power(q_t, t_em, eta_t, expn, ge)
+        t_cat = P[P_CAT_TREF]
+        if P[P_CAT_ON] > 0.5:
+            # turbine housing + catalyst: heated by the gas leaving the turbine (3.13) and
+            # the wastegate; their temperature sets the gas density, so the back-pressure
+            q_tot = abs(q_out)
+            t_after = (q_t * t_em * (1.0 - eta_t * expn) + q_wg * t_em) / max(q_t + q_wg, 1e-9) \
+                if q_t + q_wg > 1e-9 else t_em
+            ha_cat = P[P_CAT_HA] * max(q_tot / P[P_E_QREF], 0.05) ** 0.8
+            if settle:
+                x[os_ + S_T_CAT] = (ha_cat * t_after + P[P_CAT_LOSS] * t_amb) / (ha_cat + P[P_CAT_LOSS])
+            else:
+                x[os_ + S_T_CAT] += dt * (ha_cat * (t_after - x[os_ + S_T_CAT])
+                                          - P[P_CAT_LOSS] * (x[os_ + S_T_CAT] - t_amb)) / P[P_CAT_C]
+            t_cat = x[os_ + S_T_CAT]
+        x[os_ + S_P_ES] = exhaust_back_pressure(q_out, t_cat, P)
 
         # ---- 3. cells --------------------------------------------------------------------
         for i in range(nc):

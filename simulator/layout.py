@@ -42,7 +42,13 @@ GAMMA_AIR = 1.4
  P_CAM_TAU, P_CAM_RATE, P_DY_TAU, P_DY_RATE,
  P_MAF_TAU, P_TC_QREF, P_TC_EXP,
  P_TC1_TAU, P_TC2_TAU, P_TCCO_TAU, P_TCIM_TAU, P_TCEM_TAU,
- P_N) = range(83)
+ # the cell profile (CellRealism): intercooler loop, port-heating load exponent, manifold
+ # wall, catalyst, ECU enrichment, dyno speed variation
+ P_ICL_ON, P_ICL_C, P_ICL_UA, P_PW_LEXP, P_IMW_FOLLOW,
+ P_CAT_ON, P_CAT_C, P_CAT_HA, P_CAT_LOSS, P_CAT_TREF,
+ P_ENR_ON, P_ENR_TTHR, P_ENR_SLOPE, P_ENR_LMIN, P_ENR_TAU, P_ENR_COOL, P_ENR_TDROP,
+ P_DYN_VAR, P_PW_TEXP,
+ P_N) = range(102)
 
 # --- cell columns ------------------------------------------------------------------------
 C_V, C_HA, C_TW, C_N = range(4)
@@ -62,7 +68,10 @@ L_A, L_B, L_AOL, L_LOSS, L_N = range(5)
  S_T_COUT, S_P_ES, S_PI_C, S_P_C, S_P_T,
  S_STEPS, S_STUCK_TH, S_STUCK_WG, S_STUCK_N, S_STUCK_CAM, S_WG_FORCED_CLOSED,
  S_TW_PORT,                                         # port wall temperature [K]
- S_N_SCALARS) = range(38)
+ S_T_ICL, S_T_CAT, S_T_ECU_EM, S_LAMBDA, S_N_OSC,   # cell profile: intercooler loop [K],
+                                                    # catalyst [K], ECU's T_em model [K],
+                                                    # lambda [-], dyno speed ripple [rpm]
+ S_N_SCALARS) = range(43)
 
 
 def _heat_scale(enabled: bool, value: float) -> float:
@@ -115,6 +124,11 @@ def build_arrays(eng: EngineDefinition):
     tau = {"bare": se.tc_bare_tau_s, "shielded": se.tc_shielded_tau_s}
     P[P_TC1_TAU:P_TCEM_TAU + 1] = [tau[se.t1_type], tau[se.t2_type], tau[se.t_c_out_type],
                                    tau[se.t_im_type], tau[se.t_em_type]]
+    P[P_CAT_TREF] = 850.0
+    P[P_ENR_LMIN] = 1.0
+    cr = eng.realism
+    if cr is not None:
+        _cell_profile_params(P, cr)
 
     # --- cells and links ---------------------------------------------------------------
     cells: list[list[float]] = []
@@ -214,6 +228,29 @@ def build_arrays(eng: EngineDefinition):
     lay[Y_P2], lay[Y_IM], lay[Y_EM], lay[Y_LCOMP] = i_p2, i_im, i_em, i_comp_link
     lay[Y_IR] = i_ir
     return P, cells_a, links_a, lay
+
+
+def _cell_profile_params(P: np.ndarray, cr) -> None:
+    """The ``cell`` profile's parameters (:class:`simulator.engine_file.CellRealism`);
+    its port-wall and exhaust-wall values replace the ideal ones."""
+    P[P_ICL_ON] = 1.0 if cr.intercooler_loop_enabled else 0.0
+    P[P_ICL_C], P[P_ICL_UA] = cr.intercooler_loop_capacity_j_k, cr.intercooler_loop_ua_w_k
+    P[P_PW_ON] = 1.0
+    P[P_PW_TAU], P[P_PW_RISE] = cr.port_wall_tau_s, cr.port_wall_rise_k_per_bar
+    P[P_PW_SENS], P[P_PW_NEXP] = cr.port_heating_per_100k, cr.port_heating_speed_exponent
+    P[P_PW_LEXP] = cr.port_heating_load_exponent
+    P[P_PW_TEXP] = cr.port_wall_tau_speed_exponent
+    P[P_IMW_FOLLOW] = cr.manifold_wall_follows_port
+    P[P_E_LAG] = 1.0
+    P[P_E_CW] = cr.exhaust_wall_capacity_j_k
+    P[P_CAT_ON] = 1.0 if cr.catalyst_enabled else 0.0
+    P[P_CAT_C:P_CAT_TREF + 1] = [cr.catalyst_capacity_j_k, cr.catalyst_heat_w_k,
+                                 cr.catalyst_loss_w_k, cr.catalyst_ref_k]
+    P[P_ENR_ON] = 1.0 if cr.enrichment_enabled else 0.0
+    P[P_ENR_TTHR:P_ENR_TDROP + 1] = [cr.enrichment_threshold_k, cr.enrichment_lambda_per_100k / 100.0,
+                                     cr.enrichment_lambda_min, cr.enrichment_model_tau_s,
+                                     cr.charge_cooling_per_rich, cr.enrichment_t_exhaust_drop_k]
+    P[P_DYN_VAR] = cr.dyno_speed_variation_at_1000rpm
 
 
 def state_size(lay: np.ndarray) -> int:

@@ -83,6 +83,10 @@ def initial_state(ce: CompiledEngine, speed_rpm: float, ivo_deg: float, evc_deg:
         x[s + k] = t0
     x[s + L.S_TCEM] = t_ex
     x[s + L.S_TW_PORT] = eng.volumetric_efficiency.port_wall_base_k
+    x[s + L.S_T_ICL] = eng.intercooler.coolant_k
+    x[s + L.S_T_CAT] = 800.0
+    x[s + L.S_T_ECU_EM] = t_ex
+    x[s + L.S_LAMBDA] = 1.0
     return x
 
 
@@ -103,7 +107,7 @@ def state_summary(ce: CompiledEngine, x: np.ndarray) -> dict[str, float]:
     c1, c2, im, em = (int(lay[k]) for k in (L.Y_C1, L.Y_C2, L.Y_IM, L.Y_EM))
     m = x[:nc]
     return {
-        "speed_rpm": float(x[s + L.S_N]),
+        "speed_rpm": float(x[s + L.S_N] + x[s + L.S_N_OSC]),
         "ivo_deg": float(x[s + L.S_IVO]),
         "evc_deg": float(x[s + L.S_EVC]),
         "throttle_deg": float(x[s + L.S_TH]),
@@ -119,6 +123,11 @@ def state_summary(ce: CompiledEngine, x: np.ndarray) -> dict[str, float]:
         "t_em_k": float(t[em]),
         "t_em_wall_k": float(x[s + L.S_TW_EM]),
         "t_port_wall_k": float(x[s + L.S_TW_PORT]),
+        "t_intercooler_loop_k": float(x[s + L.S_T_ICL]),
+        "t_catalyst_k": float(x[s + L.S_T_CAT]),
+        "t_em_ecu_model_k": float(x[s + L.S_T_ECU_EM]),
+        "lambda": float(x[s + L.S_LAMBDA]),
+        "p_es_pa": float(x[s + L.S_P_ES]),
         "n_tc_rpm": float(x[s + L.S_OMEGA] * 30.0 / math.pi),
         "pi_c": float(x[s + L.S_PI_C]),
         "mdot_maf_kg_s": float(x[s + L.S_Q_AIR]),

@@ -10,6 +10,11 @@ are states of the integrator; this module adds what is read out on top:
   the schema requires; p_im also carries the firing ripple and cycle-to-cycle variation;
 * thermocouples: their lagged states plus noise; speed and turbo speed with noise.
 
+The ``cell`` profile adds a MAF over-reading from reverse flow and pulsation at low
+speed and high load, a slow zero drift of each gauge transducer (the low-range p1
+transducer drifts in proportion to its span), and larger cycle-to-cycle variation at
+low speed.
+
 Noise is counter-based (a splitmix64 hash of seed, channel and the integrator step
 count), so a reading depends only on the seed and the simulated time, never on how
 often or in which order ``sensors()`` is called.
@@ -32,7 +37,8 @@ CHANNELS = ("speed_rpm", "mdot_maf_kg_s", "p_amb_pa", "t_amb_k", "p1_pa", "t1_k"
 
 # noise parameters (array N_*), filled from the engine file by noise_params()
 (N_MAF_GAIN, N_MAF_NOISE, N_MAF_PULSE, N_P1_SIG, N_P_SIG, N_PAMB_SIG, N_RIPPLE, N_CCV,
- N_TC_SIG, N_SPEED_SIG, N_NTC_SIG, N_TAMB, N_PAMB, N_NCYL, N_DT, N_SIZE) = range(16)
+ N_TC_SIG, N_SPEED_SIG, N_NTC_SIG, N_TAMB, N_PAMB, N_NCYL, N_DT,
+ N_MAF_BIAS, N_DRIFT_PA, N_DRIFT_PERIOD, N_CCV_1000, N_P1_SPAN_RATIO, N_SIZE) = range(21)
 
 _M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
 
@@ -55,7 +61,29 @@ def noise_params(ce: CompiledEngine) -> np.ndarray:
     q[N_PAMB] = ce.eng.ambient.p_amb_pa
     q[N_NCYL] = ce.eng.geometry.cylinders
     q[N_DT] = ce.P[L.P_DT]
+    q[N_P1_SPAN_RATIO] = se.p1_range_pa / se.p_range_pa
+    cr = ce.eng.realism
+    if cr is not None:
+        q[N_MAF_BIAS] = cr.maf_pulsation_bias_at_1000rpm
+        q[N_DRIFT_PA] = cr.pressure_drift_pa
+        q[N_DRIFT_PERIOD] = cr.pressure_drift_period_s
+        q[N_CCV_1000] = cr.cycle_variation_at_1000rpm_frac
     return q
+
+
+@njit(cache=True)
+def _phase(seed, channel):
+    """A fixed phase in [0, 2 pi) per seed and channel (the drift's starting point)."""
+    h = _splitmix(np.uint64(seed) * np.uint64(7919) + np.uint64(channel) + np.uint64(4242))
+    return float(h >> np.uint64(11)) * (2.0 * math.pi / 9007199254740992.0)
+
+
+@njit(cache=True)
+def _drift(q, seed, channel, t):
+    """Slow zero drift of a gauge transducer [Pa] (cell profile; 0 otherwise)."""
+    if q[N_DRIFT_PA] <= 0.0:
+        return 0.0
+    return q[N_DRIFT_PA] * math.sin(2.0 * math.pi * t / q[N_DRIFT_PERIOD] + _phase(seed, channel))
 
 
 @njit(cache=True)
@@ -87,29 +115,32 @@ def read_sensors(x, cells, lay, q, seed, out):
     n = x[os_ + L.S_N]
     phase = 2.0 * math.pi * q[N_NCYL] * max(n, 0.0) / 120.0 * t
     cycle = np.int64(math.floor(t * max(n, 1.0) / 120.0))  # engine-cycle index
-    ccv = q[N_CCV] * gauss(seed, 99, cycle)
+    ccv_frac = max(q[N_CCV], q[N_CCV_1000] * 1000.0 / max(n, 300.0))
+    ccv = ccv_frac * gauss(seed, 99, cycle)
     p_amb = q[N_PAMB]
     p_amb_read = p_amb + q[N_PAMB_SIG] * gauss(seed, 2, k)
     c1, ip2, im, iem = lay[L.Y_C1], lay[L.Y_P2], lay[L.Y_IM], lay[L.Y_EM]
-    out[0] = n + q[N_SPEED_SIG] * gauss(seed, 0, k)
-    out[1] = x[os_ + L.S_MAF_F] * (1.0 + q[N_MAF_GAIN]) * (
+    out[0] = n + x[os_ + L.S_N_OSC] + q[N_SPEED_SIG] * gauss(seed, 0, k)
+    pim = L.R_AIR * x[nc + im] / cells[im, L.C_V]
+    # reverse flow and pulsation make a real meter over-read at low speed and high load
+    maf_bias = q[N_MAF_BIAS] * (pim / p_amb) ** 2 * (1000.0 / max(n, 300.0)) ** 2
+    out[1] = x[os_ + L.S_MAF_F] * (1.0 + q[N_MAF_GAIN] + maf_bias) * (
         1.0 + q[N_MAF_PULSE] * math.sin(phase) + ccv + q[N_MAF_NOISE] * gauss(seed, 1, k))
     out[2] = p_amb_read
     out[3] = q[N_TAMB] + q[N_TC_SIG] * gauss(seed, 3, k)
     # gauge transducer reading (true p - true ambient + noise) + the ambient sensor's reading
     p1 = L.R_AIR * x[nc + c1] / cells[c1, L.C_V]
-    out[4] = p1 - p_amb + q[N_P1_SIG] * gauss(seed, 4, k) + p_amb_read
+    out[4] = p1 - p_amb + q[N_P1_SIG] * gauss(seed, 4, k) + p_amb_read + _drift(q, seed, 4, t) * q[N_P1_SPAN_RATIO]
     out[5] = x[os_ + L.S_TC1] + q[N_TC_SIG] * gauss(seed, 5, k)
     p2 = L.R_AIR * x[nc + ip2] / cells[ip2, L.C_V]
-    out[6] = p2 - p_amb + q[N_P_SIG] * gauss(seed, 6, k) + p_amb_read
+    out[6] = p2 - p_amb + q[N_P_SIG] * gauss(seed, 6, k) + p_amb_read + _drift(q, seed, 6, t)
     out[7] = x[os_ + L.S_TC2] + q[N_TC_SIG] * gauss(seed, 7, k)
     out[8] = x[os_ + L.S_TCCO] + q[N_TC_SIG] * gauss(seed, 8, k)
-    pim = L.R_AIR * x[nc + im] / cells[im, L.C_V]
     pim_fl = pim * (q[N_RIPPLE] * math.sin(phase) + ccv)
-    out[9] = pim - p_amb + pim_fl + q[N_P_SIG] * gauss(seed, 9, k) + p_amb_read
+    out[9] = pim - p_amb + pim_fl + q[N_P_SIG] * gauss(seed, 9, k) + p_amb_read + _drift(q, seed, 9, t)
     out[10] = x[os_ + L.S_TCIM] + q[N_TC_SIG] * gauss(seed, 10, k)
     pem = L.R_AIR * x[nc + iem] / cells[iem, L.C_V]
-    out[11] = pem - p_amb + q[N_P_SIG] * gauss(seed, 11, k) + p_amb_read
+    out[11] = pem - p_amb + q[N_P_SIG] * gauss(seed, 11, k) + p_amb_read + _drift(q, seed, 11, t)
     out[12] = x[os_ + L.S_TCEM] + q[N_TC_SIG] * gauss(seed, 12, k)
     out[13] = x[os_ + L.S_OMEGA] * 30.0 / math.pi + q[N_NTC_SIG] * gauss(seed, 13, k)
     out[14] = x[os_ + L.S_TH]

@@ -113,6 +113,8 @@ METADATA_KEYS: dict[str, str] = {
     "boost_hot_volume_m3": "optional: part of V2 from the compressor outlet to the intercooler [m^3] "
                            "(charge at t_c_out_k; 0 or absent: one temperature for V2)",
     "gas_constant_j_kg_k": "specific gas constant of air used [J/(kg K)]",
+    "simulator_profile": "optional, simulated cells only: the realism profile, 'cell' or 'ideal' "
+                         "(scoring uses it to rebuild the same reference; the analysis never does)",
     "sample_rate_hz": "recording sample rate [Hz]",
     "sweep": "the sweep definition (dict): speed_rpm, ivo_deg, evc_deg, p_min_pa, "
              "p_max_pa, t_ramp_s, t_low_s, t_high_s, smoothing, dp_th_pa, breakpoints_s",

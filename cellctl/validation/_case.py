@@ -25,11 +25,11 @@ P_MIN_PA = 30e3
 CONTROL_PERIOD_S = 0.01
 
 
-@functools.lru_cache(maxsize=4)
-def _engine(engine_path: str | None):
+@functools.lru_cache(maxsize=8)
+def _engine(engine_path: str | None, profile: str = "cell"):
     from simulator import load_engine
 
-    return load_engine(engine_path)
+    return load_engine(engine_path, profile=profile)
 
 
 def build_sweep(case: StudyCase):
@@ -39,7 +39,7 @@ def build_sweep(case: StudyCase):
     from cellctl.control.limits import LimitConfig
     from sweeps.schedule import DualRampSweep
 
-    eng = _engine(case.engine_path)
+    eng = _engine(case.engine_path, case.profile)
     limits = LimitConfig.for_engine(eng)
     sweep = DualRampSweep(
         p_min_pa=P_MIN_PA, p_max_pa=default_p_max_pa(eng, case.speed_rpm, limits),
@@ -62,7 +62,7 @@ def preflight(config) -> None:
     a bad engine file or an impossible sweep is the user's mistake (one line, exit 2)."""
     from cellctl.errors import UserError
 
-    eng = _engine(config.engine_path)
+    eng = _engine(config.engine_path, getattr(config, "profile", "cell"))
     lim = eng.limits
     for n in config.speeds_rpm:
         if not lim.speed_min_rpm <= n <= lim.speed_max_rpm:
@@ -76,6 +76,7 @@ def preflight(config) -> None:
 
 @functools.lru_cache(maxsize=32)
 def _reference(engine_path, metadata_key, speed_rpm, ivo_deg, evc_deg, p_grid):
+    """The steady-state reference curve (cached: the grid's cases share speeds)."""
     import json
 
     import numpy as np
@@ -114,7 +115,8 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
         result = analyze_sweep(outcome.recording_path, cfg)
     sweep_md = result.metadata.get("sweep") or {}
     ref, note = _reference(case.engine_path, json.dumps({"engine_file_sha256": result.metadata.get(
-        "engine_file_sha256"), "sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}}),
+        "engine_file_sha256"), "simulator_profile": result.metadata.get("simulator_profile"),
+        "sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}}),
         float(case.speed_rpm), float(result.ivo_deg), float(result.evc_deg), tuple(result.p_im_pa))
     if ref is None:
         return CaseResult(case, wall_s=time.perf_counter() - t0, simulated_s=sweep_sim_s(sweep),

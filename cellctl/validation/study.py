@@ -73,6 +73,8 @@ class StudyCase:
         Engine definition file; ``None``: the default engine.
     seed : int
         Sensor-noise seed of the simulator.
+    profile : str
+        Realism profile of the simulated engine (``"cell"`` or ``"ideal"``).
     """
 
     speed_rpm: float
@@ -82,6 +84,7 @@ class StudyCase:
     kind: str = "grid"
     engine_path: str | None = None
     seed: int = 0
+    profile: str = "cell"
 
     @property
     def key(self) -> tuple:
@@ -166,6 +169,7 @@ def plan_cases(
     smoothing_study: bool = True,
     asymmetric: bool = True,
     seed: int = 0,
+    profile: str = "cell",
 ) -> list[StudyCase]:
     """The cases of the study, without duplicates, grid first.
 
@@ -182,7 +186,7 @@ def plan_cases(
     def add(c: StudyCase) -> None:
         cases.setdefault(c.key, c)
 
-    common = dict(engine_path=engine_path, seed=seed)
+    common = dict(engine_path=engine_path, seed=seed, profile=profile)
     for n in speeds_rpm:
         for f in smoothings:
             for r in ramps_s:
@@ -257,6 +261,8 @@ class StudyConfig:
     extend_max_s: float = 480.0
     workers: int | None = None
     seed: int = 0
+    #: realism profile of the simulated engine: "cell" (what a real cell adds) or "ideal"
+    profile: str = "cell"
 
     def recommend_smoothing(self) -> float:
         """The smoothing whose grid the recommendation uses: 0.2 if run, else the first."""
@@ -327,7 +333,7 @@ def run_study(
 
     cases = plan_cases(config.speeds_rpm, config.ramps_s, config.smoothings,
                        engine_path=config.engine_path, smoothing_study=config.smoothing_study,
-                       asymmetric=config.asymmetric, seed=config.seed)
+                       asymmetric=config.asymmetric, seed=config.seed, profile=config.profile)
     if on_planned:
         on_planned(sum(c.key not in done for c in cases))
     results = run_cases(cases, case_fn, workers=workers, on_done=on_done)
@@ -348,7 +354,7 @@ def run_study(
             break
         ramp *= 2.0
         more = [StudyCase(n, ramp, f, kind="extension", engine_path=config.engine_path,
-                          seed=config.seed) for n in unresolved]
+                          seed=config.seed, profile=config.profile) for n in unresolved]
         if on_planned:
             on_planned(sum(c.key not in done for c in more))
         results += run_cases(more, case_fn, workers=workers, on_done=on_done)
