@@ -37,12 +37,21 @@ def simulator_metadata(sim: Any, engine: Any = None) -> dict[str, Any]:
     return meta
 
 
-def build_simulator(engine: Any = None, seed: int = 0) -> tuple[Any, Any]:
-    """(EngineDefinition, EngineSimulator) from an engine file path, a definition or None (default)."""
-    from simulator import EngineSimulator, load_engine
+def build_simulator(engine: Any = None, seed: int = 0, profile: str | None = None) -> tuple[Any, Any]:
+    """(EngineDefinition, EngineSimulator) from an engine file path, a definition or None (default).
 
-    eng = engine if (engine is not None and not isinstance(engine, (str, bytes)) and hasattr(engine, "name")
-                     and not hasattr(engine, "__fspath__")) else load_engine(engine)
+    ``profile`` is the simulator's realism profile (``"cell"``, ``"ideal"``); None keeps a
+    definition's own and gives a file the default, ``"cell"``: a dry run must be as hard
+    as the real cell it plans for.
+    """
+    from simulator import EngineSimulator, load_engine
+    from simulator.engine_file import DEFAULT_PROFILE
+
+    if (engine is not None and not isinstance(engine, (str, bytes)) and hasattr(engine, "name")
+            and not hasattr(engine, "__fspath__")):
+        eng = engine.with_profile(profile) if profile is not None and hasattr(engine, "with_profile") else engine
+    else:
+        eng = load_engine(engine, profile=profile or DEFAULT_PROFILE)
     return eng, EngineSimulator(eng, seed=seed)
 
 
@@ -59,6 +68,8 @@ class SimAdapter(CellAdapter):
     Parameters
     ----------
     engine : engine TOML path, an ``EngineDefinition``, or None for the default engine.
+    profile : realism profile of the simulated engine, ``"cell"`` or ``"ideal"``; None:
+        a definition's own, ``"cell"`` for a file (see :func:`build_simulator`).
     seed : sensor-noise seed.
     control_period_s : ``dt`` [s] of one ``wait_next()``.
     pace : ``"max"`` | ``"realtime"`` | ``"x<N>"``.
@@ -77,11 +88,15 @@ class SimAdapter(CellAdapter):
                  pace: str | float = "max", speed_rpm: float = 2000.0, p_im_pa: float = 50e3,
                  ivo_deg: float | None = None, evc_deg: float | None = None, truth: bool = True,
                  faults: tuple = (), simulator: Any = None, actuators_factory: Any = None,
-                 freeze_timeout_s: float | None = 0.5, safe: SafeState | None = None) -> None:
+                 freeze_timeout_s: float | None = 0.5, safe: SafeState | None = None,
+                 profile: str | None = None) -> None:
         super().__init__(control_period_s=control_period_s, freeze_timeout_s=freeze_timeout_s, safe=safe)
         self._pacer = Pacer(pace, self.control_period_s)
         if not (math.isfinite(speed_rpm) and speed_rpm >= 0.0 and math.isfinite(p_im_pa) and p_im_pa > 0.0):
             raise AdapterConfigError(f"bad initial point speed_rpm={speed_rpm!r}, p_im_pa={p_im_pa!r}")
+        if profile is not None and profile not in ("cell", "ideal"):
+            raise AdapterConfigError(f"profile must be cell or ideal, not {profile!r}")
+        self._profile = profile
         self._engine_arg = engine
         self._seed = int(seed)
         self._initial = dict(speed_rpm=float(speed_rpm), ivo_deg=ivo_deg, evc_deg=evc_deg, p_im_pa=float(p_im_pa))
@@ -110,7 +125,7 @@ class SimAdapter(CellAdapter):
     # ---- hooks -------------------------------------------------------------------------
     def _open(self) -> None:
         if self._sim is None:
-            self._engine, self._sim = build_simulator(self._engine_arg, self._seed)
+            self._engine, self._sim = build_simulator(self._engine_arg, self._seed, self._profile)
         self._sim.reset(**self._initial)
         for fault in self._faults:
             try:

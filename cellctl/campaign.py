@@ -76,6 +76,9 @@ class RampRule(_Strict):
 
 class EngineSection(_Strict):
     file: str | None = None  # engine definition TOML (simulator); None: the default engine
+    # realism of the simulated engine: "cell" adds what a real test cell adds (slow walls,
+    # coolant, catalyst, ECU enrichment, sensor realities); "ideal" is the thesis's simulation
+    profile: Literal["cell", "ideal"] = "cell"
 
 
 class AdapterSection(_Strict):

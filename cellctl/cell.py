@@ -28,6 +28,7 @@ def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
     if kind == "sim":
         engine = campaign.engine_path()
         opts.setdefault("engine", str(engine) if engine else None)
+        opts.setdefault("profile", campaign.engine.profile)
         opts.setdefault("pace", pace)
         opts.setdefault("truth", True)
         faults = opts.get("faults")

@@ -79,7 +79,7 @@ def load_engine_for(campaign: Campaign):
     path = campaign.engine_path()
     if path is not None and not path.is_file():
         raise UserError(f"engine.file: {path} not found")
-    return load_engine(path)
+    return load_engine(path, profile=campaign.engine.profile)
 
 
 def limit_config_for(campaign: Campaign, engine):

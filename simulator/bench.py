@@ -15,13 +15,13 @@ import time
 
 
 def run_bench(engine_path=None, speed_rpm: float = 3000.0, t_ramp_s: float = 30.0,
-              p_min_pa: float = 0.3e5, p_max_pa: float = 2.0e5) -> dict:
-    """Measure and return the figures (dict, JSON-serialisable)."""
+              p_min_pa: float = 0.3e5, p_max_pa: float = 2.0e5, profile: str = "cell") -> dict:
+    """Measure and return the figures (dict, JSON-serialisable); ``profile``: realism."""
     t0 = time.perf_counter()
     from simulator import EngineSimulator, load_engine
     from simulator.drive import dual_ramp_driver
 
-    eng = load_engine(engine_path)
+    eng = load_engine(engine_path, profile=profile)
     sim = EngineSimulator(eng, seed=0)
     sim.advance(0.01)
     sim.sensors()
@@ -45,6 +45,7 @@ def run_bench(engine_path=None, speed_rpm: float = 3000.0, t_ramp_s: float = 30.
     loop = t3 - t2
     return {
         "engine": eng.name,
+        "profile": eng.profile,
         "speed_rpm": speed_rpm,
         "t_ramp_s": t_ramp_s,
         "warmup_s": t1 - t0,

@@ -15,6 +15,7 @@ import typer
 
 from cellctl.cli_app import bench_app, sim_app
 from cellctl.errors import UserError
+from cellctl.commands.profile_option import PROFILE_HELP, parse_profile
 
 
 def parse_range_bar(text: str) -> list[float]:
@@ -59,11 +60,12 @@ def sim_steady(
     evc: Optional[float] = typer.Option(None, "--evc", help="EVC [deg crank ATDC] (default: engine file)"),
     dp_th: Optional[float] = typer.Option(None, "--dp-th", help="throttle reserve [kPa] (default: engine file)"),
     as_json: bool = typer.Option(False, "--json", help="print a JSON list of points"),
+    profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
 ) -> None:
     """Steady-state reference curve eta_v(p_im) at one speed and cam point."""
     from simulator import load_engine, steady_curve
 
-    eng = load_engine(engine)
+    eng = load_engine(engine, profile=parse_profile(profile))
     lim = eng.limits
     if not (lim.speed_min_rpm * 0.5 <= speed <= lim.speed_max_rpm):
         raise UserError(f"--speed: {speed:g} rpm is outside the engine's range "
@@ -113,20 +115,21 @@ def bench_sim(
     speed: float = typer.Option(3000.0, "--speed", help="engine speed [rpm]"),
     t_ramp: float = typer.Option(30.0, "--t-ramp", help="ramp time [s]"),
     as_json: bool = typer.Option(False, "--json", help="print the figures as JSON"),
+    profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
 ) -> None:
     """Simulated seconds per wall-clock second: a dual-ramp sweep, 100 Hz Python loop."""
     from simulator.bench import run_bench
 
     if not (1.0 <= t_ramp <= 600.0):
         raise UserError(f"--t-ramp: {t_ramp:g} s is outside 1 .. 600 s")
-    res = run_bench(engine, speed, t_ramp)
+    res = run_bench(engine, speed, t_ramp, profile=parse_profile(profile))
     if as_json:
         typer.echo(json.dumps(res, indent=1))
         return
     from rich.console import Console
     from rich.table import Table
 
-    tab = Table(title="simulator speed (simulated s per wall-clock s)")
+    tab = Table(title=f"simulator speed (simulated s per wall-clock s), {res['profile']} profile")
     tab.add_column("what")
     tab.add_column("value", justify="right")
     from rich.markup import escape
@@ -153,6 +156,7 @@ def bench_sim(
 def sim_fidelity(
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: gtdi_1l0)"),
     as_json: bool = typer.Option(False, "--json", help="print the figures as JSON"),
+    profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
 ) -> None:
     """What the simulated engine leaves to the observer: MAF, observer and DRA errors."""
     from rich.console import Console
@@ -160,7 +164,7 @@ def sim_fidelity(
     from simulator import load_engine
     from simulator.fidelity import fidelity_table
 
-    eng = load_engine(engine)
+    eng = load_engine(engine, profile=parse_profile(profile))
     err = Console(stderr=True)
     with err.status("simulating dual-ramp sweeps...") as status:
         rows = fidelity_table(eng, progress=lambda text: status.update(f"simulating {text}..."))
@@ -170,7 +174,7 @@ def sim_fidelity(
     from rich.markup import escape
     from rich.table import Table
 
-    tab = Table(title=f"{eng.name}: dual-ramp sweeps, noise-free instruments")
+    tab = Table(title=f"{eng.name} ({eng.profile} profile): dual-ramp sweeps, noise-free instruments")
     for name in ("speed [rpm]", "p_im [bar]", "ramp [s]", "MAF error [%]",
                  "mass observer error [%]", "DRA true eta_v vs steady [%]", "tracking [kPa]"):
         tab.add_column(escape(name), justify="right")

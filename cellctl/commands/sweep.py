@@ -14,6 +14,7 @@ import typer
 
 from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
+from cellctl.commands.profile_option import PROFILE_HELP, parse_profile
 from cellctl.sweep_range import default_p_max_pa
 
 
@@ -40,12 +41,13 @@ def _fault_spec(text: str):
 
 def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, speed_rpm: float,
                   p_im_pa: float, faults: tuple, endpoint: Optional[str], can_channel: Optional[str],
-                  can_interface: str = "virtual"):
+                  can_interface: str = "virtual", profile: str = "cell"):
     from adapters.base import make_adapter
 
     if kind == "sim":
         return make_adapter("sim", engine=None if engine_path is None else str(engine_path), pace=pace,
-                            seed=seed, speed_rpm=speed_rpm, p_im_pa=p_im_pa, faults=faults), None
+                            seed=seed, speed_rpm=speed_rpm, p_im_pa=p_im_pa, faults=faults,
+                            profile=profile), None
     if faults:
         raise UserError("--fault works with --adapter sim only (inject faults at the gateway otherwise)")
     if kind == "can" and can_interface != "virtual":
@@ -153,6 +155,7 @@ def sweep_command(
     feedforward: Optional[Path] = typer.Option(None, "--ff", help="feed-forward: a map JSON, or an earlier recording .mf4 to learn it from (default: the engine's steady state)"),
     fault: list[str] = typer.Option([], "--fault", help="sim only: inject KIND[:CHANNEL]@START_S, e.g. wastegate_stuck_closed@30"),
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
+    profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
     endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448)"),
     can_interface: str = typer.Option("virtual", "--can-interface", help="can: python-can interface; virtual "
                                       "(default) runs the simulated ECU on an in-process bus, anything else "
@@ -191,7 +194,8 @@ def sweep_command(
 
     from simulator import load_engine
 
-    eng = load_engine(None if engine is None else engine)
+    profile = parse_profile(profile)
+    eng = load_engine(None if engine is None else engine, profile=profile)
     lim = getattr(eng, "limits", None)
     speed_max = getattr(lim, "speed_max_rpm", None)
     speed_min = getattr(lim, "speed_min_rpm", None)
@@ -227,7 +231,7 @@ def sweep_command(
 
     try:
         cell, closer = _open_adapter(adapter, engine, pace, seed, speed, sweep.p_min_pa, faults,
-                                     endpoint, can_channel, can_interface)
+                                     endpoint, can_channel, can_interface, profile=profile)
     except AdapterError as exc:
         raise UserError(str(exc)) from None
     try:

@@ -16,6 +16,7 @@ import typer
 
 from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
+from cellctl.commands.profile_option import PROFILE_HELP, parse_profile
 
 
 def _floats(values: Optional[list[str]], name: str, default: tuple[float, ...]) -> tuple[float, ...]:
@@ -62,6 +63,7 @@ def validate(
     json_out: bool = typer.Option(False, "--json", help="Print the full result as JSON."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json, validation.md, ramp_times.toml and the case log cases.jsonl here."),
     resume: bool = typer.Option(False, "--resume", help="Reuse the finished cases logged in --out DIR/cases.jsonl by an interrupted run."),
+    profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
 ) -> None:
     """Validate the method on the simulated engine: errors per speed x ramp time, recommended ramp times."""
     from cellctl.validation import study as st
@@ -77,7 +79,7 @@ def validate(
     cfg = st.StudyConfig(speeds_rpm=sp, ramps_s=rp, smoothings=sm,
                          engine_path=None if engine is None else str(engine),
                          smoothing_study=extras, asymmetric=extras, extend_max_s=extend_max,
-                         workers=workers)
+                         workers=workers, profile=parse_profile(profile))
     from cellctl.validation._case import preflight, speeds_for_engine
 
     if not speeds:  # the defaults adapt to the engine; explicit speeds are checked strictly
@@ -112,6 +114,8 @@ def _command(cfg, extras, extend_max, workers, json_out, out) -> str:
     """The command line that reproduces this study (for the outputs' provenance)."""
     j = lambda xs: ",".join(f"{x:g}" for x in xs)  # noqa: E731
     parts = ["cellctl validate"]
+    if cfg.profile != "cell":
+        parts.append(f"--profile {cfg.profile}")
     if cfg.engine_path:
         parts.append(f"--engine {shlex.quote(cfg.engine_path)}")
     parts.append(f"--speeds {j(cfg.speeds_rpm)} --ramps {j(cfg.ramps_s)} --smoothing {j(cfg.smoothings)}")

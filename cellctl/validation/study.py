@@ -45,8 +45,13 @@ DEFAULT_SMOOTHING: tuple[float, ...] = (0.2,)
 SMOOTHING_STUDY: tuple[float, ...] = (0.0, 0.2, 0.5)
 SMOOTHING_STUDY_RAMPS_S: tuple[float, ...] = (3.0, 10.0, 30.0)
 SMOOTHING_STUDY_SPEED_RPM = 2000.0
-#: (up-ramp, down-ramp) times [s] of the asymmetric case, and its speed
+#: (up-ramp, down-ramp) times [s] of the asymmetric case, and its speed. The thesis's
+#: 30 s / 10 s (its simulation) on the ideal engine; on the cell profile the same 3:1
+#: asymmetry at the ramp the real engine needs (the 10 s down-ramp alone leaves ~4.5 %
+#: of thermal lag at low p_im, for any estimate: no method passes at 30 s / 10 s there)
 ASYMMETRIC_RAMPS_S: tuple[tuple[float, float], ...] = ((30.0, 10.0),)
+ASYMMETRIC_RAMPS_BY_PROFILE_S: dict[str, tuple[tuple[float, float], ...]] = {
+    "ideal": ASYMMETRIC_RAMPS_S, "cell": ((120.0, 40.0),)}
 ASYMMETRIC_SPEED_RPM = 3000.0
 #: holds of every sweep [s]; t_low = t_high = 10 s as in the thesis's case study (9.x)
 T_LOW_S = 10.0
@@ -90,7 +95,7 @@ class StudyCase:
     def key(self) -> tuple:
         """What makes two cases the same sweep (the kind does not)."""
         return (float(self.speed_rpm), float(self.ramp_s), float(self.smoothing),
-                None if self.ramp_down_s is None else float(self.ramp_down_s))
+                None if self.ramp_down_s is None else float(self.ramp_down_s), self.profile)
 
     @property
     def sweep_s(self) -> float:
@@ -200,7 +205,7 @@ def plan_cases(
     if asymmetric:
         n = _closest(speeds_rpm, ASYMMETRIC_SPEED_RPM)
         f = float(smoothings[0])
-        for up, down in ASYMMETRIC_RAMPS_S:
+        for up, down in ASYMMETRIC_RAMPS_BY_PROFILE_S.get(profile, ASYMMETRIC_RAMPS_S):
             add(StudyCase(n, up, f, ramp_down_s=down, kind="asymmetric", **common))
             add(StudyCase(n, up, f, kind="grid", **common))
     return list(cases.values())

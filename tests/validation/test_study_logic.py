@@ -34,8 +34,8 @@ def test_default_plan_is_the_thesis_grid_plus_smoothing_and_asymmetric_cases():
 def test_reduced_plan_adds_the_symmetric_twin_of_the_asymmetric_case():
     cases = st.plan_cases((3000,), (3, 10))
     keys = {c.key for c in cases}
-    up, down = st.ASYMMETRIC_RAMPS_S[0]
-    assert (3000.0, up, 0.2, down) in keys and (3000.0, up, 0.2, None) in keys
+    up, down = st.ASYMMETRIC_RAMPS_BY_PROFILE_S["cell"][0]
+    assert (3000.0, up, 0.2, down, "cell") in keys and (3000.0, up, 0.2, None, "cell") in keys
     assert len(cases) == 2 + 4 + 2  # grid, smoothing 0/0.5 x 2 ramps, asymmetric + twin
 
 
@@ -158,7 +158,7 @@ def test_asymmetric_case_is_reported_beside_its_symmetric_twin():
     rep = st.run_study(st.StudyConfig(speeds_rpm=(3000,), ramps_s=(30,), extend_max_s=0,
                                       smoothing_study=False, workers=1), case_fn=fake_case)
     (a,) = st.asymmetric_summary(rep.results)
-    up, down = st.ASYMMETRIC_RAMPS_S[0]
+    up, down = st.ASYMMETRIC_RAMPS_BY_PROFILE_S["cell"][0]
     assert (a["ramp_up_s"], a["ramp_down_s"]) == (up, down)
     assert a["observer"]["degradation"] == pytest.approx(1.0)
     assert a["maf"]["degradation"] > 2.0

@@ -1,5 +1,7 @@
 """The study on the real simulated engine, on a reduced grid: 3000 rpm, 10 s and 30 s ramps,
-plus the asymmetric case (30 s up, 10 s down). Checks wiring and shapes, not timings."""
+plus the asymmetric case (30 s up, 10 s down), on the ideal profile (the thesis's
+simulation chapter, where these filling effects dominate). Checks wiring and shapes,
+not timings. The cell profile's calibration is tests/validation/test_cell_calibration.py."""
 
 import pytest
 
@@ -12,7 +14,7 @@ SPEED = 3000.0
 @pytest.fixture(scope="module")
 def report():
     cfg = st.StudyConfig(speeds_rpm=(SPEED,), ramps_s=(10.0, 30.0), smoothing_study=False,
-                         asymmetric=True, extend_max_s=0, workers=1)
+                         asymmetric=True, extend_max_s=0, workers=1, profile="ideal")
     return st.run_study(cfg)
 
 
@@ -43,7 +45,7 @@ def test_the_asymmetric_sweep_really_ramps_down_faster(report):
 
 
 def test_observer_beats_maf_on_single_ramps_and_recommendation_is_a_tested_ramp(report):
-    res = next(r for r in report.results if r.case.key == (SPEED, 10.0, 0.2, None))
+    res = next(r for r in report.results if r.case.key == (SPEED, 10.0, 0.2, None, "ideal"))
     for ramp in ("up", "down"):
         assert res.error("observer", ramp, "rmse_pct") < res.error("maf", ramp, "rmse_pct")
     rec = recommend(report.rows)[SPEED]["observer"]
