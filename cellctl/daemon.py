@@ -263,6 +263,7 @@ class Daemon:
             d = row.definition
             engine = self.campaign.engine_path()
             req["reference"] = {"engine_file": str(engine) if engine else None,
+                                "profile": self.campaign.engine.profile,
                                 "speed_rpm": d["speed_rpm"], "ivo_deg": d["ivo_deg"],
                                 "evc_deg": d["evc_deg"], "dp_th_pa": d["dp_th_pa"],
                                 "p_min_pa": d["p_min_pa"], "p_max_pa": d["p_max_pa"]}

@@ -30,6 +30,23 @@ def _fmt(x, spec=".2f") -> str:
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
 
 
+def reference_at(ref: dict, p_im_pa: float) -> float | None:
+    """The stored reference curve's eta_v at ``p_im_pa``; None outside what it covers.
+
+    A stored curve holds null where the steady state was not reached (JSON has no NaN),
+    so those points are dropped, never interpolated through."""
+    import numpy as np
+
+    p = np.asarray([np.nan if v is None else v for v in ref.get("p_im_pa") or []], float)
+    eta = np.asarray([np.nan if v is None else v for v in ref.get("eta_v") or []], float)
+    if len(p) != len(eta):
+        return None
+    ok = np.isfinite(p) & np.isfinite(eta)
+    if ok.sum() < 2 or not p[ok].min() <= p_im_pa <= p[ok].max():
+        return None
+    return float(np.interp(p_im_pa, p[ok], eta[ok]))
+
+
 def result_tables(state_dir: Path):
     """(errors table, curves table) of a finished campaign, as rich Tables."""
     import numpy as np
@@ -79,9 +96,7 @@ def result_tables(state_dir: Path):
                     cells.append("-")  # outside what this sweep covered
                     continue
                 k = int(np.argmin(np.abs(np.where(ok, p, np.inf) - p_q)))
-                r = None
-                if ref.get("p_im_pa") and ref.get("eta_v"):
-                    r = float(np.interp(p[k], ref["p_im_pa"], ref["eta_v"]))
+                r = reference_at(ref, float(p[k]))
                 cells.append(f"{_fmt(float(eta[k]), '.3f')} / {_fmt(r, '.3f')}")
             cur.add_row(f"{p_q / 1e3:.0f}", *cells)
     return err, cur

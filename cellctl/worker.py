@@ -82,11 +82,13 @@ def cached_steady_reference(ref: dict):
 
     from cellctl.sim_reference import simulator_reference
 
-    k = (ref.get("engine_file"), ref["speed_rpm"], ref["ivo_deg"], ref["evc_deg"], ref["dp_th_pa"],
-         ref["p_min_pa"], ref["p_max_pa"])
+    profile = ref.get("profile") or "ideal"  # a request without one predates the cell profile
+    k = (ref.get("engine_file"), profile, ref["speed_rpm"], ref["ivo_deg"], ref["evc_deg"],
+         ref["dp_th_pa"], ref["p_min_pa"], ref["p_max_pa"])
     if k not in _REFERENCE_CACHE:
         p = np.linspace(ref["p_min_pa"], ref["p_max_pa"], int(ref.get("n_points", 25)))
-        curve, _ = simulator_reference({"sweep": {"dp_th_pa": ref["dp_th_pa"]}}, ref["speed_rpm"],
+        curve, _ = simulator_reference({"sweep": {"dp_th_pa": ref["dp_th_pa"]}, "simulator_profile": profile},
+                                       ref["speed_rpm"],
                                        ref["ivo_deg"], ref["evc_deg"], p, engine_path=ref.get("engine_file"))
         _REFERENCE_CACHE[k] = (np.asarray(curve.p_im_pa, float), np.asarray(curve.eta_v, float)) \
             if curve is not None else (np.array([]), np.array([]))

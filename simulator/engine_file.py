@@ -306,6 +306,7 @@ class CellRealism(_Section):
     port_heating_speed_exponent: float = Field(1.5, description="the loss scales as (1000 rpm / n)^exponent (residence time) [-]", ge=0.0, le=3.0)
     port_heating_load_exponent: float = Field(1.0, description="the loss scales as (1 bar / p_im)^exponent (heat per kg of a smaller charge) [-]", ge=0.0, le=2.0)
     manifold_wall_follows_port: float = Field(0.5, description="share of the port wall's excursion that the intake manifold wall follows (heated by the head) [-]", ge=0.0, le=1.0)
+    exhaust_temp_sensitivity: float = Field(0.12, description="hot residual gas: relative eta_v change per relative exhaust-manifold temperature change, times residual fraction; replaces volumetric_efficiency.exhaust_temp_sensitivity [-]", ge=0.0, le=5.0)
     exhaust_wall_capacity_j_k: float = Field(2500.0, description="heat capacity of the exhaust manifold wall (cast / head-integrated: minutes) [J/K]", gt=0.0, le=1e6)
     catalyst_enabled: bool = Field(True, description="turbine housing + catalyst are a slow thermal state that sets the exhaust back-pressure")
     catalyst_capacity_j_k: float = Field(3000.0, description="heat capacity of the turbine housing and catalyst [J/K]", gt=0.0, le=1e6)

@@ -243,6 +243,7 @@ def _cell_profile_params(P: np.ndarray, cr) -> None:
     P[P_IMW_FOLLOW] = cr.manifold_wall_follows_port
     P[P_E_LAG] = 1.0
     P[P_E_CW] = cr.exhaust_wall_capacity_j_k
+    P[P_EV_TEMK] = cr.exhaust_temp_sensitivity
     P[P_CAT_ON] = 1.0 if cr.catalyst_enabled else 0.0
     P[P_CAT_C:P_CAT_TREF + 1] = [cr.catalyst_capacity_j_k, cr.catalyst_heat_w_k,
                                  cr.catalyst_loss_w_k, cr.catalyst_ref_k]

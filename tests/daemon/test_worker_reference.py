@@ -1,0 +1,27 @@
+"""The analysis worker scores a simulated sweep against the steady state of the same
+realism profile the sweep ran on (the daemon's request names it): a cell-profile sweep
+scored against the ideal engine showed 2.6 % RMSE where the right reference gives 0.3 %."""
+
+import numpy as np
+
+from cellctl.worker import cached_steady_reference
+
+
+def _ref(profile):
+    req = {"engine_file": None, "speed_rpm": 1500.0, "ivo_deg": 10.0, "evc_deg": 10.0,
+           "dp_th_pa": 10e3, "p_min_pa": 30e3, "p_max_pa": 90e3, "n_points": 4}
+    if profile is not None:
+        req["profile"] = profile
+    return cached_steady_reference(req)
+
+
+def test_the_reference_follows_the_requested_profile():
+    p_cell, eta_cell = _ref("cell")
+    p_ideal, eta_ideal = _ref("ideal")
+    assert len(eta_cell) == len(eta_ideal) == 4
+    # the cell engine's hot ports cost eta_v at every point of a low-speed curve
+    assert np.all(eta_cell < eta_ideal - 0.005)
+
+
+def test_a_request_without_a_profile_is_scored_as_before_the_profile_existed():
+    assert np.array_equal(_ref(None)[1], _ref("ideal")[1])
