@@ -236,13 +236,15 @@ class ZenohGateway:
 
 def run_gateway(engine: str | None = None, cell_id: str = "sim", listen: str = DEFAULT_GATEWAY_ENDPOINT,
                 pace: str = "max", control_period_s: float = 0.01, seed: int = 0,
-                initial: Mapping[str, Any] | None = None, announce: Callable[[str], None] = print) -> None:
-    """Build the simulator and serve it until SIGINT/SIGTERM (what ``cellctl sim-gateway`` runs)."""
+                initial: Mapping[str, Any] | None = None, announce: Callable[[str], None] = print,
+                profile: str | None = None) -> None:
+    """Build the simulator and serve it until SIGINT/SIGTERM (what ``cellctl sim-gateway`` runs);
+    ``profile``: the simulated engine's realism (None: ``"cell"``)."""
     import signal
 
     from adapters.sim import build_simulator, engine_idle_values
 
-    eng, sim = build_simulator(engine, seed)
+    eng, sim = build_simulator(engine, seed, profile)
     gw = ZenohGateway(sim, cell_id=cell_id, listen=[listen], pace=pace, control_period_s=control_period_s,
                       initial=initial, metadata=engine_idle_values(eng))
 

@@ -16,6 +16,7 @@ import typer
 
 from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
+from cellctl.commands.profile_option import PROFILE_HELP, parse_profile
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
 
@@ -39,6 +40,7 @@ def sim_gateway(
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed"),
     speed: float = typer.Option(2000.0, "--speed", help="initial operating point: speed [rpm]"),
     p_im_kpa: float = typer.Option(50.0, "--p-im-kpa", help="initial operating point: manifold pressure [kPa]"),
+    profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
 ) -> None:
     """Serve the simulated engine over zenoh until Ctrl-C / SIGTERM."""
     from adapters.base import AdapterConfigError, parse_pace
@@ -64,7 +66,7 @@ def sim_gateway(
     try:
         run_gateway(engine=None if engine is None else str(engine), cell_id=cell_id, listen=listen, pace=pace,
                     control_period_s=dt, seed=seed, initial={"speed_rpm": speed, "p_im_pa": p_im_kpa * 1e3},
-                    announce=lambda text: print(text, flush=True))
+                    announce=lambda text: print(text, flush=True), profile=parse_profile(profile))
     except zenoh.ZError as exc:
         raise UserError(f"cannot serve on {listen}: {str(exc).split(' at /')[0]}") from None
 
@@ -115,6 +117,7 @@ def sim_can_gateway(
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed"),
     speed: float = typer.Option(2000.0, "--speed", help="initial operating point: speed [rpm]"),
     p_im_kpa: float = typer.Option(50.0, "--p-im-kpa", help="initial operating point: manifold pressure [kPa]"),
+    profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
 ) -> None:
     """Serve the simulated engine as an ECU on a CAN bus (adapters/cellctl.dbc) until Ctrl-C / SIGTERM.
 
@@ -132,7 +135,7 @@ def sim_can_gateway(
     from adapters.can import CanGateway
     from adapters.sim import build_simulator
 
-    _, sim = build_simulator(None if engine is None else str(engine), seed)
+    _, sim = build_simulator(None if engine is None else str(engine), seed, parse_profile(profile))
     sim.reset(speed_rpm=speed, p_im_pa=p_im_kpa * 1e3)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())

@@ -36,7 +36,8 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
                    if r.get("ramp_down_s") is None and r.get("kind") in ("grid", "extension")
                    and float(r["smoothing"]) == f})
-    t = Table(title=f"Validation, {d['engine']}, smoothing {f:g}: dual-ramp-averaged eta_v "
+    prof = (d.get("config") or {}).get("profile", "ideal")
+    t = Table(title=f"Validation, {d['engine']} ({prof} profile), smoothing {f:g}: dual-ramp-averaged eta_v "
                     "error vs steady state [%]", box=box.SIMPLE_HEAD, padding=(0, 1))
     t.add_column("rpm", justify="right")
     t.add_column("ramp s", justify="right")
@@ -129,9 +130,9 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
                       _f((m["symmetric"] or {}).get("mae_pct")))
         console.print(t)
 
-    comp = thesis_comparison(d)
+    comp, title = comparison_for(d)
     if comp:
-        t = Table(title="Beside the thesis's simulation study (chapter 8)", box=box.SIMPLE_HEAD)
+        t = Table(title=title, box=box.SIMPLE_HEAD)
         for col in ("finding", "thesis", "this run"):
             t.add_column(col)
         for row in comp:
@@ -218,7 +219,7 @@ def markdown_report(d: Mapping) -> str:
     grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
                    if r.get("ramp_down_s") is None and r.get("kind") in ("grid", "extension")
                    and float(r["smoothing"]) == f})
-    out = [f"Engine `{d['engine']}`, smoothing {f:g}. Errors of eta_v against the simulator's "
+    out = [f"Engine `{d['engine']}`, {(d.get('config') or {}).get('profile', 'ideal')} profile, smoothing {f:g}. Errors of eta_v against the simulator's "
            "steady state [%], RMSE / MAE (MAE = max |e|, (8.7)).", "",
            "| rpm | ramp s | actual DRA | observer DRA | UIE DRA | MAF DRA | observer up / down MAE "
            "| MAF up / down MAE | observer DRA |",
@@ -278,15 +279,77 @@ def markdown_report(d: Mapping) -> str:
             out.append(f"| {a['speed_rpm']:g} | {a['ramp_up_s']:g} / {a['ramp_down_s']:g} "
                        f"| {pr(a['observer']['asymmetric'])} | {pr(a['observer']['symmetric'])} "
                        f"| {pr(a['maf']['asymmetric'])} | {pr(a['maf']['symmetric'])} |")
-    comp = thesis_comparison(d)
+    comp, title = comparison_for(d)
     if comp:
-        out += ["", "Beside the thesis's simulation study (its chapter 8; method.md 5):", "",
+        out += ["", f"{title}:", "",
                 "| finding | thesis | this run |", "|---|---|---|"]
         out += [f"| {a} | {b} | {c} |" for a, b, c in comp]
     sim = sum(c["simulated_s"] for c in d["cases"] if c["simulated_s"] is not None)
     out += ["", f"{len(d['cases'])} sweeps ({sim / 60:.0f} min simulated) in {d['wall_s']:.0f} s wall time "
             f"on {d['workers']} worker process(es); {len(failed)} failed."]
     return "\n".join(out) + "\n"
+
+
+def comparison_for(d: Mapping) -> tuple[list[tuple[str, str, str]], str]:
+    """The thesis findings this study is held against, and the table's title: its real
+    engine (chapter 9) on the cell profile, its simulation (chapter 8) on the ideal one."""
+    if (d.get("config") or {}).get("profile", "ideal") == "cell":
+        return real_engine_comparison(d), "Beside the thesis's real engine (its chapter 9)"
+    return thesis_comparison(d), "Beside the thesis's simulation study (its chapter 8; method.md 5)"
+
+
+#: the thesis's real-engine findings (1.0 l GTDI, Sec. 9.4) the cell profile is held against
+THESIS_REAL = {
+    "dra_30": "fails: a sharp rise of the error below 60 s (Sec. 9.4.2, Fig. 9.19/9.20)",
+    "dra_60": "MAE < 2 % after DRA (Sec. 9.4.1)",
+    "dra_120": "meets RMSE < 1 %, MAE < 2 % above 2000 rpm (Sec. 9.4.4)",
+    "single_60": "significant, largest at low p_im (Fig. 9.17/9.18)",
+    "maf_ratio": "almost identical on symmetric ramps (Sec. 9.4.3, Fig. 9.25/9.26)",
+    "min_ramp": "120 s above 2000 rpm; ~300 s at 1000 rpm (Sec. 8.4.5, 9.4.4)",
+    "asymmetric": "MAF-only DRA needs equal up/down rates; the observer does not (Sec. 9.4.3)",
+}
+
+
+def _verdict(rmse, mae) -> str:
+    if rmse is None or mae is None:
+        return "-"
+    ok = rmse < 1.0 and mae < 2.0
+    return f"{'passes' if ok else 'fails'}: {rmse:.2f} / {mae:.2f} %"
+
+
+def real_engine_comparison(d: Mapping) -> list[tuple[str, str, str]]:
+    """(finding, thesis real engine, this run) for the calibration targets of the cell profile."""
+    f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
+    idx = index_rows(d["rows"])
+    g = lambda n, r, m, meas, rr="dra", down=None: idx.get((n, r, f, down, m, rr), {}).get(meas)  # noqa: E731
+    rows = []
+    n = 3000.0
+    for r, key in ((30.0, "dra_30"), (60.0, "dra_60"), (120.0, "dra_120")):
+        if g(n, r, "observer", "mae_pct") is not None:
+            rows.append((f"observer DRA RMSE / MAE, 3000 rpm, {r:g} s", THESIS_REAL[key],
+                         _verdict(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"))))
+    up, dn = g(n, 60.0, "observer", "mae_pct", "up"), g(n, 60.0, "observer", "mae_pct", "down")
+    if up is not None and dn is not None:
+        rows.append(("observer single-ramp MAE, 3000 rpm, 60 s", THESIS_REAL["single_60"],
+                     f"up {up:.2f} %, down {dn:.2f} %"))
+    ratios = []
+    for r in (60.0, 120.0):
+        om, fm = g(n, r, "maf", "mae_pct"), g(n, r, "observer", "mae_pct")
+        if om and fm:
+            ratios.append(f"{r:g} s: {om / fm:.2f}x")
+    if ratios:
+        rows.append(("MAF-only DRA MAE / observer DRA MAE, 3000 rpm", THESIS_REAL["maf_ratio"], ", ".join(ratios)))
+    recs = {float(x["speed_rpm"]): x for x in d["recommended"]}
+    if recs:
+        txt = ", ".join(f"{s:g} rpm: {_f((x.get('observer') or {}).get('ramp_s'), '{:g} s')}"
+                        for s, x in sorted(recs.items()))
+        rows.append(("shortest observer ramp meeting RMSE < 1 %, MAE < 2 %", THESIS_REAL["min_ramp"], txt))
+    for a in d.get("asymmetric") or []:
+        o, m = a["observer"]["asymmetric"], a["maf"]["asymmetric"]
+        rows.append((f"asymmetric {a['ramp_up_s']:g} s up / {a['ramp_down_s']:g} s down, {a['speed_rpm']:g} rpm",
+                     THESIS_REAL["asymmetric"],
+                     f"observer {_verdict(o['rmse_pct'], o['mae_pct'])}; MAF-only {_verdict(m['rmse_pct'], m['mae_pct'])}"))
+    return rows
 
 
 #: the thesis's simulation results that the study can be held against (method.md 5)

@@ -149,7 +149,7 @@ def zenoh_gateway():
     """One gateway process for the session (tests reset it on open); loopback, a free port."""
     endpoint, cell_id = f"tcp/127.0.0.1:{free_port()}", f"test-{uuid.uuid4().hex[:8]}"
     gw = start_gateway_process(["-m", "cellctl.cli", "sim-gateway", "--listen", endpoint, "--cell-id", cell_id,
-                                "--pace", "max", "--seed", "1"], endpoint, cell_id)
+                                "--pace", "max", "--seed", "1", "--profile", "ideal"], endpoint, cell_id)
     try:
         yield gw
     finally:
