@@ -55,7 +55,7 @@ def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, 
         # the recording's metadata come from the engine file
         from adapters.sim import build_simulator, simulator_metadata
 
-        eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
+        eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed, profile)
         md = simulator_metadata(sim, eng)
         md["producer"] = "can"
         if can_channel is None:
@@ -63,7 +63,7 @@ def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, 
         return make_adapter("can", interface=can_interface, channel=can_channel, pace="realtime",
                             metadata=md), None
     if kind == "can":
-        return open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel)
+        return open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel, profile=profile)
     if kind == "zenoh":
         # the gateway serves its own engine (cellctl sim-gateway --engine): reset it to the
         # sweep's starting point; --engine here must name the same engine (limits, maps)
@@ -113,15 +113,16 @@ def _load_limits(path: Optional[Path], eng):
         raise UserError(f"--limits {path}: {where}: {err['msg']}") from None
 
 
-def open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, channel=None):
+def open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, channel=None, profile: str = "cell"):
     """A CAN cell on python-can's in-process ``virtual`` bus, served by the simulated-ECU
-    gateway (adapters.can.CanGateway) in this process: the whole CAN path end to end."""
+    gateway (adapters.can.CanGateway) in this process: the whole CAN path end to end.
+    ``profile``: realism of the simulated engine behind the gateway."""
     from adapters.base import make_adapter
     from adapters.can import CanGateway
     from adapters.sim import build_simulator, simulator_metadata
 
     channel = channel or f"cellctl-sweep-{id(object())}"
-    eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
+    eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed, profile)
     sim.reset(speed_rpm=speed_rpm, p_im_pa=p_im_pa)
     gateway = CanGateway(sim, interface="virtual", channel=channel).start()
     try:

@@ -26,7 +26,8 @@ def test_can_and_sim_recordings_have_the_same_channels_and_tracking(tmp_path):
     limits = LimitConfig.for_engine(eng)
     with make_adapter("sim", engine=eng, pace="max", seed=0, speed_rpm=3000.0, p_im_pa=30e3) as cell:
         sim_out = run_sweep(cell, sweep, limits=limits, out_path=tmp_path / "sim.mf4", metadata={}, engine=eng)
-    cell, stop = open_can_cell(None, 0, 3000.0, 30e3, "max", channel=f"test-can-{id(tmp_path)}")
+    cell, stop = open_can_cell(None, 0, 3000.0, 30e3, "max", channel=f"test-can-{id(tmp_path)}",
+                               profile=eng.profile)
     try:
         with cell:
             can_out = run_sweep(cell, sweep, limits=limits, out_path=tmp_path / "can.mf4", metadata={},
@@ -74,7 +75,7 @@ def test_zenoh_two_processes_records_the_same_channels(tmp_path):
                           t_high_s=2.0, dp_th_pa=10e3, p_ambient_pa=eng.ambient.p_amb_pa)
     endpoint, cell_id = f"tcp/127.0.0.1:{free_port()}", f"ctl-{uuid.uuid4().hex[:8]}"
     gw = start_gateway_process(["-m", "cellctl.cli", "sim-gateway", "--listen", endpoint, "--cell-id", cell_id,
-                                "--pace", "max", "--seed", "0"], endpoint, cell_id)
+                                "--pace", "max", "--seed", "0", "--profile", eng.profile], endpoint, cell_id)
     try:
         with make_adapter("zenoh", cell_id=cell_id, endpoint=endpoint, pace="max",
                           reset={"speed_rpm": 3000.0, "p_im_pa": 30e3}) as cell:

@@ -117,3 +117,16 @@ def test_a_journal_that_is_not_one(tmp_path, recording, content, command):
     line = one_line_error(cli(*argv), "journal.sqlite")
     assert "not a cellctl journal" in line
 
+
+
+@pytest.mark.parametrize("args", [("sim", "steady", "--profile", "real"),
+                                  ("validate", "--profile", "bogus", "--speeds", "3000", "--ramps", "3"),
+                                  ("sweep", "--profile", "Cel l", "--ramp", "3")])
+def test_an_unknown_simulator_profile_is_one_line(args):
+    one_line_error(cli(*args), "--profile must be one of cell, ideal")
+
+
+def test_an_unknown_profile_in_a_campaign_file_is_one_line(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text(CAMPAIGN.format(speed=3000).replace("[adapter]", '[engine]\nprofile = "real"\n[adapter]'))
+    one_line_error(cli("plan", f), "engine.profile")

@@ -249,8 +249,11 @@ def test_demo_command_end_to_end(tmp_path):
     assert last.startswith("report: ") and last.endswith("index.html"), last
     assert Path(last.removeprefix("report: ")).stat().st_size > 0
     j = Journal.open(tmp_path / "demo", readonly=True)
-    sweeps = j.sweeps()
-    assert len(sweeps) == 4 and all(s.status == "analysed" for s in sweeps)
+    # the quality gate may re-run a sweep with a longer ramp: the result of record per
+    # speed is the one nothing supersedes
+    sweeps = [s for s in j.sweeps() if s.superseded_by is None]
+    assert sorted(s.speed_rpm for s in sweeps) == [1500.0, 2000.0, 3000.0, 4500.0]
+    assert all(s.status == "analysed" for s in j.sweeps())
     for s in sweeps:
         obs = json.loads(Path(s.result_path).read_text())["result"]["errors"]["observer"]["dra"]
         assert obs["rmse_pct"] < 1.0 and obs["mae_pct"] < 2.0, (s.sweep_id, obs)
