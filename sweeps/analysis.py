@@ -209,6 +209,22 @@ def _grid(p_an: np.ndarray, cfg: AnalysisConfig) -> np.ndarray:
     return grid
 
 
+def _thermal_lag_curves(p_pa, eta, k_split, ts, grid, cfg: AnalysisConfig):
+    """The observer's eta_v referred to settled walls (sweeps.thermal_lag), and the fit.
+
+    ``k_split`` splits the analysed samples into up- (..k) and down-ramp (k..)."""
+    from sweeps.thermal_lag import correction_factor, identify_thermal_lag
+
+    is_up = np.zeros(p_pa.size, bool)
+    is_up[: k_split + 1] = True
+    is_down = ~is_up
+    is_down[k_split] = True
+    fit = identify_thermal_lag(p_pa, eta, is_up, is_down, ts, grid, min_coverage=cfg.min_bin_samples)
+    if not fit.applied:
+        return eta.copy(), fit
+    return eta / correction_factor(p_pa / 1e5, ts, fit), fit
+
+
 def _hysteresis(c) -> tuple[float, float]:
     """RMS and max of |up - down| / dra * 100 over the points both ramps cover [%]."""
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -275,6 +291,17 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
                                       min_coverage=cfg.min_bin_samples, local_fit=cfg.dra_local_fit)
             dra_curves[m] = c
             curves[m] = {"up": c.up, "down": c.down, "dra": c.dra}
+    if cfg.thermal_lag_correction:
+        tlc, fit = _thermal_lag_curves(sig["p_im_pa"][lo:hi], obs.eta["observer"][lo:hi], k, ts, grid, cfg)
+        obs.eta["observer_tlc"] = np.concatenate([obs.eta["observer"][:lo], tlc,
+                                                  obs.eta["observer"][hi:]])
+        dra_curves["observer_tlc"] = c_tlc = dra.dual_ramp_average(
+            p_an[: k + 1], tlc[: k + 1], p_an[k:], tlc[k:], grid,
+            min_coverage=cfg.min_bin_samples, local_fit=cfg.dra_local_fit)
+        curves["observer_tlc"] = {"up": c_tlc.up, "down": c_tlc.down, "dra": c_tlc.dra}
+        curves = {m: curves[m] for m in METHODS if m in curves}
+    else:
+        fit = None
     c0 = dra_curves["observer"]
     coverage = {"up": c0.coverage_up.astype(float), "down": c0.coverage_down.astype(float),
                 "dra": np.minimum(c0.coverage_up, c0.coverage_down).astype(float)}
@@ -289,7 +316,8 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
         hysteresis_maf_rms_pct=_hysteresis(dra_curves["maf"])[0],
         dra_coverage_fraction=float(c0.valid.mean()), innovations=innov, n_samples=int(hi - lo),
         duration_s=float(t[hi - 1] - t[lo]), t_split_s=float(t[lo + k]),
-        p_im_min_pa=float(p_an.min()), p_im_max_pa=float(p_an.max()))
+        p_im_min_pa=float(p_an.min()), p_im_max_pa=float(p_an.max()),
+        thermal_lag={} if fit is None else fit.to_dict())
 
     errors, ref_on_grid = {}, None
     if cfg.reference is not None:  # (8.5)-(8.7)

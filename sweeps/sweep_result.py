@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 #: estimates of eta_v compared throughout (method.md Sec. 5)
-METHODS: tuple[str, ...] = ("observer", "observer_uie", "maf", "actual")
+METHODS: tuple[str, ...] = ("observer", "observer_tlc", "observer_uie", "maf", "actual")
 #: parts of the sweep: single up-ramp, single down-ramp, dual-ramp average
 RAMPS: tuple[str, ...] = ("up", "down", "dra")
 #: the three AEKF filters of the chain, in series order
@@ -158,6 +158,11 @@ class AnalysisConfig:
     trim_edges_s : float
         Seconds dropped at each end of the recording before splitting (filter and
         AEKF start-up transients).
+    thermal_lag_correction : bool
+        Also give ``observer_tlc``: the observer's eta_v with the wall-lag model of
+        :mod:`sweeps.thermal_lag`, identified from the sweep's own up/down difference
+        (beyond the thesis). When the model is refused, ``observer_tlc`` equals
+        ``observer`` and ``quality.thermal_lag["reason"]`` says why.
     """
 
     filter_cutoff_hz: float | None = 2.0
@@ -181,6 +186,7 @@ class AnalysisConfig:
     aekf_smoother: bool = True
     reference: ReferenceCurve | None = None
     trim_edges_s: float = 1.0
+    thermal_lag_correction: bool = True
 
     def __post_init__(self) -> None:
         from sweeps.errors import SweepDefinitionError
@@ -296,6 +302,9 @@ class SweepQuality:
         Time of the maximum of p_im, where up- and down-ramp are split [s].
     p_im_min_pa, p_im_max_pa : float
         Range of filtered manifold pressure over the sweep [Pa].
+    thermal_lag : dict
+        The wall-lag model identified for the ``observer_tlc`` estimate
+        (:class:`sweeps.thermal_lag.ThermalLagFit` as a dict; empty when not run).
     """
 
     hysteresis_rms_pct: float = float("nan")
@@ -309,6 +318,7 @@ class SweepQuality:
     t_split_s: float = float("nan")
     p_im_min_pa: float = float("nan")
     p_im_max_pa: float = float("nan")
+    thermal_lag: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -321,8 +331,9 @@ class SweepQuality:
             k: InnovationStats(**{n: _float(v) for n, v in s.items()})
             for k, s in (d.get("innovations") or {}).items()
         }
+        kw["thermal_lag"] = dict(d.get("thermal_lag") or {})
         for k, v in list(kw.items()):
-            if k not in ("innovations", "n_samples"):
+            if k not in ("innovations", "n_samples", "thermal_lag"):
                 kw[k] = _float(v)
         kw["n_samples"] = int(kw.get("n_samples") or 0)
         return cls(**kw)

@@ -24,7 +24,8 @@ from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
 from cellctl.sim_reference import simulator_reference, simulator_sensor_config
 
-METHOD_LABELS = {"observer": "observer (AEKF)", "observer_uie": "observer (UIE)", "maf": "MAF-based",
+METHOD_LABELS = {"observer": "observer (AEKF)", "observer_tlc": "observer + thermal-lag corr.",
+                 "observer_uie": "observer (UIE)", "maf": "MAF-based",
                  "actual": "actual (truth)"}
 
 
@@ -96,6 +97,12 @@ def print_result(result, path: Path, note: str = "") -> None:
     hot = result.config.get("boost_hot_volume_m3") or 0.0
     t.add_row("boost volume", f"two zones, {hot * 1e3:.2f} l at t_c_out_k" if hot > 0 else "one zone (T2)")
     t.add_row("pre-filter cut-off", f"{_fmt(result.config.get('filter_cutoff_hz'), 'g')} Hz")
+    tl = result.quality.thermal_lag or {}
+    if tl:
+        t.add_row("thermal-lag correction", (
+            f"tau {tl['tau_s']:.1f} s, hysteresis {tl['hysteresis_rms_pct']:.2f} -> "
+            f"{tl['hysteresis_after_rms_pct']:.2f} % RMS" if tl.get("applied")
+            else f"not applied: {tl.get('reason') or '?'}"))
     for name, s in q.innovations.items():
         t.add_row(f"AEKF {name}: innovation z mean / var / lag-1",
                   f"{_fmt(s.mean, '.3f')} / {_fmt(s.variance, '.2f')} / {_fmt(s.lag1_autocorr, '.2f')}")

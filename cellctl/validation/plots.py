@@ -16,7 +16,7 @@ from pathlib import Path
 
 from cellctl.validation.study import METHODS, RAMPS
 
-_COLOURS = {"actual": "tab:green", "observer": "tab:blue", "observer_uie": "tab:purple",
+_COLOURS = {"actual": "tab:green", "observer": "tab:blue", "observer_tlc": "tab:cyan", "observer_uie": "tab:purple",
             "maf": "tab:red"}
 _STYLES = {"up": (":", "^"), "down": ("--", "v"), "dra": ("-", "o")}
 _LIMITS = {"rmse_pct": 1.0, "mae_pct": 2.0}

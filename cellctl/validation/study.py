@@ -4,7 +4,8 @@ against the simulator's steady-state reference (the thesis's chapter 8 as one co
 A *case* is one sweep: (speed, ramp time, smoothing[, a different down-ramp time]).
 Its outcome is the error table of :func:`sweeps.analysis.analyze_sweep`,
 ``errors[method][ramp] = {"rmse_pct", "mae_pct"}`` (method.md Sec. 5, (8.5)-(8.7)),
-for the four estimates ``actual | observer | observer_uie | maf`` on ``up | down | dra``.
+for the five estimates ``actual | observer | observer_tlc | observer_uie | maf`` on ``up | down | dra``
+(``observer_tlc``: the observer with the thermal-lag correction of :mod:`sweeps.thermal_lag`).
 
 The study is
 
@@ -34,7 +35,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-METHODS: tuple[str, ...] = ("actual", "observer", "observer_uie", "maf")
+METHODS: tuple[str, ...] = ("actual", "observer", "observer_tlc", "observer_uie", "maf")
 RAMPS: tuple[str, ...] = ("up", "down", "dra")
 KINDS: tuple[str, ...] = ("grid", "smoothing", "asymmetric", "extension")
 
@@ -295,7 +296,8 @@ class StudyReport:
     def to_dict(self) -> dict:
         from cellctl.validation.recommend import recommend, recommendations_to_dict
 
-        recs = recommend(self.rows, smoothing=self.config.recommend_smoothing())
+        recs = recommend(self.rows, smoothing=self.config.recommend_smoothing(),
+                         methods=("observer", "observer_tlc", "maf"))
         cfg = asdict(self.config)
         return {
             "engine": self.engine_name,

@@ -22,6 +22,15 @@ def single_ramp_mae(idx, speed, ramp_s, f, method, down=None):
     return None if any(x is None for x in v) else max(v)
 
 
+def _ramp_or_more(rec: Mapping | None) -> str:
+    """A recommendation's ramp [s], "> longest tested" when none passed, "-" when absent."""
+    if not rec:
+        return "-"
+    if rec.get("ramp_s") is not None:
+        return _f(rec["ramp_s"], "{:g}")
+    return f"> {max(rec.get('tested_ramps_s') or [0]):g}"
+
+
 def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     from rich import box
     from rich.console import Console
@@ -41,10 +50,11 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
                     "error vs steady state [%]", box=box.SIMPLE_HEAD, padding=(0, 1))
     t.add_column("rpm", justify="right")
     t.add_column("ramp s", justify="right")
-    for m in ("act", "obs", "UIE", "MAF"):
+    for m in ("act", "obs", "TLC", "UIE", "MAF"):
         t.add_column(f"{m}\nRMSE", justify="right")
         t.add_column(f"{m}\nMAE", justify="right")
     t.add_column("obs\nDRA", justify="right")
+    t.add_column("TLC\nDRA", justify="right")
     s1 = Table(title="Single ramps: MAE [%] of observer and MAF-based eta_v, and MAF / observer",
                box=box.SIMPLE_HEAD, padding=(0, 1))
     for col in ("rpm", "ramp s", "obs\nup", "obs\ndown", "MAF\nup", "MAF\ndown", "MAF/obs\nup",
@@ -55,13 +65,16 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
                  and float(c["case"]["smoothing"]) == f}
     for speed, ramp in sorted(set(grid) | set(failed_at)):
         if (speed, ramp) in failed_at and (speed, ramp) not in grid:
-            t.add_row(f"{speed:g}", f"{ramp:g}", "[red]failed[/]", *[""] * 8)
+            t.add_row(f"{speed:g}", f"{ramp:g}", "[red]failed[/]", *[""] * 11)
             continue
         g = lambda m, meas, rr="dra": idx.get((speed, ramp, f, None, m, rr), {}).get(meas)  # noqa: E731
-        cells = [_f(g(m, meas)) for m in ("actual", "observer", "observer_uie", "maf")
+        cells = [_f(g(m, meas)) for m in ("actual", "observer", "observer_tlc", "observer_uie", "maf")
                  for meas in ("rmse_pct", "mae_pct")]
         ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"))
-        t.add_row(f"{speed:g}", f"{ramp:g}", *cells, "[green]pass[/]" if ok else "[red]fail[/]")
+        ok_tlc = passes(g("observer_tlc", "rmse_pct"), g("observer_tlc", "mae_pct"))
+        verdict = lambda v: "[green]pass[/]" if v else "[red]fail[/]"  # noqa: E731
+        t.add_row(f"{speed:g}", f"{ramp:g}", *cells, verdict(ok),
+                  verdict(ok_tlc) if g("observer_tlc", "mae_pct") is not None else "-")
         o_up, o_dn = g("observer", "mae_pct", "up"), g("observer", "mae_pct", "down")
         m_up, m_dn = g("maf", "mae_pct", "up"), g("maf", "mae_pct", "down")
         ratio = lambda a, b: "-" if not a or b is None else f"{b / a:.1f}x"  # noqa: E731
@@ -76,7 +89,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     t = Table(title="Recommended ramp time (DRA meets RMSE < 1 %, MAE < 2 %) and what one sweep saves",
               box=box.SIMPLE_HEAD, padding=(0, 1))
     for col in ("rpm", "observer\nramp s", "sweep s", "saved vs\nsteady", "saved vs\nslow dual",
-                "saved vs\nslow single", "MAF-only\nramp s"):
+                "saved vs\nslow single", "MAF-only\nramp s", "obs + TLC\nramp s"):
         t.add_column(col, justify="right")
     notes = []
     for rec in d["recommended"]:
@@ -85,8 +98,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         pct = lambda k: (f"{s[k]['saving_pct']:.1f} %" if k in s else "-")  # noqa: E731
         t.add_row(f"{rec['speed_rpm']:g}", _f(o.get("ramp_s"), "{:g}"), _f(o.get("sweep_s"), "{:g}"),
                   pct("steady_state"), pct("slow_dual"), pct("slow_single"),
-                  _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None
-                  else f"> {max(m.get('tested_ramps_s') or [0]):g}")
+                  _ramp_or_more(m), _ramp_or_more(rec.get("observer_tlc")))
         for who, r in (("observer", o), ("MAF-only", m)):
             if r.get("note"):
                 notes.append(f"{rec['speed_rpm']:g} rpm, {who}: {r['note']}")
@@ -221,15 +233,18 @@ def markdown_report(d: Mapping) -> str:
                    and float(r["smoothing"]) == f})
     out = [f"Engine `{d['engine']}`, {(d.get('config') or {}).get('profile', 'ideal')} profile, smoothing {f:g}. Errors of eta_v against the simulator's "
            "steady state [%], RMSE / MAE (MAE = max |e|, (8.7)).", "",
-           "| rpm | ramp s | actual DRA | observer DRA | UIE DRA | MAF DRA | observer up / down MAE "
-           "| MAF up / down MAE | observer DRA |",
-           "|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+           "| rpm | ramp s | actual DRA | observer DRA | observer + TLC DRA | UIE DRA | MAF DRA "
+           "| observer up / down MAE | MAF up / down MAE | observer DRA | observer + TLC DRA |",
+           "|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|:---:|"]
     for n, r in grid:
         pair = lambda m: f"{_f(g(n, r, m, 'rmse_pct'))} / {_f(g(n, r, m, 'mae_pct'))}"  # noqa: E731
         ud = lambda m: f"{_f(g(n, r, m, 'mae_pct', 'up'))} / {_f(g(n, r, m, 'mae_pct', 'down'))}"  # noqa: E731
         ok = passes(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"))
-        out.append(f"| {n:g} | {r:g} | {pair('actual')} | {pair('observer')} | {pair('observer_uie')} "
-                   f"| {pair('maf')} | {ud('observer')} | {ud('maf')} | {'pass' if ok else 'fail'} |")
+        ok_tlc = passes(g(n, r, "observer_tlc", "rmse_pct"), g(n, r, "observer_tlc", "mae_pct"))
+        tlc_verdict = "-" if g(n, r, "observer_tlc", "mae_pct") is None else ("pass" if ok_tlc else "fail")
+        out.append(f"| {n:g} | {r:g} | {pair('actual')} | {pair('observer')} | {pair('observer_tlc')} "
+                   f"| {pair('observer_uie')} | {pair('maf')} | {ud('observer')} | {ud('maf')} "
+                   f"| {'pass' if ok else 'fail'} | {tlc_verdict} |")
     failed = [c for c in d["cases"] if c["failure"]]
     if failed:
         out += ["", "Failed sweeps (no figures):", ""]
@@ -241,8 +256,8 @@ def markdown_report(d: Mapping) -> str:
     out += ["", "Recommended ramp time: shortest tested ramp whose DRA meets RMSE < 1 % and MAE < 2 % "
             "(and every longer one does too); one sweep = 2 x 10 s low hold + 10 s high hold + 2 ramps.", "",
             "| rpm | observer ramp s | sweep s | saved vs 60 x 120 s steady state | vs dual slow ramp (20 min) "
-            "| vs single slow ramp | MAF-only ramp s |",
-            "|---:|---:|---:|---:|---:|---:|---:|"]
+            "| vs single slow ramp | MAF-only ramp s | observer + TLC ramp s |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|"]
     notes = []
     for rec in d["recommended"]:
         o, m = rec.get("observer") or {}, rec.get("maf") or {}
@@ -251,7 +266,8 @@ def markdown_report(d: Mapping) -> str:
         maf = _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None \
             else f"> {max(m.get('tested_ramps_s') or [0]):g}"
         out.append(f"| {rec['speed_rpm']:g} | {_f(o.get('ramp_s'), '{:g}')} | {_f(o.get('sweep_s'), '{:g}')} "
-                   f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {maf} |")
+                   f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {maf} "
+                   f"| {_ramp_or_more(rec.get('observer_tlc'))} |")
         for who, r in (("observer", o), ("MAF-only", m)):
             if r.get("note"):
                 notes.append(f"- {rec['speed_rpm']:g} rpm, {who}: {r['note']}")
@@ -344,6 +360,11 @@ def real_engine_comparison(d: Mapping) -> list[tuple[str, str, str]]:
         txt = ", ".join(f"{s:g} rpm: {_f((x.get('observer') or {}).get('ramp_s'), '{:g} s')}"
                         for s, x in sorted(recs.items()))
         rows.append(("shortest observer ramp meeting RMSE < 1 %, MAE < 2 %", THESIS_REAL["min_ramp"], txt))
+        tlc = ", ".join(f"{s:g} rpm: {_ramp_or_more(x.get('observer_tlc'))} s" for s, x in sorted(recs.items())
+                        if x.get("observer_tlc"))
+        if tlc:
+            rows.append(("the same with the thermal-lag correction (beyond the thesis, sweeps.thermal_lag)",
+                         "(further work: Sec. 9.4.3, 10.3)", tlc))
     for a in d.get("asymmetric") or []:
         o, m = a["observer"]["asymmetric"], a["maf"]["asymmetric"]
         rows.append((f"asymmetric {a['ramp_up_s']:g} s up / {a['ramp_down_s']:g} s down, {a['speed_rpm']:g} rpm",

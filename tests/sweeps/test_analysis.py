@@ -98,7 +98,7 @@ def test_no_reference_no_errors_and_no_truth_no_actual(fast_noisy_sweep):
     df.attrs = fast_noisy_sweep.attrs
     res = analyze_sweep(df)
     assert res.errors == {} and res.reference is None
-    assert "actual" not in res.curves and res.methods == ("observer", "observer_uie", "maf")
+    assert "actual" not in res.curves and res.methods == ("observer", "observer_tlc", "observer_uie", "maf")
 
 
 def test_dra_resamples_by_local_line_by_default(fast_noisy_sweep, result):

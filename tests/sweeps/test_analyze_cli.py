@@ -28,7 +28,7 @@ def test_analyze_json_has_curves_for_every_method(capsys, mf4):
     code, out, err = run(capsys, "analyze", str(path), "--json")
     assert code == 0, err
     d = json.loads(out)
-    assert set(d["curves"]) == {"p_im_pa", "observer", "observer_uie", "maf", "actual"}
+    assert set(d["curves"]) == {"p_im_pa", "observer", "observer_tlc", "observer_uie", "maf", "actual"}
     assert set(d["curves"]["observer"]) == {"up", "down", "dra"}
     assert len(d["curves"]["observer"]["dra"]) == len(d["curves"]["p_im_pa"])
     assert d["errors"] == {}  # not a simulator recording: no steady-state reference
@@ -86,7 +86,7 @@ def test_analyze_simulator_recording_reports_errors_against_its_steady_state(cap
     code, out, err = run(capsys, "analyze", str(simulated_mf4), "--json")
     assert code == 0, err
     d = json.loads(out)
-    assert set(d["errors"]) == {"observer", "observer_uie", "maf", "actual"}
+    assert set(d["errors"]) == {"observer", "observer_tlc", "observer_uie", "maf", "actual"}
     for method, by_ramp in d["errors"].items():
         assert set(by_ramp) == {"up", "down", "dra"}
         for e in by_ramp.values():

@@ -7,7 +7,7 @@ from cellctl.validation.study import METHODS, RAMPS, CaseResult, StudyCase
 
 #: error scale [% x s] per method: RMSE = K / ramp_s, MAE = 2.5 K / ramp_s on the DRA;
 #: single ramps 3x worse. observer: RMSE < 1 % from ramp > 10 s, MAE < 2 % from > 12.5 s.
-K = {"actual": 1.0, "observer": 10.0, "observer_uie": 15.0, "maf": 100.0}
+K = {"actual": 1.0, "observer": 10.0, "observer_tlc": 4.0, "observer_uie": 15.0, "maf": 100.0}
 
 
 def fake_case(case: StudyCase) -> CaseResult:

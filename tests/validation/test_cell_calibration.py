@@ -49,3 +49,10 @@ def test_maf_only_dra_is_almost_as_good_as_the_observer_on_symmetric_ramps():
 
 def test_the_ideal_profile_still_passes_at_30_s_as_the_thesis_simulation_did():
     assert _passes(_case(3000, 30, profile="ideal"))
+
+
+def test_the_thermal_lag_correction_passes_at_10_s_where_the_observer_needs_60_s():
+    # issue "beyond the thesis": at least 2x shorter at 3000 rpm with sensor channels only
+    res = _case(3000, 10)
+    assert not _passes(res, "observer")
+    assert _passes(res, "observer_tlc")

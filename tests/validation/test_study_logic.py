@@ -210,7 +210,7 @@ def test_markdown_report_has_every_table_and_the_failures():
     from cellctl.validation.tables import markdown_report
 
     rep = st.run_study(st.StudyConfig(speeds_rpm=(3000,), ramps_s=(3, 10, 30), extend_max_s=0,
-                                      workers=1), case_fn=failing_case)
+                                      workers=1, profile="ideal"), case_fn=failing_case)
     md = markdown_report(json.loads(json.dumps(rep.to_dict())))
     assert "| 3000 | 30 | " in md and "| pass |" in md
     assert "Failed sweeps" in md and "controller lost track" in md
