@@ -88,12 +88,9 @@ def limit_config_for(campaign: Campaign, engine):
     ``LimitConfig.for_engine`` reads the engine file's own limits (p_im, boost, turbo
     speed, exhaust temperature); a value in the campaign's ``[limits]`` replaces the
     engine's, graded as there: warn 4 % below, abort at the limit, and for pressures
-    stop the campaign 12 % above it.
+    stop the campaign 12 % above it, with each limit's persistence (docs/limits.md).
     """
-    from cellctl.control.limits import LimitConfig, Threshold
-
-    def graded(limit: float, stop: bool) -> Threshold:
-        return Threshold(warn=0.96 * limit, abort_sweep=limit, stop_campaign=1.12 * limit if stop else None)
+    from cellctl.control.limits import LimitConfig, Threshold, engine_threshold
 
     lim = campaign.limits
     over = {}
@@ -102,7 +99,7 @@ def limit_config_for(campaign: Campaign, engine):
                              ("n_tc_max_rpm", lim.n_tc_max_rpm, False),
                              ("t_em_max_k", lim.t_em_max_k, False)):
         if value is not None:
-            over[key] = graded(value, stop)
+            over[key] = engine_threshold(key, value, 1.12 if stop else None)
     if lim.stale_timeout_s is not None:
         over["stale_s"] = Threshold(warn=0.2 * lim.stale_timeout_s, abort_sweep=lim.stale_timeout_s)
     return LimitConfig.for_engine(engine, **over)

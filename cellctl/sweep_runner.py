@@ -13,7 +13,9 @@
 4. **write**: the MDF4 file (:mod:`cellctl.recorder`), tracking figures in the metadata.
 
 Every period, in every phase, before any command is computed: the limit monitor
-checks the measurement, and ``should_abort()`` is polled. A severe trip (abort_sweep
+checks the measurement (with the actuator demands in force, for the actuator-response
+limits, and in a closed-loop sweep phase the p_im target, for the tracking limit), and
+``should_abort()`` is polled. A severe trip (abort_sweep
 or stop_campaign) sends the safe state *in the same period* and ends the attempt as
 ``"failed"``; a reason from ``should_abort`` sends the safe state and ends it as
 ``"aborted"`` (the daemon re-runs it). Only a complete sweep is written to
@@ -160,13 +162,17 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
         if on_progress is not None:
             on_progress(frac, ph)
 
-    def guard(m, record=None) -> None:
+    demand_in_force: dict[str, float] = {}  # the last command sent: what the actuators should show
+    p_range_pa = sweep.p_max_pa - sweep.p_min_pa
+
+    def guard(m, record=None, p_im_target_pa=None) -> None:
         """Limits and operator first, every period: react before computing any command.
 
         ``record`` stores the measurement that ended the attempt (sweep phase), so the
-        recording shows what tripped.
+        recording shows what tripped. ``p_im_target_pa`` (closed-loop sweep phase) arms
+        the tracking limit; the demand in force arms the actuator-response limits.
         """
-        monitor.check(m)
+        monitor.check(m, demand=demand_in_force, p_im_target_pa=p_im_target_pa, p_range_pa=p_range_pa)
         if monitor.tripped is not None and monitor.tripped.reaction is not Reaction.WARN:
             adapter.safe_state()
             if record is not None:
@@ -206,7 +212,7 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
                 p_amb = amb if t_rel == 0.0 else p_amb + 0.02 * (amb - p_amb)
                 if hasattr(ctrl, "p_ambient_pa"):
                     ctrl.p_ambient_pa = p_amb
-            _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt)
+            _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt, demand=demand_in_force)
             if t_rel >= next_progress:
                 progress(0.0, phase)
                 next_progress += PROGRESS_EVERY_S
@@ -240,10 +246,12 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
 
             ctrl.set_schedule(schedule)
         while True:
-            guard(m, record_last)
-            v = m.values
             t_rel = m.time_s - t0
-            p_tgt, p_boost = _apply(adapter, ctrl, sweep, float(target_at(sweep, t_rel)), p_amb, v, dt, t_rel)
+            p_now = float(target_at(sweep, t_rel))
+            # the open-loop law is known not to track (thesis 7.3.1): its actuators are watched
+            guard(m, record_last, p_now if controller == "closed" else None)
+            v = m.values
+            p_tgt, p_boost = _apply(adapter, ctrl, sweep, p_now, p_amb, v, dt, t_rel, demand=demand_in_force)
             row = dict(v)
             row["p_im_target_pa"], row["p_boost_target_pa"] = p_tgt, p_boost
             buf.append(t_rel, row)
@@ -316,13 +324,16 @@ def _checkpoint(buf, out_path: Path, sweep, metadata) -> None:
 
 
 def _apply(adapter, ctrl, sweep, p_tgt: float, p_amb: float, values, dt: float,
-           t_s: float | None = None) -> tuple[float, float]:
+           t_s: float | None = None, demand: dict | None = None) -> tuple[float, float]:
+    """Compute and send one command; ``demand`` (if given) is updated with what was sent."""
     from adapters.base import ActuatorCommand
 
     p_boost = float(boost_target(p_tgt, sweep.dp_th_pa, p_amb))
     th, wg = ctrl.step(p_tgt, p_boost, sweep.speed_rpm, values, dt, t_s)
     adapter.apply(ActuatorCommand(speed_demand_rpm=sweep.speed_rpm, throttle_deg=th, wastegate=wg,
                                   ivo_deg=sweep.ivo_deg, evc_deg=sweep.evc_deg))
+    if demand is not None:
+        demand["throttle_deg"], demand["wastegate"] = float(th), float(wg)
     return p_tgt, p_boost
 
 

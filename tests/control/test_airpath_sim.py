@@ -97,17 +97,62 @@ def _trip_checks(out, spy, limit):
 
 
 def test_wastegate_stuck_closed_overboost_trips_to_safe_state(engine, tmp_path):
+    """The overboost limit on its own (actuator-response limit off): a real overpressure
+    trips once it persisted (50 ms: 5 samples at 100 Hz), safe state in that period."""
+    from cellctl.control.limits import Threshold
+    from simulator import FaultSpec
+
+    sweep = sweep_for(engine, 3000.0, 10.0, hold=2.0)
+    limits = LimitConfig.for_engine(engine, wastegate_follow=Threshold())
+    out, spy = run(engine, sweep, tmp_path, faults=(FaultSpec(kind="wastegate_stuck_closed", start_s=3.0),),
+                   limits=limits)
+    trip = _trip_checks(out, spy, "p_boost_max_pa")
+    assert trip.channel == "p2_pa" and trip.value > limits.p_boost_max_pa.abort_sweep
+    # detected once the persistence is met: the five samples before were all over the limit,
+    # every earlier one within it
+    reads = [e[1] for e in spy.log if e[0] == "read"]
+    over = [m.values["p2_pa"] > trip.threshold for m in reads]
+    first_over = over.index(True)
+    assert len(reads) - 1 - first_over <= 5 and all(over[first_over:])
+    assert spy.inner.last_command.wastegate == 1.0 and spy.inner.last_command.throttle_deg == spy.inner.safe.idle_throttle_deg
+    assert out.recording_path.name == "s.failed.mf4"
+
+
+def test_wastegate_stuck_closed_is_caught_as_an_actuator_fault_before_it_overboosts(engine, tmp_path):
     from simulator import FaultSpec
 
     sweep = sweep_for(engine, 3000.0, 10.0, hold=2.0)
     out, spy = run(engine, sweep, tmp_path, faults=(FaultSpec(kind="wastegate_stuck_closed", start_s=3.0),))
-    trip = _trip_checks(out, spy, "p_boost_max_pa")
-    assert trip.channel == "p2_pa" and trip.value > LimitConfig.for_engine(engine).p_boost_max_pa.abort_sweep
-    # every earlier measurement was within the abort limit: detected on the first sample over
+    trip = _trip_checks(out, spy, "wastegate_follow")
+    assert "does not follow its demand" in trip.reason
     reads = [e[1] for e in spy.log if e[0] == "read"]
-    assert all(m.values["p2_pa"] <= trip.threshold for m in reads[:-1])
-    assert spy.inner.last_command.wastegate == 1.0 and spy.inner.last_command.throttle_deg == spy.inner.safe.idle_throttle_deg
-    assert out.recording_path.name == "s.failed.mf4"
+    assert all(m.values["p2_pa"] < LimitConfig.for_engine(engine).p_boost_max_pa.warn for m in reads)
+
+
+@pytest.mark.parametrize("fault", ["stuck_actuator:wastegate@15", "stuck_actuator:throttle_deg@25"])
+def test_stuck_actuator_fails_the_attempt_with_the_reason(engine, tmp_path, fault):
+    """Issue 12 item 7: a stuck wastegate (15 s) or throttle (25 s) recorded a "good" sweep."""
+    from simulator import FaultSpec
+
+    head, start = fault.split("@")
+    kind, channel = head.split(":")
+    sweep = sweep_for(engine, 3000.0, 10.0, hold=10.0)
+    out, spy = run(engine, sweep, tmp_path, faults=(FaultSpec(kind=kind, channel=channel, start_s=float(start)),))
+    limit = {"wastegate": "wastegate_follow", "throttle_deg": "throttle_follow_deg"}[channel]
+    trip = _trip_checks(out, spy, limit)
+    assert "actuator stuck" in trip.reason and trip.time_s < float(start) + 10.0
+
+
+def test_stuck_throttle_without_position_feedback_fails_on_tracking(engine, tmp_path):
+    """A cell that reports no throttle position: the tracking limit sees the effect."""
+    from cellctl.control.limits import Threshold
+    from simulator import FaultSpec
+
+    sweep = sweep_for(engine, 3000.0, 10.0, hold=10.0)
+    limits = LimitConfig.for_engine(engine, throttle_follow_deg=Threshold(), wastegate_follow=Threshold())
+    out, spy = run(engine, sweep, tmp_path, limits=limits,
+                   faults=(FaultSpec(kind="stuck_actuator", channel="throttle_deg", start_s=25.0),))
+    assert out.status == "failed" and "tracking_error_pct" in out.reason, out.reason
 
 
 @pytest.mark.parametrize("kind, channel", [("freeze", "p_im_pa"), ("dropout", "p2_pa")])

@@ -126,11 +126,11 @@ def test_speed_deviation_armed_only_after_demand_settles():
     mon = LimitMonitor(cfg)
     # demand steps from 1000 to 3000 at k=0; speed follows slowly over 0.8 s: no trip
     ms = list(stream(300, speed_demand_rpm=3000.0,
-                     speed_rpm=lambda k: min(3000.0, 1000.0 + 25.0 * k)))
+                     speed_rpm=lambda k: min(3000.0, 1000.0 + 25.0 * k) + 0.1 * (k % 3)))
     assert run(mon, ms) == []
     # the dyno loses speed while the demand is steady: trip
     mon2 = LimitMonitor(cfg)
-    ms = list(stream(300, speed_rpm=lambda k: 3000.0 - (0 if k < 150 else 400.0 + k * 1e-3)))
+    ms = list(stream(300, speed_rpm=lambda k: 3000.0 - (0.1 * (k % 3) if k < 150 else 400.0 + k * 1e-3)))
     run(mon2, ms)
     assert mon2.tripped is not None and mon2.tripped.limit == "speed_deviation_rpm"
 

@@ -293,7 +293,10 @@ def test_overboost_trip_fails_the_sweep_and_on_trip_decides_the_campaign(tmp_pat
     d.prepare()
     assert d.run() == outcome
     first = d.journal.sweeps()[0]
-    assert first.status == "failed" and first.reason.startswith("limit trip: p_boost_max_pa abort_sweep")
+    # the stuck wastegate is caught as an actuator fault (it does not follow its demand)
+    # before it can overboost
+    assert first.status == "failed" and first.reason.startswith(("limit trip: p_boost_max_pa abort_sweep",
+                                                                 "limit trip: wastegate_follow abort_sweep"))
     assert [a.outcome for a in d.journal.attempts(first.sweep_id)] == ["failed"]  # not re-run
     assert any(k == "limit_trip" and data.get("reaction") == "abort_sweep" for k, data in events)
     second = d.journal.sweeps()[1].status
