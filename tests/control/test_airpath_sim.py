@@ -185,3 +185,17 @@ def test_feedforward_learnt_from_a_recorded_sweep_tracks_fast_ramps(engine, tmp_
     assert learnt.status == bare.status == "recorded"
     assert learnt.tracking["rms_error_pct"] < 2.0
     assert bare.tracking["rms_error_pct"] > 2 * learnt.tracking["rms_error_pct"]
+
+
+@pytest.mark.parametrize("kind, channel", [("dropout", "t_em_k"), ("freeze", "t_em_k"),
+                                           ("dropout", "n_tc_rpm"), ("freeze", "n_tc_rpm")])
+def test_dead_exhaust_or_turbo_speed_sensor_fails_the_sweep(engine, tmp_path, kind, channel):
+    """Issue 12 item 6: `cellctl sweep --speed 3000 --ramp 10 --fault dropout:t_em_k@25`
+    recorded a good sweep with t_em NaN for more than half of it."""
+    from simulator import FaultSpec
+
+    sweep = sweep_for(engine, 3000.0, 10.0, hold=10.0)
+    out, spy = run(engine, sweep, tmp_path, faults=(FaultSpec(kind=kind, channel=channel, start_s=25.0),))
+    trip = _trip_checks(out, spy, "_s abort_sweep")
+    assert trip.channel == channel and "cannot be judged" in trip.reason
+    assert 25.0 < trip.time_s <= 25.0 + 0.55

@@ -175,3 +175,118 @@ def test_noise_at_the_warning_threshold_warns_once():
     mon = LimitMonitor(LimitConfig(p_im_max_pa=Threshold(warn=1.5e5, abort_sweep=3e5)))
     evs = run(mon, stream(200, p_im_pa=lambda k: 1.5e5 + (400.0 if k % 2 else -400.0)))
     assert len(evs) == 1
+
+
+# ---------------------------------------------------------------- issue 12 item 6: dead limit sensors
+DEAD = {
+    "nan": lambda m, ch: m.values.__setitem__(ch, float("nan")),
+    "missing": lambda m, ch: m.values.pop(ch),
+    "flagged_stale": lambda m, ch: m.quality.__setitem__(ch, "stale"),
+    "frozen": lambda m, ch: m.values.__setitem__(ch, 1234.5),
+}
+
+
+@pytest.mark.parametrize("how", sorted(DEAD))
+@pytest.mark.parametrize("channel, limit", [("t_em_k", "t_em_max_k"), ("n_tc_rpm", "n_tc_max_rpm"),
+                                            ("p_im_pa", "p_im_max_pa"), ("p2_pa", "p_boost_max_pa"),
+                                            ("speed_rpm", "speed_deviation_rpm")])
+def test_a_dead_limit_sensor_fails_the_attempt_never_switches_its_limit_off(channel, limit, how):
+    # even with no channel configured for the health checks, a limit's own channel is watched
+    cfg = LimitConfig(stale_channels=(), frozen_channels=(), frozen_slow_channels=())
+    mon = LimitMonitor(cfg)
+    ms = list(stream(400))
+    for m in ms[100:]:
+        DEAD[how](m, channel)
+    run(mon, ms)
+    assert mon.tripped is not None and mon.tripped.reaction is Reaction.ABORT_SWEEP, how
+    assert mon.tripped.channel == channel and mon.tripped.limit in ("stale_s", "frozen_s", "frozen_slow_s")
+    assert f"{limit} cannot be judged" in mon.tripped.reason
+    assert mon.tripped.time_s <= 1.0 + 0.51 + 1e-9  # within the freeze window (the longest check)
+
+
+def test_exhaust_thermocouple_has_a_longer_freeze_window():
+    mon = LimitMonitor(LimitConfig())
+    ms = list(stream(400))
+    for m in ms[100:]:
+        m.values["t_em_k"] = 1000.0
+    run(mon, ms)
+    assert mon.tripped.limit == "frozen_slow_s" and mon.tripped.time_s == pytest.approx(3.01)
+
+
+def test_a_disabled_limit_does_not_need_its_sensor():
+    mon = LimitMonitor(LimitConfig(t_em_max_k=Threshold(), frozen_slow_channels=()))
+    ms = list(stream(300))
+    for m in ms[50:]:
+        m.values["t_em_k"] = float("nan")
+    assert run(mon, ms) == [] and mon.tripped is None
+
+
+# ---------------------------------------------------------------- issue 12 item 8: persistence
+def test_a_single_sample_glitch_does_not_trip_but_a_lasting_exceedance_does():
+    cfg = LimitConfig()  # p_im: stop at 280 kPa, persistence 50 ms, immediate 312.5 kPa
+    spike = LimitMonitor(cfg)
+    # +60 kPa for one 10 ms sample on 225 kPa: beyond the stop level, below the immediate one
+    evs = run(spike, stream(200, p_im_pa=lambda k: 2.25e5 + k + (0.6e5 if k == 100 else 0.0)))
+    assert spike.tripped is None and evs == []
+    real = LimitMonitor(cfg)
+    run(real, stream(200, p_im_pa=lambda k: 2.0e5 + (0.9e5 + k if k >= 100 else k)))
+    assert real.tripped.reaction is Reaction.STOP_CAMPAIGN
+    # 5 samples of 10 ms beyond the threshold: reacts on the 5th, not the first
+    assert real.tripped.time_s == pytest.approx(1.04) and "for 0.05 s" in real.tripped.reason
+
+
+def test_a_chattering_exceedance_reacts_like_a_steady_one():
+    mon = LimitMonitor(LimitConfig(p_im_max_pa=Threshold(abort_sweep=2.5e5, persist_s=0.05)))
+    run(mon, stream(300, p_im_pa=lambda k: 2.6e5 if k >= 100 and k % 2 else 2.4e5 + k))
+    assert mon.tripped is not None and mon.tripped.time_s < 1.15
+
+
+def test_beyond_the_immediate_level_the_limit_reacts_at_once():
+    mon = LimitMonitor(LimitConfig())
+    run(mon, stream(200, p_im_pa=lambda k: 3.2e5 if k == 100 else 2.0e5 + k))
+    assert mon.tripped.reaction is Reaction.STOP_CAMPAIGN and mon.tripped.time_s == pytest.approx(1.0)
+    assert "immediate" in mon.tripped.reason
+
+
+def test_engine_limits_carry_the_persistence_of_each_limit():
+    class Lim:
+        p_im_max_pa, boost_max_pa, turbo_speed_max_rpm, t_exhaust_max_k = 2.3e5, 2.5e5, 2.4e5, 1300.0
+
+    class Eng:
+        limits = Lim()
+
+    cfg = LimitConfig.for_engine(Eng())
+    assert cfg.p_im_max_pa.persist_s == 0.05 and cfg.p_im_max_pa.immediate == pytest.approx(1.25 * 2.3e5)
+    assert cfg.t_em_max_k.persist_s == 0.5 and cfg.t_em_max_k.immediate is None
+
+
+def test_thresholds_refuse_booleans_and_non_finite_values():
+    for bad in ({"abort_sweep": True}, {"warn": float("nan")}, {"stop_campaign": float("inf")},
+                {"persist_s": -1.0}, {"abort_sweep": 1.0, "immediate": 0.5}):
+        with pytest.raises(ValidationError):
+            Threshold(**bad)
+
+
+# ---------------------------------------------------------------- issue 12 item 7: actuator response
+def _follow(mon, demand, position, n=200, start=50):
+    for m in stream(n):
+        k = round(m.time_s / 0.01)
+        m.values["throttle_deg"] = position(k) if k >= start else demand
+        mon.check(m, demand={"throttle_deg": demand, "wastegate": m.values.get("wastegate", 0.5)})
+
+
+def test_an_actuator_that_does_not_follow_its_demand_fails_the_attempt():
+    mon = LimitMonitor(LimitConfig())
+    _follow(mon, 20.0, lambda k: 12.0)
+    assert mon.tripped.limit == "throttle_follow_deg" and "actuator stuck" in mon.tripped.reason
+    assert mon.tripped.time_s == pytest.approx(0.99)  # 0.5 s after it stopped following
+    lagging = LimitMonitor(LimitConfig())  # a normal lag of 0.2 s after a step is no fault
+    _follow(lagging, 20.0, lambda k: 12.0 if k < 70 else 20.0)
+    assert lagging.tripped is None
+
+
+def test_persistent_tracking_error_fails_the_attempt():
+    mon = LimitMonitor(LimitConfig())
+    for m in stream(400):
+        mon.check(m, p_im_target_pa=1.0e5 + (0.5e5 if m.time_s >= 1.0 else 0.0), p_range_pa=1.5e5)
+    assert mon.tripped.limit == "tracking_error_pct" and mon.tripped.time_s == pytest.approx(2.99)
