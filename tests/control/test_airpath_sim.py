@@ -198,4 +198,4 @@ def test_dead_exhaust_or_turbo_speed_sensor_fails_the_sweep(engine, tmp_path, ki
     out, spy = run(engine, sweep, tmp_path, faults=(FaultSpec(kind=kind, channel=channel, start_s=25.0),))
     trip = _trip_checks(out, spy, "_s abort_sweep")
     assert trip.channel == channel and "cannot be judged" in trip.reason
-    assert 25.0 < trip.time_s <= 25.0 + 0.55
+XX
