@@ -198,4 +198,6 @@ def test_dead_exhaust_or_turbo_speed_sensor_fails_the_sweep(engine, tmp_path, ki
     out, spy = run(engine, sweep, tmp_path, faults=(FaultSpec(kind=kind, channel=channel, start_s=25.0),))
     trip = _trip_checks(out, spy, "_s abort_sweep")
     assert trip.channel == channel and "cannot be judged" in trip.reason
-XX
+    # dropout: stale after 0.25 s; freeze: the adapter flags it stale after 0.5 s (or the
+    # monitor's own freeze window, 2 s for the thermocouple)
+    assert 25.0 < trip.time_s <= 25.0 + 2.05
