@@ -36,7 +36,7 @@ def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
 
             try:
                 opts["faults"] = tuple(FaultSpec(**f) if isinstance(f, dict) else f for f in faults)
-            except TypeError as exc:
+            except (TypeError, ValueError) as exc:
                 raise UserError(f"adapter.options.faults: {exc}") from None
         if first_speed_rpm is not None:
             opts.setdefault("speed_rpm", first_speed_rpm)

@@ -332,7 +332,7 @@ class Daemon:
                                        first.speed_rpm if first is not None else None)
                 run_attempt = make_run_attempt(adapter, c, engine if self.adapter_kind == "sim" else None,
                                                limits, self.publish, engine_file=engine)
-                stale_channels = tuple(limits.stale_channels)
+                stale_channels = limits.stale_watch()  # every limit's own channel too
                 probe = make_probe(adapter, 0.1, stale_channels)
                 on_pause = adapter.safe_state
                 on_resume = getattr(adapter, "resume", None)

@@ -75,6 +75,20 @@ class FaultSpec:
     end_s: float | None = None
     magnitude: float = 0.0
 
+    def __post_init__(self) -> None:
+        # refused here, so a campaign file, a zenoh inject request and the CLI all get one
+        # line instead of a fault that never starts (NaN) or has already begun (< 0)
+        for name in ("start_s", "end_s", "magnitude"):
+            v = getattr(self, name)
+            if v is None and name == "end_s":
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"fault {name} must be a finite number, not {v!r}")
+        if self.start_s < 0:
+            raise ValueError(f"fault start_s must be >= 0 s, not {self.start_s!r}")
+        if self.end_s is not None and self.end_s <= self.start_s:
+            raise ValueError(f"fault end_s {self.end_s!r} must be after start_s {self.start_s!r}")
+
     def active(self, t_s: float) -> bool:
         end = self.end_s
         if end is None and self.kind == "spike":

@@ -23,19 +23,98 @@ def _positive(name: str, value: float) -> float:
     return value
 
 
+#: magnitude units per channel unit (factor to the channel's SI unit)
+_MAGNITUDE_UNITS = {"Pa": {"Pa": 1.0, "kPa": 1e3, "hPa": 1e2, "mbar": 1e2, "bar": 1e5},
+                    "K": {"K": 1.0}, "rpm": {"rpm": 1.0}, "kg/s": {"kg/s": 1.0, "g/s": 1e-3},
+                    "deg": {"deg": 1.0}, "degCA": {"deg": 1.0, "degCA": 1.0}, "1": {"": 1.0}}
+FAULT_SYNTAX = ("KIND[:CHANNEL]@START_S[:MAGNITUDE], e.g. wastegate_stuck_closed@30, "
+                "dropout:t_em_k@25, stuck_actuator:throttle_deg@25, spike:p_im_pa@20:+60kPa, "
+                "drift:p_im_pa@10:500Pa/s")
+
+
+def _magnitude(kind: str, channel: str, text: str) -> float:
+    """``+60kPa`` (spike) / ``500Pa/s`` (drift) -> the channel's SI unit (per second for drift)."""
+    import re
+
+    from sweeps import schema
+
+    unit = schema.CHANNELS[channel].unit if channel in schema.CHANNELS else None
+    if unit is None:
+        raise ValueError(f"unknown sensor channel {channel!r}")
+    m = re.fullmatch(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*([A-Za-z/%]*)\s*", text)
+    if not m:
+        raise ValueError(f"magnitude {text!r} is not a number with a unit")
+    value, given = float(m.group(1)), m.group(2)
+    if kind == "drift":
+        if given and not given.endswith("/s"):
+            raise ValueError(f"a drift is a rate: give {unit}/s, e.g. 500Pa/s")
+        given = given.removesuffix("/s")
+    units = _MAGNITUDE_UNITS.get(unit, {unit: 1.0})
+    if given not in units and not (given == "" and "" not in units):
+        raise ValueError(f"unit {given!r} does not fit {channel} ({unit}); use one of "
+                         f"{', '.join(u for u in units if u) or 'no unit'}")
+    value *= units.get(given, 1.0)
+    if not math.isfinite(value) or value == 0.0:
+        raise ValueError(f"magnitude must be a finite, non-zero number, not {text!r}")
+    return value
+
+
 def _fault_spec(text: str):
-    """``KIND[:CHANNEL]@START_S`` -> simulator.FaultSpec (sim adapter only)."""
+    """``KIND[:CHANNEL]@START_S[:MAGNITUDE]`` -> simulator.FaultSpec (sim adapter only).
+
+    ``spike`` and ``drift`` need a magnitude with its unit (a spike lasts one 10 ms
+    sample; a drift grows at the given rate from START_S); the other kinds take none.
+    """
     from simulator import FaultSpec
 
     try:
-        head, start = text.split("@") if "@" in text else (text, "0")
+        head, _, tail = text.partition("@")
         kind, _, channel = head.partition(":")
-        kw = {"kind": kind, "start_s": float(start)}
+        start, _, magnitude = (tail or "0").partition(":")
+        start_s = float(start)
+        if not (math.isfinite(start_s) and start_s >= 0):
+            raise ValueError(f"start {start!r} must be a time >= 0 s")
+        kw = {"kind": kind, "start_s": start_s}
         if channel:
             kw["channel"] = channel
+        if kind in ("spike", "drift"):
+            if not magnitude:
+                raise ValueError(f"{kind} needs a magnitude, e.g. "
+                                 + ("spike:p_im_pa@20:+60kPa" if kind == "spike" else "drift:p_im_pa@10:500Pa/s"))
+            kw["magnitude"] = _magnitude(kind, channel, magnitude)
+        elif magnitude:
+            raise ValueError(f"{kind} takes no magnitude")
         return FaultSpec(**kw)
     except Exception as exc:  # noqa: BLE001 - any parse problem is the user's
-        raise UserError(f"--fault {text!r}: expected KIND[:CHANNEL]@START_S ({exc})") from None
+        raise UserError(f"--fault {text!r}: {exc} (expected {FAULT_SYNTAX})") from None
+
+
+def _non_finite_paths(obj, path: str = "") -> list[str]:
+    """Dotted paths of the NaN / infinite floats in a JSON-like tree."""
+    if isinstance(obj, dict):
+        return [p for k, v in obj.items() for p in _non_finite_paths(v, f"{path}.{k}" if path else str(k))]
+    if isinstance(obj, (list, tuple)):
+        return [p for i, v in enumerate(obj) for p in _non_finite_paths(v, f"{path}[{i}]")]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return [path]
+    return []
+
+
+def _strict_json(doc: dict) -> str:
+    """Strict JSON (RFC 8259 has no NaN): undefined figures are ``null``, and ``null_fields``
+    says which ones and why, so a strict parser reads the outcome and a reader is not left
+    guessing whether ``null`` means zero."""
+    import json
+
+    from sweeps.sweep_result import jsonable
+
+    missing = _non_finite_paths(doc)
+    out = jsonable(doc)
+    if missing:
+        out["null_fields"] = {p: "not a finite number: undefined for this sweep (e.g. no sample "
+                                 "in the window it is computed over, or the sweep ended early)"
+                              for p in missing}
+    return json.dumps(out, indent=1, default=str, allow_nan=False)
 
 
 def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, speed_rpm: float,
@@ -151,7 +230,10 @@ def sweep_command(
     limits_file: Optional[Path] = typer.Option(None, "--limits", help="limit overrides, TOML or JSON "
                                                "(LimitConfig fields, e.g. p_boost_max_pa = {abort_sweep = 2.4e5})"),
     feedforward: Optional[Path] = typer.Option(None, "--ff", help="feed-forward: a map JSON, or an earlier recording .mf4 to learn it from (default: the engine's steady state)"),
-    fault: list[str] = typer.Option([], "--fault", help="sim only: inject KIND[:CHANNEL]@START_S, e.g. wastegate_stuck_closed@30"),
+    fault: list[str] = typer.Option([], "--fault", help="sim only: inject a fault, KIND[:CHANNEL]@START_S[:MAGNITUDE]: "
+                                 "wastegate_stuck_closed@30, dropout:t_em_k@25, freeze:p2_pa@20, "
+                                 "stuck_actuator:throttle_deg@25, spike:p_im_pa@20:+60kPa (one 10 ms "
+                                 "sample), drift:p_im_pa@10:500Pa/s (START_S: simulator time, s)"),
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
     endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448)"),
     can_interface: str = typer.Option("virtual", "--can-interface", help="can: python-can interface; virtual "
@@ -252,9 +334,7 @@ def sweep_command(
             closer()
 
     if json_out:
-        import json
-
-        print(json.dumps(outcome.to_dict(), indent=1, default=str))
+        print(_strict_json(outcome.to_dict()))
         if outcome.status != "recorded":
             raise typer.Exit(1)
         return
