@@ -34,17 +34,25 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from cellctl.errors import UserError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# physical ranges of a test cell (upper bounds of the campaign's numbers)
+MAX_SPEED_RPM = 20000.0
+MAX_PRESSURE_PA = 1e6
+MAX_RAMP_S = 3600.0
+MAX_HOLD_S = 3600.0
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: a boolean is not a number (``ramp_s = true`` is refused, not read as 1 s) and
+    # a string is not a number; no NaN or infinity anywhere. Upper bounds below are what a
+    # test cell can physically do, so a typo of a few orders of magnitude is an error.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class CamPoint(_Strict):
     """One cam phasing: intake valve opening and exhaust valve closing [crank deg]."""
 
-    ivo_deg: float
-    evc_deg: float
+    ivo_deg: float = Field(ge=-180.0, le=180.0)
+    evc_deg: float = Field(ge=-180.0, le=180.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -57,8 +65,8 @@ class CamPoint(_Strict):
 
 
 class PressureRange(_Strict):
-    p_min_pa: float = Field(gt=0)
-    p_max_pa: float = Field(gt=0)
+    p_min_pa: float = Field(gt=0, le=MAX_PRESSURE_PA)
+    p_max_pa: float = Field(gt=0, le=MAX_PRESSURE_PA)
 
     @model_validator(mode="after")
     def _ordered(self) -> "PressureRange":
@@ -70,12 +78,12 @@ class PressureRange(_Strict):
 class RampRule(_Strict):
     """``ramp_s`` for every speed below ``below_rpm`` (the first matching rule wins)."""
 
-    below_rpm: float = Field(gt=0)
-    ramp_s: float = Field(gt=0)
+    below_rpm: float = Field(gt=0, le=MAX_SPEED_RPM)
+    ramp_s: float = Field(gt=0, le=MAX_RAMP_S)
 
 
 class EngineSection(_Strict):
-    file: str | None = None  # engine definition TOML (simulator); None: the default engine
+    file: str | None = Field(default=None, max_length=4096)  # engine definition TOML; None: the default engine
 
 
 class AdapterSection(_Strict):
@@ -93,18 +101,18 @@ class AdapterSection(_Strict):
 class SweepsSection(_Strict):
     speeds_rpm: list[float] = Field(min_length=1)
     cam_points: list[CamPoint] = Field(default_factory=list)  # empty: the engine's default cams
-    p_min_pa: float | None = Field(default=None, gt=0)  # None: from the engine's limits
-    p_max_pa: float | None = Field(default=None, gt=0)
+    p_min_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)  # None: from the engine's limits
+    p_max_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
     pressure_per_speed: dict[str, PressureRange] = Field(default_factory=dict)  # key: speed [rpm]
-    ramp_s: float = Field(default=30.0, gt=0)
+    ramp_s: float = Field(default=30.0, gt=0, le=MAX_RAMP_S)
     ramp_per_speed: dict[str, float] = Field(default_factory=dict)  # key: speed [rpm]
     ramp_rules: list[RampRule] = Field(default_factory=list)
     smoothing: float = Field(default=0.2, ge=0.0, le=1.0)
-    t_low_s: float = Field(default=5.0, ge=0)
-    t_high_s: float = Field(default=5.0, ge=0)
-    dp_th_pa: float = Field(default=10000.0, ge=0)
-    sample_rate_hz: float = Field(default=100.0, gt=0)
-    p_ambient_pa: float = Field(default=101325.0, gt=0)
+    t_low_s: float = Field(default=5.0, ge=0, le=MAX_HOLD_S)
+    t_high_s: float = Field(default=5.0, ge=0, le=MAX_HOLD_S)
+    dp_th_pa: float = Field(default=10000.0, ge=0, le=1e5)
+    sample_rate_hz: float = Field(default=100.0, ge=1.0, le=10000.0)
+    p_ambient_pa: float = Field(default=101325.0, ge=5e4, le=1.2e5)
 
     @field_validator("speeds_rpm")
     @classmethod
@@ -112,6 +120,8 @@ class SweepsSection(_Strict):
         for i, s in enumerate(v):
             if s <= 0:
                 raise ValueError(f"speeds_rpm[{i}]: {s:g} rpm must be positive")
+            if s > MAX_SPEED_RPM:
+                raise ValueError(f"speeds_rpm[{i}]: {s:g} rpm is beyond any engine ({MAX_SPEED_RPM:g} rpm)")
         seen: set[float] = set()
         for i, s in enumerate(v):
             if s in seen:
@@ -141,6 +151,8 @@ class SweepsSection(_Strict):
         for k, r in self.ramp_per_speed.items():
             if r <= 0:
                 raise ValueError(f"ramp_per_speed[{k}]: {r:g} s must be positive")
+            if r > MAX_RAMP_S:
+                raise ValueError(f"ramp_per_speed[{k}]: {r:g} s is longer than {MAX_RAMP_S:g} s")
         return self
 
     def ramp_for(self, speed_rpm: float) -> float:
@@ -162,19 +174,19 @@ class SweepsSection(_Strict):
 
 class ControlSection(_Strict):
     mode: Literal["closed", "open"] = "closed"
-    settle_s: float = Field(default=2.0, ge=0)  # stabilise at the operating point before a ramp
+    settle_s: float = Field(default=2.0, ge=0, le=MAX_HOLD_S)  # stabilise at the operating point before a ramp
 
 
 class LimitsSection(_Strict):
     """Limits enforced by the limit monitor; ``None``: the engine file's limit."""
 
-    speed_max_rpm: float | None = Field(default=None, gt=0)
-    p_im_max_pa: float | None = Field(default=None, gt=0)
-    p_im_min_pa: float | None = Field(default=None, gt=0)
-    p2_max_pa: float | None = Field(default=None, gt=0)
-    n_tc_max_rpm: float | None = Field(default=None, gt=0)
-    t_em_max_k: float | None = Field(default=None, gt=0)
-    stale_timeout_s: float | None = Field(default=None, gt=0)
+    speed_max_rpm: float | None = Field(default=None, gt=0, le=MAX_SPEED_RPM)
+    p_im_max_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
+    p_im_min_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
+    p2_max_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
+    n_tc_max_rpm: float | None = Field(default=None, gt=0, le=5e5)
+    t_em_max_k: float | None = Field(default=None, gt=0, le=2000.0)
+    stale_timeout_s: float | None = Field(default=None, gt=0, le=60.0)
     on_trip: Literal["next_sweep", "stop_campaign"] = "next_sweep"
 
 
@@ -186,19 +198,19 @@ class SuspendersSection(_Strict):
     operator_lock: bool = True  # STATE_DIR/operator.lock present -> paused
     limit_warning_fraction: float | None = Field(default=0.95, gt=0, le=1.0)  # of each limit
     hysteresis_fraction: float = Field(default=0.03, ge=0, lt=0.5)
-    settle_s: float = Field(default=5.0, ge=0)  # clear this long before resuming
-    poll_s: float = Field(default=0.1, gt=0)
+    settle_s: float = Field(default=5.0, ge=0, le=MAX_HOLD_S)  # clear this long before resuming
+    poll_s: float = Field(default=0.1, ge=0.001, le=60.0)
 
 
 class QualitySection(_Strict):
     """Quality gate: re-run a sweep with a longer ramp when its analysis misses a criterion."""
 
-    max_hysteresis_rms_pct: float | None = Field(default=None, gt=0)
+    max_hysteresis_rms_pct: float | None = Field(default=None, gt=0, le=100.0)
     min_dra_coverage: float | None = Field(default=None, gt=0, le=1.0)
-    rerun_budget: int = Field(default=0, ge=0)  # extra sweeps allowed in the whole campaign
-    max_reruns_per_sweep: int = Field(default=1, ge=0)
-    ramp_factor: float = Field(default=2.0, gt=1.0)
-    max_ramp_s: float = Field(default=600.0, gt=0)
+    rerun_budget: int = Field(default=0, ge=0, le=100000)  # extra sweeps allowed in the whole campaign
+    max_reruns_per_sweep: int = Field(default=1, ge=0, le=100)
+    ramp_factor: float = Field(default=2.0, gt=1.0, le=100.0)
+    max_ramp_s: float = Field(default=600.0, gt=0, le=MAX_RAMP_S)
 
 
 class OperatorSection(_Strict):
@@ -206,7 +218,7 @@ class OperatorSection(_Strict):
     credential: str | None = None  # the secret itself (prefer credential_file or credential_env)
     credential_file: str | None = None
     credential_env: str | None = None  # name of an environment variable holding it
-    status_period_s: float = Field(default=1.0, gt=0)
+    status_period_s: float = Field(default=1.0, ge=0.01, le=3600.0)
     allow_remote: bool = False  # listen on non-loopback endpoints
 
     @model_validator(mode="after")
@@ -231,14 +243,14 @@ class AnalysisSection(_Strict):
 
 class BridgeSection(_Strict):
     in_process_worker: bool = True  # False: analysis only by `cellctl worker` processes
-    reoffer_s: float = Field(default=15.0, gt=0)  # re-publish unacknowledged sweeps this often
+    reoffer_s: float = Field(default=15.0, ge=0.1, le=3600.0)  # re-publish unacknowledged sweeps this often
 
 
 class Campaign(_Strict):
     name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
     cell_id: str = Field(default="cell1", pattern=r"^[A-Za-z0-9_-]+$")
     description: str = ""
-    state_dir: str | None = None  # None: ./cellctl-state/<name>
+    state_dir: str | None = Field(default=None, max_length=4096)  # None: ./cellctl-state/<name>
     engine: EngineSection = Field(default_factory=EngineSection)
     adapter: AdapterSection = Field(default_factory=AdapterSection)
     sweeps: SweepsSection
@@ -358,8 +370,12 @@ def parse_campaign(text: str, source: str = "<campaign>", path: str | None = Non
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses per nesting level
+        raise UserError(f"{source}: not a campaign file: nested too deeply") from None
     try:
         camp = Campaign.model_validate(data)
+    except RecursionError:
+        raise UserError(f"{source}: not a campaign file: nested too deeply") from None
     except ValidationError as exc:
         raise UserError(format_validation_error(source, exc)) from None
     return camp.model_copy(update={"source_path": path, "source_text": text})

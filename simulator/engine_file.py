@@ -27,7 +27,9 @@ def default_engine_path() -> Path:
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: booleans are not numbers (``intake_pipe_cells = true`` is refused), strings
+    # are not numbers; no NaN or infinity
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 def F(desc: str, **kw):  # noqa: N802 - short alias keeps the tables below readable
@@ -134,7 +136,7 @@ class Exhaust(_Section):
     wall_heat_w_k: float = F("gas-to-wall heat transfer h*A at the reference flow [W/K]", ge=0.0, le=1000.0)
     wall_capacity_j_k: float = F("thermal capacity of the manifold wall: the slow exhaust temperature [J/K]", gt=0.0, le=1e6)
     wall_loss_w_k: float = F("wall-to-cell heat loss [W/K]", ge=0.0, le=1000.0)
-    ref_flow_kg_s: float = F("reference flow of the heat transfer coefficient [kg/s]", gt=0.0, le=1.0)
+    ref_flow_kg_s: float = F("reference flow of the heat transfer coefficient [kg/s]", ge=1e-4, le=1.0)
 
 
 class Throttle(_Section):
@@ -150,7 +152,7 @@ class HeatTransfer(_Section):
     """Wall heat transfer (3.24) Qdot = h*A*(T_w - T), h*A = hA_ref*(|mdot|/ref_flow)^exponent."""
 
     enabled: bool = F("wall heat transfer in intake pipe, boost pipes and manifold (false: adiabatic)")
-    ref_flow_kg_s: float = F("reference flow of the h*A values [kg/s]", gt=0.0, le=1.0)
+    ref_flow_kg_s: float = F("reference flow of the h*A values [kg/s]", ge=1e-4, le=1.0)
     exponent: float = F("flow exponent of h*A (turbulent pipe flow ~0.8) [-]", ge=0.0, le=1.5)
     floor_fraction: float = F("h*A floor as a fraction of the reference (natural convection) [-]", ge=0.0, le=1.0)
     intake_w_k: float = F("h*A of the whole intake pipe V1 [W/K]", ge=0.0, le=500.0)
@@ -168,7 +170,7 @@ class Intercooler(_Section):
     coolant_k: float = F("coolant temperature of the (air-to-water) intercooler [K]", gt=230.0, le=400.0)
     heat_w_k: float = F("h*A air to coolant at the heat-transfer reference flow [W/K]", ge=0.0, le=5000.0)
     pressure_drop_pa: float = F("pressure drop at the reference flow and density [Pa]", ge=0.0, le=5e4)
-    pressure_drop_flow_kg_s: float = F("reference flow of the pressure drop [kg/s]", gt=0.0, le=1.0)
+    pressure_drop_flow_kg_s: float = F("reference flow of the pressure drop [kg/s]", ge=1e-4, le=1.0)
     pressure_drop_density_kg_m3: float = F("reference density of the pressure drop [kg/m^3]", gt=0.1, le=10.0)
 
 
@@ -232,7 +234,7 @@ class Sensors(_Section):
     cycle_variation_frac: float = F("cycle-to-cycle random variation of p_im / MAF readings, std relative [-]", ge=0.0, le=0.1)
     tc_bare_tau_s: float = F("bare-wire thermocouple time constant at the reference flow [s]", gt=0.0, le=10.0)
     tc_shielded_tau_s: float = F("shielded thermocouple time constant at the reference flow [s]", gt=0.0, le=60.0)
-    tc_ref_flow_kg_s: float = F("reference flow of the thermocouple time constants [kg/s]", gt=0.0, le=1.0)
+    tc_ref_flow_kg_s: float = F("reference flow of the thermocouple time constants [kg/s]", ge=1e-4, le=1.0)
     tc_flow_exponent: float = F("tau ~ (ref_flow/|mdot|)^exponent [-]", ge=0.0, le=1.5)
     tc_noise_k: float = F("thermocouple noise standard deviation [K]", ge=0.0, le=5.0)
     t1_type: Literal["bare", "shielded"] = F("thermocouple type at the compressor inlet")
@@ -296,7 +298,7 @@ class Numerics(_Section):
 class EngineDefinition(_Section):
     """A validated engine definition. ``path`` and ``sha256`` are set by :func:`load_engine`."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
     name: str = F("engine name, recorded in every recording's metadata", min_length=1)
     description: str = Field("", description="free text describing the engine")
     geometry: Geometry
@@ -391,6 +393,8 @@ def load_engine(path: str | Path | None = None) -> EngineDefinition:
         raise EngineFileError(f"{p.name}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise EngineFileError(f"{p.name}: TOML syntax error: {exc}") from None
+    except RecursionError:  # tomllib recurses per nesting level
+        raise EngineFileError(f"{p.name}: not an engine file: nested too deeply") from None
     for key in ("path", "sha256"):
         if key in data:
             raise EngineFileError(f"{p.name}: {key}: unknown key (set by the loader)")
@@ -398,5 +402,7 @@ def load_engine(path: str | Path | None = None) -> EngineDefinition:
     data["sha256"] = hashlib.sha256(raw).hexdigest()
     try:
         return EngineDefinition.model_validate(data)
+    except RecursionError:
+        raise EngineFileError(f"{p.name}: not an engine file: nested too deeply") from None
     except ValidationError as exc:
         raise EngineFileError(_format_error(p.name, exc)) from None

@@ -82,6 +82,11 @@ def sim_steady(
         task = bar.add_task("settling steady-state points", total=len(targets))
         df = steady_curve(eng, speed, targets, ivo, evc, None if dp_th is None else dp_th * 1e3,
                           progress=lambda done, total: bar.update(task, completed=done))
+    if "eta_v" in df and len(df) and not df["eta_v"].notna().any():
+        # a table of NaN is no answer: the engine cannot settle anywhere on this curve
+        raise UserError(f"{Path(eng.path).name or 'engine'}: no steady state found at {speed:g} rpm for any "
+                        f"p_im of {p_im} bar: the engine file describes an engine that cannot "
+                        f"run there (check its reference flows, areas and maps)")
     if as_json:
         typer.echo(json.dumps(json.loads(df.to_json(orient="records")), indent=1))
         return
