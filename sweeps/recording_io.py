@@ -137,7 +137,37 @@ def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQU
     t = arrays[schema.TIME]
     if not np.all(t[1:] > t[:-1]):
         raise RecordingError(f"{source}: {schema.TIME!r} is not strictly increasing")
+    _check_plausible(arrays, source)
     return arrays
+
+
+#: channels that must move during a sweep: constant throughout means a dead sensor
+_MUST_VARY = ("mdot_maf_kg_s", "p_im_pa")
+
+
+def _check_plausible(arrays: dict[str, np.ndarray], source: str) -> None:
+    """Refuse a recording no analysis can make sense of: a sensor reading outside its
+    physical range for most of the sweep (the median), a MAF meter that reads nothing, or
+    a channel that must move and is constant (dead or disconnected sensor). Analysing such
+    data produces a confident, absurd result (e.g. a hysteresis of thousands of %)."""
+    for name, values in arrays.items():
+        ch = schema.CHANNELS.get(name)
+        if ch is None or ch.group is not schema.Group.SENSOR:
+            continue
+        med = float(np.median(values))
+        if (ch.lo is not None and med < ch.lo) or (ch.hi is not None and med > ch.hi):
+            raise RecordingError(f"{source}: channel {name!r} reads {med:.4g} {ch.unit} (median), outside "
+                                 f"the physical range {ch.lo:g} .. {ch.hi:g} {ch.unit}: wrong unit or a "
+                                 "broken sensor")
+    maf = arrays.get("mdot_maf_kg_s")
+    if maf is not None and not float(np.median(maf)) > 0.0:
+        raise RecordingError(f"{source}: channel 'mdot_maf_kg_s' reads {float(np.median(maf)):.3g} kg/s "
+                             "(median): a running engine draws air, the MAF meter is dead or disconnected")
+    for name in _MUST_VARY:
+        values = arrays.get(name)
+        if values is not None and float(np.ptp(values)) == 0.0:
+            raise RecordingError(f"{source}: channel {name!r} is constant ({float(values[0]):.4g} "
+                                 f"{schema.unit_of(name)}) throughout a sweep: a dead or disconnected sensor")
 
 
 def read_recording(recording, validate: bool = True) -> tuple[pd.DataFrame, dict]:

@@ -129,6 +129,7 @@ def test_bad_recordings_raise_recording_error(fast_noisy_sweep):
         analyze_sweep(fast_noisy_sweep.drop(columns=["t_im_k"]))
     flat = lumped_sweep_recording(steady_p_im_pa=80e3, duration_s=2.0)
     flat["p_im_pa"] += np.linspace(0, 1e3, len(flat))  # peak at the very end: not a dual ramp
+    flat["mdot_maf_kg_s"] *= 1.0 + 1e-3 * np.sin(np.arange(len(flat)))  # a live MAF (a dead one is refused)
     with pytest.raises(RecordingError, match="dual-ramp"):
         analyze_sweep(flat, AnalysisConfig(trim_edges_s=0.0))
     with pytest.raises(RecordingError, match="sample_rate_hz"):
