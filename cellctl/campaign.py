@@ -341,6 +341,11 @@ def _loc(loc: tuple) -> str:
     return out
 
 
+def _short(text: str, limit: int = 80) -> str:
+    """A value as it fits in one line of an error message."""
+    return text if len(text) <= limit else f"{text[:limit // 2]}...{text[-20:]} ({len(text)} characters)"
+
+
 def format_validation_error(source: str, exc: ValidationError) -> str:
     """One line: ``file: field.path[i]: message (got value)`` for the first error."""
     err = exc.errors()[0]
@@ -359,7 +364,7 @@ def format_validation_error(source: str, exc: ValidationError) -> str:
     elif err["type"] == "missing":
         msg = "required setting is missing"
     elif "input" in err and not isinstance(err["input"], (dict, list)):
-        got = f" (got {err['input']!r})"
+        got = f" (got {_short(repr(err['input']))})"
     prefix = f"{where}: " if where else ""
     return f"{source}: {prefix}{msg}{got}"
 

@@ -350,6 +350,8 @@ def _format_error(fname: str, exc: ValidationError) -> str:
     kind = err["type"]
     ctx = err.get("ctx") or {}
     got = err.get("input")
+    if isinstance(got, str) and len(got) > 80:  # one line, however long the value
+        got = f"{got[:40]}...({len(got)} characters)"
     if kind == "missing":
         problem = "missing field"
     elif kind == "extra_forbidden":

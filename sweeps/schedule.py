@@ -25,6 +25,8 @@ from scipy.optimize import brentq
 from sweeps.errors import SweepDefinitionError
 
 P_STANDARD_AMBIENT_PA = 101325.0
+MAX_PHASE_S = 1e5  # longest hold or ramp [s]: beyond it the sample counts overflow
+MIN_SAMPLE_TIME_S = 1e-5
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,12 @@ class DualRampSweep:
         for name in ("t_low_s", "t_high_s"):
             if getattr(self, name) < 0:
                 raise bad(name, "must be >= 0")
+        for name in ("t_low_s", "t_high_s", "t_ramp_s", "t_ramp_down_s"):
+            value = getattr(self, name)
+            if value is not None and value > MAX_PHASE_S:
+                raise bad(name, f"must be <= {MAX_PHASE_S:g} s (a sweep is not days long)")
+        if self.sample_time_s < MIN_SAMPLE_TIME_S:
+            raise bad("sample_time_s", f"must be >= {MIN_SAMPLE_TIME_S:g} s")
         for name in ("t_ramp_s", "t_ramp_down_s"):
             t_ramp = getattr(self, name)
             if t_ramp is None:

@@ -17,9 +17,11 @@ from cellctl.errors import UserError
 from cellctl.sweep_range import default_p_max_pa
 
 
-def _positive(name: str, value: float) -> float:
+def _positive(name: str, value: float, most: float | None = None, unit: str = "") -> float:
     if not (math.isfinite(value) and value > 0):
         raise UserError(f"--{name} must be a positive number, not {value}")
+    if most is not None and value > most:
+        raise UserError(f"--{name} {value:g} {unit} is beyond what a test cell does (at most {most:g} {unit})")
     return value
 
 
@@ -257,11 +259,13 @@ def sweep_command(
         raise UserError(f"--controller must be open or closed, not {controller!r}")
     if adapter not in ("sim", "can", "zenoh"):
         raise UserError(f"--adapter must be sim, can or zenoh, not {adapter!r}")
-    _positive("speed", speed)
-    _positive("ramp", ramp)
-    _positive("p-min", p_min_kpa)
-    if hold < 0:
-        raise UserError(f"--hold must be >= 0, not {hold}")
+    _positive("speed", speed, 20000.0, "rpm")
+    _positive("ramp", ramp, 3600.0, "s")
+    _positive("p-min", p_min_kpa, 1000.0, "kPa")
+    if not (math.isfinite(hold) and 0 <= hold <= 3600.0):
+        raise UserError(f"--hold must be 0 .. 3600 s, not {hold}")
+    if not (math.isfinite(dp_th_kpa) and 0 <= dp_th_kpa <= 100.0):
+        raise UserError(f"--dp-th must be 0 .. 100 kPa, not {dp_th_kpa}")
     if engine is not None and not engine.is_file():
         raise UserError(f"--engine {engine}: no such file")
     from adapters.base import AdapterError, parse_pace
@@ -291,7 +295,7 @@ def sweep_command(
     if p_max_kpa is None:
         p_max_pa = default_p_max_pa(eng, speed, limits, 1e3 * dp_th_kpa, ivo, evc)
     else:
-        p_max_pa = 1e3 * _positive("p-max", p_max_kpa)
+        p_max_pa = 1e3 * _positive("p-max", p_max_kpa, 1000.0, "kPa")
     try:
         sweep = DualRampSweep(p_min_pa=1e3 * p_min_kpa, p_max_pa=p_max_pa, t_ramp_s=ramp,
                               speed_rpm=speed, t_low_s=hold, t_high_s=hold, smoothing=smoothing,
