@@ -344,14 +344,23 @@ class EngineDefinition(_Section):
         return self.volumes.boost_m3 * gd.boost_pipe1_fraction if gd.enabled else 0.0
 
 
+class _Shown:
+    """A value as an error message shows it: its repr, cut to one short line."""
+
+    def __init__(self, value):
+        self.text = repr(value)
+
+    def __repr__(self) -> str:
+        t = self.text
+        return t if len(t) <= 80 else f"{t[:40]}...{t[-15:]} ({len(t)} characters)"
+
+
 def _format_error(fname: str, exc: ValidationError) -> str:
     err = exc.errors()[0]
     loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
     kind = err["type"]
     ctx = err.get("ctx") or {}
-    got = err.get("input")
-    if isinstance(got, str) and len(got) > 80:  # one line, however long the value
-        got = f"{got[:40]}...({len(got)} characters)"
+    got = _Shown(err.get("input"))
     if kind == "missing":
         problem = "missing field"
     elif kind == "extra_forbidden":

@@ -218,6 +218,26 @@ def _hysteresis(c) -> tuple[float, float]:
 
 
 # --------------------------------------------------------------------------- entry point
+#: the plausible range of a volumetric efficiency referred to manifold conditions [-]
+ETA_V_PLAUSIBLE = (0.05, 2.0)
+
+
+def _check_result(c) -> None:
+    """Refuse a result that cannot be right rather than store it: a DRA curve with no
+    finite point, or an eta_v far outside what any engine breathes (a MAF in the wrong
+    unit, a wrong displacement or volume)."""
+    valid = np.isfinite(c.dra)
+    if not valid.any():
+        raise RecordingError("analysis gave no finite eta_v on the dual-ramp average: the up and "
+                             "down ramps share no pressure range with enough samples")
+    med = float(np.median(c.dra[valid]))
+    lo, hi = ETA_V_PLAUSIBLE
+    if not lo <= med <= hi:
+        raise RecordingError(f"analysis gave eta_v {med:.3g} (median of the dual-ramp average), outside "
+                             f"the plausible {lo:g} .. {hi:g}: check the MAF unit, the displacement and "
+                             "the volumes in the recording's metadata")
+
+
 def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResult:
     """Analyse one recorded dual-ramp MAP sweep: filter, observe, split, DRA, score.
 
@@ -279,6 +299,7 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
     coverage = {"up": c0.coverage_up.astype(float), "down": c0.coverage_down.astype(float),
                 "dra": np.minimum(c0.coverage_up, c0.coverage_down).astype(float)}
 
+    _check_result(c0)
     h_rms, h_max = _hysteresis(c0)
     innov = {name: InnovationStats(*innovation_statistics(obs.chain.innovation[name][lo:hi],
                                                           obs.chain.innovation_var[name][lo:hi]))
