@@ -73,10 +73,15 @@ def maybe_requeue(journal: Journal, row: SweepRow, passed: bool | None, reason: 
         no(f"ramp already at max_ramp_s {q.max_ramp_s:g} s")
         return None
     d["t_ramp_s"] = new
+    extra_s = new - old  # the up-ramp's growth, plus the down-ramp's (the same if symmetric)
     if d.get("t_ramp_down_s") is not None:
-        d["t_ramp_down_s"] = float(d["t_ramp_down_s"]) * new / old
+        old_down = float(d["t_ramp_down_s"])
+        d["t_ramp_down_s"] = old_down * new / old
+        extra_s += d["t_ramp_down_s"] - old_down
+    else:
+        extra_s += new - old
     new_id = f"{base}_q{k + 1}"
-    est = (row.est_duration_s or 0.0) + 2.0 * (new - old) + est_extra_s
+    est = (row.est_duration_s or 0.0) + extra_s + est_extra_s
     journal.add_rerun(row.sweep_id, new_id, d, est,
                       f"{reason}; ramp {old:g} s -> {new:g} s")
     return new_id
