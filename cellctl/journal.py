@@ -25,6 +25,15 @@ Recovery rules (:meth:`Journal.recover`, called by the daemon at start-up):
 * results are keyed by sweep id: a second result for the same sweep is ignored
   (:meth:`Journal.store_result` returns ``False``), so nothing counts twice.
 
+Upgrades: ``meta.schema_version`` is read at every open. A journal written by an older
+release is migrated forward (:data:`_MIGRATIONS`, one transaction: it is at the old
+version or the new one, never half-way, and a failing migration leaves it unchanged); a
+journal from a newer release is refused in one line (also read-only), never guessed at.
+A new journal is created at version 1 and migrated like any other, so both are the same.
+Rows are written with named columns, so a column added by a migration breaks no insert.
+A migration only adds (tables, nullable or defaulted columns, indexes): the version-1
+layout in :data:`_SCHEMA_V1` is never edited.
+
 Read API (used by ``cellctl report``, ``cellctl status`` and the tests)::
 
     j = Journal.open(state_dir, readonly=True)
@@ -55,17 +64,20 @@ __all__ = ["Journal", "JOURNAL_FILE", "SWEEP_STATUSES", "CampaignRow", "SweepRow
 
 JOURNAL_FILE = "journal.sqlite"
 SWEEP_STATUSES = ("pending", "running", "recorded", "analysed", "failed", "skipped")
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # the journal layout this code writes; older journals are migrated forward
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS campaign (
+# The layout of schema version 1 (cellctl up to the first release): every journal starts
+# here and is brought to SCHEMA_VERSION by the _MIGRATIONS, so a new journal and a
+# migrated one are the same. Never edit it: add a migration instead.
+_SCHEMA_V1 = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE campaign (
     id INTEGER PRIMARY KEY CHECK (id = 1),
     name TEXT NOT NULL, cell_id TEXT NOT NULL, campaign_path TEXT NOT NULL,
     campaign_sha256 TEXT NOT NULL, campaign_toml TEXT NOT NULL,
     engine_name TEXT, engine_sha256 TEXT, software_version TEXT,
     state TEXT NOT NULL, created_utc TEXT NOT NULL, updated_utc TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS sweeps (
+CREATE TABLE sweeps (
     sweep_id TEXT PRIMARY KEY, seq INTEGER NOT NULL,
     speed_rpm REAL NOT NULL, ivo_deg REAL NOT NULL, evc_deg REAL NOT NULL,
     p_min_pa REAL, p_max_pa REAL, t_ramp_s REAL, est_duration_s REAL,
@@ -73,22 +85,35 @@ CREATE TABLE IF NOT EXISTS sweeps (
     status TEXT NOT NULL, attempt INTEGER NOT NULL DEFAULT 0, reason TEXT,
     recording_path TEXT, result_path TEXT, started_utc TEXT, finished_utc TEXT,
     parent_id TEXT, superseded_by TEXT, quality_ok INTEGER, quality_reason TEXT);
-CREATE TABLE IF NOT EXISTS attempts (
+CREATE TABLE attempts (
     sweep_id TEXT NOT NULL, attempt INTEGER NOT NULL,
     started_utc TEXT NOT NULL, finished_utc TEXT, outcome TEXT NOT NULL,
     reason TEXT, recording_path TEXT,
     PRIMARY KEY (sweep_id, attempt));
-CREATE TABLE IF NOT EXISTS outbox (
+CREATE TABLE outbox (
     sweep_id TEXT PRIMARY KEY, attempt INTEGER NOT NULL, recording_path TEXT NOT NULL,
     enqueued_utc TEXT NOT NULL, offers INTEGER NOT NULL DEFAULT 0, last_offer_utc TEXT,
     acked_utc TEXT);
-CREATE TABLE IF NOT EXISTS results (
+CREATE TABLE results (
     sweep_id TEXT PRIMARY KEY, attempt INTEGER NOT NULL, result_path TEXT,
     summary_json TEXT NOT NULL, worker TEXT, received_utc TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS events (
+CREATE TABLE events (
     id INTEGER PRIMARY KEY AUTOINCREMENT, time_utc TEXT NOT NULL, kind TEXT NOT NULL,
     sweep_id TEXT, message TEXT NOT NULL, data_json TEXT);
 """
+
+#: version -> (why, SQL statements) taking a journal from version - 1 to version. Each
+#: runs inside the one transaction that also updates meta.schema_version, so a journal
+#: is at one version or the next, never half-way (SQLite DDL is transactional).
+_MIGRATIONS: dict[int, tuple[str, tuple[str, ...]]] = {
+    2: ("index the event log by kind and sweep (the bridge counts a sweep's analysis tries, "
+        "status and report read events by kind)",
+        ("CREATE INDEX events_by_kind ON events (kind, sweep_id)",)),
+}
+
+
+def _statements(script: str) -> list[str]:
+    return [x.strip() for x in script.split(";") if x.strip()]
 
 
 class Journal:
@@ -117,11 +142,66 @@ class Journal:
                 self._db.execute("PRAGMA journal_mode=WAL")
             # FULL: a committed transaction survives power loss too, not only kill -9.
             self._db.execute("PRAGMA synchronous=FULL")
-            self._db.executescript(_SCHEMA)
-            self._db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
-                             (str(SCHEMA_VERSION),))
         self._db.row_factory = sqlite3.Row
         self._db.execute("PRAGMA busy_timeout=10000")
+        try:
+            with self._not_a_journal():
+                if readonly:
+                    self._check_version(self._stored_version())
+                else:
+                    self._migrate()
+        except BaseException:
+            self._db.close()
+            raise
+
+    # -- schema versions -----------------------------------------------------------
+    def _stored_version(self) -> int:
+        """The journal's schema version: 0 for an empty file (a new journal)."""
+        tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if "meta" not in tables:
+            return 1 if "campaign" in tables else 0
+        row = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        if row is None:
+            return 1
+        try:
+            return int(row[0])
+        except ValueError:
+            raise UserError(f"{self.path}: unreadable journal schema version {row[0]!r}") from None
+
+    def _check_version(self, version: int) -> None:
+        if version > SCHEMA_VERSION:
+            raise UserError(f"{self.path}: journal schema version {version} was written by a newer "
+                            f"cellctl (this one reads up to {SCHEMA_VERSION}): upgrade cellctl, or use "
+                            "another --state-dir")
+
+    def _migrate(self) -> None:
+        """Create a new journal or bring an older one to SCHEMA_VERSION, in one transaction."""
+        with self._tx() as db:
+            version = self._stored_version()
+            self._check_version(version)
+            if version == SCHEMA_VERSION:
+                return
+            start = version
+            if version == 0:
+                for stmt in _statements(_SCHEMA_V1):  # a new journal: version 1, then migrated
+                    db.execute(stmt)
+                db.execute("INSERT INTO meta VALUES ('schema_version', '1')")
+                version = 1
+            done = []
+            for target in range(version + 1, SCHEMA_VERSION + 1):
+                why, stmts = _MIGRATIONS[target]
+                try:
+                    for stmt in stmts:
+                        db.execute(stmt)
+                except sqlite3.DatabaseError as exc:  # rolled back by _tx: the journal is unchanged
+                    raise UserError(f"{self.path}: journal migration to schema {target} failed "
+                                    f"({exc}); the journal is unchanged at schema {start}") from None
+                done.append(f"{target}: {why}")
+            db.execute("INSERT OR REPLACE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+            if start > 0:
+                self._event(db, "journal_migrated",
+                            f"journal schema {start} -> {SCHEMA_VERSION} ({'; '.join(done)})",
+                            data={"from": start, "to": SCHEMA_VERSION})
 
     @contextlib.contextmanager
     def _not_a_journal(self):
@@ -260,7 +340,9 @@ class Journal:
                                 f"campaign file {campaign_path} edited; the plan is unchanged")
                 return False
             now = utc_now()
-            db.execute("INSERT INTO campaign VALUES (1,?,?,?,?,?,?,?,?,?,?,?)",
+            db.execute("INSERT INTO campaign (id, name, cell_id, campaign_path, campaign_sha256, "
+                       "campaign_toml, engine_name, engine_sha256, software_version, state, "
+                       "created_utc, updated_utc) VALUES (1,?,?,?,?,?,?,?,?,?,?,?)",
                        (name, cell_id, campaign_path, campaign_sha256, campaign_toml, engine_name,
                         engine_sha256, software_version, "created", now, now))
             for s in sweeps:
@@ -349,7 +431,8 @@ class Journal:
             now = utc_now()
             db.execute("UPDATE sweeps SET status='running', attempt=?, started_utc=?, "
                        "finished_utc=NULL WHERE sweep_id=?", (n, now, sweep_id))
-            db.execute("INSERT INTO attempts VALUES (?,?,?,NULL,'running',NULL,?)",
+            db.execute("INSERT INTO attempts (sweep_id, attempt, started_utc, finished_utc, outcome, "
+                       "reason, recording_path) VALUES (?,?,?,NULL,'running',NULL,?)",
                        (sweep_id, n, now, rec))
             self._event(db, "sweep_started", f"{sweep_id}: attempt {n} started", sweep_id,
                         {"attempt": n})
@@ -431,7 +514,8 @@ class Journal:
             r = db.execute("SELECT status, attempt FROM sweeps WHERE sweep_id=?", (sweep_id,)).fetchone()
             if r is None:
                 return False
-            cur = db.execute("INSERT OR IGNORE INTO results VALUES (?,?,?,?,?,?)",
+            cur = db.execute("INSERT OR IGNORE INTO results (sweep_id, attempt, result_path, summary_json, "
+                             "worker, received_utc) VALUES (?,?,?,?,?,?)",
                              (sweep_id, attempt, result_path, json.dumps(summary), worker, utc_now()))
             if cur.rowcount == 0:
                 return False
