@@ -467,7 +467,9 @@ def bench_control(
             rows.append(_bench_sweep(eng, s, r, "closed" if c in ("pid", "rec") else c,
                                      hold=min(10.0, max(2.0, r / 3)), feedforward=ff))
     if json_out:
-        print(_json.dumps(rows, indent=1))
+        from sweeps.sweep_result import jsonable
+
+        print(_json.dumps(jsonable(rows), indent=1, allow_nan=False))  # strict JSON: NaN -> null
         return
     t = Table(title=f"air-path control on {eng.name}: smoothing 0.2, p_im 30 kPa .. reachable full load, pace max")
     for col in ("rpm", "ramp s", "loop", "status", "RMS err %rng", "max err %rng",

@@ -99,7 +99,9 @@ def validate(
     if out is not None:
         _write_outputs(report, d, out)
     if json_out:
-        typer.echo(json.dumps(d, indent=1))
+        from sweeps.sweep_result import jsonable
+
+        typer.echo(json.dumps(jsonable(d), indent=1, allow_nan=False))  # strict JSON: NaN -> null
     else:
         from cellctl.validation.tables import print_report
 
@@ -243,7 +245,9 @@ def bench(
     with console.status("benchmarks") as status:
         res = benchmarks.run_all(names, on_start=lambda n: status.update(f"bench: {n} ..."))
     if json_out:
-        typer.echo(json.dumps(res, indent=1))
+        from sweeps.sweep_result import jsonable
+
+        typer.echo(json.dumps(jsonable(res), indent=1, allow_nan=False))  # strict JSON: NaN -> null
     else:
         from cellctl.validation.tables import print_bench
 
