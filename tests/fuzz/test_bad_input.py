@@ -145,3 +145,23 @@ def test_sweep_definition_refuses_times_that_overflow():
     for kw in ({"t_low_s": 1e308}, {"t_high_s": 1e308}, {"t_ramp_down_s": 1e300}, {"sample_time_s": 1e-300}):
         with pytest.raises(SweepDefinitionError):
             DualRampSweep(p_min_pa=30e3, p_max_pa=200e3, t_ramp_s=10.0, speed_rpm=3000.0, **kw)
+
+
+def test_an_all_nan_steady_table_is_refused_not_printed(monkeypatch, capsys):
+    """An engine that loads but settles nowhere (e.g. a reference flow of 1e-300 before it
+    was bounded) printed a table of NaN; it is refused with the reason."""
+    import numpy as np
+    import pandas as pd
+
+    import simulator
+    from cellctl.cli import main
+
+    def nothing_settles(eng, speed, targets, *a, **kw):
+        return pd.DataFrame({"p_im_pa": targets, "eta_v": np.nan, "ivo_deg": 10.0, "evc_deg": 10.0,
+                             "dp_th_pa": 1e4})
+
+    monkeypatch.setattr(simulator, "steady_curve", nothing_settles)
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "steady", "--p-im", "0.4:1.0:0.2"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "no steady state found" in err and "Traceback" not in err
