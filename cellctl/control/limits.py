@@ -246,43 +246,50 @@ _FOLLOW_LIMITS = (("throttle_follow_deg", "throttle_deg", 0.0, 90.0, " deg"),
 
 
 class _Persistence:
-    """Time beyond each grade's threshold within the last ``2 * persist_s`` (running sums)."""
+    """Time beyond each grade's threshold within the last ``2 * persist_s`` (running sums).
+
+    Only samples beyond the lowest threshold are kept (a period in range adds nothing),
+    so a quiet limit costs one comparison per period.
+    """
 
     def __init__(self, thr: Threshold):
         self.thr = thr
         self.window_s = 2.0 * thr.persist_s
-        self.samples: deque[tuple[float, float, float]] = deque()  # (t, dt, value)
-        self.over = {r: 0.0 for r in _GRADES}
+        # (reaction, threshold) of the grades that are set, worst first
+        self.levels = [(r, getattr(thr, r.value)) for r in _GRADES if getattr(thr, r.value) is not None]
+        self.lowest = min((v for _, v in self.levels), default=math.inf)
+        self.samples: deque[tuple[float, float, float]] = deque()  # (t, dt, value) beyond `lowest`
+        self.over = [0.0] * len(self.levels)
         self.t_prev: float | None = None
-
-    def _beyond(self, r: Reaction, value: float) -> bool:
-        thr = getattr(self.thr, r.value)
-        return thr is not None and value > thr
 
     def update(self, t: float, value: float) -> tuple[Reaction, float, float] | None:
         """Add a sample; the worst grade that reacts now, its threshold and time beyond."""
         thr = self.thr
-        hit = thr.grade(value)
+        dt = 0.0 if self.t_prev is None else min(max(t - self.t_prev, 0.0), thr.persist_s)
+        self.t_prev = t
+        samples = self.samples
+        while samples and samples[0][0] < t - self.window_s:
+            _, dt0, v0 = samples.popleft()
+            for i, (_, level) in enumerate(self.levels):
+                if v0 > level:
+                    self.over[i] -= dt0
+        if value <= self.lowest:
+            return None  # in range now: nothing reacts on this sample
         if thr.immediate is not None and value > thr.immediate:
+            hit = thr.grade(value)
             reaction = hit[0] if hit and SEVERITY[hit[0]] >= 2 else Reaction.ABORT_SWEEP
             limit = getattr(thr, reaction.value)
             return reaction, limit if limit is not None else thr.immediate, 0.0
         if thr.persist_s <= 0.0:
+            hit = thr.grade(value)
             return None if hit is None else (hit[0], hit[1], 0.0)
-        dt = 0.0 if self.t_prev is None else min(max(t - self.t_prev, 0.0), thr.persist_s)
-        self.t_prev = t
-        self.samples.append((t, dt, value))
-        for r in _GRADES:
-            if self._beyond(r, value):
-                self.over[r] += dt
-        while self.samples and self.samples[0][0] < t - self.window_s:
-            _, dt0, v0 = self.samples.popleft()
-            for r in _GRADES:
-                if self._beyond(r, v0):
-                    self.over[r] -= dt0
-        for r in _GRADES:
-            if self.over[r] >= thr.persist_s - 1e-9 and getattr(thr, r.value) is not None:
-                return r, getattr(thr, r.value), self.over[r]
+        samples.append((t, dt, value))
+        for i, (_, level) in enumerate(self.levels):
+            if value > level:
+                self.over[i] += dt
+        for i, (reaction, level) in enumerate(self.levels):
+            if self.over[i] >= thr.persist_s - 1e-9:
+                return reaction, level, self.over[i]
         return None
 
 
@@ -299,6 +306,7 @@ class LimitMonitor:
         self._stale_watch = config.stale_watch()
         self._frozen_fast, self._frozen_slow = config.frozen_watch()
         self._needs = config.limit_channels()
+        self._value_limits = [x for x in _VALUE_LIMITS if getattr(config, x[0]).enabled]
         self.reset()
 
     def reset(self) -> None:
@@ -373,9 +381,9 @@ class LimitMonitor:
         quality = getattr(measurement, "quality", {}) or {}
         out: list[LimitEvent] = []
 
-        for limit, ch, scale, unit in _VALUE_LIMITS:
+        for limit, ch, scale, unit in self._value_limits:
             v = values.get(ch)
-            if v is None or not math.isfinite(v) or not getattr(cfg, limit).enabled:
+            if v is None or not math.isfinite(v):
                 continue  # no value to judge: the staleness check (which covers ch) reacts
             self._graded(out, t, limit, ch, v, lambda thr, ch=ch, v=v, s=scale, u=unit:
                          f"{ch} {v * s:.1f} {u} > {thr * s:.1f} {u}")
@@ -411,8 +419,9 @@ class LimitMonitor:
         worst_age, worst_ch = 0.0, ""
         for ch in self._stale_watch:
             v = values.get(ch)
-            fresh = (v is not None and math.isfinite(v)
-                     and _quality_name(quality.get(ch, "ok")) == "ok")
+            q = quality.get(ch, "ok")
+            # adapters.base.Quality is a str enum: == "ok" holds for Quality.OK too
+            fresh = v is not None and math.isfinite(v) and (q == "ok" or _quality_name(q) == "ok")
             if fresh or ch not in self._last_fresh:
                 self._last_fresh[ch] = t
             age = t - self._last_fresh[ch]
