@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import ipaddress
+import math
 import os
 import re
 import tomllib
@@ -239,6 +240,31 @@ class OperatorSection(_Strict):
 class AnalysisSection(_Strict):
     options: dict[str, Any] = Field(default_factory=dict)  # sweeps.analysis.AnalysisConfig fields
     sim_reference: bool = True  # sim adapter: errors against the simulator's steady state
+
+    @field_validator("options")
+    @classmethod
+    def _options(cls, v: dict) -> dict:
+        """Known AnalysisConfig fields only; a number where the default is one (no booleans,
+        no NaN or infinity): checked at plan time, not when the first sweep is analysed."""
+        from dataclasses import fields as dc_fields
+
+        from sweeps.errors import SweepDefinitionError
+        from sweeps.sweep_result import AnalysisConfig
+
+        defaults = AnalysisConfig()
+        for f in dc_fields(AnalysisConfig):
+            if f.name not in v:
+                continue
+            given, default = v[f.name], getattr(defaults, f.name)
+            numeric = isinstance(default, (int, float)) and not isinstance(default, bool)
+            if numeric and given is not None and (isinstance(given, bool) or not isinstance(given, (int, float))
+                                                   or not math.isfinite(given)):
+                raise ValueError(f"{f.name}: must be a finite number, not {given!r}")
+        try:
+            AnalysisConfig.from_dict(v, strict=True)
+        except (SweepDefinitionError, TypeError, ValueError) as exc:
+            raise ValueError(str(exc)) from None
+        return v
 
 
 class BridgeSection(_Strict):

@@ -165,3 +165,11 @@ def test_an_all_nan_steady_table_is_refused_not_printed(monkeypatch, capsys):
         main(["sim", "steady", "--p-im", "0.4:1.0:0.2"])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "no steady state found" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("line, needle", [("filter_cutoff_hz = true", "filter_cutoff_hz"),
+                                          ("trim_edges_s = nan", "trim_edges_s"),
+                                          ("filter_cutof_hz = 2.0", "unknown analysis option")])
+def test_bad_analysis_options_are_refused_at_plan_time(line, needle):
+    with pytest.raises(UserError, match=needle):
+        parse_campaign(BASE + f"[analysis.options]\n{line}\n", "c.toml")
