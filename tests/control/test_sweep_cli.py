@@ -64,7 +64,9 @@ def test_sweep_with_injected_overboost_fails_with_the_reason(tmp_path):
     res = cli("sweep", "--speed", "3000", "--ramp", "10", "--hold", "2", "--out", str(tmp_path),
               "--fault", "wastegate_stuck_closed@3")
     assert res.returncode == 1, res.stderr
-    assert "wastegate_follow" in res.stdout and "failed" in res.stdout  # caught as a stuck actuator
+    # caught as a stuck actuator or, where boost builds faster than the follow check's
+    # persistence (the cell profile's hotter exhaust), as overboost: either way, with the reason
+    assert ("wastegate_follow" in res.stdout or "p_boost_max_pa" in res.stdout) and "failed" in res.stdout
     assert list(tmp_path.glob("*.failed.mf4")) and not [p for p in tmp_path.glob("*.mf4")
                                                         if not p.name.endswith(".failed.mf4")]
 

@@ -71,8 +71,8 @@ def test_validate_on_one_real_sweep_writes_json_figures_and_a_campaign_snippet(c
     d = json.loads(out)
     assert d["engine"] and d["command"].startswith("cellctl validate")
     keys = {"speed_rpm", "ramp_s", "smoothing", "method", "ramp", "rmse_pct", "mae_pct"}
-    assert len(d["rows"]) == 12 and all(keys <= set(r) for r in d["rows"])
-    assert {r["method"] for r in d["rows"]} == {"actual", "observer", "observer_uie", "maf"}
+    assert len(d["rows"]) == 15 and all(keys <= set(r) for r in d["rows"])  # 5 methods x 3 ramps
+    assert {r["method"] for r in d["rows"]} == {"actual", "observer", "observer_tlc", "observer_uie", "maf"}
     (rec,) = d["recommended"]
     assert rec["speed_rpm"] == 3000.0 and {"observer", "maf"} <= set(rec)
     assert json.loads((tmp_path / "validation.json").read_text())["rows"] == d["rows"]
