@@ -74,6 +74,40 @@ def restriction_flow(cda, pa, ta, pb, tb, g, pc):
 
 
 @njit(cache=True)
+def exhaust_back_pressure(cda, p_em, t_em, p_amb, t_amb, k_bp, g, pc, p_guess):
+    """Turbine outlet pressure p_es = p_amb + k_bp q|q| with q the flow through ``cda``.
+
+    q = :func:`restriction_flow` (cda, p_em -> p_es) itself depends on p_es, so p_es is
+    the root of h(p) = p - p_amb - k_bp q(p)|q(p)|, which lies between p_amb and p_em
+    (h < 0 at p_amb, h > 0 at p_em, h' >= 1). Solving it within the step, rather than
+    taking last step's flow, keeps a large wastegate on a restrictive exhaust from
+    oscillating (the explicit update diverges once 2 k_bp |q| |dq/dp_es| > 1).
+    Safeguarded Newton from ``p_guess`` (last step's p_es), bisection when it leaves the
+    bracket.
+    """
+    if k_bp <= 0.0 or p_em == p_amb:
+        return p_amb
+    lo, hi = min(p_amb, p_em), max(p_amb, p_em)
+    p = min(max(p_guess, lo), hi)
+    tol = 1e-7 * p_amb
+    for _ in range(60):
+        q, _dqa, dqb = restriction_flow(cda, p_em, t_em, p, t_amb, g, pc)
+        h = p - p_amb - k_bp * q * abs(q)
+        if abs(h) < tol:
+            return p
+        if h > 0.0:
+            hi = p
+        else:
+            lo = p
+        step = h / (1.0 - 2.0 * k_bp * abs(q) * dqb)
+        p_new = p - step
+        if not lo < p_new < hi:
+            p_new = 0.5 * (lo + hi)
+        p = p_new
+    return p
+
+
+@njit(cache=True)
 def incompressible_flow(cda, pa, ta, pb, tb, dp_lin):
     """Incompressible restriction (air filter) a -> b (3.5), signed, and dq/dpb.
 
@@ -157,16 +191,26 @@ def turbine_efficiency(omega, p_em, t_em, p_es, P):
 
     c_s = sqrt(2 cp T_em (1 - (p_es/p_em)^((g-1)/g))); eta_t = eta_max (1 - ((BSR-opt)/opt)^2).
     Returns (eta_t, the expansion term 1 - pr^((g-1)/g) of (3.13) and (3.15)).
+
+    The expansion term is computed as -expm1(k log(pr)) so it stays accurate (and > 0)
+    for pr a rounding step below 1, where 1 - pr^k would round to 0. The parabola in BSR
+    is zero from BSR = 2 opt upwards, i.e. whenever opt c_s <= omega r / 2; the BSR is only
+    formed when that test fails, so its divisor opt c_s is positive. With omega > 0, eta_t
+    therefore falls to 0 before pr reaches 1 and the power (3.15) is continuous through
+    pr = 1 (no flow, no work, for pr >= 1).
     """
     g = P[P_E_GAMMA]
-    if p_em <= p_es:
+    if not p_em > p_es:
         return 0.0, 0.0
     cp = g * R_AIR / (g - 1.0)
-    ex = 1.0 - (p_es / p_em) ** ((g - 1.0) / g)
-    cs = math.sqrt(2.0 * cp * t_em * ex)
-    bsr = omega * P[P_T_RAD] / cs
-    opt = P[P_T_BSR]
-    eta = P[P_T_EMAX] * (1.0 - ((bsr - opt) / opt) ** 2)
+    ex = -math.expm1((g - 1.0) / g * math.log(p_es / p_em))
+    cs = math.sqrt(2.0 * cp * t_em * max(ex, 0.0))
+    blade = max(omega, 0.0) * P[P_T_RAD]
+    opt_cs = P[P_T_BSR] * cs
+    if opt_cs <= 0.5 * blade:
+        return 0.0, ex
+    x = blade / opt_cs  # BSR / BSR_opt, in [0, 2)
+    eta = P[P_T_EMAX] * x * (2.0 - x)  # = eta_max (1 - (x - 1)^2)
     return min(max(eta, 0.0), P[P_T_EMAX]), ex
 
 

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from simulator.components import (
-    compressor_map, compressor_outlet, eta_v_true, exhaust_gas_temperature, incompressible_flow, port_heating_factor,
+    compressor_map, compressor_outlet, eta_v_true, exhaust_back_pressure, exhaust_gas_temperature, incompressible_flow, port_heating_factor,
     port_wall_settled_k, psi_constants, psi_flow, restriction_flow, shaft_acceleration,
     speed_density_flow, turbine_power, throttle_angle_for, throttle_cda, turbine_efficiency,
 )
@@ -254,9 +254,11 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
 
         # turbine (3.11)-(3.12) + wastegate in parallel, exhaust manifold -> exhaust system;
         # turbine power (3.15)
-        p_es = x[os_ + S_P_ES]
         p_em, t_em = p[iem], T[iem]
         cda_wg = P[P_WG_AMAX] * x[os_ + S_WG]
+        p_es = exhaust_back_pressure(P[P_T_CDA] + cda_wg, p_em, t_em, p_amb, t_amb,
+                                     P[P_E_KBP], ge, pce, x[os_ + S_P_ES])
+        x[os_ + S_P_ES] = p_es
         ft, dta, _d1 = restriction_flow(P[P_T_CDA], p_em, t_em, p_es, t_amb, ge, pce)
         wg_ratio = cda_wg / P[P_T_CDA]  # same law and pressures: the wastegate scales
         fw, dwa = ft * wg_ratio, dta * wg_ratio
@@ -270,7 +272,6 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         q_wg = fw * scale
         dm[iem] -= q_out
         dE[iem] -= ge * q_out * t_em
-        x[os_ + S_P_ES] = p_amb + P[P_E_KBP] * q_out * abs(q_out)
         eta_t, expn = turbine_efficiency(omega, p_em, t_em, p_es, P)
         p_turb = turbine_power(q_t, t_em, eta_t, expn, ge)
 

@@ -27,11 +27,18 @@ from simulator.integrator import K_IWG, K_KI, K_KP, K_MODE, K_P2, K_PIM, N_CTL, 
 from simulator.model import CompiledEngine, compiled, initial_state, state_summary
 
 CHUNK_S = 0.1  # simulated time between convergence checks [s]
-MAX_SETTLE_S = 40.0  # give up after this much simulated time [s]
+MAX_SETTLE_S = 60.0  # give up after this much simulated time [s]
 TOL = 2e-5  # relative change per chunk, and MAF / cylinder flow balance, accepted as settled
 # floors of the relative-change test: flows [kg/s], throttle [deg], wastegate, flow [kg/s]
 _CHANGE_FLOOR = np.array([1e-3, 1e-3, 5.0, 0.2, 1e-3])
 WG_GAINS = (8.0, 40.0)  # wastegate PI on the relative p2 error: (kp [-], ki [1/s])
+# Without convergence after GAIN_BACKOFF_S, the wastegate gains drop (kp / 2, ki / 4): a
+# big turbo on a big boost volume (slow shaft, slow p2) makes the first gains cycle
+# around the point; every engine has gains small enough for its own lag, and this finds
+# them without a model of the loop. The integral state is kept, so each retry starts
+# from the cycle's mean position.
+GAIN_BACKOFF_S = 6.0
+GAIN_BACKOFF = (0.5, 0.25)
 
 
 @dataclass
@@ -95,9 +102,14 @@ def _settle(ce: CompiledEngine, x: np.ndarray, p_im_pa: float, p2_tgt: float) ->
     prev = None
     t = 0.0
     calm = 0
+    next_backoff_s = GAIN_BACKOFF_S
     while t < MAX_SETTLE_S:
         advance_steps(x, ce.P, ce.cells, ce.links, ce.lay, n_chunk, ctl, wk)
         t += CHUNK_S
+        if t >= next_backoff_s:
+            ctl[K_KP] *= GAIN_BACKOFF[0]
+            ctl[K_KI] *= GAIN_BACKOFF[1]
+            next_backoff_s += GAIN_BACKOFF_S
         if not np.all(np.isfinite(x)):
             return False, t
         # the turbo speed itself is not tested: at light load it coasts down for tens of
