@@ -39,6 +39,11 @@ WG_GAINS = (8.0, 40.0)  # wastegate PI on the relative p2 error: (kp [-], ki [1/
 # from the cycle's mean position.
 GAIN_BACKOFF_S = 6.0
 GAIN_BACKOFF = (0.5, 0.25)
+# ... and the turbo shaft inertia, used only here, drops by this factor at each backoff:
+# the equilibrium does not depend on it (d omega/dt = 0), but a heavy shaft at light load
+# coasts for minutes, and its slowly changing compressor restriction keeps MAF flow off
+# the cylinder flow by more than TOL.
+INERTIA_BACKOFF = 0.25
 
 
 @dataclass
@@ -99,16 +104,18 @@ def _settle(ce: CompiledEngine, x: np.ndarray, p_im_pa: float, p2_tgt: float) ->
     ctl[K_IWG] = x[s + L.S_WG]
     wk = ce.new_work()
     n_chunk = ce.steps_for(CHUNK_S)
+    P = ce.P.copy()
     prev = None
     t = 0.0
     calm = 0
     next_backoff_s = GAIN_BACKOFF_S
     while t < MAX_SETTLE_S:
-        advance_steps(x, ce.P, ce.cells, ce.links, ce.lay, n_chunk, ctl, wk)
+        advance_steps(x, P, ce.cells, ce.links, ce.lay, n_chunk, ctl, wk)
         t += CHUNK_S
         if t >= next_backoff_s:
             ctl[K_KP] *= GAIN_BACKOFF[0]
             ctl[K_KI] *= GAIN_BACKOFF[1]
+            P[L.P_J] *= INERTIA_BACKOFF
             next_backoff_s += GAIN_BACKOFF_S
         if not np.all(np.isfinite(x)):
             return False, t
