@@ -39,13 +39,22 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
         kw["dp_th_pa"] = float(sweep["dp_th_pa"])
     p = np.asarray(p_im_pa, dtype=float)
     curve = steady_curve(eng, float(speed_rpm), p, ivo_deg=float(ivo_deg), evc_deg=float(evc_deg), **kw)
-    ok = np.isfinite(curve["eta_v"].to_numpy(dtype=float))
+    eta_v = curve["eta_v"].to_numpy(dtype=float)
+    ok = np.isfinite(eta_v)
     if "reached" in curve.columns:  # a target the engine cannot hold is not a reference point
         ok &= curve["reached"].to_numpy(dtype=bool)
     if ok.sum() < 2:
         return None, "simulator steady state failed on the sweep's p_im range"
-    return ReferenceCurve(curve["p_im_pa"].to_numpy(dtype=float)[ok], curve["eta_v"].to_numpy(dtype=float)[ok],
-                          f"steady state ({eng.name}, simulator)"), note
+    # unreached points stay in as NaN: the grid points next to them are then not covered
+    # (ReferenceCurve.at), so the scoring sees the gap instead of interpolating over it
+    ref = ReferenceCurve(p, np.where(ok, eta_v, np.nan), f"steady state ({eng.name}, simulator)")
+    if not ok.all():
+        missed = p[~ok]
+        gap = (f"the engine does not settle at {int((~ok).sum())} of {ok.size} p_im points "
+               f"({missed.min() / 1e3:.0f}-{missed.max() / 1e3:.0f} kPa): reference covers "
+               f"{100 * ref.coverage_of(p):.0f} % of the sweep, no pass")
+        note = f"{note}; {gap}" if note else gap
+    return ref, note
 
 
 def simulator_sensor_config(cfg, engine_path: Optional[Path] = None):

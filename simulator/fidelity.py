@@ -71,6 +71,9 @@ def ramp_eta_v_errors(df: pd.DataFrame, eng: EngineDefinition, speed_rpm: float,
                       grid_pa: np.ndarray) -> dict[str, float]:
     """max |true eta_v / steady-state eta_v - 1| on ``grid_pa``: up-ramp, down-ramp, DRA.
 
+    Only grid points where the steady state settles are scored; ``reference_coverage``
+    is their share of the grid (below 1 the figures describe part of the sweep).
+
     Both sides are referred to the same state: the truth channel ``true_eta_v`` and the
     steady-state eta_v are both referred to the plenum's mean gas p_im and T_im, and the
     steady state is solved at the sweep's own cams and throttle reserve dp_th (the
@@ -89,11 +92,12 @@ def ramp_eta_v_errors(df: pd.DataFrame, eng: EngineDefinition, speed_rpm: float,
     up, down = on_grid(df.iloc[:k]), on_grid(df.iloc[k:])
     sw = (df.attrs.get("metadata") or {}).get("sweep") or {}
     ss = steady_curve(eng, speed_rpm, grid_pa, sw.get("ivo_deg"), sw.get("evc_deg"), sw.get("dp_th_pa"))
-    if not ss["reached"].all():  # a closest-settled state is no reference
-        raise ValueError(f"{speed_rpm:.0f} rpm: steady state not reachable on the whole p_im grid")
-    ref = ss["eta_v"].to_numpy()
-    return {name: float(np.abs(v / ref - 1.0).max())
-            for name, v in (("up", up), ("down", down), ("dra", 0.5 * (up + down)))}
+    reached = ss["reached"].to_numpy(dtype=bool)  # a closest-settled state is no reference
+    ref = np.where(reached, ss["eta_v"].to_numpy(), np.nan)
+    out = {name: float(np.nanmax(np.abs(v / ref - 1.0))) if reached.any() else float("nan")
+           for name, v in (("up", up), ("down", down), ("dra", 0.5 * (up + down)))}
+    out["reference_coverage"] = float(reached.mean())
+    return out
 
 
 def dra_eta_v_error(df: pd.DataFrame, eng: EngineDefinition, speed_rpm: float,
@@ -124,6 +128,7 @@ def fidelity_table(eng: EngineDefinition, cases=CASES,
             "mass_observer_error_peak": mass_observer_error(df, quiet.volumes_m3),
             "dra_true_eta_v_error_max": eta["dra"],
             "single_ramp_true_eta_v_error_max": max(eta["up"], eta["down"]),
+            "reference_coverage": eta["reference_coverage"],
             "p_im_tracking_error_max_pa": float((df["true_p_im_pa"] - df["p_im_target_pa"]).abs().max()),
         })
     return rows

@@ -61,12 +61,20 @@ def mae_pct(x: np.ndarray, x_ref: np.ndarray) -> float:
 
 
 def meets_success(rmse: float, mae: float, rmse_limit: float = RMSE_LIMIT_PCT,
-                  mae_limit: float = MAE_LIMIT_PCT) -> bool:
+                  mae_limit: float = MAE_LIMIT_PCT, reference_coverage: float = 1.0) -> bool:
     """Measure of success of Sec. 9.3: ``RMSE < 1 %`` and ``MAE < 2 %`` (strict).
 
-    NaN (no data) never succeeds.
+    NaN (no data) never succeeds; nor does a curve scored against a reference that
+    covers less than the whole swept range (``reference_coverage`` < 1, see
+    :func:`covers_sweep`): its errors say nothing about the rest.
     """
-    return bool(np.isfinite(rmse) and np.isfinite(mae) and rmse < rmse_limit and mae < mae_limit)
+    return bool(np.isfinite(rmse) and np.isfinite(mae) and rmse < rmse_limit and mae < mae_limit
+                and covers_sweep(reference_coverage))
+
+
+def covers_sweep(reference_coverage: float | None) -> bool:
+    """Does the reference cover the whole swept grid (share >= 1 - 1e-9)? None: no figure, yes."""
+    return reference_coverage is None or bool(reference_coverage >= 1.0 - 1e-9)
 
 
 @dataclass(frozen=True)

@@ -83,6 +83,16 @@ class ReferenceCurve:
         """Reference interpolated linearly onto ``p_im_pa``; NaN outside its range."""
         return np.interp(p_im_pa, self.p_im_pa, self.eta_v, left=np.nan, right=np.nan)
 
+    def coverage_of(self, p_im_pa: np.ndarray) -> float:
+        """Share of the points ``p_im_pa`` (a sweep's grid) the reference covers [0..1].
+
+        A reference point without a value (NaN: e.g. a steady state the engine did not
+        settle at) leaves out the grid points next to it, as :meth:`at` does; an empty
+        grid is covered by nothing (0).
+        """
+        p = np.asarray(p_im_pa, dtype=float).ravel()
+        return float(np.isfinite(self.at(p)).mean()) if p.size else 0.0
+
     def to_dict(self) -> dict:
         return _jsonable({"p_im_pa": self.p_im_pa, "eta_v": self.eta_v, "label": self.label})
 
@@ -376,6 +386,15 @@ class SweepResult:
     metadata: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
     traces: Any = None
+
+    @property
+    def reference_coverage(self) -> float:
+        """Share of the grid ``p_im_pa`` the reference covers [0..1]; NaN without one.
+
+        Errors (8.5)-(8.7) are taken where the reference has a value only, so below 1
+        they describe part of the sweep: no scoring calls such a sweep a pass.
+        """
+        return float("nan") if self.reference is None else self.reference.coverage_of(self.p_im_pa)
 
     @property
     def methods(self) -> tuple[str, ...]:

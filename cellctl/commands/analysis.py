@@ -47,9 +47,26 @@ def result_json(result) -> dict:
         "curves": {"p_im_pa": d["p_im_pa"], **d["curves"]},
         "coverage": d["coverage"],
         "reference": d["reference"],
+        "reference_coverage": _clean(result.reference_coverage),
         "quality": d["quality"],
         "config": {k: v for k, v in d["config"].items() if k != "reference"},
     }
+
+
+def _clean(v: float) -> float | None:
+    import math
+
+    return v if v is not None and math.isfinite(v) else None
+
+
+def coverage_text(coverage: float) -> str:
+    """One line on how much of the swept grid the reference covers (issue 13, item 2)."""
+    from sweeps.metrics import covers_sweep
+
+    if covers_sweep(coverage):
+        return f"reference covers the whole swept p_im grid ({100 * coverage:.0f} %)"
+    return (f"reference covers only {100 * coverage:.0f} % of the swept p_im grid: errors are over "
+            "that part only, so no case is called a pass")
 
 
 def _fmt(v: float, spec: str = ".2f") -> str:
@@ -62,7 +79,7 @@ def print_result(result, path: Path, note: str = "") -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from sweeps.metrics import meets_success
+    from sweeps.metrics import covers_sweep, meets_success
 
     con = Console()
     q = result.quality
@@ -76,13 +93,19 @@ def print_result(result, path: Path, note: str = "") -> None:
         t.add_column("RMSE \\[%]", justify="right")
         t.add_column("MAE \\[%]", justify="right")
         t.add_column("RMSE<1, MAE<2", justify="center")
+        t.add_column("ref. covers \\[%]", justify="right")
+        cov = result.reference_coverage
+        partial = not covers_sweep(cov)
         for m in result.methods:
             for r in ("up", "down", "dra"):
                 e = result.errors[m][r]
-                ok = meets_success(e["rmse_pct"], e["mae_pct"])
+                ok = meets_success(e["rmse_pct"], e["mae_pct"], reference_coverage=cov)
+                verdict = "[green]yes[/green]" if ok else (
+                    "[red]no: partial reference[/red]" if partial else "[red]no[/red]")
                 t.add_row(METHOD_LABELS.get(m, m) if r == "up" else "", r, _fmt(e["rmse_pct"]), _fmt(e["mae_pct"]),
-                          "[green]yes[/green]" if ok else "[red]no[/red]", end_section=(r == "dra"))
+                          verdict, _fmt(100 * cov, ".0f"), end_section=(r == "dra"))
         con.print(t)
+        con.print(coverage_text(cov), style="red" if partial else None, markup=False)
         con.print("MAE is the maximum absolute error (8.7); dra = dual-ramp average (Sec. 6.7)")
     else:
         con.print("no reference: errors not computed (pass a simulator recording, or use the API "

@@ -172,12 +172,19 @@ def sim_fidelity(
 
     tab = Table(title=f"{eng.name}: dual-ramp sweeps, noise-free instruments")
     for name in ("speed [rpm]", "p_im [bar]", "ramp [s]", "MAF error [%]",
-                 "mass observer error [%]", "DRA true eta_v vs steady [%]", "tracking [kPa]"):
+                 "mass observer error [%]", "DRA true eta_v vs steady [%]", "tracking [kPa]",
+                 "reference covers [%]"):
         tab.add_column(escape(name), justify="right")
     for r in rows:
         tab.add_row(f"{r['speed_rpm']:g}", f"{r['p_min_pa'] / 1e5:g}-{r['p_max_pa'] / 1e5:g}",
                     f"{r['t_ramp_s']:g}", f"{100 * r['maf_error_peak']:.2f}",
                     f"{100 * r['mass_observer_error_peak']:.2f}",
                     f"{100 * r['dra_true_eta_v_error_max']:.3f}",
-                    f"{r['p_im_tracking_error_max_pa'] / 1e3:.1f}")
+                    f"{r['p_im_tracking_error_max_pa'] / 1e3:.1f}",
+                    f"{100 * r['reference_coverage']:.0f}")
     Console(width=max(Console().width, 120)).print(tab)
+    partial = [r for r in rows if r["reference_coverage"] < 1.0]
+    for r in partial:
+        typer.echo(f"{r['speed_rpm']:g} rpm, {r['t_ramp_s']:g} s: the steady state settles on only "
+                   f"{100 * r['reference_coverage']:.0f} % of the p_im grid; the eta_v figures of that "
+                   "row describe that part only")

@@ -155,9 +155,14 @@ def _verdict(row, result, load_problem: str) -> tuple[str, str]:
     if err:
         from sweeps.metrics import meets_success
 
-        ok = meets_success(err.get("rmse_pct", float("nan")), err.get("mae_pct", float("nan")))
-        return (GOOD if ok else BAD), (f"observer DRA RMSE {err['rmse_pct']:.2f} %, MAE "
-                                      f"{err['mae_pct']:.2f} % (limits 1 % / 2 %)")
+        cov = result.reference_coverage
+        ok = meets_success(err.get("rmse_pct", float("nan")), err.get("mae_pct", float("nan")),
+                           reference_coverage=cov)
+        why = (f"observer DRA RMSE {err['rmse_pct']:.2f} %, MAE "
+               f"{err['mae_pct']:.2f} % (limits 1 % / 2 %)")
+        if not cov >= 1.0 - 1e-9:
+            why += f"; reference covers only {100 * cov:.0f} % of the sweep"
+        return (GOOD if ok else BAD), why
     return UNRATED, "no quality verdict and no reference"
 
 

@@ -126,6 +126,7 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
              "rate_asymmetry_pct": tr.get("rate_asymmetry_pct"),
              "rate_up_pa_s": tr.get("rate_up_pa_s"), "rate_down_pa_s": tr.get("rate_down_pa_s"),
              "dra_coverage": result.quality.dra_coverage_fraction,
+             "reference_coverage": result.reference_coverage,
              "hysteresis_observer_rms_pct": result.quality.hysteresis_rms_pct,
              "hysteresis_maf_rms_pct": result.quality.hysteresis_maf_rms_pct}
     if note:

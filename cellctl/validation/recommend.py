@@ -68,13 +68,15 @@ class Recommendation:
     note: str = ""
 
 
-def passes(rmse_pct: float | None, mae_pct: float | None) -> bool:
-    """The measure of success of method.md 5 (missing figures fail)."""
+def passes(rmse_pct: float | None, mae_pct: float | None,
+           reference_coverage: float | None = None) -> bool:
+    """The measure of success of method.md 5 (missing figures fail; so does a reference
+    covering less than the swept grid, ``reference_coverage`` < 1; ``None``: not recorded)."""
     if rmse_pct is None or mae_pct is None or rmse_pct != rmse_pct or mae_pct != mae_pct:
         return False
-    from sweeps.metrics import meets_success
+    from sweeps.metrics import covers_sweep, meets_success
 
-    return bool(meets_success(rmse_pct, mae_pct))
+    return bool(meets_success(rmse_pct, mae_pct)) and covers_sweep(reference_coverage)
 
 
 def recommend(
@@ -100,7 +102,8 @@ def recommend(
                 or r.get("kind", "grid") not in ("grid", "extension")
                 or abs(float(r["smoothing"]) - smoothing) > 1e-9):
             continue
-        by[(float(r["speed_rpm"]), r["method"])][float(r["ramp_s"])] = (r["rmse_pct"], r["mae_pct"])
+        by[(float(r["speed_rpm"]), r["method"])][float(r["ramp_s"])] = (
+            r["rmse_pct"], r["mae_pct"], r.get("reference_coverage"))
     out: dict[float, dict[str, Recommendation]] = {}
     for (speed, method), per_ramp in sorted(by.items()):
         out.setdefault(speed, {})[method] = _recommend_one(speed, method, smoothing, per_ramp)
@@ -123,7 +126,7 @@ def _recommend_one(speed: float, method: str, smoothing: float,
         rec.note = (f"no tested ramp time up to {ramps[-1]:g} s meets RMSE < 1 %, MAE < 2 %"
                     if ramps else "no results")
         return rec
-    rec.rmse_pct, rec.mae_pct = per_ramp[chosen]
+    rec.rmse_pct, rec.mae_pct = per_ramp[chosen][:2]
     rec.sweep_s = sweep_duration_s(chosen)
     rec.savings = savings(rec.sweep_s)
     if passing and passing[0] < chosen:

@@ -211,7 +211,8 @@ def rows_from(results: Iterable[CaseResult]) -> list[dict]:
     """The study's JSON rows: one per (case, method, ramp) that has a figure.
 
     Keys: ``speed_rpm, ramp_s, smoothing, method, ramp, rmse_pct, mae_pct``, plus
-    ``ramp_down_s`` (``None`` for a symmetric sweep) and ``kind``.
+    ``ramp_down_s`` (``None`` for a symmetric sweep), ``kind`` and ``reference_coverage``
+    (share of the swept grid the reference covers, ``None`` if not recorded).
     """
     rows = []
     for res in results:
@@ -231,6 +232,8 @@ def rows_from(results: Iterable[CaseResult]) -> list[dict]:
                     "mae_pct": _num(e.get("mae_pct")),
                     "ramp_down_s": c.ramp_down_s,
                     "kind": c.kind,
+                    # share of the swept grid the steady-state reference covers (no pass below 1)
+                    "reference_coverage": _num(res.extra.get("reference_coverage")),
                 })
     return rows
 

@@ -29,8 +29,10 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     from rich.table import Table
 
     from cellctl.validation.recommend import passes
+    from sweeps.metrics import covers_sweep
 
     console = console or Console()
+    notes_partial = []
     f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
     idx = index_rows(d["rows"])
     grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
@@ -44,6 +46,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         t.add_column(f"{m}\nRMSE", justify="right")
         t.add_column(f"{m}\nMAE", justify="right")
     t.add_column("obs\nDRA", justify="right")
+    t.add_column("ref.\ncovers", justify="right")
     s1 = Table(title="Single ramps: MAE [%] of observer and MAF-based eta_v, and MAF / observer",
                box=box.SIMPLE_HEAD, padding=(0, 1))
     for col in ("rpm", "ramp s", "obs\nup", "obs\ndown", "MAF\nup", "MAF\ndown", "MAF/obs\nup",
@@ -54,19 +57,29 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
                  and float(c["case"]["smoothing"]) == f}
     for speed, ramp in sorted(set(grid) | set(failed_at)):
         if (speed, ramp) in failed_at and (speed, ramp) not in grid:
-            t.add_row(f"{speed:g}", f"{ramp:g}", "[red]failed[/]", *[""] * 8)
+            t.add_row(f"{speed:g}", f"{ramp:g}", "[red]failed[/]", *[""] * 9)
             continue
         g = lambda m, meas, rr="dra": idx.get((speed, ramp, f, None, m, rr), {}).get(meas)  # noqa: E731
         cells = [_f(g(m, meas)) for m in ("actual", "observer", "observer_uie", "maf")
                  for meas in ("rmse_pct", "mae_pct")]
-        ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"))
-        t.add_row(f"{speed:g}", f"{ramp:g}", *cells, "[green]pass[/]" if ok else "[red]fail[/]")
+        cov = g("observer", "reference_coverage")
+        ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"), cov)
+        partial = not covers_sweep(cov)
+        t.add_row(f"{speed:g}", f"{ramp:g}", *cells,
+                  "[green]pass[/]" if ok else ("[red]fail: partial ref.[/]" if partial else "[red]fail[/]"),
+                  _coverage_cell(cov))
+        if partial:
+            notes_partial.append((speed, ramp, cov))
         o_up, o_dn = g("observer", "mae_pct", "up"), g("observer", "mae_pct", "down")
         m_up, m_dn = g("maf", "mae_pct", "up"), g("maf", "mae_pct", "down")
         ratio = lambda a, b: "-" if not a or b is None else f"{b / a:.1f}x"  # noqa: E731
         s1.add_row(f"{speed:g}", f"{ramp:g}", _f(o_up), _f(o_dn), _f(m_up), _f(m_dn),
                    ratio(o_up, m_up), ratio(o_dn, m_dn))
     console.print(t)
+    for speed, ramp, cov in notes_partial:
+        console.print(f"  [red]{speed:g} rpm, {ramp:g} s: the steady-state reference covers only "
+                      f"{100 * cov:.0f} % of the swept p_im grid (the engine does not settle on the rest): "
+                      "not a pass[/]")
     console.print(s1)
     for (speed, ramp), why in sorted(failed_at.items()):
         if (speed, ramp) not in grid:
@@ -208,9 +221,15 @@ def print_bench(res: Mapping, console=None) -> None:
     console.print(t)
 
 
+def _coverage_cell(coverage: float | None) -> str:
+    """The reference's share of the swept grid [%] ("-": not recorded)."""
+    return "-" if coverage is None else f"{100 * coverage:.0f} %"
+
+
 def markdown_report(d: Mapping) -> str:
     """The study as Markdown tables (what ``--out`` writes to ``validation.md``)."""
     from cellctl.validation.recommend import passes
+    from sweeps.metrics import covers_sweep
 
     f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
     idx = index_rows(d["rows"])
@@ -221,14 +240,16 @@ def markdown_report(d: Mapping) -> str:
     out = [f"Engine `{d['engine']}`, smoothing {f:g}. Errors of eta_v against the simulator's "
            "steady state [%], RMSE / MAE (MAE = max |e|, (8.7)).", "",
            "| rpm | ramp s | actual DRA | observer DRA | UIE DRA | MAF DRA | observer up / down MAE "
-           "| MAF up / down MAE | observer DRA |",
-           "|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+           "| MAF up / down MAE | observer DRA | reference covers |",
+           "|---:|---:|---:|---:|---:|---:|---:|---:|:---:|---:|"]
     for n, r in grid:
         pair = lambda m: f"{_f(g(n, r, m, 'rmse_pct'))} / {_f(g(n, r, m, 'mae_pct'))}"  # noqa: E731
         ud = lambda m: f"{_f(g(n, r, m, 'mae_pct', 'up'))} / {_f(g(n, r, m, 'mae_pct', 'down'))}"  # noqa: E731
-        ok = passes(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"))
+        cov = g(n, r, "observer", "reference_coverage")
+        ok = passes(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"), cov)
+        verdict = "pass" if ok else ("fail (partial reference)" if not covers_sweep(cov) else "fail")
         out.append(f"| {n:g} | {r:g} | {pair('actual')} | {pair('observer')} | {pair('observer_uie')} "
-                   f"| {pair('maf')} | {ud('observer')} | {ud('maf')} | {'pass' if ok else 'fail'} |")
+                   f"| {pair('maf')} | {ud('observer')} | {ud('maf')} | {verdict} | {_coverage_cell(cov)} |")
     failed = [c for c in d["cases"] if c["failure"]]
     if failed:
         out += ["", "Failed sweeps (no figures):", ""]
