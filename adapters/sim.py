@@ -29,10 +29,41 @@ def engine_idle_values(engine: Any) -> dict[str, float]:
     return out
 
 
+def engine_file_text(engine: Any) -> str | None:
+    """The engine definition file's text, for a recording to carry (``engine_toml``).
+
+    Read back from ``engine.path`` and kept only if its SHA-256 is the definition's own
+    (``engine.sha256``): a file edited since it was loaded is not the engine that ran.
+    ``None`` when there is no such file (a definition built in code).
+    """
+    import hashlib
+    from pathlib import Path
+
+    path, sha = getattr(engine, "path", ""), getattr(engine, "sha256", "")
+    if not path or not sha:
+        return None
+    try:
+        raw = Path(path).read_bytes()
+    except OSError:
+        return None
+    if hashlib.sha256(raw).hexdigest() != sha:
+        return None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+
+
 def simulator_metadata(sim: Any, engine: Any = None) -> dict[str, Any]:
-    """Recording metadata of a simulator plus the engine's idle values (for the safe state)."""
+    """Recording metadata of a simulator plus the engine's idle values (for the safe state)
+    and the engine definition itself (``engine_toml``), so the recording can be analysed
+    against the engine it was made on."""
     meta = dict(sim.metadata())
-    meta.update(engine_idle_values(engine if engine is not None else getattr(sim, "eng", None)))
+    eng = engine if engine is not None else getattr(sim, "eng", None)
+    text = engine_file_text(eng)
+    if text is not None:
+        meta["engine_toml"] = text
+    meta.update(engine_idle_values(eng))
     meta.setdefault("producer", "simulator")
     return meta
 

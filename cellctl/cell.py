@@ -55,7 +55,11 @@ def engine_metadata(engine) -> dict:
         from simulator.layout import R_AIR
     except ImportError:  # pragma: no cover - the simulator package always ships it
         R_AIR = 287.05
+    from adapters.sim import engine_file_text
+
+    text = engine_file_text(engine)
     return {"engine_name": engine.name, "engine_file_sha256": getattr(engine, "sha256", None),
+            **({"engine_toml": text} if text is not None else {}),
             "displacement_m3": float(engine.displacement_m3),
             "volumes_m3": [float(v) for v in engine.volumes_m3],
             "boost_hot_volume_m3": float(getattr(engine, "boost_hot_volume_m3", 0.0)),

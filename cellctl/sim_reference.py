@@ -15,10 +15,50 @@ from pathlib import Path
 from typing import Optional
 
 
+def recording_engine(meta: dict, engine_path: Optional[Path] = None, mismatch_ok: bool = False):
+    """The engine definition a recording was made on (issue 13, item 3).
+
+    * the recording carries its engine file (metadata ``engine_toml``): that, unless
+      ``engine_path`` is given;
+    * ``engine_path`` given: that file; if its hash is not the recorded
+      ``engine_file_sha256``, a :class:`UserError` unless ``mismatch_ok``;
+    * neither (an older recording): the shipped engine, under the same hash check.
+
+    Returns ``(EngineDefinition, note)``; ``note`` says which engine is used when it is
+    not the recording's own (``mismatch_ok``).
+    """
+    import tempfile
+
+    from cellctl.errors import UserError
+    from simulator import load_engine
+
+    recorded = meta.get("engine_file_sha256")
+    name = meta.get("engine_name") or "?"
+    text = meta.get("engine_toml")
+    if engine_path is None and isinstance(text, str) and text:
+        with tempfile.TemporaryDirectory(prefix="cellctl-engine-") as tmp:
+            path = Path(tmp) / f"{name if name.isidentifier() else 'engine'}.toml"
+            path.write_text(text, encoding="utf-8")
+            return load_engine(path), ""
+    eng = load_engine(engine_path)
+    if not recorded or recorded == eng.sha256:
+        return eng, ""
+    which = f"--engine {engine_path}" if engine_path is not None else f"the shipped engine {eng.name!r}"
+    what = (f"{which} is not the engine the recording was made on ({name!r}, sha256 "
+            f"{recorded[:12]}..., this file {eng.sha256[:12]}...)")
+    if mismatch_ok:
+        return eng, f"{what}; scored against it as asked (--engine-mismatch-ok)"
+    hint = ("drop --engine to use the definition the recording carries, or " if text else
+            "pass --engine with the engine file it was made on, or ")
+    raise UserError(f"{what}: {hint}--engine-mismatch-ok to score against it anyway")
+
+
 def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: float, p_im_pa,
-                        engine_path: Optional[Path] = None):
+                        engine_path=None):
     """The simulator's steady-state eta_v at the recording's operating point, or ``None``.
 
+    ``engine_path``: an engine file, an ``EngineDefinition`` (e.g. from
+    :func:`recording_engine`) or ``None`` (the shipped engine).
     Returns ``(ReferenceCurve, note)``; ``note`` says why there is no reference or
     warns when the engine file's hash differs from the one recorded.
     """
@@ -27,7 +67,7 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
     from simulator import load_engine, steady_curve
     from sweeps.analysis import ReferenceCurve
 
-    eng = load_engine(engine_path)
+    eng = engine_path if hasattr(engine_path, "limits") else load_engine(engine_path)
     note = ""
     recorded = meta.get("engine_file_sha256")
     current = getattr(eng, "file_sha256", None) or getattr(eng, "sha256", None)
@@ -67,7 +107,8 @@ def simulator_sensor_config(cfg, engine_path: Optional[Path] = None):
 
     from simulator import load_engine
 
-    s = load_engine(engine_path).sensors
+    eng = engine_path if hasattr(engine_path, "limits") else load_engine(engine_path)
+    s = eng.sensors
     tau = {"bare": s.tc_bare_tau_s, "shielded": s.tc_shielded_tau_s}
     return replace(cfg, thermocouple_tau_s=(tau[s.t1_type], tau[s.t2_type], tau[s.t_im_type]),
                    thermocouple_tau_c_out_s=tau[s.t_c_out_type],

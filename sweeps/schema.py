@@ -108,6 +108,8 @@ METADATA_KEYS: dict[str, str] = {
     "producer": "'simulator', 'can', 'zenoh', ... and its version",
     "engine_name": "engine definition name",
     "engine_file_sha256": "hash of the engine definition file",
+    "engine_toml": "the engine definition file itself (TOML text), when the cell ran from one: "
+                   "what `cellctl analyze` scores a simulated recording against",
     "displacement_m3": "total swept volume V_d [m^3]",
     "volumes_m3": "[V1, V2, V3]: intake pipe, boost volume, manifold [m^3]",
     "boost_hot_volume_m3": "optional: part of V2 from the compressor outlet to the intercooler [m^3] "

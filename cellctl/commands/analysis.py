@@ -22,7 +22,7 @@ import typer
 
 from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
-from cellctl.sim_reference import simulator_reference, simulator_sensor_config
+from cellctl.sim_reference import recording_engine, simulator_reference, simulator_sensor_config
 
 METHOD_LABELS = {"observer": "observer (AEKF)", "observer_uie": "observer (UIE)", "maf": "MAF-based",
                  "actual": "actual (truth)"}
@@ -132,7 +132,8 @@ def print_result(result, path: Path, note: str = "") -> None:
 def analyze(
     recording: Path = typer.Argument(..., help="Recorded sweep, MDF4 (.mf4)."),
     json_out: bool = typer.Option(False, "--json", help="Print errors, curves and quality as JSON."),
-    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML of a simulated recording (default: shipped)."),
+    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML of a simulated recording (default: the definition the recording carries; an older recording: the shipped engine). Must be the recorded engine (same hash) unless --engine-mismatch-ok."),
+    engine_mismatch_ok: bool = typer.Option(False, "--engine-mismatch-ok", help="Score against --engine (or the shipped engine) even though the recording was made on another engine."),
     cutoff_hz: Optional[float] = typer.Option(None, "--cutoff-hz", help="Zero-phase low-pass cut-off (6.23)-(6.25) [Hz] (default: the analysis default, 2 Hz)."),
     grid_step_kpa: float = typer.Option(5.0, "--grid-step-kpa", help="p_im grid step for DRA [kPa]."),
     displacement_m3: Optional[float] = typer.Option(None, "--displacement-m3", help="Swept volume V_d [m^3] (default: recording metadata)."),
@@ -168,16 +169,20 @@ def analyze(
                          boost_hot_volume_m3=boost_hot_volume_m3)
     df, meta = read_recording(recording)  # RecordingError -> one line, exit 2 (cli.main)
     simulated = is_simulated(meta)
-    if simulated:
-        cfg = simulator_sensor_config(cfg, engine)
-    result = analyze_sweep(df, cfg)
     note = ""
+    if simulated:
+        eng, note = recording_engine(meta, engine, engine_mismatch_ok)
+        cfg = simulator_sensor_config(cfg, eng)
+    result = analyze_sweep(df, cfg)
     if simulated:
         from rich.console import Console
 
         with Console(stderr=True).status("steady-state reference from the simulator ..."):
-            ref, note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg, result.evc_deg,
-                                            result.p_im_pa, engine)
+            ref, ref_note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg,
+                                                result.evc_deg, result.p_im_pa, eng)
+        if note:  # recording_engine already said the engine is not the recorded one
+            ref_note = "; ".join(n for n in ref_note.split("; ") if "hash mismatch" not in n)
+        note = "; ".join(n for n in (note, ref_note) if n)
         if ref is not None:
             result = with_reference(result, ref)
     if json_out:
