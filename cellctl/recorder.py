@@ -8,7 +8,9 @@ DataFrame operation. :meth:`RecordingBuffer.to_frame` gives the in-memory record
 :func:`write_recording` writes exactly the layout of docs/architecture.md ("MDF4
 layout"): asammdf, MDF 4.10, one channel group on a common time base (seconds), one
 ``Signal`` per column with the schema's name, unit and description, the metadata as
-JSON in the header comment; written to ``NAME.mf4.part``, flushed, ``fsync``ed, then
+JSON in the header comment, the run's key facts also as the header's common
+properties (engine, speed, cams, sweep id, campaign, version; author / project /
+subject) and a channel-group comment, so MDF viewers show them as they are; written to ``NAME.mf4.part``, flushed, ``fsync``ed, then
 ``os.replace``d to ``NAME.mf4`` and the directory entry fsynced, so a crash leaves
 either no file or a complete one, never a half file that looks complete. During a long
 sweep the runner checkpoints the data so far to ``NAME.mf4.part`` (``checkpoint=True``),
@@ -115,6 +117,73 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def header_properties(metadata: Mapping, df=None) -> dict[str, str]:
+    """The run as MDF4 header common properties (HDcomment ``<common_properties>``).
+
+    MDF viewers (asammdf GUI, CANape, MDF Validator) show these as the file's properties,
+    without parsing the JSON metadata in the header text: engine, speed, cam point, sweep
+    id, campaign, software version, and the standard author / project / subject. A cam
+    timing the sweep left to the engine default is the mean of its channel in ``df``.
+    """
+    import cellctl
+
+    sweep = metadata.get("sweep") or {}
+
+    def num(key: str, unit: str) -> str | None:
+        v = sweep.get(key)
+        if v is None and df is not None and key in getattr(df, "columns", ()) and len(df):
+            v = round(float(np.nanmean(df[key].to_numpy(dtype=float))), 1)
+        return None if v is None or not math.isfinite(float(v)) else f"{float(v):g} {unit}"
+
+    props = {
+        "author": str(metadata.get("author") or metadata.get("operator") or "cellctl"),
+        "project": str(metadata.get("campaign") or "cellctl"),
+        "subject": str(metadata.get("engine_name") or "engine"),
+        "engine": metadata.get("engine_name"),
+        "engine_file_sha256": metadata.get("engine_file_sha256"),
+        "speed": num("speed_rpm", "rpm"),
+        "ivo": num("ivo_deg", "deg BTDC"),
+        "evc": num("evc_deg", "deg ATDC"),
+        "p_im_range": (f"{float(sweep['p_min_pa']) / 1e3:g}-{float(sweep['p_max_pa']) / 1e3:g} kPa"
+                       if sweep.get("p_min_pa") is not None and sweep.get("p_max_pa") is not None else None),
+        "ramp": num("t_ramp_s", "s"),
+        "sweep_id": metadata.get("sweep_id"),
+        "attempt": metadata.get("attempt"),
+        "campaign": metadata.get("campaign"),
+        "producer": metadata.get("producer"),
+        "status": metadata.get("status"),
+        "software_version": str(metadata.get("software_version") or cellctl.__version__),
+    }
+    return {k: str(v) for k, v in props.items() if v is not None and v != ""}
+
+
+def channel_group_comment(metadata: Mapping) -> str:
+    """What the one channel group is, in a line an MDF viewer shows beside it."""
+    sweep = metadata.get("sweep") or {}
+    what = "cellctl dual-ramp MAP sweep"
+    if sweep.get("speed_rpm") is not None:
+        what += f" at {float(sweep['speed_rpm']):g} rpm"
+    if sweep.get("ivo_deg") is not None and sweep.get("evc_deg") is not None:
+        what += f", IVO {float(sweep['ivo_deg']):g} deg BTDC / EVC {float(sweep['evc_deg']):g} deg ATDC"
+    if metadata.get("sweep_id"):
+        what += f" (sweep {metadata['sweep_id']})"
+    return (what + ": all channels on one time base [s], SI units; run metadata as JSON in the "
+            "file header")
+
+
+def header_comment_xml(text: str, properties: Mapping[str, str]) -> str:
+    """HDcomment XML: ``text`` (the JSON metadata) in <TX>, ``properties`` as
+    <common_properties> (asammdf parses them into author, project, subject ...)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.Element("HDcomment")
+    ET.SubElement(root, "TX").text = text
+    common = ET.SubElement(root, "common_properties")
+    for name, value in properties.items():
+        ET.SubElement(common, "e", name=name).text = value
+    return ET.tostring(root, encoding="unicode")
+
+
 def write_recording(df, path: str | Path, metadata: Mapping | None = None, *,
                     checkpoint: bool = False) -> Path:
     """Write a recording DataFrame to MDF4, atomically (see the module docstring).
@@ -162,8 +231,8 @@ def write_recording(df, path: str | Path, metadata: Mapping | None = None, *,
                               comment=ch.description if ch else ""))
     mdf = MDF(version="4.10")
     if signals:
-        mdf.append(signals, common_timebase=True)
-    mdf.header.comment = comment
+        mdf.append(signals, common_timebase=True, comment=channel_group_comment(metadata))
+    mdf.header.comment = header_comment_xml(comment, header_properties(metadata, df))
 
     path.parent.mkdir(parents=True, exist_ok=True)
     part = path.with_name(path.name + ".part")
