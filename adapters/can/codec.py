@@ -57,7 +57,8 @@ class DecodedFrame:
 
 @dataclass
 class _Sig:
-    name: str
+    name: str  # in the DBC
+    channel: str  # in the values of encode / decode (layout.channel_of)
     scale: float
     lo: float
     hi: float
@@ -90,10 +91,11 @@ class FrameCodec:
                     continue
                 # "not available" codes exist only for signals that carry a schema channel;
                 # counters and enumerations use every raw value
-                na = (-(2 ** (s.length - 1)) if s.is_signed else 2**s.length - 1) if s.name in CHANNELS else None
+                channel = layout.channel_of(s.name)
+                na = (-(2 ** (s.length - 1)) if s.is_signed else 2**s.length - 1) if channel in CHANNELS else None
                 raw_lo = -(2 ** (s.length - 1)) + (na is not None) if s.is_signed else 0
                 raw_hi = 2 ** (s.length - 1) - 1 if s.is_signed else 2**s.length - 1 - (na is not None)
-                entry.signals.append(_Sig(s.name, float(s.scale), float(s.minimum), float(s.maximum), na,
+                entry.signals.append(_Sig(s.name, channel, float(s.scale), float(s.minimum), float(s.maximum), na,
                                           raw_lo, raw_hi))
             self._by_id[message.frame_id] = entry
         self._by_name = {m.name: m for m in self._by_id.values()}
@@ -102,7 +104,8 @@ class FrameCodec:
         return self._by_name[name].frame_id
 
     def signal_names(self, name: str) -> list[str]:
-        return [s.name for s in self._by_name[name].signals]
+        """The channels frame ``name`` carries (the keys of its values)."""
+        return [s.channel for s in self._by_name[name].signals]
 
     # ---- encode ----------------------------------------------------------------------------
     def encode(self, name: str, values: Mapping[str, float], counter: int) -> bytes:
@@ -110,7 +113,7 @@ class FrameCodec:
         entry = self._by_name[name]
         raw: dict[str, int] = {"counter": counter & 0xF, "crc": 0}
         for s in entry.signals:
-            v = float(values[s.name])
+            v = float(values[s.channel])
             if not math.isfinite(v):
                 if s.na_raw is None:
                     raise ValueError(f"{name}: {s.name} needs a value (no 'not available' code)")
@@ -137,13 +140,13 @@ class FrameCodec:
         for s in entry.signals:
             r = int(raw[s.name])
             if r == s.na_raw:
-                values[s.name] = math.nan
+                values[s.channel] = math.nan
                 continue
             v = r * s.scale
             if v < s.lo - 0.5 * s.scale or v > s.hi + 0.5 * s.scale:
                 return FrameError("out_of_range", frame_id, f"{entry.name}: {s.name} = {v:g} outside "
                                   f"[{s.lo:g}, {s.hi:g}]")
-            values[s.name] = v
+            values[s.channel] = v
         return DecodedFrame(frame_id, entry.name, int(raw["counter"]), values)
 
 

@@ -7,13 +7,18 @@ Regenerate the DBC after editing this file (a test fails while they differ)::
 Conventions of every frame (classic CAN, 8 bytes, 11-bit ids, Intel byte order):
 
 * signals are packed from bit 0 in the order listed; the signal names are the
-  recording-schema channel names, with their units;
+  recording-schema channel names, with their units, except in the command frames:
+  a demand is named ``cmd_<channel>`` (``cmd_throttle_deg``), so a bus log decodes the
+  demand and the measured position to two channels (:func:`channel_of` maps back);
+  no signal name is in two frames;
 * bits 52..55 ``counter``: rolling 0..15, +1 per transmission of that frame;
   bits 56..63 ``crc``: CRC-8 SAE J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the
   frame id (2 bytes, little endian) followed by data bytes 0..6 (AUTOSAR E2E-style);
 * in a signal carrying a schema channel, a raw value of all ones (unsigned) or the
   most negative raw value (signed) means "not available" (J1939 convention): the
   receiver marks that channel stale. Counters and enumerations have no such code;
+* the DBC carries the usual attributes: ``BusType`` "CAN", and per frame
+  ``GenMsgSendType`` "Cyclic" and ``GenMsgCycleTime`` [ms];
 * the DBC [min|max] of a signal is its hard range: the schema's plausible range
   widened by a quarter of its span on each side, clipped to what the bits can carry.
   A decoded value outside it makes the whole frame "out of range": counted, dropped.
@@ -35,8 +40,16 @@ CRC_START, CRC_BITS = 56, 8
 PAYLOAD_BITS = COUNTER_START
 HOST, CELL = "CELLCTL", "CELL"  # DBC nodes: the automation host and the cell (ECU / gateway)
 
+CMD_PREFIX = "cmd_"  # command-frame signal = CMD_PREFIX + the channel it demands
 MODES = {0: "SAFE", 1: "RUN", 2: "HOLD"}  # command mode: HOLD = keep the demands as they are
 STATES = {0: "SAFE", 1: "RUN", 2: "HOLD", 3: "FAULT"}  # cell state reported in CELL_STATUS
+
+
+def channel_of(signal_name: str) -> str:
+    """The schema channel a DBC signal carries: ``cmd_throttle_deg`` -> ``throttle_deg``
+    (a name that is not ``cmd_`` + a channel, e.g. ``cmd_counter_echo``, stays as it is)."""
+    rest = signal_name[len(CMD_PREFIX):]
+    return rest if signal_name.startswith(CMD_PREFIX) and rest in schema.CHANNELS else signal_name
 
 
 @dataclass(frozen=True)
@@ -52,7 +65,7 @@ class SignalSpec:
 
     def encodable(self) -> tuple[float, float]:
         """Physical range the raw bits carry, excluding the not-available code."""
-        na = 1 if self.name in schema.CHANNELS else 0
+        na = 1 if channel_of(self.name) in schema.CHANNELS else 0
         if self.signed:
             return (-(2 ** (self.bits - 1)) + na) * self.scale, (2 ** (self.bits - 1) - 1) * self.scale
         return 0.0, (2**self.bits - 1 - na) * self.scale
@@ -61,7 +74,7 @@ class SignalSpec:
         lo_enc, hi_enc = self.encodable()
         if self.hard_range is not None:
             return self.hard_range
-        ch = schema.CHANNELS.get(self.name)
+        ch = schema.CHANNELS.get(channel_of(self.name))
         if ch is None or ch.lo is None or ch.hi is None:
             return lo_enc, hi_enc
         margin = 0.25 * (ch.hi - ch.lo)
@@ -100,16 +113,16 @@ def _mass(name: str) -> SignalSpec:  # gas mass, 2e-9 kg, 0 .. 33 g
 
 COMMAND_FRAMES: tuple[FrameSpec, ...] = (
     FrameSpec(0x100, "CELLCTL_CMD_ACT", HOST, (
-        SignalSpec("throttle_deg", 16, 0.002, comment="throttle angle demand, 0 = closed stop"),
-        SignalSpec("wastegate", 16, 2e-5, comment="wastegate opening demand, 0 closed .. 1 open"),
-        SignalSpec("speed_demand_rpm", 16, 0.25, comment="dyno speed demand"),
+        SignalSpec("cmd_throttle_deg", 16, 0.002, comment="throttle angle demand, 0 = closed stop"),
+        SignalSpec("cmd_wastegate", 16, 2e-5, comment="wastegate opening demand, 0 closed .. 1 open"),
+        SignalSpec("cmd_speed_demand_rpm", 16, 0.25, comment="dyno speed demand"),
         SignalSpec("mode", 4, 1.0, unit="", comment="SAFE: go to the safe state; RUN: follow the demands; "
                    "HOLD: keep the current demands", choices=MODES, hard_range=(0, 2)),
     ), "Actuator demands. Sent every control period; in lock-step operation each reception "
        "advances a simulated cell by one control period."),
     FrameSpec(0x101, "CELLCTL_CMD_CAM", HOST, (
-        SignalSpec("ivo_deg", 16, 0.005, signed=True, comment="intake valve opening demand, deg before TDC"),
-        SignalSpec("evc_deg", 16, 0.005, signed=True, comment="exhaust valve closing demand, deg after TDC"),
+        SignalSpec("cmd_ivo_deg", 16, 0.005, signed=True, comment="intake valve opening demand, deg before TDC"),
+        SignalSpec("cmd_evc_deg", 16, 0.005, signed=True, comment="exhaust valve closing demand, deg after TDC"),
     ), "Cam phasing demands. Sent every control period, before CELLCTL_CMD_ACT."),
 )
 
@@ -161,6 +174,13 @@ def check_layout() -> None:
         used = sum(s.bits for s in f.signals)
         if used > PAYLOAD_BITS:
             raise ValueError(f"{f.name}: {used} payload bits > {PAYLOAD_BITS}")
+    seen: dict[str, str] = {}
+    for f in ALL_FRAMES:
+        for s in f.signals:
+            if s.name in seen:
+                raise ValueError(f"signal {s.name} is in {seen[s.name]} and {f.name}: a bus log "
+                                 "would decode both to one channel")
+            seen[s.name] = f.name
     carried = {s.name for f in MEASUREMENT_FRAMES + TRUTH_FRAMES for s in f.signals}
     missing = set(schema.SENSORS + schema.ACTUATORS + schema.TRUTH) - carried
     if missing:
@@ -178,7 +198,7 @@ def build_database():
         receiver = CELL if f.sender == HOST else HOST
         signals, start = [], 0
         for s in f.signals:
-            ch = schema.CHANNELS.get(s.name)
+            ch = schema.CHANNELS.get(channel_of(s.name))
             lo, hi = s.limits()
             signals.append(Signal(
                 s.name, start, s.bits, is_signed=s.signed,
@@ -194,9 +214,50 @@ def build_database():
                               comment="CRC-8 SAE J1850 over frame id (2 bytes LE) + bytes 0..6",
                               receivers=[receiver]))
         messages.append(Message(f.frame_id, f.name, 8, signals, comment=f.comment, senders=[f.sender],
-                                cycle_time=f.cycle_ms))
+                                cycle_time=f.cycle_ms, send_type="Cyclic",
+                                dbc_specifics=_message_attributes(f)))
     nodes = [Node(HOST, "cellctl automation host"), Node(CELL, "test cell: ECU / automation system / simulated-ECU gateway")]
-    return Database(messages, nodes=nodes, version="cellctl-1")
+    return Database(messages, nodes=nodes, version="cellctl-1", dbc_specifics=_database_attributes())
+
+
+SEND_TYPES = ["Cyclic", "NotUsed", "IfActive", "NoMsgSendType"]  # GenMsgSendType, Vector's usual order
+
+
+def _attribute_definitions():
+    from collections import OrderedDict
+
+    from cantools.database.can.formats.dbc.dbc_attribute_definition import DbcAttributeDefinition as Def
+
+    return OrderedDict([
+        ("BusType", Def("BusType", default_value="CAN", kind=None, type_name="STRING")),
+        ("GenMsgSendType", Def("GenMsgSendType", default_value="Cyclic", kind="BO_", type_name="ENUM",
+                               choices=SEND_TYPES)),
+        ("GenMsgCycleTime", Def("GenMsgCycleTime", default_value=0, kind="BO_", type_name="INT",
+                                minimum=0, maximum=65535)),
+    ])
+
+
+def _database_attributes():
+    from collections import OrderedDict
+
+    from cantools.database.can.formats.dbc import DbcSpecifics
+    from cantools.database.can.formats.dbc.dbc_attribute import DbcAttribute
+
+    defs = _attribute_definitions()
+    return DbcSpecifics(attributes=OrderedDict([("BusType", DbcAttribute("CAN", defs["BusType"]))]),
+                        attribute_definitions=defs)
+
+
+def _message_attributes(f: FrameSpec):
+    from collections import OrderedDict
+
+    from cantools.database.can.formats.dbc import DbcSpecifics
+    from cantools.database.can.formats.dbc.dbc_attribute import DbcAttribute
+
+    defs = _attribute_definitions()
+    return DbcSpecifics(attributes=OrderedDict([
+        ("GenMsgSendType", DbcAttribute(SEND_TYPES.index("Cyclic"), defs["GenMsgSendType"])),
+        ("GenMsgCycleTime", DbcAttribute(f.cycle_ms, defs["GenMsgCycleTime"]))]))
 
 
 def dbc_text() -> str:
