@@ -11,6 +11,11 @@ setting) and every error names the field and the value, e.g.
 raised as :class:`cellctl.errors.UserError` (one line, exit code 2).
 Relative paths in the file are relative to the file's directory.
 
+Pressures (docs/units.md): a key ``<name>_kpa`` takes kPa (``p_min_kpa = 40``) or a value
+with its unit (``p_max_kpa = "1.6bar"``); a key ``<name>_pa`` stays Pa, as older files
+wrote it (``p_min_pa = 40000.0``), and also takes a value with a unit. Both for one
+name is an error. The validated campaign holds Pa (``p_min_pa``) either way.
+
 Minimal file (everything else has a working default)::
 
     name = "gtdi-baseline"
@@ -358,6 +363,12 @@ def parse_campaign(text: str, source: str = "<campaign>", path: str | None = Non
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{source}: not valid TOML: {exc}") from None
+    from cellctl.units import pressure_keys_to_pa
+
+    try:
+        data = pressure_keys_to_pa(data)
+    except UserError as exc:
+        raise UserError(f"{source}: {exc}") from None
     try:
         camp = Campaign.model_validate(data)
     except ValidationError as exc:

@@ -52,6 +52,28 @@ def _check_method(method: str) -> None:
                         "(observer_uie and actual where the results have them)")
 
 
+def _check_axes_meet_the_data(eta_map, speed_axis, p_axis) -> None:
+    """A breakpoint axis with no point inside the measured range is a mistake (most often
+    a unit: ``--p-im 0.4:1.6:0.1`` is 0.4-1.6 kPa), not a file of empty cells."""
+    import numpy as np
+
+    values = np.asarray(eta_map.eta_v, dtype=float)
+    has = np.isfinite(values)
+    if not has.any():
+        return  # no data at all: the formats say so themselves
+    for axis, native, dim, name, scale, unit, hint in (
+            (speed_axis, eta_map.speeds_rpm, (0, 2), "--speeds", 1.0, "rpm", ""),
+            (p_axis, eta_map.p_im_pa, (0, 1), "--p-im", 1e3, "kPa",
+             "; a number without a unit is kPa (30:230:10, or 0.3:2.3:0.1bar)")):
+        if axis is None:
+            continue
+        native = np.asarray(native, dtype=float)[has.any(axis=dim)]
+        lo, hi = native.min(), native.max()
+        if not np.any((axis >= lo - 1e-9 * abs(lo)) & (axis <= hi + 1e-9 * abs(hi))):
+            raise UserError(f"{name}: {axis.min() / scale:g} .. {axis.max() / scale:g} {unit} lies outside "
+                            f"the measured range {lo / scale:g} .. {hi / scale:g} {unit}{hint}")
+
+
 @app.command("export")
 def export_cmd(
     state_dir: Path = typer.Argument(..., help="The campaign's state directory (holds journal.sqlite)."),
@@ -60,8 +82,9 @@ def export_cmd(
                                        "STATE_DIR/export/eta_v_<method>.<ext>)."),
     speeds: Optional[str] = typer.Option(None, "--speeds", help="Speed breakpoints in rpm: "
                                          "1000,2000,3000 or start:stop:step (default: the measured speeds)."),
-    p_im: Optional[str] = typer.Option(None, "--p-im", help="Manifold-pressure breakpoints, kPa absolute: "
-                                       "30,50,80 or 30:230:10 (default: the analysis grid)."),
+    p_im: Optional[str] = typer.Option(None, "--p-im", help="Manifold-pressure breakpoints, kPa absolute "
+                                       "unless a unit is given: 30,50,80 or 30:230:10 or 0.3:2.3:0.1bar "
+                                       "(default: the analysis grid). A grid outside the measured range is an error."),
     method: str = typer.Option("observer", "--method", help="eta_v estimate: observer | maf."),
     fill: Optional[str] = typer.Option(None, "--fill", help="nearest-p: hold the nearest measured p_im of "
                                        "the same speed curve in empty cells (named in the file). Default: "
@@ -83,9 +106,15 @@ def export_cmd(
     pressure_scale(pressure_unit)
     try:
         speed_axis = parse_axis(speeds, "--speeds")
-        p_axis = parse_axis(p_im, "--p-im", scale=1e3)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    p_axis = None
+    if p_im is not None and p_im.strip():
+        import numpy as np
+
+        from cellctl.units import parse_pressure_axis_pa
+
+        p_axis = np.unique(np.asarray(parse_pressure_axis_pa(p_im, "--p-im"), dtype=float))
     for axis, name, unit in ((speed_axis, "--speeds", "rpm"), (p_axis, "--p-im", "kPa absolute")):
         if axis is not None and axis.min() <= 0:
             raise UserError(f"{name}: {axis.min() / (1e3 if name == '--p-im' else 1):g} {unit} "
@@ -95,6 +124,7 @@ def export_cmd(
                         "--p-im takes kPa (e.g. 30:230:10)")
     state = load_state(state_dir)
     eta_map = campaign_map(state, method)
+    _check_axes_meet_the_data(eta_map, speed_axis, p_axis)
     grid = resample_map(eta_map, speeds_rpm=speed_axis, p_im_pa=p_axis, fill=fill)
     header = {"campaign": state.name, "state_dir": str(state.state_dir),
               "sweeps_in_map": str(sum(1 for e in state.entries if e.in_map)),

@@ -7,7 +7,6 @@ Heavy imports (numba, the simulator) happen inside the command functions so that
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Optional
 
@@ -17,31 +16,14 @@ from cellctl.cli_app import bench_app, sim_app
 from cellctl.errors import UserError
 
 
-def parse_range_bar(text: str) -> list[float]:
-    """``start:stop:step`` in bar, inclusive of stop, or one value -> pressures [Pa]."""
-    parts = text.split(":")
-    try:
-        vals = [float(p) for p in parts]
-    except ValueError:
-        raise UserError(f"--p-im: expected start:stop:step in bar, e.g. 0.3:2.0:0.1 (got {text!r})") from None
-    if len(vals) == 1:
-        out = vals
-    elif len(vals) == 3:
-        start, stop, step = vals
-        if not step > 0:
-            raise UserError(f"--p-im: step must be > 0 (got {step:g})")
-        if stop < start:
-            raise UserError(f"--p-im: stop must be >= start (got {start:g}:{stop:g})")
-        n = int(math.floor((stop - start) / step + 1e-9)) + 1
-        if n > 10000:
-            raise UserError(f"--p-im: {n} points is too many (at most 10000)")
-        out = [start + i * step for i in range(n)]
-    else:
-        raise UserError(f"--p-im: expected start:stop:step in bar, e.g. 0.3:2.0:0.1 (got {text!r})")
-    if any(not (0.05 <= v <= 5.0) for v in out):
-        hint = " (this --p-im takes bar, not kPa: e.g. 0.4:1.6:0.1)" if max(out) > 5.0 else ""
-        raise UserError(f"--p-im: pressures must lie within 0.05 .. 5.0 bar, got {text!r}{hint}")
-    return [round(v, 9) * 1e5 for v in out]
+def parse_p_im_targets_pa(text: str) -> list[float]:
+    """``--p-im``: ``start:stop:step`` or a list, kPa unless a unit is given -> pressures [Pa]."""
+    from cellctl.units import check_manifold_pressure_pa, parse_pressure_axis_pa
+
+    out = parse_pressure_axis_pa(text, "--p-im")
+    for p in out:
+        check_manifold_pressure_pa(p, "--p-im", lo_pa=5e3, hi_pa=5e5)
+    return out
 
 
 def _stderr_console():
@@ -54,10 +36,10 @@ def _stderr_console():
 def sim_steady(
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: gtdi_1l0)"),
     speed: float = typer.Option(3000.0, "--speed", help="engine speed [rpm]"),
-    p_im: str = typer.Option("0.3:2.0:0.1", "--p-im", help="manifold pressures [bar], start:stop:step"),
+    p_im: str = typer.Option("30:200:10", "--p-im", help="manifold pressures [kPa], start:stop:step or a,b,c; a unit may be given (0.3:2.0:0.1bar)"),
     ivo: Optional[float] = typer.Option(None, "--ivo", help="IVO [deg crank BTDC] (default: engine file)"),
     evc: Optional[float] = typer.Option(None, "--evc", help="EVC [deg crank ATDC] (default: engine file)"),
-    dp_th: Optional[float] = typer.Option(None, "--dp-th", help="throttle reserve [kPa] (default: engine file)"),
+    dp_th: Optional[str] = typer.Option(None, "--dp-th", help="throttle reserve [kPa], or with a unit (default: engine file)"),
     as_json: bool = typer.Option(False, "--json", help="print a JSON list of points"),
 ) -> None:
     """Steady-state reference curve eta_v(p_im) at one speed and cam point."""
@@ -73,14 +55,19 @@ def sim_steady(
         raise UserError(f"--ivo: {ivo:g} deg is outside {c.ivo_min_deg:g} .. {c.ivo_max_deg:g}")
     if evc is not None and not (c.evc_min_deg <= evc <= c.evc_max_deg):
         raise UserError(f"--evc: {evc:g} deg is outside {c.evc_min_deg:g} .. {c.evc_max_deg:g}")
-    if dp_th is not None and not (0.0 <= dp_th <= 100.0):
-        raise UserError(f"--dp-th: {dp_th:g} kPa is outside 0 .. 100 kPa")
-    targets = parse_range_bar(p_im)
+    dp_th_pa = None
+    if dp_th is not None:
+        from cellctl.units import parse_pressure_pa
+
+        dp_th_pa = parse_pressure_pa(dp_th, "--dp-th")
+        if not 0.0 <= dp_th_pa <= 100e3:
+            raise UserError(f"--dp-th: {dp_th_pa / 1e3:g} kPa is outside 0 .. 100 kPa")
+    targets = parse_p_im_targets_pa(p_im)
     from rich.progress import Progress
 
     with Progress(transient=True, console=_stderr_console(), disable=len(targets) < 50) as bar:
         task = bar.add_task("settling steady-state points", total=len(targets))
-        df = steady_curve(eng, speed, targets, ivo, evc, None if dp_th is None else dp_th * 1e3,
+        df = steady_curve(eng, speed, targets, ivo, evc, dp_th_pa,
                           progress=lambda done, total: bar.update(task, completed=done))
     if as_json:
         typer.echo(json.dumps(json.loads(df.to_json(orient="records")), indent=1))
@@ -91,14 +78,14 @@ def sim_steady(
 
     tab = Table(title=f"{eng.name}: steady state at {speed:g} rpm, IVO {df.ivo_deg.iloc[0]:g}, "
                       f"EVC {df.evc_deg.iloc[0]:g} deg, dp_th {df.dp_th_pa.iloc[0] / 1e3:g} kPa")
-    for name in ("p_im\n[bar]", "eta_v\n[-]", "cyl\n[g/s]", "MAF\n[g/s]", "throttle\n[deg]",
-                 "wastegate\n[0-1]", "p2\n[bar]", "p_em\n[bar]", "T_im\n[K]", "T_em\n[K]",
+    for name in ("p_im\n[kPa]", "eta_v\n[-]", "cyl\n[g/s]", "MAF\n[g/s]", "throttle\n[deg]",
+                 "wastegate\n[0-1]", "p2\n[kPa]", "p_em\n[kPa]", "T_im\n[K]", "T_em\n[K]",
                  "turbo\n[krpm]", "ok"):
         tab.add_column(escape(name), justify="right")
     for r in df.itertuples():
-        tab.add_row(f"{r.p_im_pa / 1e5:.3f}", f"{r.eta_v:.4f}", f"{r.mdot_cyl_kg_s * 1e3:.2f}",
+        tab.add_row(f"{r.p_im_pa / 1e3:.1f}", f"{r.eta_v:.4f}", f"{r.mdot_cyl_kg_s * 1e3:.2f}",
                     f"{r.mdot_maf_kg_s * 1e3:.2f}", f"{r.throttle_deg:.2f}", f"{r.wastegate:.3f}",
-                    f"{r.p2_pa / 1e5:.3f}", f"{r.p_em_pa / 1e5:.3f}", f"{r.t_im_k:.1f}",
+                    f"{r.p2_pa / 1e3:.1f}", f"{r.p_em_pa / 1e3:.1f}", f"{r.t_im_k:.1f}",
                     f"{r.t_em_k:.0f}", f"{r.n_tc_rpm / 1e3:.1f}", "yes" if r.reached else "NO")
     # wide enough for every column even when piped (rich falls back to 80 columns)
     Console(width=max(Console().width, 140)).print(tab)
@@ -171,12 +158,12 @@ def sim_fidelity(
     from rich.table import Table
 
     tab = Table(title=f"{eng.name}: dual-ramp sweeps, noise-free instruments")
-    for name in ("speed [rpm]", "p_im [bar]", "ramp [s]", "MAF error [%]",
+    for name in ("speed [rpm]", "p_im [kPa]", "ramp [s]", "MAF error [%]",
                  "mass observer error [%]", "DRA true eta_v vs steady [%]", "tracking [kPa]",
                  "reference covers [%]"):
         tab.add_column(escape(name), justify="right")
     for r in rows:
-        tab.add_row(f"{r['speed_rpm']:g}", f"{r['p_min_pa'] / 1e5:g}-{r['p_max_pa'] / 1e5:g}",
+        tab.add_row(f"{r['speed_rpm']:g}", f"{r['p_min_pa'] / 1e3:g}-{r['p_max_pa'] / 1e3:g}",
                     f"{r['t_ramp_s']:g}", f"{100 * r['maf_error_peak']:.2f}",
                     f"{100 * r['mass_observer_error_peak']:.2f}",
                     f"{100 * r['dra_true_eta_v_error_max']:.3f}",

@@ -141,9 +141,9 @@ def sweep_command(
     controller: str = typer.Option("closed", "--controller", help="closed (PID + feed-forward) | open (6.17)-(6.20)"),
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped 1.0 l GTDI)"),
     pace: str = typer.Option("max", "--pace", help="max | realtime | xN (simulated cells)"),
-    p_min_kpa: float = typer.Option(30.0, "--p-min", help="low manifold pressure, kPa abs"),
-    p_max_kpa: Optional[float] = typer.Option(None, "--p-max", help="high manifold pressure, kPa abs (default: engine limit rule)"),
-    dp_th_kpa: float = typer.Option(10.0, "--dp-th", help="throttle pressure reserve, kPa (6.21)"),
+    p_min_kpa: str = typer.Option("30", "--p-min", help="low manifold pressure, kPa abs, or with a unit (40kPa, 0.4bar)"),
+    p_max_kpa: Optional[str] = typer.Option(None, "--p-max", help="high manifold pressure, kPa abs, or with a unit (default: engine limit rule)"),
+    dp_th_kpa: str = typer.Option("10", "--dp-th", help="throttle pressure reserve, kPa, or with a unit (6.21)"),
     hold: float = typer.Option(10.0, "--hold", help="hold time at p_min and p_max, s"),
     ivo: Optional[float] = typer.Option(None, "--ivo", help="IVO, deg (default: engine default)"),
     evc: Optional[float] = typer.Option(None, "--evc", help="EVC, deg (default: engine default)"),
@@ -177,7 +177,12 @@ def sweep_command(
         raise UserError(f"--adapter must be sim, can or zenoh, not {adapter!r}")
     _positive("speed", speed)
     _positive("ramp", ramp)
-    _positive("p-min", p_min_kpa)
+    from cellctl.units import check_manifold_pressure_pa, parse_pressure_pa
+
+    p_min_pa = check_manifold_pressure_pa(parse_pressure_pa(p_min_kpa, "--p-min"), "--p-min")
+    dp_th_pa = parse_pressure_pa(dp_th_kpa, "--dp-th")
+    if not 0.0 <= dp_th_pa <= 100e3:
+        raise UserError(f"--dp-th: {dp_th_pa / 1e3:g} kPa is outside 0 .. 100 kPa")
     if hold < 0:
         raise UserError(f"--hold must be >= 0, not {hold}")
     if engine is not None and not engine.is_file():
@@ -207,13 +212,13 @@ def sweep_command(
     p_amb_pa = float(getattr(getattr(eng, "ambient", None), "p_amb_pa", 101325.0))
     limits = _load_limits(limits_file, eng)
     if p_max_kpa is None:
-        p_max_pa = default_p_max_pa(eng, speed, limits, 1e3 * dp_th_kpa, ivo, evc)
+        p_max_pa = default_p_max_pa(eng, speed, limits, dp_th_pa, ivo, evc)
     else:
-        p_max_pa = 1e3 * _positive("p-max", p_max_kpa)
+        p_max_pa = check_manifold_pressure_pa(parse_pressure_pa(p_max_kpa, "--p-max"), "--p-max")
     try:
-        sweep = DualRampSweep(p_min_pa=1e3 * p_min_kpa, p_max_pa=p_max_pa, t_ramp_s=ramp,
+        sweep = DualRampSweep(p_min_pa=p_min_pa, p_max_pa=p_max_pa, t_ramp_s=ramp,
                               speed_rpm=speed, t_low_s=hold, t_high_s=hold, smoothing=smoothing,
-                              dp_th_pa=1e3 * dp_th_kpa, ivo_deg=ivo, evc_deg=evc, p_ambient_pa=p_amb_pa)
+                              dp_th_pa=dp_th_pa, ivo_deg=ivo, evc_deg=evc, p_ambient_pa=p_amb_pa)
     except SweepDefinitionError as exc:
         raise UserError(str(exc)) from None
     _preflight(sweep, limits)

@@ -15,7 +15,7 @@ def run_cli(*args):
 
 
 def test_sim_steady_json_has_the_documented_fields():
-    res = run_cli("sim", "steady", "--speed", "3000", "--p-im", "0.3:2.0:0.1", "--json")
+    res = run_cli("sim", "steady", "--speed", "3000", "--p-im", "30:200:10", "--json")
     assert res.returncode == 0, res.stderr
     pts = json.loads(res.stdout)
     assert len(pts) == 18
@@ -27,16 +27,17 @@ def test_sim_steady_json_has_the_documented_fields():
 
 def test_sim_steady_table_on_the_other_engine():
     other = [p for p in sorted(ENGINES_DIR.glob("*.toml")) if p.name != "gtdi_1l0.toml"][0]
-    res = run_cli("sim", "steady", "--engine", str(other), "--speed", "2000", "--p-im", "0.5:1.5:0.5")
+    res = run_cli("sim", "steady", "--engine", str(other), "--speed", "2000", "--p-im", "0.5:1.5:0.5bar")
     assert res.returncode == 0, res.stderr
-    assert "gtdi_2l0_i4" in res.stdout and "1.500" in res.stdout
+    assert "gtdi_2l0_i4" in res.stdout and "150.0" in res.stdout and "[kPa]" in res.stdout
 
 
 @pytest.mark.parametrize("args,message", [
     (["--p-im", "0.3-2.0"], "--p-im"),
-    (["--p-im", "2.0:0.3:0.1"], "stop must be >= start"),
-    (["--p-im", "0.3:2.0:0"], "step must be > 0"),
-    (["--p-im", "9"], "within"),
+    (["--p-im", "200:30:10"], "stop must be >= start"),
+    (["--p-im", "30:200:0"], "step must be > 0"),
+    (["--p-im", "9bar"], "not an absolute manifold pressure"),
+    (["--p-im", "30:200:10psi"], "unknown pressure unit"),
     (["--speed", "20000"], "--speed"),
     (["--ivo", "200"], "--ivo"),
 ])
