@@ -93,7 +93,11 @@ def validate(
         raise UserError("--resume needs --out DIR (the directory of the interrupted run)")
     log = None if out is None else CaseLog(out, cfg.engine_path)
     previous = log.load() if (log is not None and resume) else []
-    report = _run_with_progress(cfg, log, previous)
+    try:
+        report = _run_with_progress(cfg, log, previous)
+    except KeyboardInterrupt:
+        _say_interrupted(cfg, extras, extend_max, workers, json_out, out, log)
+        raise typer.Exit(130) from None
     d = report.to_dict()
     d["command"] = _command(cfg, extras, extend_max, workers, json_out, out)
     if out is not None:
@@ -106,6 +110,21 @@ def validate(
         print_report(d, out)
     if report.failures and len(report.failures) == len(report.results):
         raise typer.Exit(1)
+
+
+def _say_interrupted(cfg, extras, extend_max, workers, json_out, out, log) -> None:
+    """Ctrl-C: one message on what was kept and how to go on (issue 13, item 7)."""
+    if log is None:
+        typer.echo("cellctl: validate stopped (Ctrl-C); without --out nothing was kept. Run with "
+                   "--out DIR to keep each finished case and continue an interrupted run with --resume.",
+                   err=True)
+        return
+    n = 0
+    if log.path.is_file():
+        n = sum(1 for line in log.path.read_text().splitlines() if line.strip())
+    again = _command(cfg, extras, extend_max, workers, json_out, out) + " --resume"
+    typer.echo(f"cellctl: validate stopped (Ctrl-C); {n} finished case(s) kept in {log.path}. "
+               f"Continue with: {again}", err=True)
 
 
 def _command(cfg, extras, extend_max, workers, json_out, out) -> str:

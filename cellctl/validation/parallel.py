@@ -46,22 +46,43 @@ def run_cases(
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
+    try:
         futures = {pool.submit(_guarded, case_fn, cases[i]): i for i in order}
-        try:
-            for fut in as_completed(futures):
-                i = futures[fut]
-                try:
-                    results[i] = fut.result()
-                except Exception as exc:  # worker died (BrokenProcessPool, pickling)
-                    results[i] = CaseResult(cases[i], failure=f"worker failed: {exc!r}")
-                if on_done:
-                    on_done(results[i])
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                results[i] = fut.result()
+            except Exception as exc:  # worker died (BrokenProcessPool, pickling)
+                results[i] = CaseResult(cases[i], failure=f"worker failed: {exc!r}")
+            if on_done:
+                on_done(results[i])
+    except BaseException:  # Ctrl-C (KeyboardInterrupt), SystemExit: stop now
+        _stop_now(pool)
+        raise
+    pool.shutdown(wait=True)
     return results  # type: ignore[return-value]
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C is the parent's to handle (it stops the workers itself),
+    so a worker is not torn down mid-case with a traceback of its own."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _stop_now(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the running cases now: ``shutdown(wait=True)``
+    would wait for every running sweep (tens of seconds) before Ctrl-C took effect. The
+    finished cases are already logged (``on_done``), so nothing done is lost."""
+    processes = list(getattr(pool, "_processes", {}).values())  # no public handle on them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5.0)
 
 
 def default_workers() -> int:
