@@ -12,7 +12,14 @@ Checks, each naming the field and the value:
   and below the limit monitor's abort threshold, and its boost target (6.22) below the
   boost limit;
 * the schedule itself (``sweeps.schedule.DualRampSweep`` validation: ramps longer
-  than the smoothing window, ...).
+  than the smoothing window, ...);
+* reachability (:func:`check_reachability`, ``cellctl plan``): whether the engine
+  settles at each sweep's start point (p_min at its speed and cams) and reaches its
+  p_max, from the engine file's steady state: on a simulated cell that is the cell
+  itself; on a real cell it is the range of the feed-forward map the controller starts
+  from (built from the same steady state). A sweep that cannot start is named with the
+  pressure the engine does settle at (e.g. IVO 35 / EVC 35: the throttle closed, the
+  overlap backflow holds p_im above 30 kPa).
 """
 
 from __future__ import annotations
@@ -188,6 +195,102 @@ def build_plan(campaign: Campaign, engine=None) -> Plan:
     return Plan(campaign, eng.name, getattr(eng, "sha256", None), planned, bad, lim_map)
 
 
+@dataclass(frozen=True)
+class Reachability:
+    """Whether one planned sweep's start (p_min) and top (p_max) are reachable."""
+
+    sweep_id: str
+    start_ok: bool
+    top_ok: bool
+    start_settles_pa: float  # where the engine settles when asked for p_min [Pa]
+    top_settles_pa: float  # where it settles when asked for p_max [Pa]
+
+    @property
+    def ok(self) -> bool:
+        return self.start_ok and self.top_ok
+
+    def describe(self, d: dict, source: str) -> str:
+        parts = []
+        if not self.start_ok:
+            parts.append(f"will not start: p_min {d['p_min_pa'] / 1e3:.0f} kPa not reachable, the "
+                         f"engine settles at {self.start_settles_pa / 1e3:.1f} kPa ({source}); raise p_min "
+                         f"to >= {_round_up_kpa(self.start_settles_pa):.0f} kPa for this speed")
+        if not self.top_ok:
+            parts.append(f"p_max {d['p_max_pa'] / 1e3:.0f} kPa not reachable, the engine gets to "
+                         f"{self.top_settles_pa / 1e3:.1f} kPa ({source})")
+        return f"{self.sweep_id} ({d['speed_rpm']:g} rpm, IVO {d['ivo_deg']:g} / EVC {d['evc_deg']:g} deg): " \
+            + "; ".join(parts)
+
+
+def _round_up_kpa(p_pa: float, step_kpa: float = 1.0) -> float:
+    import math
+
+    return math.ceil((p_pa / 1e3 + 0.5) / step_kpa) * step_kpa
+
+
+def check_reachability(plan: Plan, engine, progress=None) -> list[Reachability]:
+    """Steady state of ``engine`` at each planned sweep's p_min and p_max (issue 13, item 4).
+
+    Parameters
+    ----------
+    plan : the expanded campaign.
+    engine : engine definition; its steady state is the simulated cell, or the range of
+        a real cell's feed-forward map.
+    progress : optional ``progress(done, total)``.
+
+    Returns
+    -------
+    One :class:`Reachability` per sweep, in plan order. A target counts as reached when
+    the steady-state solver settles within 0.1 % of it (``SteadyPoint.reached``).
+    """
+    from simulator import steady_curve
+
+    out = []
+    cache: dict[tuple, tuple] = {}
+    for i, s in enumerate(plan.sweeps):
+        d = s.definition
+        key = (d["speed_rpm"], d["ivo_deg"], d["evc_deg"], d["dp_th_pa"], d["p_min_pa"], d["p_max_pa"])
+        if key not in cache:
+            df = steady_curve(engine, float(d["speed_rpm"]), [d["p_min_pa"], d["p_max_pa"]],
+                              ivo_deg=d["ivo_deg"], evc_deg=d["evc_deg"], dp_th_pa=d["dp_th_pa"])
+            cache[key] = (bool(df["reached"].iloc[0]), bool(df["reached"].iloc[1]),
+                          float(df["p_im_pa"].iloc[0]), float(df["p_im_pa"].iloc[1]))
+        out.append(Reachability(s.sweep_id, *cache[key]))
+        if progress is not None:
+            progress(i + 1, len(plan.sweeps))
+    return out
+
+
+def plan_json(plan: Plan, reach: list[Reachability] | None = None, pace: float | None = None,
+              start: datetime | None = None) -> dict:
+    """``cellctl plan --json``: every sweep with its start offset, the checks and the totals."""
+    start = start or datetime.now(timezone.utc)
+    by_id = {r.sweep_id: r for r in reach or []}
+    clock, rows = 0.0, []
+    source = _reach_source(plan)
+    for s in plan.sweeps:
+        r = by_id.get(s.sweep_id)
+        rows.append({"sweep_id": s.sweep_id, "seq": s.seq, **{k: s.definition.get(k) for k in (
+            "speed_rpm", "ivo_deg", "evc_deg", "p_min_pa", "p_max_pa", "t_ramp_s", "dp_th_pa")},
+            "duration_s": s.duration_s, "est_duration_s": s.est_duration_s, "starts_after_s": clock,
+            "reachable": None if r is None else r.ok,
+            "problem": None if r is None or r.ok else r.describe(s.definition, source)})
+        clock += s.est_duration_s
+    wall = plan.total_s / pace if pace else None
+    return {"campaign": plan.campaign.name, "engine": plan.engine_name, "engine_sha256": plan.engine_sha256,
+            "n_sweeps": len(plan.sweeps), "cell_time_s": plan.total_s, "pace": pace,
+            "finish_utc": None if wall is None else (start + timedelta(seconds=wall)).isoformat(),
+            "violations": list(plan.violations),
+            "will_not_start": [row["sweep_id"] for row, r in zip(rows, [by_id.get(s.sweep_id) for s in plan.sweeps])
+                               if r is not None and not r.start_ok],
+            "passed": not plan.violations, "sweeps": rows}
+
+
+def _reach_source(plan: Plan) -> str:
+    return ("steady state of the simulated engine" if plan.campaign.adapter.kind == "sim"
+            else "feed-forward map range, from the engine file's steady state")
+
+
 def format_duration(s: float) -> str:
     s = int(round(s))
     h, rem = divmod(s, 3600)
@@ -195,23 +298,36 @@ def format_duration(s: float) -> str:
     return f"{h}:{m:02d}:{sec:02d}"
 
 
-def print_plan(plan: Plan, console, pace: float | None = None, start: datetime | None = None) -> None:
-    """The ordered sweep list, durations and finish time, as a rich table."""
+def print_plan(plan: Plan, console, pace: float | None = None, start: datetime | None = None,
+               reach: list[Reachability] | None = None) -> None:
+    """The ordered sweep list, durations and finish time, as a rich table (never cut to
+    the terminal's width: piped output keeps every column), then the checks."""
+    from rich.markup import escape
+    from rich.measure import Measurement
     from rich.table import Table
 
     start = start or datetime.now(timezone.utc)
+    by_id = {r.sweep_id: r for r in reach or []}
     t = Table(title=f"campaign {plan.campaign.name}: {len(plan.sweeps)} sweeps on {plan.engine_name}")
-    cols = ("sweep id", "rpm", "cams°", "p_im kPa", "ramp s", "total s", "starts")
+    cols = ("sweep id", "rpm", "IVO/EVC deg", "p_im kPa", "ramp s", "total s", "starts", "reachable")
     for col in cols:
-        t.add_column(col, justify="left" if col == "sweep id" else "right", no_wrap=True)
+        t.add_column(col, justify="left" if col in ("sweep id", "reachable") else "right", no_wrap=True)
     clock = 0.0
     for s in plan.sweeps:
         d = s.definition
+        r = by_id.get(s.sweep_id)
+        ok = "-" if r is None else ("yes" if r.ok else ("NO: start" if not r.start_ok else "NO: p_max"))
         t.add_row(s.sweep_id, f"{d['speed_rpm']:g}", f"{d['ivo_deg']:g}/{d['evc_deg']:g}",
                   f"{d['p_min_pa'] / 1e3:.0f}-{d['p_max_pa'] / 1e3:.0f}", f"{d['t_ramp_s']:g}",
-                  f"{s.duration_s:.0f}", f"+{format_duration(clock)}")
+                  f"{s.duration_s:.0f}", f"+{format_duration(clock)}", ok)
         clock += s.est_duration_s
-    console.print(t)
+    natural = Measurement.get(console, console.options.update_width(10_000), t).maximum
+    width = console.width
+    console.width = max(width, natural)  # piped: rich assumes 80 columns and would cut
+    try:
+        console.print(t)
+    finally:
+        console.width = width
     wall = plan.total_s / pace if pace else None
     console.print(f"estimated cell time {format_duration(plan.total_s)} (schedules, settle and moves)")
     if wall is None:
@@ -220,10 +336,26 @@ def print_plan(plan: Plan, console, pace: float | None = None, start: datetime |
         finish = start + timedelta(seconds=wall)
         console.print(f"at pace x{pace:g}: finishes around {finish:%Y-%m-%d %H:%M} UTC "
                       f"({format_duration(wall)} from now)")
+    bad_reach = [r for r in reach or [] if not r.ok]
+    defs = {s.sweep_id: s.definition for s in plan.sweeps}
+    if bad_reach:
+        n_start = sum(1 for r in bad_reach if not r.start_ok)
+        console.print(f"[yellow]reachability: {n_start} sweep(s) will not start, "
+                      f"{len(bad_reach) - n_start} more will not reach p_max ({escape(_reach_source(plan))}):[/yellow]",
+                      soft_wrap=True)
+        for r in bad_reach:
+            console.print(f"  [yellow]- {escape(r.describe(defs[r.sweep_id], 'steady state'))}[/yellow]",
+                          soft_wrap=True)
+    elif reach is not None:
+        console.print("every sweep's start point and p_max are reachable "
+                      f"({escape(_reach_source(plan))})")
     if plan.violations:
         console.print(f"[red]pre-flight FAILED: {len(plan.violations)} violation(s)[/red]")
         for v in plan.violations:
-            console.print(f"  [red]- {v}[/red]")
+            console.print(f"  [red]- {escape(v)}[/red]", soft_wrap=True)
+    elif bad_reach:
+        console.print(f"[yellow]pre-flight passed the limit checks, but {len(bad_reach)} sweep(s) "
+                      "cannot run as planned (listed above)[/yellow]")
     else:
         console.print("[green]pre-flight passed: every target within the limits[/green]")
 

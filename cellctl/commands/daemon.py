@@ -33,18 +33,36 @@ def _console():
 
 # -- run / plan -------------------------------------------------------------------------
 @app.command("plan")
-def plan_cmd(campaign: Path = CampaignArg, pace: str = PaceOpt) -> None:
-    """Pre-flight: the ordered sweep list, estimated duration and finish time, limit checks."""
+def plan_cmd(campaign: Path = CampaignArg, pace: str = PaceOpt,
+             json_out: bool = typer.Option(False, "--json", help="print the plan as JSON (every sweep, "
+                                           "its start time, reachability, the violations)"),
+             reach: bool = typer.Option(True, "--reach/--no-reach", help="check that every sweep's start "
+                                        "point and p_max are reachable (steady state of the engine file)")) -> None:
+    """Pre-flight: the ordered sweep list, estimated duration and finish time, limit and reachability checks."""
     from cellctl.campaign import load_campaign, parse_pace
-    from cellctl.preflight import build_plan, print_plan
+    from cellctl.preflight import build_plan, check_reachability, load_engine_for, plan_json, print_plan
 
     camp = load_campaign(campaign)
-    plan = build_plan(camp)
+    eng = load_engine_for(camp)
+    plan = build_plan(camp, engine=eng)
     try:
         factor = parse_pace(pace or camp.adapter.pace) if camp.adapter.kind == "sim" else 1.0
     except ValueError as exc:
         raise UserError(f"--pace: {exc}") from None
-    print_plan(plan, _console(), pace=factor)
+    reachability = None
+    if reach and plan.sweeps:
+        from rich.console import Console
+
+        err = Console(stderr=True)
+        with err.status("reachability: steady state at each sweep's p_min and p_max ...") as status:
+            reachability = check_reachability(
+                plan, eng, progress=lambda i, n: status.update(f"reachability: sweep {i} of {n} ..."))
+    if json_out:
+        import json
+
+        typer.echo(json.dumps(plan_json(plan, reachability, pace=factor), indent=1))
+    else:
+        print_plan(plan, _console(), pace=factor, reach=reachability)
     if plan.violations:  # the table above lists them all; stderr gets the one-line verdict
         more = f" (and {len(plan.violations) - 1} more, listed above)" if len(plan.violations) > 1 else ""
         raise UserError(f"{campaign.name}: pre-flight failed: {plan.violations[0]}{more}")
