@@ -87,9 +87,18 @@ def export_cmd(
                                        "(default: the analysis grid). A grid outside the measured range is an error."),
     method: str = typer.Option("observer", "--method", help="eta_v estimate: observer | maf."),
     fill: Optional[str] = typer.Option(None, "--fill", help="nearest-p: hold the nearest measured p_im of "
-                                       "the same speed curve in empty cells (named in the file). Default: "
-                                       "DCM/CDFX refuse empty cells; CSV flags them."),
+                                       "the same speed curve in empty cells (marked F in the file); none: "
+                                       "refuse empty cells. Default: nearest-p for DCM/CDFX (which cannot "
+                                       "hold a gap), none for CSV (which flags them)."),
     prefix: str = typer.Option("ETAV", "--prefix", help="Map name prefix: <prefix>_IVO<ivo>_EVC<evc>."),
+    name_template: str = typer.Option("{prefix}_IVO{ivo}_EVC{evc}", "--name-template", help="DCM/CDFX map "
+                                      "label per cam point, to match your A2L: fields {prefix} {ivo} {evc} "
+                                      "{n} (cam point number), e.g. KF_ETAV_CAM{n}. Checked against the "
+                                      "A2L/DCM naming rules."),
+    axis_names: Optional[str] = typer.Option(None, "--axis-names", help="SPEED_AXIS,PIM_AXIS: A2L labels of "
+                                             "shared axes (DCM STUETZSTELLENVERTEILUNG, CDFX COM_AXIS); "
+                                             "default: axes inside each map."),
+    function: str = typer.Option("CELLCTL_ETAV", "--function", help="DCM FUNKTION / CDFX SW-FEATURE-REF."),
     pressure_unit: str = typer.Option("kPa", "--pressure-unit", help="Unit of the DCM/CDFX pressure "
                                       "axis: Pa | hPa | kPa | bar."),
 ) -> None:
@@ -100,8 +109,18 @@ def export_cmd(
 
     if fmt not in FORMATS:
         raise UserError(f"--format: {fmt!r} unknown; choose one of {', '.join(FORMATS)}")
-    if fill is not None and fill not in FILL_POLICIES:
-        raise UserError(f"--fill: {fill!r} unknown; choose {', '.join(FILL_POLICIES)}")
+    if fill is not None and fill not in FILL_POLICIES + ("none",):
+        raise UserError(f"--fill: {fill!r} unknown; choose {', '.join(FILL_POLICIES + ('none',))}")
+    if fill is None:  # DCM/CDFX have no gap value: fill (and mark) by default, so it works as printed
+        fill = "nearest-p" if fmt in ("dcm", "cdfx") else "none"
+    fill_policy = None if fill == "none" else fill
+    from cellctl.export import Labels
+
+    axes = [a.strip() for a in axis_names.split(",")] if axis_names else [None, None]
+    if len(axes) != 2:
+        raise UserError(f"--axis-names: {axis_names!r} must be two labels SPEED_AXIS,PIM_AXIS")
+    labels = Labels(prefix=prefix, map_template=name_template, speed_axis=axes[0], p_axis=axes[1],
+                    function=function)
     _check_method(method)
     pressure_scale(pressure_unit)
     try:
@@ -125,7 +144,9 @@ def export_cmd(
     state = load_state(state_dir)
     eta_map = campaign_map(state, method)
     _check_axes_meet_the_data(eta_map, speed_axis, p_axis)
-    grid = resample_map(eta_map, speeds_rpm=speed_axis, p_im_pa=p_axis, fill=fill)
+    grid = resample_map(eta_map, speeds_rpm=speed_axis, p_im_pa=p_axis, fill=fill_policy)
+    if fmt in ("dcm", "cdfx"):
+        labels.check(grid)  # bad names: one line before anything is written
     header = {"campaign": state.name, "state_dir": str(state.state_dir),
               "sweeps_in_map": str(sum(1 for e in state.entries if e.in_map)),
               "empty_cells": str(int((grid.flag == "empty").sum())),
@@ -135,10 +156,16 @@ def export_cmd(
     if path.is_dir():
         raise UserError(f"--out {path}: is a directory; give the file to write")
     try:
-        written = export_grid(grid, fmt, path, prefix=prefix, pressure_unit=pressure_unit, header=header)
+        written = export_grid(grid, fmt, path, prefix=prefix, pressure_unit=pressure_unit, header=header,
+                              labels=labels)
     except OSError as exc:  # --out a directory, in a missing or unwritable place
         raise UserError(_write_error("export", exc)) from None
     n_empty = int((grid.flag == "empty").sum())
+    n_filled = int((grid.flag == "filled").sum())
+    if n_filled:
+        typer.echo(f"cellctl: {n_filled} cells not measured, held from the nearest measured p_im of "
+                   f"their curve and marked F/filled in the file: {grid.describe('filled')} "
+                   "(--fill none refuses instead)", err=True)
     if n_empty:
         typer.echo(f"cellctl: {n_empty} cells without data, flagged 'empty': {grid.describe('empty')}",
                    err=True)

@@ -13,18 +13,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cellctl.export.common import DEFAULT_PREFIX, EmptyCellsError, map_name
+from cellctl.export.common import DEFAULT_PREFIX, EmptyCellsError, Labels, map_name
 from cellctl.export.grid import FILL_POLICIES, ExportGrid, parse_axis, resample_map
 
 FORMATS: dict[str, str] = {"csv": ".csv", "dcm": ".dcm", "cdfx": ".cdfx"}
 
-__all__ = ["DEFAULT_PREFIX", "EmptyCellsError", "ExportGrid", "FILL_POLICIES", "FORMATS",
+__all__ = ["DEFAULT_PREFIX", "EmptyCellsError", "ExportGrid", "FILL_POLICIES", "FORMATS", "Labels",
            "export_grid", "map_name", "parse_axis", "resample_map"]
 
 
 def export_grid(grid: ExportGrid, fmt: str, path: Path, prefix: str = DEFAULT_PREFIX,
-                pressure_unit: str = "kPa", header: dict[str, str] | None = None) -> Path:
-    """Write ``grid`` as ``fmt`` (``csv``, ``dcm`` or ``cdfx``) to ``path``."""
+                pressure_unit: str = "kPa", header: dict[str, str] | None = None,
+                labels: Labels | None = None) -> Path:
+    """Write ``grid`` as ``fmt`` (``csv``, ``dcm`` or ``cdfx``) to ``path``; ``labels``:
+    the DCM/CDFX map, axis and function names (default: ``<prefix>_IVO<ivo>_EVC<evc>``)."""
     if fmt == "csv":
         from cellctl.export.csv import write_csv
 
@@ -32,10 +34,10 @@ def export_grid(grid: ExportGrid, fmt: str, path: Path, prefix: str = DEFAULT_PR
     if fmt == "dcm":
         from cellctl.export.dcm import write_dcm
 
-        return write_dcm(grid, path, prefix, pressure_unit, header)
+        return write_dcm(grid, path, prefix, pressure_unit, header, labels)
     if fmt == "cdfx":
         from cellctl.export.cdfx import write_cdfx
 
         name = (header or {}).get("campaign", "cellctl_eta_v")
-        return write_cdfx(grid, path, prefix, pressure_unit, name=str(name), remarks=header)
+        return write_cdfx(grid, path, prefix, pressure_unit, name=str(name), remarks=header, labels=labels)
     raise ValueError(f"format: {fmt!r} unknown; choose one of {', '.join(FORMATS)}")
