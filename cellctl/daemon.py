@@ -123,6 +123,7 @@ class Daemon:
         self._wall0 = time.monotonic()
         self._cell_done_at_start = 0.0
         self.report_path: Path | None = None
+        self._figures = None  # BackgroundFigures: each sweep's report figures as it is stored
 
     # -- preparation -----------------------------------------------------------------
     def prepare(self) -> list[str]:
@@ -273,6 +274,12 @@ class Daemon:
 
     def _on_stored(self, sweep_id: str, summary: dict) -> None:
         self.last_result = {"sweep_id": sweep_id, **summary}
+        if self.want_report:  # draw its figures now, so the report is ready when the campaign ends
+            if self._figures is None:
+                from cellctl.report.figure_cache import BackgroundFigures
+
+                self._figures = BackgroundFigures(self.state_dir)
+            self._figures.submit(sweep_id)
         row = self.journal.sweep(sweep_id)
         rerun = maybe_requeue(self.journal, row, row.quality_ok, row.quality_reason, self.campaign.quality)
         if rerun:
@@ -421,6 +428,8 @@ class Daemon:
         self.publish("finished", f"campaign {outcome}", {"outcome": outcome,
                                                           "counts": self.journal.counts()})
         if self.want_report:
+            if self._figures is not None:
+                self._figures.finish()
             self.report_path = build_report_if_available(self.state_dir, self.publish)
         return outcome
 

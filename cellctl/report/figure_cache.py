@@ -40,6 +40,28 @@ def _recompute_traces(entry, df) -> None:
         log.info("traces of %s not recomputed: %s", entry.sweep_id, exc)
 
 
+def _style_file(fig_dir: Path, stem: str) -> Path:
+    return fig_dir / f".{stem}.style"
+
+
+def _style_current(fig_dir: Path, stem: str) -> bool:
+    """Were this sweep's cached PNGs drawn by this version of the figure code
+    (``figures.STYLE``)? Per sweep, so the daemon's figures drawn one by one count."""
+    from cellctl.report.figures import STYLE
+
+    stamp = _style_file(fig_dir, stem)
+    return stamp.is_file() and stamp.read_text().strip() == STYLE
+
+
+def _stamp_style(fig_dir: Path, stem: str) -> None:
+    from cellctl.report.figures import STYLE
+
+    try:
+        _style_file(fig_dir, stem).write_text(STYLE + "\n")
+    except OSError:  # pragma: no cover - a read-only report directory: redraw next time
+        pass
+
+
 def _entry_figures(state: CampaignState, e, fig_dir: Path) -> dict[str, Path]:
     """Draw (or reuse from the cache) one analysed sweep's figures; kind -> path."""
     from cellctl.report.figures import sweep_figures
@@ -53,7 +75,8 @@ def _entry_figures(state: CampaignState, e, fig_dir: Path) -> dict[str, Path]:
     src = _resolve(state.state_dir, e.row.result_path, "results") or \
         state.state_dir / "results" / f"{e.sweep_id}.json"
     newest = max([p.stat().st_mtime for p in (src, rec) if p is not None and p.is_file()] or [0])
-    if all(p.is_file() and p.stat().st_mtime >= newest for p in paths.values()):
+    if _style_current(fig_dir, stem) and all(p.is_file() and p.stat().st_mtime >= newest
+                                              for p in paths.values()):
         return paths
     df = None
     if rec is not None:
@@ -68,7 +91,9 @@ def _entry_figures(state: CampaignState, e, fig_dir: Path) -> dict[str, Path]:
     if df is not None and e.result.traces is None:
         _recompute_traces(e, df)
     try:
-        return sweep_figures(df, e.result, fig_dir, stem=stem)
+        drawn = sweep_figures(df, e.result, fig_dir, stem=stem)
+        _stamp_style(fig_dir, stem)
+        return drawn
     except Exception as exc:  # noqa: BLE001 - one odd sweep must not cost the whole report
         log.warning("figures of %s failed: %s", e.sweep_id, exc)
         e.reason = f"{e.reason}; figures failed ({type(exc).__name__}: {exc})".lstrip("; ")
@@ -104,3 +129,60 @@ def update_sweep_figures(state_dir, sweep_id: str, out: str | Path | None = None
         if e.sweep_id == sweep_id and e.result is not None:
             return _entry_figures(state, e, fig_dir)
     return {}
+
+
+def _lower_priority() -> None:
+    """Figure process initializer: below the control loop and the analysis in priority."""
+    import os
+
+    try:
+        os.nice(10)
+    except OSError:  # pragma: no cover - not permitted
+        pass
+
+
+class BackgroundFigures:
+    """Draws each sweep's figures as its result is stored, in one low-priority process.
+
+    The daemon calls :meth:`submit` after every stored result and :meth:`finish` before
+    the end-of-campaign report, which then only assembles the page from the cache (a
+    160-sweep night drew 644 figures at the end, 3.5 min, before this). A separate
+    process keeps matplotlib off the control loop's interpreter; a failure is logged and
+    costs nothing but the cache (the report draws what is missing).
+    """
+
+    def __init__(self, state_dir):
+        self.state_dir = str(state_dir)
+        self._pool = None
+        self._futures: list = []
+
+    def submit(self, sweep_id: str) -> None:
+        try:
+            if self._pool is None:
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor
+
+                self._pool = ProcessPoolExecutor(max_workers=1, initializer=_lower_priority,
+                                                 mp_context=multiprocessing.get_context("spawn"))
+            self._futures.append(self._pool.submit(update_sweep_figures, self.state_dir, sweep_id))
+        except Exception as exc:  # noqa: BLE001 - never worth the campaign
+            log.warning("figures of %s not queued: %s", sweep_id, exc)
+
+    def pending(self) -> int:
+        return sum(1 for f in self._futures if not f.done())
+
+    def finish(self, timeout_s: float = 600.0) -> int:
+        """Wait for the queued figures (at most ``timeout_s``); returns how many were drawn."""
+        from concurrent.futures import wait
+
+        if self._pool is None:
+            return 0
+        done, not_done = wait(self._futures, timeout=timeout_s)
+        for f in done:
+            if f.exception() is not None:
+                log.warning("background figures failed: %s", f.exception())
+        self._pool.shutdown(wait=not not_done, cancel_futures=True)
+        self._pool = None
+        n = sum(1 for f in done if f.exception() is None)
+        self._futures = []
+        return n

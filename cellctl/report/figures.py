@@ -36,7 +36,10 @@ RAMP_STYLE = {
 }
 METHOD_TITLE = {"observer": "observer (AEKF chain)", "observer_uie": "observer (mass-based UIE)",
                 "maf": "MAF-based", "actual": "actual (simulator truth)"}
-DPI = 90
+STYLE = "2"  # bump when the figures change: cached PNGs of another style are redrawn
+DPI = 160  # sharp when the browser zooms in (the report shows them at about half size)
+RAMP_SHADE = {"up": dict(color="tab:red", alpha=0.08, label="up-ramp"),
+              "down": dict(color="tab:blue", alpha=0.08, label="down-ramp")}
 
 
 def _save(fig, path: Path) -> Path:
@@ -57,16 +60,20 @@ def _col(df, name):
     return df[name].to_numpy(dtype=float) if name in df.columns else None
 
 
-def _shade_ramps(ax, metadata: dict) -> None:
-    """Grey bands over the up- and down-ramps (t1..t3, t4..t6) when the breakpoints are known."""
+def _shade_ramps(ax, metadata: dict, label: bool = True) -> None:
+    """Tinted bands over the up-ramp (t1..t3, red) and down-ramp (t4..t6, blue) when the
+    breakpoints are known, labelled so the legend says what the shading is."""
     bp = ((metadata or {}).get("sweep") or {}).get("breakpoints_s")
     if isinstance(bp, dict):
         bp = [bp.get(f"t{i}") for i in range(8)]
     # t2 / t5 (ambient crossings) are None for a sweep that stays throttled: not needed here
     if not bp or len(bp) < 7 or any(bp[i] is None for i in (1, 3, 4, 6)):
         return
-    for a, b in ((bp[1], bp[3]), (bp[4], bp[6])):
-        ax.axvspan(a, b, color="0.92", zorder=0)
+    for (a, b), ramp in (((bp[1], bp[3]), "up"), ((bp[4], bp[6]), "down")):
+        style = dict(RAMP_SHADE[ramp])
+        if not label:
+            style.pop("label")
+        ax.axvspan(a, b, zorder=0, lw=0, **style)
 
 
 def _sweep_title(result=None, metadata: dict | None = None) -> str:
@@ -82,50 +89,87 @@ def _sweep_title(result=None, metadata: dict | None = None) -> str:
 
 
 def fig_tracking(recording, path: Path, result=None) -> Path:
-    """p_im target vs actual and boost target vs actual over time [kPa]."""
+    """p_im target vs actual, the tracking error on its own axis, boost target vs actual [kPa]."""
     meta = recording.attrs.get("metadata", {}) if hasattr(recording, "attrs") else {}
     t = _col(recording, "time_s")
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True, constrained_layout=True)
-    for ax, (actual, target, what) in zip(axes, (("p_im_pa", "p_im_target_pa", "manifold pressure p_im"),
-                                                 ("p2_pa", "p_boost_target_pa", "boost pressure p2"))):
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True,
+                             gridspec_kw={"height_ratios": [3, 1.6, 3]})
+    p_amb = (np.nanmean(_col(recording, "p_amb_pa")) / 1e3 if "p_amb_pa" in recording.columns else None)
+    for ax, (actual, target, what) in zip((axes[0], axes[2]),
+                                          (("p_im_pa", "p_im_target_pa", "manifold pressure p_im"),
+                                           ("p2_pa", "p_boost_target_pa", "boost pressure p2"))):
         _shade_ramps(ax, meta)
         y, y_t = _col(recording, actual), _col(recording, target)
         if y is not None:
             ax.plot(t, y / 1e3, color="0.2", lw=0.8, label="measured")
         if y_t is not None:  # drawn on top, dashed: the measured trace would hide it otherwise
             ax.plot(t, y_t / 1e3, color="tab:orange", lw=1.4, ls="--", label="target", zorder=3)
-        if y is not None and y_t is not None:
-            err = np.nanmax(np.abs(y - y_t)) / 1e3
-            ax.text(0.01, 0.95, f"max |error| {err:.1f} kPa", transform=ax.transAxes, va="top", fontsize=8)
-        if "p_amb_pa" in recording.columns:
-            ax.axhline(np.nanmean(_col(recording, "p_amb_pa")) / 1e3, color="0.5", lw=0.7, ls=":",
-                       label="ambient")
+        if p_amb is not None:
+            ax.axhline(p_amb, color="0.5", lw=0.7, ls=":", label="ambient")
         ax.set_ylabel(f"{what} [kPa]")
-        ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="upper left", fontsize=7, ncol=5, framealpha=0.9)
         ax.grid(alpha=0.3)
+    ax = axes[1]  # the tracking error itself: invisible at the scale of the pressure panel
+    _shade_ramps(ax, meta, label=False)
+    dt = float(np.nanmedian(np.diff(t))) if t is not None and t.size > 1 else 0.01
+    k = max(1, int(round(0.5 / dt)))
+    for actual, target, colour, name in (("p_im_pa", "p_im_target_pa", "black", "p_im"),
+                                         ("p2_pa", "p_boost_target_pa", "tab:purple", "p2")):
+        y, y_t = _col(recording, actual), _col(recording, target)
+        if y is not None and y_t is not None:
+            err = (y - y_t) / 1e3
+            if name == "p_im":  # raw, faint: the sensor noise; the mean: the controller's error
+                ax.plot(t, err, color="0.8", lw=0.4, label="p_im - target, raw")
+            ax.plot(t, _moving_mean(err, k), color=colour, lw=1.0,
+                    label=f"{name} - target, 0.5 s mean (max |raw| {np.nanmax(np.abs(err)):.1f} kPa)")
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_ylabel("tracking error [kPa]")
+    if len(ax.lines) > 1:
+        ax.legend(loc="upper left", fontsize=7, ncol=3, framealpha=0.9)
+    ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"Pressure tracking, {_sweep_title(result, meta)}", fontsize=10)
     return _save(fig, path)
 
 
 def fig_actuators(recording, path: Path, result=None) -> Path:
-    """Throttle, wastegate and speed traces over time."""
+    """Throttle, wastegate and speed traces over time; the speed panel is scaled to the
+    demand and shows the measured speed smoothed over 0.5 s (the raw trace faint), so
+    the dyno's control is readable rather than a band of encoder noise."""
     meta = recording.attrs.get("metadata", {}) if hasattr(recording, "attrs") else {}
     t = _col(recording, "time_s")
     fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
-    panels = ((("throttle_deg", "throttle", "tab:green"),), (("wastegate", "wastegate", "tab:purple"),),
-              (("speed_demand_rpm", "demand", "tab:orange"), ("speed_rpm", "measured", "black")))
-    labels = ("throttle [deg]", "wastegate open [-]", "speed [rpm]")
-    for ax, panel, ylabel in zip(axes, panels, labels):
-        _shade_ramps(ax, meta)
+    panels = ((("throttle_deg", "throttle", "tab:green"),), (("wastegate", "wastegate", "tab:purple"),))
+    labels = ("throttle [deg]", "wastegate open [-]")
+    for i, (ax, panel, ylabel) in enumerate(zip(axes, panels, labels)):
+        _shade_ramps(ax, meta, label=i == 0)
         for name, label, colour in panel:
             y = _col(recording, name)
             if y is not None:
                 ax.plot(t, y, color=colour, lw=1.0, label=label)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        if len(panel) > 1:
-            ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="upper left", fontsize=7, ncol=3, framealpha=0.9)
+    ax = axes[2]
+    _shade_ramps(ax, meta, label=False)
+    n, n_d = _col(recording, "speed_rpm"), _col(recording, "speed_demand_rpm")
+    if n is not None:
+        dt = float(np.nanmedian(np.diff(t))) if t is not None and t.size > 1 else 0.01
+        k = max(1, int(round(0.5 / dt)))
+        ax.plot(t, n, color="0.75", lw=0.5, label="measured (raw)")
+        ax.plot(t, _moving_mean(n, k), color="black", lw=1.0, label="measured, 0.5 s mean")
+    if n_d is not None:
+        ax.plot(t, n_d, color="tab:orange", lw=1.2, ls="--", label="demand")
+    ref = n_d if n_d is not None else n
+    if ref is not None and np.isfinite(ref).any():
+        # scaled to what the smoothed speed does around the demand, at least +-10 rpm
+        centre = float(np.nanmedian(ref))
+        dev = 0.0 if n is None else float(np.nanmax(np.abs(_moving_mean(n, k) - centre)))
+        spread = max(10.0, 1.3 * dev, 0.55 * float(np.nanmax(ref) - np.nanmin(ref)))
+        ax.set_ylim(centre - spread, centre + spread)
+    ax.set_ylabel("speed [rpm]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=7, ncol=3, framealpha=0.9)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"Actuators, {_sweep_title(result, meta)}", fontsize=10)
     return _save(fig, path)

@@ -43,6 +43,16 @@ h1{margin-bottom:.2em} h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margi
 .card .v{font-size:1.5em;font-weight:600} .card .k{font-size:.8em;color:#555}
 table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
 th,td{border:1px solid #ddd;padding:.25em .5em;text-align:right;white-space:nowrap}
+#sweeps{font-size:.8em;max-width:100%} #sweeps th{white-space:normal;vertical-align:bottom;max-width:7em}
+#sweeps td.why{white-space:normal;min-width:10em;max-width:18em;text-align:left}
+#sweeps td.links{white-space:normal;max-width:9em;text-align:left}
+.maprow{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}
+.maprow img{max-width:48%} .maprow .mapnum{max-width:50%;overflow-x:auto}
+table.mapnum td{font-variant-numeric:tabular-nums;padding:.1em .35em} table.mapnum th{cursor:default}
+table.mapnum th:after{content:""}
+.c-measured{background:#e8f5e9} .c-interpolated{background:#fffde7;font-style:italic}
+.c-filled{background:#fff3e0} .c-empty{background:repeating-linear-gradient(45deg,#eee,#eee 3px,#fff 3px,#fff 6px);color:#999}
+.legend span{display:inline-block;padding:0 .4em;margin-right:.4em;border:1px solid #ddd}
 td.l,th.l{text-align:left;white-space:normal}
 th{background:#f0f0f0;cursor:pointer;user-select:none} th:after{content:" \\2195";color:#aaa}
 .badge{display:inline-block;border-radius:3px;padding:0 .45em;color:#fff;font-weight:600;font-size:.85em}
@@ -54,6 +64,7 @@ tr.e-limit_trip td,tr.e-sweep_failed td,tr.e-analysis_failed td{background:#ffeb
 tr.e-suspender td{background:#fffde7}
 .gap{color:#c62828;font-weight:600}
 img{max-width:100%;border:1px solid #eee} .figs img{max-width:48%;margin:.2em}
+.figs a img{cursor:zoom-in}
 .sweep{border-left:4px solid #ccc;padding-left:.8em;margin:1.2em 0}
 .sweep.v-good{border-color:#2e7d32} .sweep.v-bad{border-color:#e65100} .sweep.v-failed{border-color:#c62828}
 code{background:#f4f4f4;padding:0 .2em}
@@ -128,13 +139,17 @@ def _map_section(state: CampaignState, fig_dir: Path, method: str, embed: bool =
     failed = state.failed_speeds()
     notes = {c: failed.get(tuple(map(float, cp)), {}) for c, cp in enumerate(eta_map.cam_points)}
     paths = map_figures(eta_map, fig_dir, notes=notes, stem=f"map_{method}", curves=True)
+    from cellctl.export import resample_map
+
+    grid = resample_map(eta_map)
     parts = []
     for c, cp in enumerate(eta_map.cam_points):
         heat, curves = paths[2 * c], paths[2 * c + 1]
         gaps = [f"{s:g} rpm: {why}" for s, why in sorted(notes.get(c, {}).items())]
         gap_html = (f"<p class='gap'>Gaps: {_e('; '.join(gaps))}</p>" if gaps else "")
-        parts.append(f"<h3>IVO {cp[0]:g} / EVC {cp[1]:g} degCA</h3>{gap_html}<div class='figs'>"
+        parts.append(f"<h3>IVO {cp[0]:g} deg BTDC / EVC {cp[1]:g} deg ATDC</h3>{gap_html}<div class='maprow'>"
                      f"<img alt='eta_v map IVO {cp[0]:g} EVC {cp[1]:g}' src='{_img_src(heat, fig_dir, True)}'>"
+                     f"{_map_table(grid, c)}</div><div class='figs'>"
                      f"<img alt='eta_v curves IVO {cp[0]:g} EVC {cp[1]:g}' "
                      f"src='{_img_src(curves, fig_dir, True)}'></div>")
     sd = _e(state.state_dir)
@@ -142,8 +157,33 @@ def _map_section(state: CampaignState, fig_dir: Path, method: str, embed: bool =
                  f"{_csv_link(state, eta_map, method, fig_dir.parent, embed)}.</p>")
     parts.append("<p>Export for calibration tools: <code>cellctl export " + sd + " --format dcm</code>, "
                  "<code>--format cdfx</code> or <code>--format csv</code> (empty cells are flagged in "
-                 "the CSV and refused in DCM/CDFX unless <code>--fill nearest-p</code>).</p>")
+                 "the CSV; DCM/CDFX hold the nearest measured p_im there and mark the cells filled, "
+                 "or refuse with <code>--fill none</code>).</p>")
     return "\n".join(parts), paths
+
+
+def _map_table(grid, cam: int) -> str:
+    """The map's numbers, speed x p_im, beside its heat map: each cell classed measured /
+    interpolated / filled / empty (as the CSV's flag), highest pressure on top as in the
+    figure."""
+    from cellctl.export.grid import EMPTY
+
+    head = "".join(f"<th>{n:g}</th>" for n in grid.speeds_rpm)
+    rows = []
+    for j in range(grid.p_im_pa.size - 1, -1, -1):
+        tds = []
+        for s in range(grid.speeds_rpm.size):
+            flag = str(grid.flag[cam, s, j])
+            v = grid.eta_v[cam, s, j]
+            text = "-" if flag == EMPTY or not math.isfinite(v) else f"{v:.3f}"
+            tds.append(f"<td class='c-{_e(flag)}' title='{_e(flag)}'>{text}</td>")
+        rows.append(f"<tr><th>{grid.p_im_pa[j] / 1e3:g}</th>{''.join(tds)}</tr>")
+    legend = ("<p class='legend meta'><span class='c-measured'>measured</span>"
+              "<span class='c-interpolated'>interpolated</span><span class='c-filled'>filled</span>"
+              "<span class='c-empty'>empty (no data)</span></p>")
+    return (f"<div class='mapnum'><table class='mapnum'><caption class='meta'>eta_v [-]: rows p_im [kPa], "
+            f"columns speed [rpm]</caption><thead><tr><th>p_im [kPa] \\ n [rpm]</th>{head}</tr></thead>"
+            f"<tbody>{''.join(rows)}</tbody></table>{legend}</div>")
 
 
 def _summary(state: CampaignState, acc: dict) -> str:
@@ -179,9 +219,10 @@ def _summary(state: CampaignState, acc: dict) -> str:
     return f"<div class='cards'>{html_cards}</div>{note}{table}"
 
 
-_COLUMNS = ("#", "sweep", "speed [rpm]", "IVO", "EVC", "t_ramp [s]", "attempts", "verdict", "why",
-            "hyst. obs. RMS [%]", "hyst. MAF RMS [%]", "DRA coverage [%]", "obs. DRA RMSE [%]",
-            "obs. DRA MAE [%]", "MAF DRA RMSE [%]", "figures")
+_COLUMNS = ("#", "sweep", "speed [rpm]", "IVO [deg BTDC]", "EVC [deg ATDC]", "t_ramp [s]", "attempts",
+            "verdict", "why", "hyst. obs. RMS [%]", "hyst. MAF RMS [%]", "DRA coverage [%]",
+            "obs. DRA RMSE [%]", "obs. DRA MAE [%]", "MAF DRA RMSE [%]", "figures")
+UNITLESS_COLUMNS = ("#", "sweep", "attempts", "verdict", "why", "figures")  # counts, names, text
 
 
 def _table(state: CampaignState, figs: dict[str, dict[str, Path]], fig_dir: Path) -> str:
@@ -201,7 +242,7 @@ def _table(state: CampaignState, figs: dict[str, dict[str, Path]], fig_dir: Path
         tds[1] = f"<td class='l' data-v='{_e(r.sweep_id)}'><a href='#sw-{_e(r.sweep_id)}'>{_e(r.sweep_id)}</a></td>"
         tds.append(f"<td class='l' data-v='{_e(e.verdict)}'><span class='badge b-{_e(e.verdict)}'>"
                    f"{_e(e.verdict)}</span></td>")
-        tds.append(f"<td class='l'>{_e(e.reason)}</td>")
+        tds.append(f"<td class='why'>{_e(e.reason)}</td>")
         nums = [q.hysteresis_rms_pct if q else None, q.hysteresis_maf_rms_pct if q else None,
                 100 * q.dra_coverage_fraction if q else None, od.get("rmse_pct"), od.get("mae_pct"),
                 md.get("rmse_pct")]
@@ -210,7 +251,7 @@ def _table(state: CampaignState, figs: dict[str, dict[str, Path]], fig_dir: Path
             tds.append(f"<td data-v='{k}'>{t}</td>")
         links = " ".join(f"<a href='{_e(_img_src(p, fig_dir.parent, False))}'>{_e(kind)}</a>"
                          for kind, p in figs.get(r.sweep_id, {}).items())
-        tds.append(f"<td class='l'>{links or '-'}</td>")
+        tds.append(f"<td class='links'>{links or '-'}</td>")
         rows.append(f"<tr class='v-{_e(e.verdict)}'>{''.join(tds)}</tr>")
     return (f"<table class='sortable' id='sweeps'><thead><tr>{head}</tr></thead>"
             f"<tbody>{''.join(rows)}</tbody></table>")
@@ -241,8 +282,8 @@ def _sweep_sections(state: CampaignState, figs, fig_dir: Path, embed: bool) -> s
                          for a in e.attempts)
         out.append(f"<div class='sweep v-{_e(e.verdict)}' id='sw-{_e(e.sweep_id)}'><h3>{_e(e.sweep_id)} "
                    f"<span class='badge b-{_e(e.verdict)}'>{_e(e.verdict)}</span></h3>"
-                   f"<p class='meta'>{e.row.speed_rpm:.0f} rpm, IVO {e.row.ivo_deg:g} / EVC {e.row.evc_deg:g} "
-                   f"degCA; {_e(e.reason)}<br>{_e(atts or 'never started')}</p>"
+                   f"<p class='meta'>{e.row.speed_rpm:.0f} rpm, IVO {e.row.ivo_deg:g} deg BTDC / EVC "
+                   f"{e.row.evc_deg:g} deg ATDC; {_e(e.reason)}<br>{_e(atts or 'never started')}</p>"
                    f"<div class='figs'>{imgs or '<em>no figures (no result)</em>'}</div></div>")
     return "\n".join(out)
 
