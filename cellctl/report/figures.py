@@ -37,7 +37,7 @@ RAMP_STYLE = {
 METHOD_TITLE = {"observer": "observer (AEKF chain)", "observer_uie": "observer (mass-based UIE)",
                 "maf": "MAF-based", "actual": "actual (simulator truth)"}
 STYLE = "2"  # bump when the figures change: cached PNGs of another style are redrawn
-DPI = 160  # sharp when the browser zooms in (the report shows them at about half size)
+DPI = 150  # sharp when the browser zooms in (the report shows them at about half size)
 RAMP_SHADE = {"up": dict(color="tab:red", alpha=0.08, label="up-ramp"),
               "down": dict(color="tab:blue", alpha=0.08, label="down-ramp")}
 
