@@ -42,7 +42,7 @@ def result_tables(state_dir: Path):
     err = Table(title="eta_v error against the simulator's steady state, dual-ramp averaged [%]",
                 caption="success: observer RMSE < 1 % and MAE < 2 % (method.md 5)")
     for col in ("rpm", "ramp s", "observer RMSE", "observer MAE", "MAF-only RMSE", "MAF-only MAE",
-                "up/down hyst.", "success"):
+                "up/down hyst.", "ref. covers", "success"):
         err.add_column(col, justify="right")
     curves = {}
     for s in rows:
@@ -50,12 +50,17 @@ def result_tables(state_dir: Path):
         e = res.get("errors") or {}
         obs = (e.get("observer") or {}).get("dra") or {}
         maf = (e.get("maf") or {}).get("dra") or {}
+        # the reference is stored on the result's grid: its share of finite values is its
+        # coverage of the sweep; a partial reference is never a success (issue 13, item 2)
+        ref_eta = [v for v in ((res.get("reference") or {}).get("eta_v") or [])]
+        cov = (sum(v is not None for v in ref_eta) / len(ref_eta)) if ref_eta else None
         ok = obs.get("rmse_pct") is not None and obs["rmse_pct"] < SUCCESS_RMSE_PCT and \
-            obs.get("mae_pct") is not None and obs["mae_pct"] < SUCCESS_MAE_PCT
+            obs.get("mae_pct") is not None and obs["mae_pct"] < SUCCESS_MAE_PCT and cov == 1.0
         h = (res.get("quality") or {}).get("hysteresis_rms_pct")
         err.add_row(f"{s.speed_rpm:g}", f"{s.t_ramp_s:g}", _fmt(obs.get("rmse_pct")),
                     _fmt(obs.get("mae_pct")), _fmt(maf.get("rmse_pct")), _fmt(maf.get("mae_pct")),
-                    _fmt(h), "[green]yes[/green]" if ok else "[red]no[/red]")
+                    _fmt(h), "-" if cov is None else f"{100 * cov:.0f} %",
+                    "[green]yes[/green]" if ok else "[red]no[/red]")
         p = np.asarray(res.get("p_im_pa") or [], float)
         eta = np.asarray([np.nan if v is None else v for v in
                           ((res.get("curves") or {}).get("observer") or {}).get("dra") or []], float)
