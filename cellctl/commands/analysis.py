@@ -22,7 +22,7 @@ import typer
 
 from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
-from cellctl.sim_reference import simulator_reference, simulator_sensor_config
+from cellctl.sim_reference import recording_engine, simulator_reference, simulator_sensor_config
 
 METHOD_LABELS = {"observer": "observer (AEKF)", "observer_tlc": "observer + thermal-lag corr.",
                  "observer_uie": "observer (UIE)", "maf": "MAF-based",
@@ -48,9 +48,26 @@ def result_json(result) -> dict:
         "curves": {"p_im_pa": d["p_im_pa"], **d["curves"]},
         "coverage": d["coverage"],
         "reference": d["reference"],
+        "reference_coverage": _clean(result.reference_coverage),
         "quality": d["quality"],
         "config": {k: v for k, v in d["config"].items() if k != "reference"},
     }
+
+
+def _clean(v: float) -> float | None:
+    import math
+
+    return v if v is not None and math.isfinite(v) else None
+
+
+def coverage_text(coverage: float) -> str:
+    """One line on how much of the swept grid the reference covers (issue 13, item 2)."""
+    from sweeps.metrics import covers_sweep
+
+    if covers_sweep(coverage):
+        return f"reference covers the whole swept p_im grid ({100 * coverage:.0f} %)"
+    return (f"reference covers only {100 * coverage:.0f} % of the swept p_im grid: errors are over "
+            "that part only, so no case is called a pass")
 
 
 def _fmt(v: float, spec: str = ".2f") -> str:
@@ -63,7 +80,7 @@ def print_result(result, path: Path, note: str = "") -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from sweeps.metrics import meets_success
+    from sweeps.metrics import covers_sweep, meets_success
 
     con = Console()
     q = result.quality
@@ -77,13 +94,19 @@ def print_result(result, path: Path, note: str = "") -> None:
         t.add_column("RMSE \\[%]", justify="right")
         t.add_column("MAE \\[%]", justify="right")
         t.add_column("RMSE<1, MAE<2", justify="center")
+        t.add_column("ref. covers \\[%]", justify="right")
+        cov = result.reference_coverage
+        partial = not covers_sweep(cov)
         for m in result.methods:
             for r in ("up", "down", "dra"):
                 e = result.errors[m][r]
-                ok = meets_success(e["rmse_pct"], e["mae_pct"])
+                ok = meets_success(e["rmse_pct"], e["mae_pct"], reference_coverage=cov)
+                verdict = "[green]yes[/green]" if ok else (
+                    "[red]no: partial reference[/red]" if partial else "[red]no[/red]")
                 t.add_row(METHOD_LABELS.get(m, m) if r == "up" else "", r, _fmt(e["rmse_pct"]), _fmt(e["mae_pct"]),
-                          "[green]yes[/green]" if ok else "[red]no[/red]", end_section=(r == "dra"))
+                          verdict, _fmt(100 * cov, ".0f"), end_section=(r == "dra"))
         con.print(t)
+        con.print(coverage_text(cov), style="red" if partial else None, markup=False)
         con.print("MAE is the maximum absolute error (8.7); dra = dual-ramp average (Sec. 6.7)")
     else:
         con.print("no reference: errors not computed (pass a simulator recording, or use the API "
@@ -116,7 +139,8 @@ def print_result(result, path: Path, note: str = "") -> None:
 def analyze(
     recording: Path = typer.Argument(..., help="Recorded sweep, MDF4 (.mf4)."),
     json_out: bool = typer.Option(False, "--json", help="Print errors, curves and quality as JSON."),
-    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML of a simulated recording (default: shipped)."),
+    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML of a simulated recording (default: the definition the recording carries; an older recording: the shipped engine). Must be the recorded engine (same hash) unless --engine-mismatch-ok."),
+    engine_mismatch_ok: bool = typer.Option(False, "--engine-mismatch-ok", help="Score against --engine (or the shipped engine) even though the recording was made on another engine."),
     cutoff_hz: Optional[float] = typer.Option(None, "--cutoff-hz", help="Zero-phase low-pass cut-off (6.23)-(6.25) [Hz] (default: the analysis default, 2 Hz)."),
     grid_step_kpa: float = typer.Option(5.0, "--grid-step-kpa", help="p_im grid step for DRA [kPa]."),
     displacement_m3: Optional[float] = typer.Option(None, "--displacement-m3", help="Swept volume V_d [m^3] (default: recording metadata)."),
@@ -152,16 +176,20 @@ def analyze(
                          boost_hot_volume_m3=boost_hot_volume_m3)
     df, meta = read_recording(recording)  # RecordingError -> one line, exit 2 (cli.main)
     simulated = is_simulated(meta)
-    if simulated:
-        cfg = simulator_sensor_config(cfg, engine)
-    result = analyze_sweep(df, cfg)
     note = ""
+    if simulated:
+        eng, note = recording_engine(meta, engine, engine_mismatch_ok)
+        cfg = simulator_sensor_config(cfg, eng)
+    result = analyze_sweep(df, cfg)
     if simulated:
         from rich.console import Console
 
         with Console(stderr=True).status("steady-state reference from the simulator ..."):
-            ref, note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg, result.evc_deg,
-                                            result.p_im_pa, engine)
+            ref, ref_note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg,
+                                                result.evc_deg, result.p_im_pa, eng)
+        if note:  # recording_engine already said the engine is not the recorded one
+            ref_note = "; ".join(n for n in ref_note.split("; ") if "hash mismatch" not in n)
+        note = "; ".join(n for n in (note, ref_note) if n)
         if ref is not None:
             result = with_reference(result, ref)
     if json_out:
