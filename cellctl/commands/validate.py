@@ -62,6 +62,8 @@ def validate(
     json_out: bool = typer.Option(False, "--json", help="Print the full result as JSON."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json, validation.md, ramp_times.toml and the case log cases.jsonl here."),
     resume: bool = typer.Option(False, "--resume", help="Reuse the finished cases logged in --out DIR/cases.jsonl by an interrupted run."),
+    feedforward: str = typer.Option("learned", "--feedforward", help="Controller feed-forward: learned (from a first slow sweep on the PIDs alone, as a real cell has it) | exact (the simulator's steady state) | none (PID alone)."),
+    tune_volumes: bool = typer.Option(False, "--tune-volumes/--measured-volumes", help="Tune the observer volumes on the calibration sweep (thesis 6.3.2) or use the engine file's."),
 ) -> None:
     """Validate the method on the simulated engine: errors per speed x ramp time, recommended ramp times."""
     from cellctl.validation import study as st
@@ -74,10 +76,14 @@ def validate(
         raise UserError(f"--extend-max: {extend_max:g} s must be >= 0")
     if engine is not None and not engine.is_file():
         raise UserError(f"--engine: {engine}: no such file")
+    from cellctl.calibration import FEEDFORWARD_CHOICES
+
+    if feedforward not in FEEDFORWARD_CHOICES:
+        raise UserError(f"--feedforward: {feedforward!r} is not one of {' | '.join(FEEDFORWARD_CHOICES)}")
     cfg = st.StudyConfig(speeds_rpm=sp, ramps_s=rp, smoothings=sm,
                          engine_path=None if engine is None else str(engine),
                          smoothing_study=extras, asymmetric=extras, extend_max_s=extend_max,
-                         workers=workers)
+                         workers=workers, feedforward=feedforward, tune_volumes=tune_volumes)
     from cellctl.validation._case import preflight, speeds_for_engine
 
     if not speeds:  # the defaults adapt to the engine; explicit speeds are checked strictly
@@ -121,6 +127,10 @@ def _command(cfg, extras, extend_max, workers, json_out, out) -> str:
         parts.append(f"--extend-max {extend_max:g}")
     if workers is not None:
         parts.append(f"--workers {workers}")
+    if cfg.feedforward != "learned":
+        parts.append(f"--feedforward {cfg.feedforward}")
+    if cfg.tune_volumes:
+        parts.append("--tune-volumes")
     if json_out:
         parts.append("--json")
     if out is not None:

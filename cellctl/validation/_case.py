@@ -3,11 +3,12 @@
 The sweep goes through the same code as ``cellctl sweep`` and the daemon: the
 SimAdapter (pace ``max``), :func:`cellctl.sweep_runner.run_sweep` with the closed-loop
 controller and the engine's limit monitor, an MDF4 recording, then
-:func:`sweeps.analysis.analyze_sweep` configured as ``cellctl analyze`` configures it
-for a simulated recording (default settings plus the thermocouple time constants of
-the engine file: what a real cell identifies once), scored against the simulator's
-steady-state eta_v at the same speed, cams and throttle reserve
-(:func:`cellctl.sim_reference.simulator_reference`).
+:func:`sweeps.analysis.analyze_sweep`. Controller and analysis get only what a real
+cell has (:mod:`cellctl.calibration`): the feed-forward learnt from a first slow sweep
+(``case.feedforward``), the thermocouple lag identified on one fast calibration sweep
+of the same cell, the volumes of the engine file (optionally tuned on that sweep).
+The result is scored against the simulator's steady-state eta_v at the same speed,
+cams and throttle reserve (:func:`cellctl.sim_reference.simulator_reference`).
 """
 
 from __future__ import annotations
@@ -92,26 +93,33 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
     import json
 
     from adapters.base import make_adapter
-    from cellctl.sim_reference import simulator_sensor_config
+    from cellctl.calibration import calibrate_on_cell, resolve_feedforward
     from cellctl.sweep_runner import run_sweep
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
+    from sweeps.calibration import apply_calibration
 
     t0 = time.perf_counter()
     eng, limits, sweep = build_sweep(case)
+    try:
+        feedforward = resolve_feedforward(case.feedforward, eng, sweep, limits, case.seed)
+        calibration, _ = calibrate_on_cell(eng, limits, feedforward=case.feedforward,
+                                           tune_volumes=case.tune_volumes, seed=case.seed)
+    except RuntimeError as exc:  # a learning or calibration sweep that did not record
+        return CaseResult(case, wall_s=time.perf_counter() - t0, simulated_s=sweep_sim_s(sweep),
+                          failure=str(exc))
     with tempfile.TemporaryDirectory(prefix="cellctl-validate-") as tmp:
         out_path = Path(tmp) / "case.mf4"
         with make_adapter("sim", engine=eng, pace="max", seed=case.seed, speed_rpm=case.speed_rpm,
                           p_im_pa=sweep.p_min_pa, control_period_s=CONTROL_PERIOD_S) as cell:
             outcome = run_sweep(cell, sweep, controller="closed", limits=limits, out_path=out_path,
-                                metadata={"command": "cellctl validate"}, engine=eng)
+                                metadata={"command": "cellctl validate"}, engine=eng,
+                                feedforward=feedforward)
         t_sim = time.perf_counter() - t0
         if outcome.status != "recorded":
             return CaseResult(case, wall_s=time.perf_counter() - t0, simulated_s=sweep_sim_s(sweep),
                               extra={"tracking": outcome.tracking},
                               failure=f"sweep {outcome.status}: {outcome.reason}")
-        cfg = simulator_sensor_config(AnalysisConfig(), None if case.engine_path is None
-                                      else Path(case.engine_path))
-        result = analyze_sweep(outcome.recording_path, cfg)
+        result = analyze_sweep(outcome.recording_path, apply_calibration(AnalysisConfig(), calibration))
     sweep_md = result.metadata.get("sweep") or {}
     ref, note = _reference(case.engine_path, json.dumps({"engine_file_sha256": result.metadata.get(
         "engine_file_sha256"), "sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}}),
@@ -127,7 +135,11 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
              "rate_up_pa_s": tr.get("rate_up_pa_s"), "rate_down_pa_s": tr.get("rate_down_pa_s"),
              "dra_coverage": result.quality.dra_coverage_fraction,
              "hysteresis_observer_rms_pct": result.quality.hysteresis_rms_pct,
-             "hysteresis_maf_rms_pct": result.quality.hysteresis_maf_rms_pct}
+             "hysteresis_maf_rms_pct": result.quality.hysteresis_maf_rms_pct,
+             "feedforward": case.feedforward,
+             "tc_tau_air_s": calibration.thermocouple_tau_s[1], "tc_tau_im_s": calibration.thermocouple_tau_s[2],
+             "volume_factors": [v / m for v, m in zip(calibration.volumes_m3, calibration.measured_volumes_m3)],
+             "boost_hot_volume_m3": calibration.boost_hot_volume_m3}
     if note:
         extra["note"] = note
     return CaseResult(case, errors=result.errors, wall_s=time.perf_counter() - t0,

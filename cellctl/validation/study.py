@@ -73,6 +73,12 @@ class StudyCase:
         Engine definition file; ``None``: the default engine.
     seed : int
         Sensor-noise seed of the simulator.
+    feedforward : str
+        The controller's feed-forward (``cellctl.calibration.FEEDFORWARD_CHOICES``):
+        ``learned`` from a first slow sweep (a real cell's), ``exact`` (the simulator's
+        steady state) or ``none`` (PID alone).
+    tune_volumes : bool
+        Tune the observer volumes on the calibration sweep (thesis Sec. 6.3.2).
     """
 
     speed_rpm: float
@@ -82,12 +88,15 @@ class StudyCase:
     kind: str = "grid"
     engine_path: str | None = None
     seed: int = 0
+    feedforward: str = "learned"
+    tune_volumes: bool = False
 
     @property
     def key(self) -> tuple:
         """What makes two cases the same sweep (the kind does not)."""
         return (float(self.speed_rpm), float(self.ramp_s), float(self.smoothing),
-                None if self.ramp_down_s is None else float(self.ramp_down_s))
+                None if self.ramp_down_s is None else float(self.ramp_down_s),
+                self.feedforward, bool(self.tune_volumes))
 
     @property
     def sweep_s(self) -> float:
@@ -166,6 +175,8 @@ def plan_cases(
     smoothing_study: bool = True,
     asymmetric: bool = True,
     seed: int = 0,
+    feedforward: str = "learned",
+    tune_volumes: bool = False,
 ) -> list[StudyCase]:
     """The cases of the study, without duplicates, grid first.
 
@@ -182,7 +193,7 @@ def plan_cases(
     def add(c: StudyCase) -> None:
         cases.setdefault(c.key, c)
 
-    common = dict(engine_path=engine_path, seed=seed)
+    common = dict(engine_path=engine_path, seed=seed, feedforward=feedforward, tune_volumes=tune_volumes)
     for n in speeds_rpm:
         for f in smoothings:
             for r in ramps_s:
@@ -257,6 +268,10 @@ class StudyConfig:
     extend_max_s: float = 480.0
     workers: int | None = None
     seed: int = 0
+    #: feed-forward of every sweep (``StudyCase.feedforward``)
+    feedforward: str = "learned"
+    #: tune the observer volumes on the calibration sweep (``StudyCase.tune_volumes``)
+    tune_volumes: bool = False
 
     def recommend_smoothing(self) -> float:
         """The smoothing whose grid the recommendation uses: 0.2 if run, else the first."""
@@ -327,7 +342,8 @@ def run_study(
 
     cases = plan_cases(config.speeds_rpm, config.ramps_s, config.smoothings,
                        engine_path=config.engine_path, smoothing_study=config.smoothing_study,
-                       asymmetric=config.asymmetric, seed=config.seed)
+                       asymmetric=config.asymmetric, seed=config.seed,
+                       feedforward=config.feedforward, tune_volumes=config.tune_volumes)
     if on_planned:
         on_planned(sum(c.key not in done for c in cases))
     results = run_cases(cases, case_fn, workers=workers, on_done=on_done)
@@ -348,7 +364,8 @@ def run_study(
             break
         ramp *= 2.0
         more = [StudyCase(n, ramp, f, kind="extension", engine_path=config.engine_path,
-                          seed=config.seed) for n in unresolved]
+                          seed=config.seed, feedforward=config.feedforward,
+                          tune_volumes=config.tune_volumes) for n in unresolved]
         if on_planned:
             on_planned(sum(c.key not in done for c in more))
         results += run_cases(more, case_fn, workers=workers, on_done=on_done)
