@@ -68,6 +68,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
                    ratio(o_up, m_up), ratio(o_dn, m_dn))
     console.print(t)
     console.print(s1)
+    print_controller_table(d, console)
     for (speed, ramp), why in sorted(failed_at.items()):
         if (speed, ramp) not in grid:
             console.print(f"  [red]{speed:g} rpm, {ramp:g} s failed[/]: {escape(why)}")
@@ -172,6 +173,31 @@ BENCH_FIGURES = {
     "zenoh_status": [("latency_ms_p50", "zenoh status query, 2 processes, loopback: p50 [ms]", "{:.3f}"),
                      ("latency_ms_p99", "zenoh status query: p99 [ms]", "{:.3f}")],
 }
+
+
+def print_controller_table(d: Mapping, console) -> None:
+    """Per case: the feed-forward, how well the PIDs tracked the target, the up/down rate
+    asymmetry that DRA with MAF alone cannot cancel, and the calibration the analysis used."""
+    from rich import box
+    from rich.table import Table
+
+    cases = [c for c in d["cases"] if not c["failure"] and c.get("extra")]
+    if not cases:
+        return
+    t = Table(title="Controller and calibration per sweep (what a real cell has: learned feed-forward, "
+                    "identified thermocouple lag)", box=box.SIMPLE_HEAD, padding=(0, 1))
+    for col in ("rpm", "ramp s", "ff", "tracking\nRMS %", "rate\nasym. %", "tau air/im\ns", "V1/V2/V3\nx meas."):
+        t.add_column(col, justify="right")
+    for c in sorted(cases, key=lambda c: (c["case"]["speed_rpm"], c["case"]["ramp_s"],
+                                          c["case"]["ramp_down_s"] or 0.0)):
+        cs, x = c["case"], c["extra"]
+        down = "" if cs["ramp_down_s"] is None else f"/{cs['ramp_down_s']:g}"
+        vf = x.get("volume_factors") or []
+        t.add_row(f"{cs['speed_rpm']:g}", f"{cs['ramp_s']:g}{down}", str(x.get("feedforward", cs.get("feedforward", "-"))),
+                  _f(x.get("tracking_rms_pct")), _f(x.get("rate_asymmetry_pct")),
+                  f"{_f(x.get('tc_tau_air_s'))}/{_f(x.get('tc_tau_im_s'))}",
+                  "/".join(f"{v:.2f}" for v in vf) or "-")
+    console.print(t)
 
 
 def bench_rows(res: Mapping) -> list[tuple[str, str]]:
