@@ -163,6 +163,9 @@ class SweepsSection(_Strict):
 class ControlSection(_Strict):
     mode: Literal["closed", "open"] = "closed"
     settle_s: float = Field(default=2.0, ge=0)  # stabilise at the operating point before a ramp
+    # simulated cell, closed loop: feed-forward learnt from a first slow sweep on the PIDs
+    # alone (a real cell's), the simulator's exact steady state, or none (cellctl.calibration)
+    feedforward: Literal["learned", "exact", "none"] = "learned"
 
 
 class LimitsSection(_Strict):
@@ -227,6 +230,9 @@ class OperatorSection(_Strict):
 class AnalysisSection(_Strict):
     options: dict[str, Any] = Field(default_factory=dict)  # sweeps.analysis.AnalysisConfig fields
     sim_reference: bool = True  # sim adapter: errors against the simulator's steady state
+    # cell calibration JSON (`cellctl calibrate`); none: on the sim adapter, identified on a
+    # calibration sweep of the engine, elsewhere the analysis defaults
+    calibration: str | None = None
 
 
 class BridgeSection(_Strict):

@@ -50,15 +50,18 @@ def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
 
 
 def engine_metadata(engine) -> dict:
-    """Geometry of the campaign's engine file, as recording metadata (schema METADATA_KEYS)."""
+    """Geometry of the campaign's engine file, as recording metadata (schema METADATA_KEYS):
+    what a user measured (the hot part of V2 from the pipe lengths, not the simulator's split)."""
+    from cellctl.calibration import measured_geometry
+
     try:
         from simulator.layout import R_AIR
     except ImportError:  # pragma: no cover - the simulator package always ships it
         R_AIR = 287.05
+    vols, hot = measured_geometry(engine)
     return {"engine_name": engine.name, "engine_file_sha256": getattr(engine, "sha256", None),
             "displacement_m3": float(engine.displacement_m3),
-            "volumes_m3": [float(v) for v in engine.volumes_m3],
-            "boost_hot_volume_m3": float(getattr(engine, "boost_hot_volume_m3", 0.0)),
+            "volumes_m3": list(vols), "boost_hot_volume_m3": float(hot),
             "gas_constant_j_kg_k": float(R_AIR)}
 
 
@@ -79,12 +82,20 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
 
     def run_attempt(task: SweepTask, should_abort, on_progress) -> AttemptOutcome:
         sweep = DualRampSweep.from_dict(task.definition)
+        feedforward = None  # open loop / no engine: run_sweep's own rule
+        if engine is not None and campaign.control.mode == "closed":
+            from cellctl.calibration import resolve_feedforward
+
+            try:
+                feedforward = resolve_feedforward(campaign.control.feedforward, engine, sweep, limits)
+            except RuntimeError as exc:  # the learning sweep did not record
+                return AttemptOutcome("failed", f"feed-forward: {exc}", None, False)
         md = {**base, "campaign": campaign.name, "campaign_sha256": campaign.sha256,
               "cell_id": campaign.cell_id, "sweep_id": task.sweep_id, "attempt": task.attempt,
               "software_version": __version__}
         out = run_sweep(adapter, sweep, controller=campaign.control.mode, limits=limits,
                         out_path=task.recording_path, metadata=md, should_abort=should_abort,
-                        on_progress=on_progress, engine=engine)
+                        on_progress=on_progress, engine=engine, feedforward=feedforward)
         for e in out.trips:
             d = e.to_dict()
             publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})

@@ -258,7 +258,9 @@ class Daemon:
 
     # -- the bridge's hooks ------------------------------------------------------------------
     def _request_for(self, row) -> dict:
-        req: dict = {"analysis": dict(self.campaign.analysis.options), "reference": None}
+        cal = self.campaign.resolve(self.campaign.analysis.calibration)
+        req: dict = {"analysis": dict(self.campaign.analysis.options), "reference": None,
+                     "calibration": str(cal) if cal else None}
         if self.adapter_kind == "sim" and self.campaign.analysis.sim_reference:
             d = row.definition
             engine = self.campaign.engine_path()

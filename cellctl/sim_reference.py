@@ -1,11 +1,11 @@
-"""The simulated engine as the reference of an analysis: its steady state and its sensors.
+"""The simulated engine as the reference of an analysis: its steady state.
 
 When a recording came from the simulated engine (metadata ``producer`` names the
 simulator), the simulator's own steady-state eta_v curve at the recording's speed and
 cams is the reference the eta_v errors (8.5)-(8.7) are scored against, as in the
-thesis's simulation study (Sec. 8.1.1); and the thermocouple time constants a real cell
-identifies once (thesis Sec. 5.4) are read from the engine file. ``cellctl analyze`` and
-``cellctl validate`` both configure their analysis with these functions.
+thesis's simulation study (Sec. 8.1.1). It scores the analysis and never feeds it: the
+thermocouple lag and the volumes come from the cell's calibration
+(:mod:`sweeps.calibration`, ``cellctl calibrate``), not from the simulator's sensor model.
 Heavy imports stay inside the functions so ``cellctl --help`` is fast.
 """
 
@@ -46,20 +46,3 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
         return None, "simulator steady state failed on the sweep's p_im range"
     return ReferenceCurve(curve["p_im_pa"].to_numpy(dtype=float)[ok], curve["eta_v"].to_numpy(dtype=float)[ok],
                           f"steady state ({eng.name}, simulator)"), note
-
-
-def simulator_sensor_config(cfg, engine_path: Optional[Path] = None):
-    """``cfg`` with the thermocouple time constants of the simulated engine's sensors.
-
-    A real cell identifies tau(mdot) of its thermocouples once (thesis Sec. 5.4);
-    for the simulated engine they are in its engine file.
-    """
-    from dataclasses import replace
-
-    from simulator import load_engine
-
-    s = load_engine(engine_path).sensors
-    tau = {"bare": s.tc_bare_tau_s, "shielded": s.tc_shielded_tau_s}
-    return replace(cfg, thermocouple_tau_s=(tau[s.t1_type], tau[s.t2_type], tau[s.t_im_type]),
-                   thermocouple_tau_c_out_s=tau[s.t_c_out_type],
-                   thermocouple_mdot_ref_kg_s=s.tc_ref_flow_kg_s, thermocouple_flow_exponent=s.tc_flow_exponent)

@@ -55,12 +55,12 @@ def default_analyze(request: dict) -> dict:
     cfg = dict(request.get("analysis") or {})
     ref = request.get("reference")
     config = AnalysisConfig.from_dict(cfg) if cfg else AnalysisConfig()
-    if ref:
-        if not any(k.startswith("thermocouple_") for k in cfg):
-            # as `cellctl analyze` does: the simulated thermocouples' tau(mdot) from the engine file
-            from cellctl.sim_reference import simulator_sensor_config
+    calibration = cell_calibration(request.get("calibration"), ref)
+    if calibration is not None:
+        from sweeps.calibration import apply_calibration
 
-            config = simulator_sensor_config(config, ref.get("engine_file"))
+        config = apply_calibration(config, calibration)
+    if ref:
         p, eta = cached_steady_reference(ref)
         if len(p) >= 2:
             config = AnalysisConfig.from_dict({**config.to_dict(),
@@ -72,6 +72,27 @@ def default_analyze(request: dict) -> dict:
 
 
 _REFERENCE_CACHE: dict[tuple, tuple] = {}
+
+
+def cell_calibration(path, ref: dict | None):
+    """The cell calibration the analysis applies: the campaign's file (``[analysis]
+    calibration``), else on a simulated cell the one identified on a calibration sweep
+    of that engine (:func:`cellctl.calibration.calibrate_on_cell`), else none."""
+    if path:
+        from sweeps.calibration import CellCalibration
+
+        return CellCalibration.load(path)
+    if not ref:
+        return None
+    from cellctl.calibration import calibrate_on_cell
+    from cellctl.control.limits import LimitConfig
+    from simulator import load_engine
+
+    k = ("calibration", ref.get("engine_file"))
+    if k not in _REFERENCE_CACHE:
+        eng = load_engine(ref.get("engine_file"))
+        _REFERENCE_CACHE[k] = calibrate_on_cell(eng, LimitConfig.for_engine(eng))[0]
+    return _REFERENCE_CACHE[k]
 
 
 def cached_steady_reference(ref: dict):

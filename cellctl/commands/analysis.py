@@ -4,7 +4,11 @@
 the eta_v errors per method and ramp. When the recording came from the simulated
 engine (metadata ``producer`` names the simulator), the simulator's own steady-state
 curve at the recording's speed and cams is the reference, as in the thesis's
-simulation study (Sec. 8.1.1) (:mod:`cellctl.sim_reference`).
+simulation study (Sec. 8.1.1) (:mod:`cellctl.sim_reference`): the scoring, never an
+input of the analysis, which takes the cell's calibration (``--calibration``, written
+by ``cellctl calibrate``) and the recording's geometry, nothing of the simulator.
+``analyze --volume-error`` shows what a wrong volume costs with and without the
+thesis's volume tuning (Sec. 6.3.2).
 
 ``bench analysis`` times ``analyze_sweep`` on a 1 kHz recording of a sweep with two
 120 s ramps and 10 s holds, and the same manifold AEKF written plainly with filterpy.
@@ -22,7 +26,7 @@ import typer
 
 from cellctl.cli_app import app, bench_app
 from cellctl.errors import UserError
-from cellctl.sim_reference import simulator_reference, simulator_sensor_config
+from cellctl.sim_reference import simulator_reference
 
 METHOD_LABELS = {"observer": "observer (AEKF)", "observer_uie": "observer (UIE)", "maf": "MAF-based",
                  "actual": "actual (truth)"}
@@ -96,12 +100,88 @@ def print_result(result, path: Path, note: str = "") -> None:
     hot = result.config.get("boost_hot_volume_m3") or 0.0
     t.add_row("boost volume", f"two zones, {hot * 1e3:.2f} l at t_c_out_k" if hot > 0 else "one zone (T2)")
     t.add_row("pre-filter cut-off", f"{_fmt(result.config.get('filter_cutoff_hz'), 'g')} Hz")
+    taus = result.config.get("thermocouple_tau_s") or []
+    if result.config.get("reconstruct_temperatures", True) and taus:
+        t.add_row(f"thermocouple tau t1/t2/t_im at {_fmt(result.config.get('thermocouple_mdot_ref_kg_s'), 'g')} kg/s \\[s]",
+                  "/".join(_fmt(v, "g") for v in taus))
+    vols = result.config.get("volumes_m3") or []
+    t.add_row("volumes V1/V2/V3 \\[l]", "/".join(_fmt(1e3 * v, ".3g") for v in vols))
     for name, s in q.innovations.items():
         t.add_row(f"AEKF {name}: innovation z mean / var / lag-1",
                   f"{_fmt(s.mean, '.3f')} / {_fmt(s.variance, '.2f')} / {_fmt(s.lag1_autocorr, '.2f')}")
     con.print(t)
     if note:
         con.print(f"[yellow]note:[/yellow] {note}")
+
+
+def _percent_list(text: str) -> tuple[float, ...]:
+    out = []
+    for part in text.replace(" ", ",").split(","):
+        if not part:
+            continue
+        try:
+            v = float(part)
+        except ValueError:
+            raise UserError(f"--volume-error: {part!r} is not a number") from None
+        if not 0 < abs(v) < 90:
+            raise UserError(f"--volume-error: {v:g} % must be within (0, 90) in magnitude")
+        out.append(abs(v))
+    if not out:
+        raise UserError("--volume-error: no values given")
+    return tuple(dict.fromkeys(out))
+
+
+def _volume_error_table(df, recording: Path, cal_path: Path, errors_pct, cfg, engine, json_out: bool) -> None:
+    """What wrong volumes cost: the observer's RMSE with the volumes off by +-e (all three,
+    and V2/V3 in opposite directions), untuned and tuned on the calibration sweep."""
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    from sweeps.analysis import analyze_sweep, with_reference
+    from sweeps.calibration import apply_calibration, identify_calibration
+
+    meta = df.attrs.get("metadata") or {}
+    vols = np.asarray(cfg.volumes_m3 if cfg.volumes_m3 is not None else meta.get("volumes_m3"), float)
+    hot0 = cfg.boost_hot_volume_m3 if cfg.boost_hot_volume_m3 is not None else float(meta.get("boost_hot_volume_m3") or 0.0)
+    cases = [("as measured", np.ones(3))]
+    for e in errors_pct:
+        cases += [(f"all +{e:g} %", np.full(3, 1 + e / 100)), (f"all -{e:g} %", np.full(3, 1 - e / 100)),
+                  (f"V2 +{e:g} %, V3 -{e:g} %", np.array([1.0, 1 + e / 100, 1 - e / 100]))]
+    rows, ref = [], None
+    con = Console(stderr=True)
+    with con.status("volume error study ...") as status:
+        for label, factor in cases:
+            v = vols * factor
+            row = {"case": label, "volume_factors": factor.tolist()}
+            for tuned in (False, True):
+                status.update(f"volume error study: {label}, {'tuned' if tuned else 'untuned'}")
+                c = identify_calibration(cal_path, v, hot0 * factor[1], tune_volumes=tuned, config=cfg)
+                r = analyze_sweep(df, apply_calibration(cfg, c))
+                if ref is None:
+                    ref, _ = simulator_reference(r.metadata, r.speed_rpm, r.ivo_deg, r.evc_deg, r.p_im_pa, engine)
+                    if ref is None:
+                        raise UserError("no steady-state reference for this recording")
+                r = with_reference(r, ref)
+                key = "tuned" if tuned else "untuned"
+                row[key] = {rr: r.errors["observer"][rr]["rmse_pct"] for rr in ("up", "down", "dra")}
+                row[key]["volume_factors_vs_measured"] = [a / b for a, b in zip(c.volumes_m3, vols)]
+                row[key]["thermocouple_tau_s"] = list(c.thermocouple_tau_s)
+            rows.append(row)
+    if json_out:
+        typer.echo(json.dumps({"recording": str(recording), "calibration_sweep": str(cal_path), "rows": rows}, indent=1))
+        return
+    t = Table(title=f"Observer eta_v RMSE [%] of {recording.name} with wrong volumes, without and with the "
+                    f"volume tuning on {cal_path.name} (thesis 6.3.2)")
+    for col in ("volumes", "untuned\nup / down / DRA", "tuned\nup / down / DRA", "tuned V1/V2/V3\nx measured"):
+        t.add_column(col, justify="right")
+    for row in rows:
+        u, tu = row["untuned"], row["tuned"]
+        fmt = lambda d: " / ".join(_fmt(d[k]) for k in ("up", "down", "dra"))  # noqa: E731
+        t.add_row(row["case"], fmt(u), fmt(tu), "/".join(f"{x:.2f}" for x in tu["volume_factors_vs_measured"]))
+    Console().print(t)
+    print(f"command: cellctl analyze {recording} --volume-error {','.join(f'{e:g}' for e in errors_pct)} "
+          f"--calibration-sweep {cal_path}", file=sys.stderr)
 
 
 # --------------------------------------------------------------------------- commands
@@ -115,6 +195,9 @@ def analyze(
     displacement_m3: Optional[float] = typer.Option(None, "--displacement-m3", help="Swept volume V_d [m^3] (default: recording metadata)."),
     volumes_m3: Optional[str] = typer.Option(None, "--volumes-m3", help="V1,V2,V3: intake pipe, boost volume, manifold [m^3] (default: metadata)."),
     boost_hot_volume_m3: Optional[float] = typer.Option(None, "--boost-hot-volume-m3", help="Part of V2 from compressor outlet to intercooler, counted at t_c_out_k [m^3] (default: metadata; 0: one temperature for V2)."),
+    calibration: Optional[Path] = typer.Option(None, "--calibration", help="Cell calibration JSON from `cellctl calibrate` (thermocouple lag, volumes); overrides --volumes-m3 / --boost-hot-volume-m3."),
+    volume_error: Optional[str] = typer.Option(None, "--volume-error", help="Percent, comma-separated (e.g. 10,20): table of the observer's error with the volumes that wrong, with and without volume tuning (simulated recordings)."),
+    calibration_sweep: Optional[Path] = typer.Option(None, "--calibration-sweep", help="With --volume-error: the fast sweep the tuning runs on (default: RECORDING itself)."),
 ) -> None:
     """Analyse one recorded sweep: filter, observe, dual-ramp average, eta_v errors per method."""
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
@@ -143,10 +226,25 @@ def analyze(
     cfg = AnalysisConfig(**cutoff, p_grid_step_pa=grid_step_kpa * 1e3,
                          displacement_m3=displacement_m3, volumes_m3=vols,
                          boost_hot_volume_m3=boost_hot_volume_m3)
+    errors_pct = _percent_list(volume_error) if volume_error is not None else None
+    for name, path in (("--calibration", calibration), ("--calibration-sweep", calibration_sweep)):
+        if path is not None and not path.is_file():
+            raise UserError(f"{name}: {path}: no such file")
+    if calibration_sweep is not None and errors_pct is None:
+        raise UserError("--calibration-sweep needs --volume-error")
     df, meta = read_recording(recording)  # RecordingError -> one line, exit 2 (cli.main)
     simulated = is_simulated(meta)
-    if simulated:
-        cfg = simulator_sensor_config(cfg, engine)
+    if errors_pct is not None:
+        if not simulated:
+            raise UserError("--volume-error needs a simulated recording (its steady state is the reference)")
+        _volume_error_table(df, recording, calibration_sweep or recording, errors_pct, cfg, engine, json_out)
+        return
+    cal = None
+    if calibration is not None:
+        from sweeps.calibration import CellCalibration, apply_calibration
+
+        cal = CellCalibration.load(calibration)
+        cfg = apply_calibration(cfg, cal)
     result = analyze_sweep(df, cfg)
     note = ""
     if simulated:
@@ -164,6 +262,75 @@ def analyze(
         typer.echo(json.dumps(d, indent=1))
     else:
         print_result(result, recording, note)
+
+
+@app.command("calibrate")
+def calibrate(
+    recording: Path = typer.Argument(..., help="A fast dual-ramp calibration sweep, MDF4 (e.g. `cellctl sweep --ramp 10`)."),
+    out: Path = typer.Option(Path("cell_calibration.json"), "--out", help="Calibration file to write (JSON)."),
+    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML: measured volumes and the boost pipes' lengths (default: the recording's metadata)."),
+    volumes_m3: Optional[str] = typer.Option(None, "--volumes-m3", help="V1,V2,V3 as measured [m^3] (default: --engine, else metadata)."),
+    boost_hot_volume_m3: Optional[float] = typer.Option(None, "--boost-hot-volume-m3", help="Measured part of V2 from compressor outlet to intercooler [m^3] (default: --engine's pipe lengths, else metadata)."),
+    tune_volumes: bool = typer.Option(True, "--tune-volumes/--measured-volumes", help="Tune the volumes on this sweep (thesis 6.3.2) or keep the measured ones."),
+    json_out: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
+) -> None:
+    """Identify the cell's thermocouple lag (and tune the observer volumes) from one fast sweep."""
+    from sweeps.calibration import identify_calibration
+    from sweeps.recording_io import read_recording
+
+    if not recording.is_file():
+        raise UserError(f"{recording}: no such file")
+    if engine is not None and not engine.is_file():
+        raise UserError(f"--engine: {engine}: no such file")
+    if boost_hot_volume_m3 is not None and not boost_hot_volume_m3 >= 0:
+        raise UserError(f"--boost-hot-volume-m3: {boost_hot_volume_m3:g} must be >= 0")
+    df, meta = read_recording(recording)
+    vols, hot = meta.get("volumes_m3"), meta.get("boost_hot_volume_m3") or 0.0
+    if engine is not None:
+        from cellctl.calibration import measured_geometry
+        from simulator import load_engine
+
+        vols, hot = measured_geometry(load_engine(engine))
+    if volumes_m3 is not None:
+        try:
+            vols = tuple(float(v) for v in volumes_m3.split(","))
+        except ValueError:
+            raise UserError(f"--volumes-m3: {volumes_m3!r} is not three numbers V1,V2,V3") from None
+    if boost_hot_volume_m3 is not None:
+        hot = boost_hot_volume_m3
+    if vols is None:
+        raise UserError("no volumes: the recording's metadata has none; give --engine or --volumes-m3")
+    from sweeps.errors import RecordingError
+
+    try:
+        cal = identify_calibration(df, vols, float(hot), tune_volumes=tune_volumes)
+    except RecordingError as exc:
+        raise UserError(str(exc)) from None
+    cal.source = str(recording)
+    cal.save(out)
+    if json_out:
+        typer.echo(json.dumps(cal.to_dict(), indent=1))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"Cell calibration from {recording.name} -> {out}")
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    tau = cal.thermocouple_tau_s
+    t.add_row(f"thermocouple tau t1 / t2 / t_c_out (air path) at {cal.thermocouple_mdot_ref_kg_s:g} kg/s \\[s]",
+              f"{tau[0]:g} / {tau[1]:g} / {cal.thermocouple_tau_c_out_s:g}")
+    t.add_row(f"thermocouple tau t_im at {cal.thermocouple_mdot_ref_kg_s:g} kg/s \\[s]", f"{tau[2]:g}")
+    t.add_row("flow exponent of tau(mdot) (fixed)", f"{cal.thermocouple_flow_exponent:g}")
+    t.add_row("volumes V1 / V2 / V3, measured \\[l]", " / ".join(f"{1e3 * v:.3g}" for v in cal.measured_volumes_m3))
+    t.add_row("volumes V1 / V2 / V3, used \\[l]" + (" (tuned)" if cal.volumes_tuned else ""),
+              " / ".join(f"{1e3 * v:.3g}" for v in cal.volumes_m3))
+    t.add_row("hot part of V2, measured / used \\[l]",
+              f"{1e3 * cal.measured_boost_hot_volume_m3:.3g} / {1e3 * cal.boost_hot_volume_m3:.3g}")
+    t.add_row("eta_v up/down hysteresis, RMS: defaults -> calibrated \\[%]",
+              f"{_fmt(cal.hysteresis_before_pct)} -> {_fmt(cal.hysteresis_after_pct)}")
+    Console().print(t)
+    print(f"use it: cellctl analyze REC.mf4 --calibration {out}", file=sys.stderr)
 
 
 @bench_app.command("analysis")

@@ -95,8 +95,7 @@ class StudyCase:
     def key(self) -> tuple:
         """What makes two cases the same sweep (the kind does not)."""
         return (float(self.speed_rpm), float(self.ramp_s), float(self.smoothing),
-                None if self.ramp_down_s is None else float(self.ramp_down_s),
-                self.feedforward, bool(self.tune_volumes))
+                None if self.ramp_down_s is None else float(self.ramp_down_s))
 
     @property
     def sweep_s(self) -> float:
@@ -333,7 +332,9 @@ def run_study(
 
     t0 = time.perf_counter()
     workers = default_workers() if config.workers is None else max(1, config.workers)
-    done = {r.case.key: r for r in previous if not r.failure}
+    # a logged case run with another feed-forward or volume setting is another case
+    done = {r.case.key: r for r in previous if not r.failure and r.case.feedforward == config.feedforward
+            and bool(r.case.tune_volumes) == bool(config.tune_volumes)}
 
     def run_cases(cases, case_fn, workers, on_done):  # noqa: F811 - reuse, then run the rest
         todo = [c for c in cases if c.key not in done]
