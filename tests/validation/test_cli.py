@@ -20,6 +20,7 @@ def run(capsys, *args):
     (("--extend-max", "-1"), "--extend-max"),
     (("--engine", "/nonexistent/engine.toml"), "no such file"),
     (("--speeds", "9000"), "outside the engine's sweep range"),
+    (("--feedforward", "perfect"), "--feedforward: 'perfect'"),
 ])
 def test_bad_validate_arguments_are_one_line_exit_2(capsys, args, needle):
     code, out, err = run(capsys, "validate", *args)
@@ -76,6 +77,11 @@ def test_validate_on_one_real_sweep_writes_json_figures_and_a_campaign_snippet(c
     (rec,) = d["recommended"]
     assert rec["speed_rpm"] == 3000.0 and {"observer", "maf"} <= set(rec)
     assert json.loads((tmp_path / "validation.json").read_text())["rows"] == d["rows"]
+    # a real cell's controller and calibration: learned feed-forward, identified lag, measured volumes
+    (case,) = d["cases"]
+    assert case["case"]["feedforward"] == "learned" and case["extra"]["feedforward"] == "learned"
+    assert case["extra"]["tracking_rms_pct"] > 0 and case["extra"]["rate_asymmetry_pct"] is not None
+    assert case["extra"]["tc_tau_im_s"] is not None and case["extra"]["volume_factors"] == [1.0, 1.0, 1.0]
     snippet = tomllib.loads((tmp_path / "ramp_times.toml").read_text())
     table = snippet.get("sweeps", {}).get("ramp_per_speed", {})
     assert table == ({"3000": 30.0} if rec["observer"]["ramp_s"] == 30.0 else {})
@@ -89,6 +95,13 @@ def test_validate_on_one_real_sweep_writes_json_figures_and_a_campaign_snippet(c
     assert code in (0, None), err2
     assert "resuming: 1 finished case" in err2
     assert json.loads(out2)["rows"] == d["rows"]
+    # another feed-forward is another study: the logged case is not reused
+    code, out3, err3 = run(capsys, "validate", "--speeds", "3000", "--ramps", "30", "--no-extras",
+                           "--extend-max", "0", "--workers", "1", "--json", "--out", str(tmp_path),
+                           "--resume", "--feedforward", "exact")
+    assert code in (0, None), err3
+    (case,) = json.loads(out3)["cases"]
+    assert case["extra"]["feedforward"] == "exact"
 
 
 def test_resume_needs_an_output_directory(capsys):
