@@ -79,7 +79,7 @@ def _learned(engine, sweep, limits, seed: int):
     from cellctl.control.feedforward import maps_from_recording
     from sweeps.recording_io import read_recording
 
-    sweep = replace(sweep, t_ramp_s=LEARN_RAMP_S, t_ramp_down_s=None)
+    sweep = replace(sweep, t_ramp_s=LEARN_RAMP_S, t_ramp_down_s=None, smoothing=0.2)
     with tempfile.TemporaryDirectory(prefix="cellctl-learn-") as tmp:
         out = _run(engine, sweep, limits, Path(tmp) / "learn.mf4", seed=seed + 1, feedforward=False,
                    command="feed-forward learning sweep (PID alone)")
@@ -92,11 +92,12 @@ def _learned(engine, sweep, limits, seed: int):
 
 
 def learned_feedforward(engine, sweep, limits, seed: int = 0):
-    """Feed-forward maps learnt from a slow (``LEARN_RAMP_S``) first sweep over the same
-    range, speed and cams run on the PIDs alone: what a real cell has after its first
-    sweep. Cached per engine and operating point."""
+    """Feed-forward maps learnt from a slow (``LEARN_RAMP_S``, smoothing 0.2) first sweep
+    over the same range, speed and cams run on the PIDs alone: what a real cell has after
+    its first sweep. Cached per engine and operating point (any ramp time or smoothing of
+    the sweep itself shares the one learning sweep)."""
     key = (id(engine), sweep.speed_rpm, sweep.ivo_deg, sweep.evc_deg, sweep.dp_th_pa, sweep.p_min_pa,
-           sweep.p_max_pa, sweep.smoothing, limits, seed)
+           sweep.p_max_pa, limits, seed)
     if key not in _LEARNED:
         _LEARNED[key] = (engine, _learned(engine, sweep, limits, seed))  # engine kept: id stays unique
     return _LEARNED[key][1]
