@@ -61,12 +61,14 @@ def calibration_speed_rpm(engine) -> float:
     return float(min(max(CALIBRATION_SPEED_RPM, lim.speed_min_rpm), lim.speed_max_rpm))
 
 
-def _run(engine, sweep, limits, out_path: Path, *, seed: int, feedforward, command: str):
+def _run(engine, sweep, limits, out_path: Path, *, seed: int, feedforward, command: str,
+         sim_options: tuple = ()):
     from adapters.base import make_adapter
     from cellctl.sweep_runner import run_sweep
 
     with make_adapter("sim", engine=engine, pace="max", seed=seed, speed_rpm=sweep.speed_rpm,
-                      p_im_pa=sweep.p_min_pa, control_period_s=sweep.sample_time_s) as cell:
+                      p_im_pa=sweep.p_min_pa, control_period_s=sweep.sample_time_s,
+                      **dict(sim_options)) as cell:
         return run_sweep(cell, sweep, controller="closed", limits=limits, out_path=out_path,
                          metadata={"command": command}, engine=engine, feedforward=feedforward)
 
@@ -75,14 +77,14 @@ _LEARNED: dict = {}
 _CALIBRATED: dict = {}
 
 
-def _learned(engine, sweep, limits, seed: int):
+def _learned(engine, sweep, limits, seed: int, sim_options: tuple):
     from cellctl.control.feedforward import maps_from_recording
     from sweeps.recording_io import read_recording
 
     sweep = replace(sweep, t_ramp_s=LEARN_RAMP_S, t_ramp_down_s=None, smoothing=0.2)
     with tempfile.TemporaryDirectory(prefix="cellctl-learn-") as tmp:
         out = _run(engine, sweep, limits, Path(tmp) / "learn.mf4", seed=seed + 1, feedforward=False,
-                   command="feed-forward learning sweep (PID alone)")
+                   command="feed-forward learning sweep (PID alone)", sim_options=sim_options)
         if out.status != "recorded":
             raise RuntimeError(f"feed-forward learning sweep {out.status}: {out.reason}")
         df, _ = read_recording(out.recording_path)
@@ -91,22 +93,23 @@ def _learned(engine, sweep, limits, seed: int):
     return maps
 
 
-def learned_feedforward(engine, sweep, limits, seed: int = 0):
+def learned_feedforward(engine, sweep, limits, seed: int = 0, sim_options: tuple = ()):
     """Feed-forward maps learnt from a slow (``LEARN_RAMP_S``, smoothing 0.2) first sweep
     over the same range, speed and cams run on the PIDs alone: what a real cell has after
     its first sweep. Cached per engine and operating point (any ramp time or smoothing of
-    the sweep itself shares the one learning sweep)."""
+    the sweep itself shares the one learning sweep). ``sim_options``: further SimAdapter
+    options as ``(name, value)`` pairs (the simulated cell must be the one the sweeps run on)."""
     key = (id(engine), sweep.speed_rpm, sweep.ivo_deg, sweep.evc_deg, sweep.dp_th_pa, sweep.p_min_pa,
-           sweep.p_max_pa, limits, seed)
+           sweep.p_max_pa, limits, seed, sim_options)
     if key not in _LEARNED:
-        _LEARNED[key] = (engine, _learned(engine, sweep, limits, seed))  # engine kept: id stays unique
+        _LEARNED[key] = (engine, _learned(engine, sweep, limits, seed, sim_options))  # engine kept: id stays unique
     return _LEARNED[key][1]
 
 
-def resolve_feedforward(choice: str, engine, sweep, limits, seed: int = 0):
+def resolve_feedforward(choice: str, engine, sweep, limits, seed: int = 0, sim_options: tuple = ()):
     """``run_sweep``'s ``feedforward=`` for a choice of :data:`FEEDFORWARD_CHOICES`."""
     if choice == "learned":
-        return learned_feedforward(engine, sweep, limits, seed)
+        return learned_feedforward(engine, sweep, limits, seed, sim_options)
     if choice == "none":
         return False
     if choice == "exact":
@@ -115,19 +118,19 @@ def resolve_feedforward(choice: str, engine, sweep, limits, seed: int = 0):
 
 
 def calibrate_on_cell(engine, limits, *, feedforward: str = "learned", tune_volumes: bool = False,
-                      seed: int = 0):
+                      seed: int = 0, sim_options: tuple = ()):
     """Run one fast calibration sweep on the simulated cell and identify its calibration.
 
     Returns ``(CellCalibration, tracking dict of the calibration sweep)``; cached per
     engine object and options.
     """
-    key = (id(engine), limits, feedforward, tune_volumes, seed)
+    key = (id(engine), limits, feedforward, tune_volumes, seed, sim_options)
     if key not in _CALIBRATED:
-        _CALIBRATED[key] = (engine, _calibrate(engine, limits, feedforward, tune_volumes, seed))
+        _CALIBRATED[key] = (engine, _calibrate(engine, limits, feedforward, tune_volumes, seed, sim_options))
     return _CALIBRATED[key][1]
 
 
-def _calibrate(engine, limits, feedforward: str, tune_volumes: bool, seed: int):
+def _calibrate(engine, limits, feedforward: str, tune_volumes: bool, seed: int, sim_options: tuple):
     from cellctl.sweep_range import default_p_max_pa
     from sweeps.calibration import identify_calibration
     from sweeps.schedule import DualRampSweep
@@ -140,8 +143,8 @@ def _calibrate(engine, limits, feedforward: str, tune_volumes: bool, seed: int):
     vols, hot = measured_geometry(engine)
     with tempfile.TemporaryDirectory(prefix="cellctl-calibrate-") as tmp:
         out = _run(engine, sweep, limits, Path(tmp) / "calibration.mf4", seed=seed + 2,
-                   feedforward=resolve_feedforward(feedforward, engine, sweep, limits, seed),
-                   command="calibration sweep")
+                   feedforward=resolve_feedforward(feedforward, engine, sweep, limits, seed, sim_options),
+                   command="calibration sweep", sim_options=sim_options)
         if out.status != "recorded":
             raise RuntimeError(f"calibration sweep {out.status}: {out.reason}")
         cal = identify_calibration(out.recording_path, vols, hot, tune_volumes=tune_volumes)
