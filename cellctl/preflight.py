@@ -180,6 +180,15 @@ def build_plan(campaign: Campaign, engine=None) -> Plan:
         t = sweep_time_s(s.t_low_s, s.t_high_s, s.t_ramp_s, s.t_ramp_down_s)
         planned.append(PlannedSweep(sweep_id_for(s.speed_rpm, s.ivo_deg, s.evc_deg), seq, d, t,
                                     t + campaign.control.settle_s + MOVE_TIME_S))
+    cal = campaign.resolve(campaign.analysis.calibration)
+    if cal is not None:  # a bad calibration file would fail every analysis of the night
+        from sweeps.calibration import CellCalibration
+        from sweeps.errors import RecordingError
+
+        try:
+            CellCalibration.load(cal)
+        except RecordingError as exc:
+            bad.append(f"analysis.calibration: {exc}")
     lim_map = {"p_im_pa": p_abort, "p2_pa": p2_abort}
     if limits.n_tc_max_rpm.abort_sweep is not None:
         lim_map["n_tc_rpm"] = limits.n_tc_max_rpm.abort_sweep

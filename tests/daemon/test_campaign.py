@@ -107,3 +107,14 @@ def test_plan_command_lists_sweeps_duration_and_violations(tmp_path):
                          text=True, timeout=120, env=env)
     assert res.returncode == 2
     assert "sweeps.speeds_rpm[2]: 7000 rpm exceeds engine limit 6500" in res.stdout
+
+
+def test_campaign_feedforward_and_calibration_file_are_checked(tmp_path):
+    assert parse_campaign(BASE, "c").control.feedforward == "learned"  # a real cell's, by default
+    assert parse_campaign(BASE + '[control]\nfeedforward = "exact"\n', "c").control.feedforward == "exact"
+    assert "control.feedforward" in err(BASE + '[control]\nfeedforward = "perfect"\n')
+    bad = tmp_path / "cal.json"
+    bad.write_text("{}")
+    c = parse_campaign(BASE + f'[analysis]\ncalibration = "{bad}"\n', "c")
+    (v,) = build_plan(c).violations
+    assert v.startswith("analysis.calibration: calibration:") and "thermocouple_tau_s" in v
