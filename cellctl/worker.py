@@ -54,12 +54,14 @@ def default_analyze(request: dict) -> dict:
 
     cfg = dict(request.get("analysis") or {})
     ref = request.get("reference")
-    config = AnalysisConfig.from_dict(cfg) if cfg else AnalysisConfig()
+    config = AnalysisConfig()
     calibration = cell_calibration(request.get("calibration"), ref)
     if calibration is not None:
         from sweeps.calibration import apply_calibration
 
         config = apply_calibration(config, calibration)
+    if cfg:  # what the campaign's [analysis] options set explicitly wins over the calibration
+        config = AnalysisConfig.from_dict({**config.to_dict(), **cfg})
     if ref:
         p, eta = cached_steady_reference(ref)
         if len(p) >= 2:
