@@ -141,9 +141,12 @@ def _volume_error_table(df, recording: Path, cal_path: Path, errors_pct, cfg, en
     from sweeps.analysis import analyze_sweep, with_reference
     from sweeps.calibration import apply_calibration, identify_calibration
 
-    meta = df.attrs.get("metadata") or {}
-    vols = np.asarray(cfg.volumes_m3 if cfg.volumes_m3 is not None else meta.get("volumes_m3"), float)
-    hot0 = cfg.boost_hot_volume_m3 if cfg.boost_hot_volume_m3 is not None else float(meta.get("boost_hot_volume_m3") or 0.0)
+    from cellctl.calibration import measured_geometry
+    from simulator import load_engine
+
+    measured = measured_geometry(load_engine(engine))  # what the user has, not the simulator's split
+    vols = np.asarray(cfg.volumes_m3 if cfg.volumes_m3 is not None else measured[0], float)
+    hot0 = cfg.boost_hot_volume_m3 if cfg.boost_hot_volume_m3 is not None else measured[1]
     cases = [("as measured", np.ones(3))]
     for e in errors_pct:
         cases += [(f"all +{e:g} %", np.full(3, 1 + e / 100)), (f"all -{e:g} %", np.full(3, 1 - e / 100)),
@@ -255,6 +258,9 @@ def analyze(
                                             result.p_im_pa, engine)
         if ref is not None:
             result = with_reference(result, ref)
+    if cal is None:
+        why = "no --calibration: default thermocouple lag; identify the cell's with `cellctl calibrate`"
+        note = f"{note}; {why}" if note else why
     if json_out:
         d = result_json(result)
         if note:
