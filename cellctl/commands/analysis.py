@@ -274,7 +274,7 @@ def analyze(
 def calibrate(
     recording: Path = typer.Argument(..., help="A fast dual-ramp calibration sweep, MDF4 (e.g. `cellctl sweep --ramp 10`)."),
     out: Path = typer.Option(Path("cell_calibration.json"), "--out", help="Calibration file to write (JSON)."),
-    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML: measured volumes and the boost pipes' lengths (default: the recording's metadata)."),
+    engine: Optional[Path] = typer.Option(None, "--engine", help="Engine TOML: measured volumes and the boost pipes' lengths (default: the recording's metadata; a simulated recording: the shipped engine)."),
     volumes_m3: Optional[str] = typer.Option(None, "--volumes-m3", help="V1,V2,V3 as measured [m^3] (default: --engine, else metadata)."),
     boost_hot_volume_m3: Optional[float] = typer.Option(None, "--boost-hot-volume-m3", help="Measured part of V2 from compressor outlet to intercooler [m^3] (default: --engine's pipe lengths, else metadata)."),
     tune_volumes: bool = typer.Option(True, "--tune-volumes/--measured-volumes", help="Tune the volumes on this sweep (thesis 6.3.2) or keep the measured ones."),
@@ -292,7 +292,7 @@ def calibrate(
         raise UserError(f"--boost-hot-volume-m3: {boost_hot_volume_m3:g} must be >= 0")
     df, meta = read_recording(recording)
     vols, hot = meta.get("volumes_m3"), meta.get("boost_hot_volume_m3") or 0.0
-    if engine is not None:
+    if engine is not None or is_simulated(meta):  # a simulator's metadata split is not the user's
         from cellctl.calibration import measured_geometry
         from simulator import load_engine
 

@@ -156,3 +156,17 @@ def test_calibrate_and_analyze_user_mistakes_are_one_line_exit_2(capsys, tmp_pat
         assert code == 2, (args, err)
         assert err.startswith("cellctl: error:") and needle in err and "Traceback" not in err
         assert len(err.strip().splitlines()) == 1
+
+
+def test_calibrate_a_simulated_recording_starts_from_the_users_geometry(capsys, tmp_path, sim_recording):
+    from cellctl.calibration import measured_geometry
+
+    eng, df = sim_recording
+    rec = write_recording(df, tmp_path / "sim.mf4")
+    code, stdout, err = run(capsys, "calibrate", str(rec), "--out", str(tmp_path / "c.json"), "--json")
+    assert code == 0, err
+    d = json.loads(stdout)
+    vols, hot = measured_geometry(eng)
+    assert d["measured_boost_hot_volume_m3"] == pytest.approx(hot)
+    assert d["measured_boost_hot_volume_m3"] != pytest.approx(df.attrs["metadata"]["boost_hot_volume_m3"])
+    assert d["measured_volumes_m3"] == pytest.approx(list(vols))
