@@ -45,8 +45,13 @@ DEFAULT_SMOOTHING: tuple[float, ...] = (0.2,)
 SMOOTHING_STUDY: tuple[float, ...] = (0.0, 0.2, 0.5)
 SMOOTHING_STUDY_RAMPS_S: tuple[float, ...] = (3.0, 10.0, 30.0)
 SMOOTHING_STUDY_SPEED_RPM = 2000.0
-#: (up-ramp, down-ramp) times [s] of the asymmetric case, and its speed
+#: (up-ramp, down-ramp) times [s] of the asymmetric case, and its speed. The thesis's
+#: 30 s / 10 s (its simulation) on the ideal engine; on the cell profile the same 3:1
+#: asymmetry at the ramp the real engine needs (the 10 s down-ramp alone leaves ~4.5 %
+#: of thermal lag at low p_im, for any estimate: no method passes at 30 s / 10 s there)
 ASYMMETRIC_RAMPS_S: tuple[tuple[float, float], ...] = ((30.0, 10.0),)
+ASYMMETRIC_RAMPS_BY_PROFILE_S: dict[str, tuple[tuple[float, float], ...]] = {
+    "ideal": ASYMMETRIC_RAMPS_S, "cell": ((120.0, 40.0),)}
 ASYMMETRIC_SPEED_RPM = 3000.0
 #: holds of every sweep [s]; t_low = t_high = 10 s as in the thesis's case study (9.x)
 T_LOW_S = 10.0
@@ -73,6 +78,8 @@ class StudyCase:
         Engine definition file; ``None``: the default engine.
     seed : int
         Sensor-noise seed of the simulator.
+    profile : str
+        Realism profile of the simulated engine (``"cell"`` or ``"ideal"``).
     feedforward : str
         The controller's feed-forward (``cellctl.calibration.FEEDFORWARD_CHOICES``):
         ``learned`` from a first slow sweep (a real cell's), ``exact`` (the simulator's
@@ -88,6 +95,7 @@ class StudyCase:
     kind: str = "grid"
     engine_path: str | None = None
     seed: int = 0
+    profile: str = "cell"
     feedforward: str = "learned"
     tune_volumes: bool = False
 
@@ -95,7 +103,7 @@ class StudyCase:
     def key(self) -> tuple:
         """What makes two cases the same sweep (the kind does not)."""
         return (float(self.speed_rpm), float(self.ramp_s), float(self.smoothing),
-                None if self.ramp_down_s is None else float(self.ramp_down_s))
+                None if self.ramp_down_s is None else float(self.ramp_down_s), self.profile)
 
     @property
     def sweep_s(self) -> float:
@@ -174,6 +182,7 @@ def plan_cases(
     smoothing_study: bool = True,
     asymmetric: bool = True,
     seed: int = 0,
+    profile: str = "cell",
     feedforward: str = "learned",
     tune_volumes: bool = False,
 ) -> list[StudyCase]:
@@ -192,7 +201,8 @@ def plan_cases(
     def add(c: StudyCase) -> None:
         cases.setdefault(c.key, c)
 
-    common = dict(engine_path=engine_path, seed=seed, feedforward=feedforward, tune_volumes=tune_volumes)
+    common = dict(engine_path=engine_path, seed=seed, profile=profile, feedforward=feedforward,
+                  tune_volumes=tune_volumes)
     for n in speeds_rpm:
         for f in smoothings:
             for r in ramps_s:
@@ -206,7 +216,7 @@ def plan_cases(
     if asymmetric:
         n = _closest(speeds_rpm, ASYMMETRIC_SPEED_RPM)
         f = float(smoothings[0])
-        for up, down in ASYMMETRIC_RAMPS_S:
+        for up, down in ASYMMETRIC_RAMPS_BY_PROFILE_S.get(profile, ASYMMETRIC_RAMPS_S):
             add(StudyCase(n, up, f, ramp_down_s=down, kind="asymmetric", **common))
             add(StudyCase(n, up, f, kind="grid", **common))
     return list(cases.values())
@@ -267,6 +277,8 @@ class StudyConfig:
     extend_max_s: float = 480.0
     workers: int | None = None
     seed: int = 0
+    #: realism profile of the simulated engine: "cell" (what a real cell adds) or "ideal"
+    profile: str = "cell"
     #: feed-forward of every sweep (``StudyCase.feedforward``)
     feedforward: str = "learned"
     #: tune the observer volumes on the calibration sweep (``StudyCase.tune_volumes``)
@@ -343,7 +355,7 @@ def run_study(
 
     cases = plan_cases(config.speeds_rpm, config.ramps_s, config.smoothings,
                        engine_path=config.engine_path, smoothing_study=config.smoothing_study,
-                       asymmetric=config.asymmetric, seed=config.seed,
+                       asymmetric=config.asymmetric, seed=config.seed, profile=config.profile,
                        feedforward=config.feedforward, tune_volumes=config.tune_volumes)
     if on_planned:
         on_planned(sum(c.key not in done for c in cases))
@@ -365,7 +377,7 @@ def run_study(
             break
         ramp *= 2.0
         more = [StudyCase(n, ramp, f, kind="extension", engine_path=config.engine_path,
-                          seed=config.seed, feedforward=config.feedforward,
+                          seed=config.seed, profile=config.profile, feedforward=config.feedforward,
                           tune_volumes=config.tune_volumes) for n in unresolved]
         if on_planned:
             on_planned(sum(c.key not in done for c in more))
