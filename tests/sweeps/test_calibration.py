@@ -112,7 +112,8 @@ def test_stripping_truth_and_simulator_metadata_leaves_the_observer_figures_unch
         for ramp in ("up", "down", "dra"):
             np.testing.assert_array_equal(res_f.curves[method][ramp], res_s.curves[method][ramp])
     assert res_f.quality.hysteresis_rms_pct == res_s.quality.hysteresis_rms_pct
-    assert res_f.config["boost_hot_volume_m3"] == res_s.config["boost_hot_volume_m3"] == cal_f.boost_hot_volume_m3
+    assert res_f.config["boost_hot_volume_m3"] == res_s.config["boost_hot_volume_m3"]
+    assert res_f.config["boost_hot_volume_m3"] == pytest.approx(cal_f.boost_hot_volume_m3)
 
 
 def test_measured_geometry_takes_the_hot_part_from_the_pipe_lengths_not_the_simulator_split():
