@@ -308,5 +308,7 @@ def identify_calibration(recording, volumes_m3, boost_hot_volume_m3: float = 0.0
         measured_boost_hot_volume_m3=0.0 if zero_hot else hot, volumes_tuned=bool(tune_volumes),
         hysteresis_before_pct=before, hysteresis_after_pct=h, source=src,
         info={"criterion": "RMS up/down hysteresis of the UIE eta_v, relative [%]",
+              # at an end of the grid the optimum may lie beyond it: not a physical lag
+              "tau_at_grid_edge": [t in (TAU_GRID_S[0], TAU_GRID_S[-1]) for t in (tau_air, tau_im)],
               "tau_grid_s": list(TAU_GRID_S), "ridge": RIDGE,
               "hysteresis_before_is_at_tau_s": 0.1})

@@ -336,6 +336,11 @@ def calibrate(
     t.add_row("eta_v up/down hysteresis, RMS: defaults -> calibrated \\[%]",
               f"{_fmt(cal.hysteresis_before_pct)} -> {_fmt(cal.hysteresis_after_pct)}")
     Console().print(t)
+    edge = [name for name, e in zip(("air path", "manifold"), cal.info.get("tau_at_grid_edge", ())) if e]
+    if edge:
+        print(f"cellctl: note: the {' and '.join(edge)} time constant is at the end of the searched range: "
+              "other up/down hysteresis of this sweep outweighs the lag (an effective value, not the sensor's)",
+              file=sys.stderr)
     print(f"use it: cellctl analyze REC.mf4 --calibration {out}", file=sys.stderr)
 
 
