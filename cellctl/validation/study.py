@@ -81,6 +81,12 @@ class StudyCase:
         Sensor-noise seed of the simulator.
     profile : str
         Realism profile of the simulated engine (``"cell"`` or ``"ideal"``).
+    feedforward : str
+        The controller's feed-forward (``cellctl.calibration.FEEDFORWARD_CHOICES``):
+        ``learned`` from a first slow sweep (a real cell's), ``exact`` (the simulator's
+        steady state) or ``none`` (PID alone).
+    tune_volumes : bool
+        Tune the observer volumes on the calibration sweep (thesis Sec. 6.3.2).
     """
 
     speed_rpm: float
@@ -91,6 +97,8 @@ class StudyCase:
     engine_path: str | None = None
     seed: int = 0
     profile: str = "cell"
+    feedforward: str = "learned"
+    tune_volumes: bool = False
 
     @property
     def key(self) -> tuple:
@@ -176,6 +184,8 @@ def plan_cases(
     asymmetric: bool = True,
     seed: int = 0,
     profile: str = "cell",
+    feedforward: str = "learned",
+    tune_volumes: bool = False,
 ) -> list[StudyCase]:
     """The cases of the study, without duplicates, grid first.
 
@@ -192,7 +202,8 @@ def plan_cases(
     def add(c: StudyCase) -> None:
         cases.setdefault(c.key, c)
 
-    common = dict(engine_path=engine_path, seed=seed, profile=profile)
+    common = dict(engine_path=engine_path, seed=seed, profile=profile, feedforward=feedforward,
+                  tune_volumes=tune_volumes)
     for n in speeds_rpm:
         for f in smoothings:
             for r in ramps_s:
@@ -272,6 +283,10 @@ class StudyConfig:
     seed: int = 0
     #: realism profile of the simulated engine: "cell" (what a real cell adds) or "ideal"
     profile: str = "cell"
+    #: feed-forward of every sweep (``StudyCase.feedforward``)
+    feedforward: str = "learned"
+    #: tune the observer volumes on the calibration sweep (``StudyCase.tune_volumes``)
+    tune_volumes: bool = False
 
     def recommend_smoothing(self) -> float:
         """The smoothing whose grid the recommendation uses: 0.2 if run, else the first."""
@@ -334,7 +349,9 @@ def run_study(
 
     t0 = time.perf_counter()
     workers = default_workers() if config.workers is None else max(1, config.workers)
-    done = {r.case.key: r for r in previous if not r.failure}
+    # a logged case run with another feed-forward or volume setting is another case
+    done = {r.case.key: r for r in previous if not r.failure and r.case.feedforward == config.feedforward
+            and bool(r.case.tune_volumes) == bool(config.tune_volumes)}
 
     def run_cases(cases, case_fn, workers, on_done):  # noqa: F811 - reuse, then run the rest
         todo = [c for c in cases if c.key not in done]
@@ -343,7 +360,8 @@ def run_study(
 
     cases = plan_cases(config.speeds_rpm, config.ramps_s, config.smoothings,
                        engine_path=config.engine_path, smoothing_study=config.smoothing_study,
-                       asymmetric=config.asymmetric, seed=config.seed, profile=config.profile)
+                       asymmetric=config.asymmetric, seed=config.seed, profile=config.profile,
+                       feedforward=config.feedforward, tune_volumes=config.tune_volumes)
     if on_planned:
         on_planned(sum(c.key not in done for c in cases))
     results = run_cases(cases, case_fn, workers=workers, on_done=on_done)
@@ -364,7 +382,8 @@ def run_study(
             break
         ramp *= 2.0
         more = [StudyCase(n, ramp, f, kind="extension", engine_path=config.engine_path,
-                          seed=config.seed, profile=config.profile) for n in unresolved]
+                          seed=config.seed, profile=config.profile, feedforward=config.feedforward,
+                          tune_volumes=config.tune_volumes) for n in unresolved]
         if on_planned:
             on_planned(sum(c.key not in done for c in more))
         results += run_cases(more, case_fn, workers=workers, on_done=on_done)
