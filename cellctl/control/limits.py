@@ -175,8 +175,11 @@ class LimitConfig(BaseModel):
         return out
 
     def stale_watch(self) -> tuple[str, ...]:
-        """Channels the staleness check covers: the configured ones plus every limit's."""
-        return tuple(dict.fromkeys((*self.stale_channels, *self.limit_channels())))
+        """Channels the staleness check covers: the configured ones plus every limit's
+        (and the speed demand the speed-deviation limit compares with: constant, so it is
+        not freeze-checked, but a NaN demand must not disarm the limit)."""
+        extra = ("speed_demand_rpm",) if self.speed_deviation_rpm.enabled else ()
+        return tuple(dict.fromkeys((*self.stale_channels, *self.limit_channels(), *extra)))
 
     def frozen_watch(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
         """(fast, slow) channels of the freeze checks, each limit channel in one of them."""
@@ -450,5 +453,5 @@ class LimitMonitor:
         return out
 
     def _judged(self, channel: str) -> str:
-        limit = self._needs.get(channel)
+        limit = self._needs.get(channel) or ("speed_deviation_rpm" if channel == "speed_demand_rpm" else None)
         return f" ({limit} cannot be judged without it)" if limit else ""

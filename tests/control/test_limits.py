@@ -204,6 +204,16 @@ def test_a_dead_limit_sensor_fails_the_attempt_never_switches_its_limit_off(chan
     assert mon.tripped.time_s <= 1.0 + 0.51 + 1e-9  # within the freeze window (the longest check)
 
 
+def test_a_lost_speed_demand_does_not_disarm_the_speed_deviation_limit():
+    mon = LimitMonitor(LimitConfig(stale_channels=()))
+    ms = list(stream(200))
+    for m in ms[50:]:
+        m.values["speed_demand_rpm"] = float("nan")
+    run(mon, ms)
+    assert mon.tripped.limit == "stale_s" and mon.tripped.channel == "speed_demand_rpm"
+    assert "speed_deviation_rpm cannot be judged" in mon.tripped.reason
+
+
 def test_exhaust_thermocouple_has_a_longer_freeze_window():
     mon = LimitMonitor(LimitConfig())
     ms = list(stream(400))
