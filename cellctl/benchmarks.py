@@ -116,7 +116,7 @@ def bench_zenoh_status(n_queries: int = 500, timeout_s: float = 20.0) -> dict:
             proc.kill()
             raise RuntimeError(f"status server did not start: {line!r} {proc.stderr.read()[-300:]!r}")
         session = open_session(connect=[endpoint])
-        client = CellClient(session, BENCH_CELL, timeout_s=1.0)
+        client = CellClient(session, BENCH_CELL, timeout_s=1.0, pin=False)
         while client.status() is None:  # the link comes up asynchronously
             if time.monotonic() > deadline:
                 raise RuntimeError(f"no reply from the status queryable on {endpoint}")

@@ -27,10 +27,14 @@ idempotent per sweep id, so a duplicate delivery never counts twice. A worker ke
 its recent results and re-sends one when the same sweep is offered again (the daemon
 may have missed the first answer while restarting), without analysing it twice.
 
-With a credential (the daemon always has one), every query of a worker carries it
-(``{"worker", "credential"}``) and every ``analysed`` message is signed: its zenoh
-attachment is HMAC-SHA256(credential, payload). Unsigned or forged results are refused
-and logged (``result_refused``): a peer on the network cannot write into the map.
+With a credential (the daemon always has one), every query and every ``analysed``
+message of a worker carries, as its zenoh attachment, a MAC made with the credential
+over key, timestamp, nonce and payload (:mod:`cellctl.auth`); the credential itself
+never crosses the network. Unsigned, forged, stale or replayed requests and results are
+refused, counted and reported at a bounded rate (``worker_refused``,
+``result_refused``): a peer on the network cannot write into the map. Everything the
+daemon sends (offers, acks, replies, recordings) is signed with the cell's Ed25519
+key, so a worker analyses only sweeps the cell offered.
 
 The worker side is :mod:`cellctl.worker`. The recording travels as a path; a worker that cannot read that path (another machine,
 no shared filesystem) fetches the file's bytes from the daemon with the ``recording``
@@ -39,8 +43,6 @@ query, so a worker needs nothing but the zenoh network.
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import json
 import logging
 import os
@@ -49,7 +51,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from cellctl.auth import CellIdentity, RequestVerifier
 from cellctl.journal import Journal, SweepRow, utc_now
+from cellctl.refusals import RefusalCounter
+from cellctl.safe_json import PayloadError, loads_limited
 
 log = logging.getLogger("cellctl.bridge")
 
@@ -63,25 +68,18 @@ def _sweep_id_of(key_expr: str) -> str | None:
     return parts[3] if len(parts) >= 5 and parts[2] == "sweeps" else None
 
 
-def _json(payload) -> dict | list | None:
+MAX_REQUEST_BYTES = 4096  # claim, outbox and recording queries: {"worker": name}
+MAX_RESULT_BYTES = 64 << 20  # an analysed message: the whole SweepResult with its curves
+
+
+def _json(payload, max_bytes: int = MAX_RESULT_BYTES) -> dict | list | None:
+    """Decoded JSON, or None if absent, too large, too deep or not JSON."""
     if payload is None:
         return None
     try:
-        return json.loads(payload.to_bytes().decode())
-    except (ValueError, UnicodeDecodeError):
+        return loads_limited(payload.to_bytes(), max_bytes)
+    except PayloadError:
         return None
-
-
-def sign(credential: str, payload: bytes) -> bytes:
-    """HMAC-SHA256 of a payload with the cell's credential (hex, as bytes)."""
-    return hmac.new(credential.encode(), payload, hashlib.sha256).hexdigest().encode()
-
-
-def _authorised(credential: str | None, req) -> bool:
-    if credential is None:
-        return True
-    given = req.get("credential") if isinstance(req, dict) else None
-    return isinstance(given, str) and hmac.compare_digest(given.encode(), credential.encode())
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -116,7 +114,8 @@ class Outbox:
                  on_result=None, on_stored: Callable[[str, dict], None] | None = None,
                  reoffer_s: float = 15.0, claim_lease_s: float = 600.0,
                  max_analysis_tries: int = 3, credential: str | None = None,
-                 publish: Callable[[str, str, dict], None] | None = None):
+                 publish: Callable[[str, str, dict], None] | None = None,
+                 identity: CellIdentity | None = None, refusals: RefusalCounter | None = None):
         self.session = session
         self.journal = journal
         self.cell_id = cell_id
@@ -128,7 +127,11 @@ class Outbox:
         self.claim_lease_s = claim_lease_s
         self.max_analysis_tries = max_analysis_tries
         self.credential = credential
+        self._verifier = RequestVerifier(credential) if credential is not None else None
+        self.identity = identity or CellIdentity.generate()
         self._publish = publish or (lambda kind, msg, data: None)
+        self._own_refusals = refusals is None
+        self.refusals = refusals or RefusalCounter(self._publish)
         self._claims: dict[str, tuple[str, float]] = {}
         self._last_offer: dict[str, float] = {}
         self._lock = threading.Lock()
@@ -149,6 +152,8 @@ class Outbox:
         ]
         self._thread = threading.Thread(target=self._loop, name="outbox", daemon=True)
         self._thread.start()
+        if self._own_refusals:
+            self.refusals.start()
         self._kick.set()
         return self
 
@@ -157,6 +162,8 @@ class Outbox:
         self._kick.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
+        if self._own_refusals:
+            self.refusals.stop()
         for d in self._decls:
             try:
                 d.undeclare()
@@ -211,21 +218,33 @@ class Outbox:
                     self._last_offer[e.sweep_id] = now
                 try:
                     row = self.journal.sweep(e.sweep_id)
-                    self.session.put(key(self.cell_id, "sweeps", e.sweep_id, "recorded"),
-                                     json.dumps(self._message(row, e)))
+                    self._put_signed(key(self.cell_id, "sweeps", e.sweep_id, "recorded"),
+                                     json.dumps(self._message(row, e)).encode())
                     self.journal.mark_offered(e.sweep_id)
                 except Exception as exc:
                     log.warning("offering %s failed: %s", e.sweep_id, exc)
 
+    def _put_signed(self, key_expr: str, body: bytes) -> None:
+        self.session.put(key_expr, body, attachment=self.identity.attachment(key_expr, body))
+
+    def _reply_signed(self, query, key_expr: str, body: bytes) -> None:
+        from cellctl.status import request_nonce
+
+        query.reply(key_expr, body, attachment=self.identity.attachment(key_expr, body, request_nonce(query)))
+
     def _refuse(self, query, what: str) -> bool:
-        """Reply with an error and log it unless the query carries the credential."""
-        req = _json(query.payload)
-        if _authorised(self.credential, req):
+        """Reply with an error (counted, reported at a bounded rate) unless the query is
+        signed with the credential."""
+        req = _json(query.payload, MAX_REQUEST_BYTES)
+        why = "malformed" if not isinstance(req, dict) or not isinstance(req.get("worker"), str) else None
+        if why is None and self._verifier is not None:
+            why = self._verifier.check(query.key_expr, query.payload, query.attachment)
+        if why is None:
             return False
-        who = req.get("worker") if isinstance(req, dict) else None
-        self._publish("worker_refused", f"{what} refused: no or wrong credential (worker {who})",
-                      {"what": what, "worker": who})
-        query.reply_err(json.dumps({"error": "refused: no or wrong credential"}))
+        who = req.get("worker") if isinstance(req, dict) and isinstance(req.get("worker"), str) else None
+        self.refusals.refuse("worker_refused", why, f"{what} refused: {why} (worker {who and who[:64]})",
+                             {"what": what, "worker": who and who[:64]})
+        query.reply_err(json.dumps({"error": f"refused: {why}"}))
         return True
 
     def _on_outbox_query(self, query) -> None:
@@ -234,7 +253,7 @@ class Outbox:
         msgs = []
         for e in self.journal.outbox(pending_only=True):
             msgs.append(self._message(self.journal.sweep(e.sweep_id), e))
-        query.reply(key(self.cell_id, "outbox"), json.dumps(msgs))
+        self._reply_signed(query, key(self.cell_id, "outbox"), json.dumps(msgs).encode())
 
     def _on_recording_query(self, query) -> None:
         if self._refuse(query, "recording query"):
@@ -247,7 +266,7 @@ class Outbox:
         if row is None or not row.recording_path or not Path(row.recording_path).is_file():
             query.reply_err(json.dumps({"error": f"no recording for sweep {sid}"}))
             return
-        query.reply(str(query.key_expr), Path(row.recording_path).read_bytes())
+        self._reply_signed(query, str(query.key_expr), Path(row.recording_path).read_bytes())
 
     def _on_worker_liveliness(self, sample) -> None:
         import zenoh
@@ -267,13 +286,9 @@ class Outbox:
 
     def _on_claim(self, query) -> None:
         sid = _sweep_id_of(query.key_expr)
-        req = _json(query.payload)
-        if sid is None or not isinstance(req, dict) or not isinstance(req.get("worker"), str):
-            query.reply_err(json.dumps({"error": "malformed claim"}))
-            return
         if self._refuse(query, f"claim of {sid}"):
             return
-        worker = req["worker"]
+        worker = _json(query.payload, MAX_REQUEST_BYTES)["worker"]
         now = time.monotonic()
         with self._lock:
             pending = {e.sweep_id for e in self.journal.outbox(pending_only=True)}
@@ -281,22 +296,21 @@ class Outbox:
             granted = sid in pending and (held is None or held[1] <= now or held[0] == worker)
             if granted:
                 self._claims[sid] = (worker, now + self.claim_lease_s)
-        query.reply(str(query.key_expr), json.dumps({"granted": granted}))
+        self._reply_signed(query, str(query.key_expr), json.dumps({"granted": granted}).encode())
 
     # -- results -------------------------------------------------------------------
     def _on_analysed(self, sample) -> None:
         sid = _sweep_id_of(sample.key_expr)
-        msg = _json(sample.payload)
-        if sid is None or not isinstance(msg, dict) or msg.get("sweep_id") != sid:
-            log.warning("ignoring malformed analysis result on %s", sample.key_expr)
+        why = None
+        if self._verifier is not None:  # before parsing: an unsigned flood costs one HMAC each
+            why = self._verifier.check(sample.key_expr, sample.payload, sample.attachment)
+        msg = _json(sample.payload) if why is None else None
+        if why is None and (sid is None or not isinstance(msg, dict) or msg.get("sweep_id") != sid):
+            why = "malformed"
+        if why is not None:
+            self.refusals.refuse("result_refused", why, f"{str(sid)[:64]}: result refused: {why}",
+                                 {"sweep_id": sid and sid[:64]})
             return
-        if self.credential is not None:
-            att = sample.attachment.to_bytes() if sample.attachment is not None else b""
-            if not hmac.compare_digest(att, sign(self.credential, sample.payload.to_bytes())):
-                self._publish("result_refused", f"{sid}: result from {msg.get('worker')} refused "
-                              "(not signed with the cell's credential)",
-                              {"sweep_id": sid, "worker": msg.get("worker")})
-                return
         try:
             with self._store_lock:  # two deliveries of one result must not interleave
                 self._store(sid, msg)
@@ -346,4 +360,10 @@ class Outbox:
         self._ack(sid)
 
     def _ack(self, sid: str) -> None:
-        self.session.put(key(self.cell_id, "sweeps", sid, "acked"), json.dumps({"sweep_id": sid}))
+        """Tell the workers the result is stored. The result is in the journal already, so
+        a session closed by shutdown (SIGTERM) loses nothing: the worker re-sends on the
+        next offer and the duplicate is acknowledged then."""
+        try:
+            self._put_signed(key(self.cell_id, "sweeps", sid, "acked"), json.dumps({"sweep_id": sid}).encode())
+        except Exception as exc:  # zenoh.ZError: session closed
+            log.info("ack of %s not sent (%s); it is sent again on the next delivery", sid, exc)

@@ -208,6 +208,7 @@ class OperatorSection(_Strict):
     credential_env: str | None = None  # name of an environment variable holding it
     status_period_s: float = Field(default=1.0, gt=0)
     allow_remote: bool = False  # listen on non-loopback endpoints
+    tls_dir: str | None = None  # ca.pem, cell.pem, cell.key for tls/ endpoints (`cellctl certs`)
 
     @model_validator(mode="after")
     def _loopback(self) -> "OperatorSection":
@@ -378,7 +379,21 @@ def load_campaign(path: str | Path) -> Campaign:
         # a binary file given by mistake, most often a recording in place of the campaign
         kind = "an MDF4 recording" if p.read_bytes()[:3] == b"MDF" else "binary, not UTF-8 text"
         raise UserError(f"{p}: not a campaign TOML file ({kind})") from None
-    return parse_campaign(text, source=p.name, path=str(p.resolve()))
+    camp = parse_campaign(text, source=p.name, path=str(p.resolve()))
+    check_inline_secret(camp, p)
+    return camp
+
+
+def check_inline_secret(camp: Campaign, path: Path) -> None:
+    """Refuse an inline credential in a file other users can read: the secret is exposed
+    already, and a warning would scroll by unseen in an unattended service's log."""
+    if camp.operator.credential is None:
+        return
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise UserError(f"{path.name}: operator.credential is inline in a file other users can read "
+                        f"(mode {mode:04o}); `chmod 600 {path}` (and change the credential), or use "
+                        "operator.credential_file")
 
 
 def demo_campaign_path() -> Path:

@@ -46,19 +46,44 @@ DONE_STATUSES = ("recorded", "analysed", "failed", "skipped")
 
 
 def ensure_credential(campaign: Campaign, state_dir: Path) -> str:
-    """The configured credential, else the state directory's own (created once, mode 0600)."""
+    """The configured credential, else the state directory's own (created once, mode 0600).
+
+    An inline credential (``operator.credential``) is also kept in ``STATE_DIR/credential``
+    (0600): the copies of the campaign file in the state directory are redacted, and the
+    operator commands on this machine read the credential from there."""
     cred = campaign.configured_credential()
-    if cred:
-        return cred
     path = Path(state_dir) / "credential"
+    if cred:
+        if campaign.operator.credential is not None and \
+                (not path.exists() or path.read_text().strip() != cred):
+            _write_private(path, cred + "\n")
+        return cred
     if path.exists():
+        os.chmod(path, 0o600)
         return path.read_text().strip()
+    _write_private(path, secrets.token_urlsafe(24) + "\n")
+    return path.read_text().strip()
+
+
+def _write_private(path: Path, text: str) -> None:
+    """Write a file only its owner can read, atomically."""
     tmp = path.with_suffix(".part")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as fh:
-        fh.write(secrets.token_urlsafe(24) + "\n")
+        fh.write(text)
     os.replace(tmp, path)
-    return path.read_text().strip()
+
+
+def redact_credential(toml_text: str, credential: str | None) -> str:
+    """The campaign text with an inline credential's value replaced by ``"<redacted>"``."""
+    import re
+
+    out = re.sub(r'(?m)^(\s*credential\s*=\s*)("(?:[^"\\]|\\.)*"|\'[^\']*\')',
+                 r'\1"<redacted>"', toml_text)
+    out = re.sub(r'(\bcredential\s*=\s*)("(?:[^"\\]|\\.)*"|\'[^\']*\')', r'\1"<redacted>"', out)
+    if credential and len(credential) >= 8:
+        out = out.replace(credential, "<redacted>")
+    return out
 
 
 def connect_endpoint(listen_endpoint: str) -> str:
@@ -67,9 +92,48 @@ def connect_endpoint(listen_endpoint: str) -> str:
 
 
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".part")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    _write_private(path, json.dumps(data, indent=1))
+
+
+def _make_private_dir(path: Path) -> None:
+    """Create (or tighten) a directory only its owner can enter: 0700."""
+    path.mkdir(parents=True, exist_ok=True)
+    os.chmod(path, 0o700)
+
+
+# `cellctl run` exits with this when its endpoint stays taken (EX_TEMPFAIL): a service
+# manager restarts it (README: RestartPreventExitStatus lists 2 3 4 only).
+EXIT_ENDPOINT_BUSY = 75
+BIND_RETRY_S = 2.0
+
+
+class EndpointBusy(Exception):
+    """The operator endpoint is held by another process (a squatter, or a daemon still exiting)."""
+
+
+def open_listening_session(listen: list[str], wait_s: float, tls=None, sleep=time.sleep):
+    """Listen on ``listen``; while the port is taken, retry every BIND_RETRY_S seconds for
+    up to ``wait_s`` with one log line, then raise EndpointBusy. Other errors are the user's."""
+    from adapters.zenoh_session import open_session
+
+    end = time.monotonic() + wait_s
+    said = False
+    while True:
+        try:
+            return open_session(listen=listen, tls=tls)
+        except Exception as exc:
+            text = str(exc)
+            if "in use" not in text.lower() and "addrinuse" not in text.lower():
+                raise UserError(f"operator.endpoints: cannot listen on {', '.join(listen)}: {exc}") from None
+            if time.monotonic() >= end:
+                raise EndpointBusy(f"operator.endpoints: {', '.join(listen)} is still taken by another "
+                                   f"process after {wait_s:g} s; exiting with {EXIT_ENDPOINT_BUSY} so "
+                                   "the service manager restarts the daemon") from None
+            if not said:
+                log.warning("operator endpoint %s is taken by another process (address in use); "
+                            "retrying every %g s for up to %g s", ", ".join(listen), BIND_RETRY_S, wait_s)
+                said = True
+            sleep(BIND_RETRY_S)
 
 
 class Daemon:
@@ -91,8 +155,10 @@ class Daemon:
                  probe: Callable[[], Observation] | None = None, analyze=None,
                  in_process_worker: bool | None = None, drain_timeout_s: float = 900.0,
                  on_update: Callable[[str, str, dict], None] | None = None,
-                 report: bool = False, retry_failed: bool = False):
+                 report: bool = False, retry_failed: bool = False, bind_wait_s: float = 30.0):
         self.campaign = campaign
+        self.bind_wait_s = bind_wait_s  # how long a taken endpoint is retried before EndpointBusy
+        self.identity = None
         self.state_dir = campaign.state_path(state_dir).resolve()
         self.adapter_kind = adapter_kind or campaign.adapter.kind
         self.pace = pace or campaign.adapter.pace
@@ -131,7 +197,7 @@ class Daemon:
         self.plan.check()
         sd = self.state_dir
         try:
-            sd.mkdir(parents=True, exist_ok=True)
+            _make_private_dir(sd)  # recordings, results, journal and secrets: owner only
         except FileExistsError:
             raise UserError(f"{sd}: state directory is a file, not a directory") from None
         except OSError as exc:
@@ -139,31 +205,42 @@ class Daemon:
         self._lock_state_dir(sd)
         (sd / "recordings").mkdir(parents=True, exist_ok=True)
         (sd / "results").mkdir(parents=True, exist_ok=True)
-        self.journal = Journal.open(sd)
+        old_umask = os.umask(0o077)  # the journal and its WAL files: 0600
+        try:
+            self.journal = Journal.open(sd)
+        finally:
+            os.umask(old_umask)
+        for f in sd.glob("journal.sqlite*"):
+            os.chmod(f, 0o600)
         c = self.campaign
+        self.credential = ensure_credential(c, sd)
+        from cellctl.auth import CellIdentity
+
+        self.identity = CellIdentity.load_or_create(sd)
+        source_text = redact_credential(c.source_text, c.operator.credential)
         created = self.journal.init_campaign(
             name=c.name, cell_id=c.cell_id, campaign_path=c.source_path or "<memory>",
-            campaign_sha256=c.sha256, campaign_toml=c.source_text, engine_name=self.plan.engine_name,
+            campaign_sha256=c.sha256, campaign_toml=source_text, engine_name=self.plan.engine_name,
             engine_sha256=self.plan.engine_sha256, software_version=__version__,
             sweeps=[{"sweep_id": s.sweep_id, "seq": s.seq, "definition": s.definition,
                      "est_duration_s": s.est_duration_s} for s in self.plan.sweeps])
         copy = sd / "campaign.toml"
-        if c.source_text and (created or not copy.exists() or copy.read_text() != c.source_text):
-            copy.write_text(c.source_text)  # the file as last run (the journal keeps it too)
+        if source_text and (created or not copy.exists() or copy.read_text() != source_text):
+            _write_private(copy, source_text)  # the file as last run, redacted (the journal keeps it too)
         notes = self.journal.recover()
         if self.retry_failed:
             notes += [f"{sid}: failed/skipped, queued again" for sid in self.journal.retry_failed()]
         for n in notes:
             self.journal.add_event("recovery", n)
         notes += [f"re-queued lost quality re-run {r}" for r in requeue_missed(self.journal, c.quality)]
-        self.credential = ensure_credential(c, sd)
         return notes
 
     def _lock_state_dir(self, sd: Path) -> None:
         """One daemon per state directory: an flock that dies with the process (kill -9 too)."""
         import fcntl
 
-        fh = open(sd / "daemon.lock", "a+")
+        fd = os.open(sd / "daemon.lock", os.O_RDWR | os.O_CREAT, 0o600)
+        fh = os.fdopen(fd, "a+")
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -295,28 +372,31 @@ class Daemon:
         logging.getLogger("cellctl").addHandler(handler)
         logging.getLogger("cellctl").setLevel(logging.INFO)
         old_signals = self._install_signals()
+        refusals = None
         try:
-            try:
-                session = open_session(listen=self.listen)
-            except Exception as exc:
-                raise UserError(f"operator.endpoints: cannot listen on {', '.join(self.listen)}: {exc}") \
-                    from None
+            tls = self.tls_files("cell")
+            session = open_listening_session(self.listen, self.bind_wait_s, tls=tls)
+            from cellctl.refusals import RefusalCounter
             from cellctl.status import StatusServer
+
+            refusals = RefusalCounter(self.publish).start()
 
             _write_json(sd / "daemon.json", {"pid": os.getpid(), "cell_id": c.cell_id,
                                              "endpoints": self.listen, "campaign": c.name,
                                              "started_utc": datetime.now(timezone.utc).isoformat()})
             self.status = StatusServer(session, c.cell_id, self.snapshot, self.command, self.credential,
-                                       log_event=self.publish,
-                                       period_s=c.operator.status_period_s).start()
+                                       log_event=self.publish, identity=self.identity,
+                                       refusals=refusals, period_s=c.operator.status_period_s).start()
             outbox = Outbox(session, self.journal, c.cell_id, sd / "results",
                             request_for=self._request_for, on_result=self._on_result,
                             on_stored=self._on_stored, reoffer_s=c.bridge.reoffer_s,
-                            credential=self.credential, publish=self.publish).start()
+                            credential=self.credential, publish=self.publish,
+                            identity=self.identity, refusals=refusals).start()
             if self.in_process_worker:
-                worker_session = open_session(connect=[connect_endpoint(self.listen[0])])
+                worker_session = open_session(connect=[connect_endpoint(self.listen[0])], tls=tls)
                 worker = Worker(worker_session, c.cell_id, f"daemon-{os.getpid()}",
-                                analyze=self.analyze, credential=self.credential).start()
+                                analyze=self.analyze, credential=self.credential,
+                                cell_key=self.identity.public_b64).start()
             if self._fake_run_attempt is not None:
                 run_attempt, probe = self._fake_run_attempt, self._fake_probe
                 on_pause = on_resume = None
@@ -363,6 +443,8 @@ class Daemon:
                     log.warning("adapter close failed: %s", exc)
             if self.status is not None:
                 self.status.stop()
+            if refusals is not None:
+                refusals.stop()
             for s in (worker_session, session):
                 if s is not None:
                     try:
@@ -377,6 +459,18 @@ class Daemon:
                 signal.signal(sig, h)
             logging.getLogger("cellctl").removeHandler(handler)
             handler.close()
+
+    def tls_files(self, role: str):
+        """The TLS files of ``operator.tls_dir`` for ``role`` (cell | client), or None."""
+        from adapters.zenoh_session import TlsFiles
+
+        d = self.campaign.operator.tls_dir
+        if d is None:
+            return None
+        try:
+            return TlsFiles.from_dir(self.campaign.resolve(d), role)
+        except FileNotFoundError as exc:
+            raise UserError(f"operator.tls_dir: {exc}") from None
 
     def _install_signals(self) -> dict:
         """SIGTERM / first Ctrl-C: abort cleanly (attempt discarded, cell safe); second: exit now."""

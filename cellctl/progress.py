@@ -106,8 +106,10 @@ class CampaignProgress:
 
         if self.daemon.status is None:
             return  # the daemon is not serving yet
-        self._session = open_session(connect=[connect_endpoint(self.daemon.listen[0])])
-        self._client = CellClient(self._session, self.daemon.campaign.cell_id, timeout_s=2.0)
+        self._session = open_session(connect=[connect_endpoint(self.daemon.listen[0])],
+                                     tls=self.daemon.tls_files("cell"))
+        self._client = CellClient(self._session, self.daemon.campaign.cell_id, timeout_s=2.0,
+                                  cell_key=self.daemon.identity.public_b64)
         self._sub = self._client.subscribe(
             "events", lambda ev: self._on_event(ev.get("kind", ""), ev.get("message", ""),
                                                 ev.get("data") or {}))

@@ -7,9 +7,10 @@ Keys (everything of a cell lives under ``cell/<id>/``, JSON payloads)::
     cell/<id>/events             put: sweep started/recorded/analysed/failed, limit trips,
                                  suspender transitions, state changes, commands
     cell/<id>/cmd/<command>      queryable, command in pause | resume | abort | skip
-                                 request  {"credential": "...", "reason": "..."}  (reason optional)
+                                 request  {"reason": "...", "client": "..."}  (both optional)
                                  reply    {"ok": true, "command": ..., "message": ..., "state": ...}
                                  error    {"ok": false, "error": ...}   (via reply_err)
+    cell/<id>/identity           queryable: {"cell_id", "public_key", "proof"} (below)
 
 The status snapshot: ``state``, ``campaign_state``, ``current`` (sweep_id, attempt,
 phase, progress_pct), ``progress_pct`` (campaign), ``eta_utc`` and ``eta_s``,
@@ -17,9 +18,17 @@ phase, progress_pct), ``progress_pct`` (campaign), ``eta_utc`` and ``eta_s``,
 ``last_result`` (summary of the latest analysed sweep), ``outbox_pending`` and
 ``change`` (a counter that grows on every change, so a client knows when to refresh).
 
-Commands must carry the cell's credential; it is compared with
-``hmac.compare_digest``. A command without it, or with a wrong one, is refused and
-logged in the journal; a malformed payload gets an error reply and changes nothing.
+Authentication (:mod:`cellctl.auth`): a command carries no credential; its attachment
+is a MAC made with the credential, with a timestamp and a nonce. A command whose MAC
+does not verify, is stale or replayed is refused; refusals are counted and reported
+at a bounded rate (:mod:`cellctl.refusals`), never one journal row each. Payloads are
+checked for size and nesting depth before they are parsed.
+
+Everything the cell says (status, events, replies) is signed with its Ed25519 key; a
+reply signs the nonce of the query it answers (the query's attachment ``nonce``).
+``identity`` answers a query's nonce with the cell's public key, signed, and
+``proof``: an HMAC with the credential over cell id, key and nonce, so a client that
+holds the credential can pin the key on first use without trusting the network.
 """
 
 from __future__ import annotations
@@ -31,30 +40,42 @@ import threading
 import time
 from collections.abc import Callable
 
+from cellctl.auth import (CellIdentity, CellVerifier, RequestSigner, RequestVerifier, _attachment_dict,
+                          fingerprint, identity_proof, new_nonce, pin_key)
+from cellctl.refusals import RefusalCounter
+from cellctl.safe_json import PayloadError, loads_limited
+
 log = logging.getLogger("cellctl.status")
 
 COMMANDS = ("pause", "resume", "abort", "skip")
+MAX_COMMAND_BYTES = 4096
 
 
-def _decode(payload) -> object:
-    if payload is None:
-        raise ValueError("empty payload: send a JSON object with the credential")
-    raw = payload.to_bytes()
-    if len(raw) > 4096:
-        raise ValueError("payload too large")
+def _decode(payload) -> dict:
+    raw = payload.to_bytes() if payload is not None else b"{}"
     try:
-        msg = json.loads(raw.decode())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"payload is not JSON: {exc}") from None
+        msg = loads_limited(raw, MAX_COMMAND_BYTES, max_depth=2)
+    except PayloadError as exc:
+        raise ValueError(str(exc)) from None
     if not isinstance(msg, dict):
         raise ValueError("payload must be a JSON object")
-    unknown = set(msg) - {"credential", "reason", "client"}
+    if "credential" in msg:  # an old client: refuse, and tell it why, without echoing the secret
+        raise ValueError("a credential in the payload is refused: sign the request instead "
+                         "(cellctl >= 0.2 does; the credential must never cross the network)")
+    unknown = set(msg) - {"reason", "client"}
     if unknown:
-        raise ValueError(f"unknown field(s) {sorted(unknown)}")
-    for k in ("credential", "reason", "client"):
+        raise ValueError(f"unknown field(s) {sorted(unknown)[:5]}")
+    for k in ("reason", "client"):
         if k in msg and not isinstance(msg[k], str):
             raise ValueError(f"{k} must be a string")
     return msg
+
+
+def request_nonce(query) -> str:
+    """The nonce a query asks the cell to sign in its reply ('' if none or malformed)."""
+    att = _attachment_dict(query.attachment)
+    nonce = att.get("nonce") if att else None
+    return nonce if isinstance(nonce, str) and 0 < len(nonce) <= 64 else ""
 
 
 class StatusServer:
@@ -70,20 +91,29 @@ class StatusServer:
     credential : str
         The cell's secret.
     log_event : callable(kind, message, data)
-        Journal logger for accepted and refused commands.
+        Journal logger for accepted commands and (rate-limited) refusals.
+    identity : CellIdentity
+        The cell's key pair (default: a new one, for tests and benchmarks).
+    refusals : RefusalCounter
+        Shared with the bridge (default: one of its own reporting to ``log_event``).
     """
 
     def __init__(self, session, cell_id: str, snapshot: Callable[[], dict],
                  handle_command: Callable[[str, str], tuple[bool, str]], credential: str, *,
-                 log_event: Callable[[str, str, dict], None] | None = None, period_s: float = 1.0):
+                 log_event: Callable[[str, str, dict], None] | None = None, period_s: float = 1.0,
+                 identity: CellIdentity | None = None, refusals: RefusalCounter | None = None):
         if not credential:
             raise ValueError("a cell needs a credential")
         self.session = session
         self.cell_id = cell_id
         self.snapshot = snapshot
         self.handle_command = handle_command
-        self._credential = credential.encode()
+        self._credential = credential
+        self._verifier = RequestVerifier(credential)
+        self.identity = identity or CellIdentity.generate()
         self.log_event = log_event or (lambda kind, msg, data: None)
+        self._own_refusals = refusals is None
+        self.refusals = refusals or RefusalCounter(self.log_event)
         self.period_s = period_s
         self._decls: list = []
         self._token = None
@@ -97,16 +127,21 @@ class StatusServer:
     def start(self) -> "StatusServer":
         s = self.session
         self._decls.append(s.declare_queryable(self.key("status"), self._on_status))
+        self._decls.append(s.declare_queryable(self.key("identity"), self._on_identity))
         for cmd in COMMANDS:
             self._decls.append(s.declare_queryable(self.key("cmd", cmd),
                                                    lambda q, c=cmd: self._on_command(q, c)))
         self._token = s.liveliness().declare_token(self.key("alive"))
         self._thread = threading.Thread(target=self._loop, name="status", daemon=True)
         self._thread.start()
+        if self._own_refusals:
+            self.refusals.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
+        if self._own_refusals:
+            self.refusals.stop()
         if self._thread is not None:
             self._thread.join(timeout=5)
         for d in [*self._decls, self._token]:
@@ -120,39 +155,50 @@ class StatusServer:
     def publish_event(self, kind: str, message: str, data: dict | None = None) -> None:
         ev = {"time": time.time(), "kind": kind, "message": message, "data": data or {}}
         try:
-            self.session.put(self.key("events"), json.dumps(ev, default=str))
+            self._put_signed(self.key("events"), json.dumps(ev, default=str).encode())
         except Exception as exc:  # a closed session at shutdown must not break the caller
             log.debug("event not published: %s", exc)
 
     def put_status(self) -> None:
         try:
-            self.session.put(self.key("status"), json.dumps(self.snapshot(), default=str))
+            self._put_signed(self.key("status"), json.dumps(self.snapshot(), default=str).encode())
         except Exception as exc:
             log.debug("status not published: %s", exc)
+
+    def _put_signed(self, key_expr: str, body: bytes) -> None:
+        self.session.put(key_expr, body, attachment=self.identity.attachment(key_expr, body))
+
+    def _reply_signed(self, query, key_expr: str, body: bytes) -> None:
+        query.reply(key_expr, body, attachment=self.identity.attachment(key_expr, body, request_nonce(query)))
 
     def _loop(self) -> None:
         while not self._stop.wait(self.period_s):
             self.put_status()
 
     def _on_status(self, query) -> None:
-        query.reply(self.key("status"), json.dumps(self.snapshot(), default=str))
+        self._reply_signed(query, self.key("status"), json.dumps(self.snapshot(), default=str).encode())
+
+    def _on_identity(self, query) -> None:
+        nonce = request_nonce(query)
+        pub = self.identity.public_b64
+        body = {"cell_id": self.cell_id, "public_key": pub,
+                "proof": identity_proof(self._credential, self.cell_id, pub, nonce) if nonce else None}
+        self._reply_signed(query, self.key("identity"), json.dumps(body).encode())
+
+    def _refuse(self, query, command: str, why: str, detail: str, client=None) -> None:
+        self.refusals.refuse("command_refused", why, f"{command} refused: {detail}",
+                             {"command": command, "client": client if isinstance(client, str) else None})
+        query.reply_err(json.dumps({"ok": False, "command": command, "error": f"refused: {detail}"}))
 
     def _on_command(self, query, command: str) -> None:
         try:
             msg = _decode(query.payload)
         except ValueError as exc:
-            self.log_event("command_refused", f"{command}: malformed payload ({exc})",
-                           {"command": command, "why": "malformed"})
-            query.reply_err(json.dumps({"ok": False, "command": command,
-                                        "error": f"malformed payload: {exc}"}))
+            self._refuse(query, command, "malformed", f"malformed payload ({exc})")
             return
-        given = msg.get("credential", "").encode()
-        if not given or not hmac.compare_digest(given, self._credential):
-            why = "no credential" if not given else "wrong credential"
-            self.log_event("command_refused", f"{command} refused: {why}",
-                           {"command": command, "why": why, "client": msg.get("client")})
-            query.reply_err(json.dumps({"ok": False, "command": command,
-                                        "error": f"refused: {why}"}))
+        why = self._verifier.check(query.key_expr, query.payload, query.attachment)
+        if why is not None:
+            self._refuse(query, command, why, why, msg.get("client"))
             return
         reason = msg.get("reason") or f"operator {msg.get('client', '')}".strip()
         with self._cmd_lock:
@@ -165,40 +211,136 @@ class StatusServer:
         body = {"ok": ok, "command": command, "message": message,
                 "state": self.snapshot().get("state")}
         if ok:
-            query.reply(self.key("cmd", command), json.dumps(body))
+            self._reply_signed(query, self.key("cmd", command), json.dumps(body).encode())
         else:
             query.reply_err(json.dumps({**body, "error": message}))
         self.put_status()
 
 
-class CellClient:
-    """A client of one cell (the CLI, a dashboard, the tests); connects, listens nowhere."""
+class NotTheCell(Exception):
+    """The peer that answered cannot prove it is the cell (a squatter or an impostor)."""
 
-    def __init__(self, session, cell_id: str, timeout_s: float = 5.0):
+
+class CellClient:
+    """A client of one cell (the CLI, a dashboard, the tests); connects, listens nowhere.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    cell_id : str
+    timeout_s : float
+    cell_key : str, optional
+        The cell's public key (base64), pinned or configured. Without it, :meth:`identify`
+        asks the cell and pins the key it offers (only if the cell proves it knows the
+        credential, when this client holds it).
+    credential : str, optional
+        Signs commands (it is never sent).
+    pin : bool
+        Record a key learnt by :meth:`identify` in the known-cells file.
+    """
+
+    def __init__(self, session, cell_id: str, timeout_s: float = 5.0, *, cell_key: str | None = None,
+                 credential: str | None = None, pin: bool = True):
         self.session = session
         self.cell_id = cell_id
         self.timeout_s = timeout_s
+        self.verifier = CellVerifier(cell_key) if cell_key else None
+        self.credential = credential
+        self._signer = RequestSigner(credential) if credential else None
+        self.pin = pin
+        self.notes: list[str] = []  # first-use pinning, shown by the CLI
+        self.dropped = 0  # messages not signed by the cell
 
     def key(self, *parts: str) -> str:
         return "/".join(["cell", self.cell_id, *parts])
 
-    def _get(self, selector: str, payload: str | bytes | None = None) -> tuple[bool, dict]:
-        kw = {"timeout": self.timeout_s}
+    def _ask(self, selector: str, payload: bytes | None, sign: bool):
+        """(nonce, replies) of one query; the attachment asks for a signed reply to the nonce."""
+        nonce = new_nonce()
+        body = payload if payload is not None else b""
+        if sign and self._signer is not None:
+            att = self._signer.attachment(selector, body, nonce)
+        else:
+            att = json.dumps({"v": 1, "nonce": nonce}).encode()
+        kw = {"timeout": self.timeout_s, "attachment": att}
         if payload is not None:
             kw["payload"] = payload
-        for reply in self.session.get(selector, **kw):
+        return nonce, list(self.session.get(selector, **kw))
+
+    def identify(self) -> str:
+        """Make sure the peer is the cell: the key it proves it holds is the pinned one (or,
+        with nothing pinned, one it proves with the credential). Returns the public key;
+        NotTheCell (with the reason) otherwise."""
+        nonce, replies = self._ask(self.key("identity"), None, sign=False)
+        reasons = []
+        for reply in replies:
+            if reply.ok is None:
+                reasons.append("an error reply to the identity query")
+                continue
+            try:
+                info = json.loads(reply.ok.payload.to_bytes()[:4096].decode())
+                pub = info["public_key"]
+                why = CellVerifier(pub).check(reply.ok.key_expr, reply.ok.payload, reply.ok.attachment, nonce)
+            except Exception:
+                why = "a malformed identity reply"
+                pub = None
+            if why is None and info.get("cell_id") != self.cell_id:
+                why = f"it says it is cell {info.get('cell_id')!r}"
+            if why is None and self.verifier is not None and pub != self.verifier.public_b64:
+                why = (f"its key {fingerprint(pub)} is not the pinned key "
+                       f"{fingerprint(self.verifier.public_b64)} of cell {self.cell_id}")
+            if why is None and self.verifier is None and self.credential is not None:
+                want = identity_proof(self.credential, self.cell_id, pub, nonce)
+                if not isinstance(info.get("proof"), str) or not hmac.compare_digest(want, info["proof"]):
+                    why = "it cannot prove it knows the cell's credential"
+            if why is not None:
+                reasons.append(why)
+                continue
+            if self.verifier is None:
+                self.verifier = CellVerifier(pub)
+                how = "proven with the credential" if self.credential else "trusted on first use"
+                if self.pin:
+                    where = pin_key(self.cell_id, pub)
+                    self.notes.append(f"cell {self.cell_id}: key {fingerprint(pub)} pinned in {where} ({how})")
+            return pub
+        if not replies:
+            raise NotTheCell(f"no reply from cell {self.cell_id} within {self.timeout_s:g} s "
+                             "(daemon not running?)")
+        raise NotTheCell(f"the peer that answered is not cell {self.cell_id}: {reasons[0]}")
+
+    def _get(self, selector: str, payload: str | bytes | None = None, sign: bool = False) -> tuple[bool, dict]:
+        if self.verifier is None:
+            try:
+                self.identify()
+            except NotTheCell as exc:
+                return False, {"ok": False, "error": str(exc), "not_the_cell": True}
+        if isinstance(payload, str):
+            payload = payload.encode()
+        nonce, replies = self._ask(selector, payload, sign)
+        impostor = None
+        for reply in replies:
             if reply.ok is not None:
+                why = self.verifier.check(reply.ok.key_expr, reply.ok.payload, reply.ok.attachment, nonce)
+                if why is not None:
+                    self.dropped += 1
+                    impostor = why
+                    continue
                 return True, json.loads(reply.ok.payload.to_bytes().decode())
-            err = reply.err.payload.to_bytes().decode()
+            err = reply.err.payload.to_bytes()[:4096].decode(errors="replace")
             try:
                 return False, json.loads(err)
             except ValueError:
                 return False, {"ok": False, "error": err}
+        if impostor is not None:
+            return False, {"ok": False, "not_the_cell": True,
+                           "error": f"the peer that answered is not cell {self.cell_id}: {impostor}"}
         return False, {"ok": False, "error": f"no reply from cell {self.cell_id} "
                                               f"within {self.timeout_s:g} s (daemon not running?)"}
 
     def status(self) -> dict | None:
         ok, body = self._get(self.key("status"))
+        if not ok and body.get("not_the_cell"):
+            raise NotTheCell(body["error"])
         return body if ok else None
 
     def alive(self) -> bool:
@@ -207,23 +349,37 @@ class CellClient:
                 return True
         return False
 
-    def command(self, command: str, credential: str | None, reason: str | None = None,
+    def command(self, command: str, credential: str | None = None, reason: str | None = None,
                 raw_payload: str | bytes | None = None) -> tuple[bool, dict]:
-        """Send a command; ``raw_payload`` overrides the JSON body (tests send garbage with it)."""
+        """Send a command, signed with the credential (given here or to the client); the cell's
+        identity is checked first, so an impostor gets nothing. ``raw_payload`` overrides the
+        JSON body (tests send garbage with it)."""
         if command not in COMMANDS:
             raise ValueError(f"unknown command {command!r}; one of {', '.join(COMMANDS)}")
+        if credential is not None and credential != self.credential:
+            self.credential, self._signer = credential, RequestSigner(credential)
         if raw_payload is None:
             body: dict = {"client": "cellctl"}
-            if credential is not None:
-                body["credential"] = credential
             if reason:
                 body["reason"] = reason
             raw_payload = json.dumps(body)
-        return self._get(self.key("cmd", command), raw_payload)
+        if self.verifier is None or self.credential is not None:
+            try:  # a fresh proof that the peer is the cell, before anything signed is sent
+                self.identify()
+            except NotTheCell as exc:
+                return False, {"ok": False, "error": str(exc), "not_the_cell": True}
+        return self._get(self.key("cmd", command), raw_payload, sign=True)
 
     def subscribe(self, what: str, callback: Callable[[dict], None]):
-        """Subscribe to ``status`` or ``events``; the callback gets the decoded JSON."""
+        """Subscribe to ``status`` or ``events``; the callback gets the decoded JSON of
+        messages the cell signed (others are counted in ``dropped`` and ignored)."""
+        if self.verifier is None:
+            self.identify()
+
         def on_sample(sample):
+            if self.verifier.check(sample.key_expr, sample.payload, sample.attachment) is not None:
+                self.dropped += 1
+                return
             try:
                 callback(json.loads(sample.payload.to_bytes().decode()))
             except ValueError:

@@ -5,6 +5,12 @@ inside the daemon by default or as ``cellctl worker`` processes on any machine t
 reaches the daemon over zenoh. Each worker declares a liveliness token
 ``cell/<id>/workers/<name>``, claims a sweep before analysing it, and keeps its recent
 answers so a re-offered sweep is answered again without a second analysis.
+
+A worker trusts only the cell: before its first request it checks the cell's identity
+(:meth:`cellctl.status.CellClient.identify`: the pinned key, or one proven with the
+credential), and it drops every offer, ack and reply not signed with that key. Its own
+requests and results are signed with the credential (:mod:`cellctl.auth`), which never
+leaves the process.
 """
 
 from __future__ import annotations
@@ -17,7 +23,8 @@ from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
-from cellctl.bridge import _json, key, sign
+from cellctl.auth import CellVerifier, RequestSigner, new_nonce
+from cellctl.bridge import _json, key
 
 log = logging.getLogger("cellctl.worker")
 
@@ -74,6 +81,15 @@ def default_analyze(request: dict) -> dict:
 _REFERENCE_CACHE: dict[tuple, tuple] = {}
 
 
+def _json_bytes(raw: bytes):
+    from cellctl.safe_json import PayloadError, loads_limited
+
+    try:
+        return loads_limited(raw, 1 << 20)
+    except PayloadError:
+        return None
+
+
 def cached_steady_reference(ref: dict):
     """Steady-state eta_v of the simulated engine along a sweep's p_im range, cached per
     operating point: :func:`cellctl.sim_reference.simulator_reference`, which also drops
@@ -103,11 +119,16 @@ class Worker:
     analyze : callable(request: dict) -> dict
         SweepResult.to_dict() of the offered recording (default :func:`default_analyze`;
         tests inject a fake to exercise the protocol alone).
+    credential : str
+        The cell's credential: signs requests and results (it is never sent).
+    cell_key : str, optional
+        The cell's public key (base64); without it the worker identifies the cell
+        (pinned key or proof with the credential) before its first request.
     """
 
     def __init__(self, session, cell_id: str, name: str, analyze: Callable[[dict], dict] | None = None,
                  cache_size: int = 64, claim_timeout_s: float = 5.0, fetch: str = "auto",
-                 credential: str | None = None):
+                 credential: str | None = None, cell_key: str | None = None):
         self.session = session
         self.cell_id = cell_id
         self.name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
@@ -118,7 +139,10 @@ class Worker:
             raise ValueError(f"fetch must be 'auto' or 'always', not {fetch!r}")
         self.fetch = fetch  # auto: fetch the recording over zenoh only if its path is not readable
         self.credential = credential
+        self._signer = RequestSigner(credential) if credential is not None else None
+        self._verifier = CellVerifier(cell_key) if cell_key else None
         self.refused_count = 0
+        self.dropped_count = 0  # offers, acks and replies not signed by the cell
         self.fetched_count = 0
         self._queue: queue.Queue = queue.Queue()
         self._queued: set[str] = set()
@@ -139,17 +163,55 @@ class Worker:
         self.fetch_backlog()
         return self
 
+    def identify(self) -> bool:
+        """Know the cell's key (pinned, or proven with the credential); False if the peer
+        is not the cell or does not answer (the worker asks again on the next offer)."""
+        if self._verifier is not None:
+            return True
+        from cellctl.auth import pinned_key
+        from cellctl.status import CellClient, NotTheCell
+
+        client = CellClient(self.session, self.cell_id, timeout_s=self.claim_timeout_s,
+                            cell_key=pinned_key(self.cell_id), credential=self.credential)
+        try:
+            client.identify()
+        except NotTheCell as exc:
+            log.warning("worker %s: %s; sending it nothing", self.name, exc)
+            return False
+        for note in client.notes:
+            log.warning("worker %s: %s", self.name, note)
+        self._verifier = client.verifier
+        return True
+
+    def _signed_by_cell(self, key_expr, payload, attachment, nonce: str = "") -> bool:
+        if self._verifier is None or self._verifier.check(key_expr, payload, attachment, nonce) is not None:
+            self.dropped_count += 1
+            return False
+        return True
+
+    def _get(self, selector: str, timeout_s: float):
+        """Replies to a signed request that the cell signed (others are dropped and counted)."""
+        body = self._auth().encode()
+        nonce = new_nonce()
+        att = self._signer.attachment(selector, body, nonce) if self._signer is not None else None
+        for reply in self.session.get(selector, payload=body, attachment=att, timeout=timeout_s):
+            if reply.ok is None or self._signed_by_cell(reply.ok.key_expr, reply.ok.payload,
+                                                        reply.ok.attachment, nonce):
+                yield reply
+
     def fetch_backlog(self) -> int:
         """Ask the daemon for everything still waiting (a worker that was down catches up)."""
         n = 0
         try:
-            for reply in self.session.get(key(self.cell_id, "outbox"), payload=self._auth(),
-                                          timeout=self.claim_timeout_s):
+            if not self.identify():
+                return 0
+            for reply in self._get(key(self.cell_id, "outbox"), self.claim_timeout_s):
                 if reply.ok is not None:
                     for msg in _json(reply.ok.payload) or []:
                         n += self._enqueue(msg)
                 else:
                     self._refused(reply, "outbox query")
+                break
         except Exception as exc:
             log.info("outbox query failed (daemon not reachable yet?): %s", exc)
         return n
@@ -179,18 +241,22 @@ class Worker:
         return 1
 
     def _on_recorded(self, sample) -> None:
-        self._enqueue(_json(sample.payload))
+        if self._verifier is None:  # not identified yet: do it in the worker thread, not here
+            self._queue.put(("identify", sample.key_expr, sample.payload.to_bytes(),
+                             sample.attachment.to_bytes() if sample.attachment is not None else None))
+            return
+        if self._signed_by_cell(sample.key_expr, sample.payload, sample.attachment):
+            self._enqueue(_json(sample.payload))
 
     def _on_acked(self, sample) -> None:
+        if not self._signed_by_cell(sample.key_expr, sample.payload, sample.attachment):
+            return
         msg = _json(sample.payload)
         if isinstance(msg, dict):
             self._done.pop(msg.get("sweep_id"), None)
 
     def _auth(self) -> str:
-        req = {"worker": self.name}
-        if self.credential is not None:
-            req["credential"] = self.credential
-        return json.dumps(req)
+        return json.dumps({"worker": self.name})
 
     def _refused(self, reply, what: str) -> None:
         self.refused_count += 1
@@ -200,13 +266,12 @@ class Worker:
 
     def _put_result(self, out_key: str, reply: dict) -> None:
         body = json.dumps(reply).encode()
-        att = sign(self.credential, body) if self.credential is not None else None
+        att = self._signer.attachment(out_key, body) if self._signer is not None else None
         self.session.put(out_key, body, attachment=att)
 
     def _claim(self, sid: str) -> bool:
         try:
-            for reply in self.session.get(key(self.cell_id, "sweeps", sid, "claim"),
-                                          payload=self._auth(), timeout=self.claim_timeout_s):
+            for reply in self._get(key(self.cell_id, "sweeps", sid, "claim"), self.claim_timeout_s):
                 if reply.ok is not None:
                     return bool((_json(reply.ok.payload) or {}).get("granted"))
                 self._refused(reply, f"claim of {sid}")
@@ -216,8 +281,7 @@ class Worker:
         return False
 
     def _fetch_recording(self, sid: str) -> bytes:
-        for reply in self.session.get(key(self.cell_id, "sweeps", sid, "recording"),
-                                      payload=self._auth(), timeout=60.0):
+        for reply in self._get(key(self.cell_id, "sweeps", sid, "recording"), 60.0):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
             raise RuntimeError(reply.err.payload.to_bytes().decode(errors="replace"))
@@ -228,6 +292,11 @@ class Worker:
             msg = self._queue.get()
             if msg is None:
                 return
+            if isinstance(msg, tuple):  # an offer that came before the cell was identified
+                _, key_expr, payload, attachment = msg
+                if self.identify() and self._signed_by_cell(key_expr, payload, attachment):
+                    self._enqueue(_json_bytes(payload))
+                continue
             sid = msg["sweep_id"]
             try:
                 self._handle(sid, msg)

@@ -64,7 +64,8 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
     """Run a campaign unattended (resumes where it stopped if the state directory has it).
 
     Exit code 0 completed, 3 aborted (command, SIGTERM, Ctrl-C), 4 stopped by a limit,
-    2 a user mistake.
+    2 a user mistake, 75 the operator endpoint stayed taken by another process (retried
+    for 30 s; a service manager should restart on it).
     """
     from cellctl.campaign import load_campaign
 
@@ -73,9 +74,17 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
     camp = load_campaign(campaign)
     if listen:
         _check_listen(listen, allow_remote=camp.operator.allow_remote)
-    outcome, _ = _run_daemon(camp, adapter=adapter, pace=pace, state_dir=state_dir,
-                             listen=listen or None, worker=worker, report=report, quiet=quiet,
-                             retry_failed=retry_failed)
+    from cellctl.daemon import EXIT_ENDPOINT_BUSY, EndpointBusy
+
+    try:
+        outcome, _ = _run_daemon(camp, adapter=adapter, pace=pace, state_dir=state_dir,
+                                 listen=listen or None, worker=worker, report=report, quiet=quiet,
+                                 retry_failed=retry_failed)
+    except EndpointBusy as exc:  # not the user's mistake: a restart later may find the port free
+        import sys
+
+        print(f"cellctl: error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_ENDPOINT_BUSY) from None
     if outcome != "completed":
         raise typer.Exit(EXIT_CODES[outcome])
 
@@ -145,9 +154,14 @@ def _credential(state_dir: Path | None, credential: str | None, credential_file:
         return credential
     if credential_file is not None:
         try:
-            return credential_file.read_text().strip()
+            mode = credential_file.stat().st_mode & 0o777
+            text = credential_file.read_text().strip()
         except OSError as exc:
             raise UserError(f"--credential-file: cannot read {credential_file}: {exc.strerror}") from None
+        if mode & 0o077:
+            raise UserError(f"--credential-file: {credential_file} can be read by other users (mode "
+                            f"{mode:04o}); `chmod 600 {credential_file}` and change the credential")
+        return text
     if os.environ.get("CELLCTL_CREDENTIAL"):
         return os.environ["CELLCTL_CREDENTIAL"]
     if state_dir is not None:
@@ -163,16 +177,39 @@ def _credential(state_dir: Path | None, credential: str | None, credential_file:
     return None
 
 
-def _client(cell: str, endpoint: str, timeout_s: float):
+def _tls(tls_dir: Path | None):
+    """Client TLS files (ca.pem, client.pem, client.key) of --tls-dir or $CELLCTL_TLS_DIR."""
+    from adapters.zenoh_session import TlsFiles
+
+    d = tls_dir or (Path(os.environ["CELLCTL_TLS_DIR"]) if os.environ.get("CELLCTL_TLS_DIR") else None)
+    if d is None:
+        return None
+    try:
+        return TlsFiles.from_dir(d, "client")
+    except FileNotFoundError as exc:
+        raise UserError(f"--tls-dir: {exc}") from None
+
+
+def _client(cell: str, endpoint: str, timeout_s: float, state_dir: Path | None = None,
+            credential: str | None = None, tls_dir: Path | None = None):
     from adapters.zenoh_session import open_session
+    from cellctl.auth import pinned_key
     from cellctl.status import CellClient
 
     _check_listen([endpoint], "--connect")
     try:
-        session = open_session(connect=[endpoint])
+        session = open_session(connect=[endpoint], tls=_tls(tls_dir))
     except Exception as exc:
         raise UserError(f"--connect: cannot use endpoint {endpoint}: {exc}") from None
-    return session, CellClient(session, cell, timeout_s=timeout_s)
+    return session, CellClient(session, cell, timeout_s=timeout_s, cell_key=pinned_key(cell, state_dir),
+                               credential=credential)
+
+
+def _print_notes(client, console) -> None:
+    import sys
+
+    for note in client.notes:
+        print(f"cellctl: {note}", file=sys.stderr)
 
 
 def _print_status(st: dict, console) -> None:
@@ -235,6 +272,8 @@ CellOpt = typer.Option(None, "--cell", help="cell id")
 ConnectOpt = typer.Option(None, "--connect", help="zenoh endpoint of the daemon, e.g. tcp/127.0.0.1:7447")
 StateDirClientOpt = typer.Option(None, "--state-dir", help="state directory of a daemon on this machine")
 TimeoutOpt = typer.Option(5.0, "--timeout", help="seconds to wait for the daemon's reply")
+TlsDirOpt = typer.Option(None, "--tls-dir", help="ca.pem, client.pem, client.key for tls/ endpoints "
+                         "(default $CELLCTL_TLS_DIR; `cellctl certs` makes them)")
 
 
 @app.command("status")
@@ -242,16 +281,26 @@ def status_cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect
                watch: bool = typer.Option(False, "--watch", help="follow status and events"),
                sweeps: bool = typer.Option(False, "--sweeps", help="also list every sweep "
                                            "(needs --state-dir)"),
-               as_json: bool = typer.Option(False, "--json"), timeout: float = TimeoutOpt) -> None:
+               as_json: bool = typer.Option(False, "--json"), timeout: float = TimeoutOpt,
+               tls_dir: Path = TlsDirOpt) -> None:
     """Status of a cell over zenoh (or from its journal when the daemon is not running)."""
+    from cellctl.status import NotTheCell
+
     console = _console()
     cell_id, endpoint, sd = _target(state_dir, cell, connect)
     if not cell_id:
         _offline_status(sd, console, as_json)
         return
-    session, client = _client(cell_id, endpoint, timeout)
+    session, client = _client(cell_id, endpoint, timeout, sd, tls_dir=tls_dir)
     try:
-        st = client.status()
+        try:
+            st = client.status()
+        except NotTheCell as exc:
+            if "no reply" in str(exc) and sd is not None:
+                st = None
+            else:
+                raise UserError(f"{endpoint}: {exc}") from None
+        _print_notes(client, console)
         if st is None:
             if sd is not None:
                 _offline_status(sd, console, as_json)
@@ -286,7 +335,8 @@ def status_cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect
         session.close()
 
 
-def _command(name: str, state_dir, cell, connect, credential, credential_file, reason, timeout) -> None:
+def _command(name: str, state_dir, cell, connect, credential, credential_file, reason, timeout,
+             tls_dir=None) -> None:
     console = _console()
     cell_id, endpoint, sd = _target(state_dir, cell, connect)
     if not cell_id:
@@ -294,13 +344,16 @@ def _command(name: str, state_dir, cell, connect, credential, credential_file, r
     cred = _credential(sd, credential, credential_file)
     if not cred:
         raise UserError("no credential: use --credential-file, CELLCTL_CREDENTIAL or --state-dir")
-    session, client = _client(cell_id, endpoint, timeout)
+    session, client = _client(cell_id, endpoint, timeout, sd, cred, tls_dir)
     try:
         ok, body = client.command(name, cred, reason)
     finally:
         session.close()
+    _print_notes(client, console)
     if not ok:
         err = body.get("error") or body
+        if body.get("not_the_cell"):
+            raise UserError(f"{name}: {endpoint}: {err}; nothing was sent to it")
         if "command" not in body:  # nobody answered
             raise UserError(f"{name}: {err}")
         raise UserError(f"{name} refused by cell {cell_id}: {err}")
@@ -313,8 +366,8 @@ def _make_cmd(name: str, help_text: str):
                                            "(prefer --credential-file or CELLCTL_CREDENTIAL)"),
             credential_file: Path = typer.Option(None, "--credential-file"),
             reason: str = typer.Option(None, "--reason", help="logged with the command"),
-            timeout: float = TimeoutOpt) -> None:
-        _command(name, state_dir, cell, connect, credential, credential_file, reason, timeout)
+            timeout: float = TimeoutOpt, tls_dir: Path = TlsDirOpt) -> None:
+        _command(name, state_dir, cell, connect, credential, credential_file, reason, timeout, tls_dir)
     cmd.__doc__ = help_text
     app.command(name)(cmd)
 
@@ -337,11 +390,14 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
                                               "(prefer --credential-file or CELLCTL_CREDENTIAL)"),
                credential_file: Path = typer.Option(None, "--credential-file"),
                state_dir: Path = typer.Option(None, "--state-dir", help="read the credential from a "
-                                              "state directory on this machine")) -> None:
+                                              "state directory on this machine"),
+               tls_dir: Path = TlsDirOpt) -> None:
     """Analyse recorded sweeps of a cell (sweeps.analyze_sweep) as a separate process."""
     import socket
 
     from adapters.zenoh_session import DEFAULT_CELL_ENDPOINT, open_session
+    from cellctl.auth import pinned_key
+    from cellctl.status import CellClient, NotTheCell
     from cellctl.worker import Worker
 
     if fetch not in ("auto", "always"):
@@ -353,12 +409,25 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
                         "CELLCTL_CREDENTIAL or --state-dir")
     _check_listen([endpoint], "--connect")
     base = name or f"{socket.gethostname()}-{os.getpid()}"
-    session = open_session(connect=[endpoint])
-    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}", fetch=fetch, credential=cred)
-               for i in range(count)]
+    try:
+        session = open_session(connect=[endpoint], tls=_tls(tls_dir))
+    except Exception as exc:
+        raise UserError(f"--connect: cannot use endpoint {endpoint}: {exc}") from None
+    console = _console()
+    client = CellClient(session, cell, timeout_s=5.0, cell_key=pinned_key(cell, state_dir), credential=cred)
+    cell_key = None
+    try:
+        cell_key = client.identify()  # before any request: an impostor gets nothing
+    except NotTheCell as exc:
+        if "no reply" not in str(exc):
+            session.close()
+            raise UserError(f"{endpoint}: {exc}; sending it nothing") from None
+        console.print(f"worker: {exc}; waiting for the cell", highlight=False)
+    _print_notes(client, console)
+    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}", fetch=fetch, credential=cred,
+                      cell_key=cell_key) for i in range(count)]
     for w in workers:
         w.start()
-    console = _console()
     console.print(f"worker {base} x{count}: analysing sweeps of cell {cell} via {endpoint}", highlight=False)
     end = time.monotonic() + duration if duration else None
     try:

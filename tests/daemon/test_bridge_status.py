@@ -11,7 +11,7 @@ import time
 
 
 from adapters.zenoh_session import open_session
-from cellctl.bridge import sign
+from cellctl.auth import RequestSigner
 from cellctl.worker import Worker
 from cellctl.daemon import Daemon
 from cellctl.status import CellClient
@@ -19,6 +19,11 @@ from tests.daemon.fakes import FakeCell, fake_analyze, fake_campaign
 
 
 CRED = "s3cret-cred"  # fakes.campaign_text's credential
+
+
+def sign(credential, topic, body):
+    """The attachment a worker with ``credential`` puts on a result."""
+    return RequestSigner(credential).attachment(topic, body)
 
 
 def wait_for(cond, timeout=15.0, what="condition"):
@@ -43,7 +48,8 @@ class Running:
         self.t.start()
         wait_for(lambda: self.d.status is not None, what="status server")
         self.session = open_session(connect=[f"tcp/127.0.0.1:{self.port}"])
-        self.client = CellClient(self.session, self.camp.cell_id, timeout_s=5.0)
+        self.client = CellClient(self.session, self.camp.cell_id, timeout_s=5.0,
+                                 cell_key=self.d.identity.public_b64)
         return self
 
     @property
@@ -71,19 +77,22 @@ def test_status_commands_credential_and_malformed(tmp_path, free_port):
         assert st["current"]["sweep_id"] == "n2000_ivo10_evc10" and st["pending"] == 3
         assert set(st) >= {"progress_pct", "eta_utc", "counts", "last_result", "change", "phase"}
 
-        # refused without / with a wrong credential, logged in the journal; nothing changes
+        # refused unsigned / signed with a wrong credential; nothing changes
         ok, body = c.command("pause", None)
-        assert not ok and body["error"] == "refused: no credential"
+        assert not ok and body["error"] == "refused: not signed"
         ok, body = c.command("pause", "guess-guess")
-        assert not ok and body["error"] == "refused: wrong credential"
+        assert not ok and body["error"] == "refused: bad signature (not the cell's credential)"
         for garbage in (b"\xff\xfe not json", "[1, 2]", json.dumps({"credential": 5}),
-                        json.dumps({"credential": "s3cret-cred", "sudo": True})):
+                        json.dumps({"reason": "x", "sudo": True})):
             ok, body = c.command("abort", None, raw_payload=garbage)
-            assert not ok and body["error"].startswith("malformed payload"), body
+            assert not ok and body["error"].startswith("refused: malformed payload"), body
         assert r.d.executor._req.pause is None and r.d.executor._req.abort is None
         assert c.status()["state"] == "running"
+        # counted, but only the first is journaled at once (the rest in a periodic summary)
+        assert r.d.status.refusals.totals["command_refused"] == 6
         refused = r.d.journal.events(kind="command_refused")
-        assert [e.data["why"] for e in refused] == ["no credential", "wrong credential"] + ["malformed"] * 4
+        assert [e.data["why"] for e in refused] == ["not signed"]
+        c.credential = c._signer = None  # the valid commands below bring their own credential
 
         change = c.status()["change"]
         ok, body = c.command("pause", "s3cret-cred", reason="test pause")
@@ -150,7 +159,8 @@ def test_duplicate_results_do_not_count_twice(tmp_path, free_port):
                "result": {"quality": {"hysteresis_rms_pct": 0.1}}, "summary": {"x": 1}}
         body = json.dumps(msg).encode()
         for _ in range(3):
-            r.session.put(f"cell/{r.camp.cell_id}/sweeps/{sid}/analysed", body, attachment=sign(CRED, body))
+            topic = f"cell/{r.camp.cell_id}/sweeps/{sid}/analysed"
+            r.session.put(topic, body, attachment=sign(CRED, topic, body))
         wait_for(lambda: r.d.journal.result(sid) is not None, what="result stored")
         time.sleep(0.3)
         assert len(r.d.journal.events(kind="sweep_analysed")) == 1
@@ -198,7 +208,7 @@ def test_forged_results_and_workers_without_credential_are_refused(tmp_path, fre
         forged = json.dumps({"sweep_id": sid, "attempt": 1, "worker": "mallory", "ok": True,
                              "result": {}, "summary": {"eta_v_dra_mean": 9.9}}).encode()
         r.session.put(topic, forged)  # unsigned
-        r.session.put(topic, forged, attachment=sign("guess-guess", forged))  # wrong key
+        r.session.put(topic, forged, attachment=sign("guess-guess", topic, forged))  # wrong key
         s1 = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
         w = Worker(s1, r.camp.cell_id, "nokey", analyze=fake_analyze).start()
         try:
@@ -209,5 +219,6 @@ def test_forged_results_and_workers_without_credential_are_refused(tmp_path, fre
         assert w.analysed_count == 0
         j = r.d.journal
         assert j.result(sid) is None and j.sweep(sid).status == "recorded"
-        assert [e.data["worker"] for e in j.events(kind="result_refused")] == ["mallory", "mallory"]
+        assert r.d.status.refusals.totals["result_refused"] == 2
+        assert [e.data["why"] for e in j.events(kind="result_refused")] == ["not signed"]
         assert j.events(kind="worker_refused")

@@ -1,0 +1,54 @@
+"""JSON from the network, parsed only after its size and nesting depth are checked.
+
+``json.loads`` recurses once per nesting level: a 4 kB payload of ``[[[[...`` raises
+RecursionError deep inside the parser (and the caller's error handling may never see
+it). :func:`loads_limited` counts the depth in one linear scan first.
+"""
+
+from __future__ import annotations
+
+import json
+
+MAX_DEPTH = 32
+
+
+class PayloadError(ValueError):
+    """A payload refused before or while parsing (too large, too deep, not JSON)."""
+
+
+def check_depth(text: str, max_depth: int = MAX_DEPTH) -> None:
+    """PayloadError if brackets outside strings nest deeper than ``max_depth``."""
+    depth = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            if depth > max_depth:
+                raise PayloadError(f"nested deeper than {max_depth} levels")
+        elif ch in "]}":
+            depth -= 1
+
+
+def loads_limited(raw: bytes, max_bytes: int, max_depth: int = MAX_DEPTH):
+    """The decoded JSON of ``raw``; PayloadError if larger than ``max_bytes``, deeper than
+    ``max_depth`` or not UTF-8 JSON."""
+    if len(raw) > max_bytes:
+        raise PayloadError(f"payload of {len(raw)} bytes is larger than {max_bytes}")
+    try:
+        text = raw.decode()
+    except UnicodeDecodeError:
+        raise PayloadError("payload is not UTF-8") from None
+    check_depth(text, max_depth)
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise PayloadError(f"payload is not JSON: {exc}") from None
