@@ -209,6 +209,7 @@ class OperatorSection(_Strict):
     status_period_s: float = Field(default=1.0, gt=0)
     allow_remote: bool = False  # listen on non-loopback endpoints
     tls_dir: str | None = None  # ca.pem, cell.pem, cell.key for tls/ endpoints (`cellctl certs`)
+    bind_wait_s: float = Field(default=30.0, ge=0, le=3600)  # retry a taken endpoint this long
 
     @model_validator(mode="after")
     def _loopback(self) -> "OperatorSection":

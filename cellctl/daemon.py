@@ -155,9 +155,10 @@ class Daemon:
                  probe: Callable[[], Observation] | None = None, analyze=None,
                  in_process_worker: bool | None = None, drain_timeout_s: float = 900.0,
                  on_update: Callable[[str, str, dict], None] | None = None,
-                 report: bool = False, retry_failed: bool = False, bind_wait_s: float = 30.0):
+                 report: bool = False, retry_failed: bool = False, bind_wait_s: float | None = None):
         self.campaign = campaign
-        self.bind_wait_s = bind_wait_s  # how long a taken endpoint is retried before EndpointBusy
+        # how long a taken endpoint is retried before EndpointBusy
+        self.bind_wait_s = campaign.operator.bind_wait_s if bind_wait_s is None else bind_wait_s
         self.identity = None
         self.state_dir = campaign.state_path(state_dir).resolve()
         self.adapter_kind = adapter_kind or campaign.adapter.kind

@@ -65,7 +65,7 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
 
     Exit code 0 completed, 3 aborted (command, SIGTERM, Ctrl-C), 4 stopped by a limit,
     2 a user mistake, 75 the operator endpoint stayed taken by another process (retried
-    for 30 s; a service manager should restart on it).
+    for operator.bind_wait_s, default 30 s; a service manager should restart on it).
     """
     from cellctl.campaign import load_campaign
 

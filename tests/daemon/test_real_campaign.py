@@ -133,7 +133,7 @@ def test_second_process_reads_status_pauses_resumes_aborts(tmp_path, free_port):
         j = Journal.open(sd, readonly=True)
         assert j.campaign().state == "aborted"
         assert [e.data["command"] for e in j.events(kind="command")] == ["pause", "resume", "abort"]
-        assert j.events(kind="command_refused")[0].data["why"] == "no credential"
+        assert j.events(kind="command_refused")[0].data["why"] == "not signed"
         assert j.sweeps()[0].status == "pending"  # resumable later with `cellctl run`
     finally:
         if session is not None:
