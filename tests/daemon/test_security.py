@@ -339,3 +339,50 @@ def test_sigterm_while_storing_a_result_is_quiet_and_keeps_the_result(tmp_path, 
             outbox._on_analysed(sample)
         assert j.result(sid) is not None  # stored: nothing lost
         assert not [rec for rec in caplog.records if rec.exc_info or rec.levelno >= logging.ERROR]
+
+
+def test_mutual_tls_deployment_on_loopback(tmp_path, free_port):
+    """The documented secure deployment: daemon the only listener, on tls/ with mutual TLS;
+    a client without a certificate of the cell's CA gets nothing at all."""
+    from adapters.zenoh_session import TlsFiles
+    from cellctl.campaign import parse_campaign
+    from cellctl.certs import make_certificates
+    from cellctl.daemon import Daemon
+
+    make_certificates(tmp_path / "tls", ["127.0.0.1"])
+    make_certificates(tmp_path / "other", ["127.0.0.1"])  # a CA the cell does not trust
+    text = campaign_text(tmp_path / "state", free_port, speeds=(2000, 3000)).replace(
+        f'endpoints = ["tcp/127.0.0.1:{free_port}"]',
+        f'endpoints = ["tls/127.0.0.1:{free_port}"]\ntls_dir = "{tmp_path / "tls"}"')
+    cell = FakeCell(sweep_s=1.0)
+    d = Daemon(parse_campaign(text, "tls.toml"), run_attempt=cell.run_attempt, probe=cell.probe,
+               analyze=fake_analyze)
+    d.prepare()
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("outcome", d.run()), daemon=True)
+    t.start()
+    ep = f"tls/127.0.0.1:{free_port}"
+    sessions = []
+    try:
+        wait_for(lambda: d.status is not None, what="status server")
+        good = open_session(connect=[ep], tls=TlsFiles.from_dir(tmp_path / "tls", "client"))
+        stranger = open_session(connect=[ep], tls=TlsFiles.from_dir(tmp_path / "other", "client"))
+        plain = open_session(connect=[f"tcp/127.0.0.1:{free_port}"])
+        sessions = [good, stranger, plain]
+        ok_client = CellClient(good, d.campaign.cell_id, timeout_s=3.0, cell_key=d.identity.public_b64)
+        wait_for(lambda: (ok_client.status() or {}).get("current"), what="status over mutual TLS")
+        for s in (stranger, plain):
+            assert CellClient(s, d.campaign.cell_id, timeout_s=1.0, cell_key=d.identity.public_b64,
+                              pin=False).status() is None
+        ok, body = ok_client.command("skip", CRED, reason="over TLS")
+        assert ok, body
+        t.join(timeout=30)
+        assert out.get("outcome") == "completed"  # the in-process worker analysed over TLS too
+        assert d.journal.counts()["analysed"] + d.journal.counts()["skipped"] == 2
+    finally:
+        if d.executor is not None:
+            d.executor.request_abort("test teardown")
+        d._abort_drain = True
+        t.join(timeout=20)
+        for s in sessions:
+            s.close()
