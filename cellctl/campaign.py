@@ -288,9 +288,14 @@ class Campaign(_Strict):
         if op.credential_file is not None:
             path = self.resolve(op.credential_file)
             try:
-                return path.read_text().strip()
+                mode = path.stat().st_mode & 0o777
+                text = path.read_text().strip()
             except OSError as exc:
                 raise UserError(f"operator.credential_file: cannot read {path}: {exc.strerror}") from None
+            if mode & 0o077:
+                raise UserError(f"operator.credential_file: {path} can be read by other users (mode "
+                                f"{mode:04o}); `chmod 600 {path}` and change the credential")
+            return text
         if op.credential_env is not None:
             val = os.environ.get(op.credential_env)
             if not val:

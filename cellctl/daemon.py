@@ -204,8 +204,8 @@ class Daemon:
         except OSError as exc:
             raise UserError(f"{sd}: cannot create the state directory: {exc.strerror}") from None
         self._lock_state_dir(sd)
-        (sd / "recordings").mkdir(parents=True, exist_ok=True)
-        (sd / "results").mkdir(parents=True, exist_ok=True)
+        _make_private_dir(sd / "recordings")
+        _make_private_dir(sd / "results")
         old_umask = os.umask(0o077)  # the journal and its WAL files: 0600
         try:
             self.journal = Journal.open(sd)
@@ -368,6 +368,8 @@ class Daemon:
         sd = self.state_dir
         c = self.campaign
         session = worker = worker_session = outbox = adapter = None
+        os.close(os.open(sd / "daemon.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600))
+        os.chmod(sd / "daemon.log", 0o600)
         handler = logging.FileHandler(sd / "daemon.log")
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         logging.getLogger("cellctl").addHandler(handler)

@@ -386,3 +386,20 @@ def test_mutual_tls_deployment_on_loopback(tmp_path, free_port):
         t.join(timeout=20)
         for s in sessions:
             s.close()
+
+
+def test_credential_files_readable_by_others_are_refused(tmp_path):
+    from cellctl.campaign import parse_campaign
+    from cellctl.errors import UserError
+
+    secret = tmp_path / "cell.secret"
+    secret.write_text("a-long-enough-secret\n")
+    secret.chmod(0o644)
+    out = _cli("pause", "--cell", "c1", "--connect", "tcp/127.0.0.1:9", "--credential-file", str(secret))
+    assert out.returncode == 2 and "can be read by other users" in out.stderr, out.stderr
+    camp = parse_campaign(campaign_text(tmp_path / "s", 9).replace('credential = "s3cret-cred"',
+                                                                   f'credential_file = "{secret}"'), "c.toml")
+    with pytest.raises(UserError, match="can be read by other users"):
+        camp.configured_credential()
+    secret.chmod(0o600)
+    assert camp.configured_credential() == "a-long-enough-secret"
