@@ -225,6 +225,7 @@ class Daemon:
             engine_sha256=self.plan.engine_sha256, software_version=__version__,
             sweeps=[{"sweep_id": s.sweep_id, "seq": s.seq, "definition": s.definition,
                      "est_duration_s": s.est_duration_s} for s in self.plan.sweeps])
+        self.journal.scrub_campaign_toml(source_text)  # a journal of an older cellctl held the secret
         copy = sd / "campaign.toml"
         if source_text and (created or not copy.exists() or copy.read_text() != source_text):
             _write_private(copy, source_text)  # the file as last run, redacted (the journal keeps it too)

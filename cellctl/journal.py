@@ -299,6 +299,19 @@ class Journal:
              d.get("p_max_pa"), d.get("t_ramp_s"), s.get("est_duration_s"), json.dumps(d),
              s.get("parent_id")))
 
+    def scrub_campaign_toml(self, campaign_toml: str) -> bool:
+        """Replace the stored campaign text (e.g. by its redacted form), zeroing the old
+        bytes on disk (secure_delete, WAL checkpoint); ``True`` if it changed."""
+        with self._lock:
+            row = self._db.execute("SELECT campaign_toml FROM campaign").fetchone()
+            if row is None or row[0] == campaign_toml:
+                return False
+            self._db.execute("PRAGMA secure_delete=ON")
+            with self._tx() as db:
+                db.execute("UPDATE campaign SET campaign_toml = ?", (campaign_toml,))
+            self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            return True
+
     def set_campaign_state(self, state: str, message: str | None = None) -> None:
         with self._tx() as db:
             db.execute("UPDATE campaign SET state = ?, updated_utc = ?", (state, utc_now()))

@@ -403,3 +403,30 @@ def test_credential_files_readable_by_others_are_refused(tmp_path):
         camp.configured_credential()
     secret.chmod(0o600)
     assert camp.configured_credential() == "a-long-enough-secret"
+
+
+def test_an_older_journal_holding_the_inline_credential_is_scrubbed_on_resume(tmp_path, free_port):
+    import sqlite3
+
+    from cellctl.campaign import load_campaign
+    from cellctl.daemon import Daemon
+
+    secret = "inline-Secret-0815"
+    path = tmp_path / "c.toml"
+    path.write_text(campaign_text(tmp_path / "state", free_port, speeds=(2000,), credential=secret))
+    path.chmod(0o600)
+    d = Daemon(load_campaign(path), run_attempt=FakeCell().run_attempt, probe=FakeCell().probe)
+    d.prepare()
+    d.release()
+    sd = d.state_dir
+    with sqlite3.connect(sd / "journal.sqlite") as db:  # as the previous release stored it
+        db.execute("UPDATE campaign SET campaign_toml = ?", (path.read_text(),))
+    (sd / "campaign.toml").write_text(path.read_text())
+    d = Daemon(load_campaign(path), run_attempt=FakeCell().run_attempt, probe=FakeCell().probe)
+    d.prepare()
+    try:
+        for f in sd.glob("journal.sqlite*"):
+            assert secret.encode() not in f.read_bytes(), f.name
+        assert secret not in (sd / "campaign.toml").read_text()
+    finally:
+        d.release()
