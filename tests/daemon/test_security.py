@@ -46,6 +46,7 @@ class Attacker:
                                     connect=[f"tcp/127.0.0.1:{daemon_port}"])
         self.cell_id = cell_id
         self.captured: list[bytes] = []  # every payload and attachment anybody sent it
+        self.queries = 0  # requests routed to it (gossip would bring every client here)
         self.identity = CellIdentity.generate()  # its own key: it does not have the cell's
         s, c = self.session, cell_id
         self.decls = [s.declare_subscriber(f"cell/{c}/**", self._on_sample)]
@@ -61,6 +62,7 @@ class Attacker:
         self._keep(sample.attachment)
 
     def _on_query(self, query) -> None:
+        self.queries += 1
         self._keep(query.payload)
         self._keep(query.attachment)
         k = str(query.key_expr)
@@ -122,6 +124,7 @@ def test_gossiping_attacker_captures_no_secret_and_cannot_impersonate_the_cell(t
     assert j.counts()["analysed"] == 2 and j.outbox() == []  # nothing lost
     assert sorted(x.worker for x in j.results()) == ["honest", "honest"]
     assert all(CRED.encode() not in blob for blob in attacker.captured)  # no secret captured
+    assert attacker.queries == 0  # no client learnt of it: scouting (gossip) is off
     assert not [e for e in events if e["kind"] == "forged"]  # forged events never reach the operator
     assert [e.data["command"] for e in j.events(kind="command")] == ["pause", "resume"]
 
