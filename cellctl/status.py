@@ -218,7 +218,12 @@ class StatusServer:
 
 
 class NotTheCell(Exception):
-    """The peer that answered cannot prove it is the cell (a squatter or an impostor)."""
+    """The peer that answered cannot prove it is the cell (a squatter or an impostor);
+    ``answered`` is False when nobody answered at all."""
+
+    def __init__(self, message: str, answered: bool = True):
+        super().__init__(message)
+        self.answered = answered
 
 
 class CellClient:
@@ -305,7 +310,7 @@ class CellClient:
             return pub
         if not replies:
             raise NotTheCell(f"no reply from cell {self.cell_id} within {self.timeout_s:g} s "
-                             "(daemon not running?)")
+                             "(daemon not running?)", answered=False)
         raise NotTheCell(f"the peer that answered is not cell {self.cell_id}: {reasons[0]}")
 
     def _get(self, selector: str, payload: str | bytes | None = None, sign: bool = False) -> tuple[bool, dict]:
@@ -313,7 +318,7 @@ class CellClient:
             try:
                 self.identify()
             except NotTheCell as exc:
-                return False, {"ok": False, "error": str(exc), "not_the_cell": True}
+                return False, {"ok": False, "error": str(exc), "not_the_cell": exc.answered}
         if isinstance(payload, str):
             payload = payload.encode()
         nonce, replies = self._ask(selector, payload, sign)
@@ -367,7 +372,7 @@ class CellClient:
             try:  # a fresh proof that the peer is the cell, before anything signed is sent
                 self.identify()
             except NotTheCell as exc:
-                return False, {"ok": False, "error": str(exc), "not_the_cell": True}
+                return False, {"ok": False, "error": str(exc), "not_the_cell": exc.answered}
         return self._get(self.key("cmd", command), raw_payload, sign=True)
 
     def subscribe(self, what: str, callback: Callable[[dict], None]):

@@ -296,10 +296,9 @@ def status_cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect
         try:
             st = client.status()
         except NotTheCell as exc:
-            if "no reply" in str(exc) and sd is not None:
-                st = None
-            else:
+            if exc.answered:
                 raise UserError(f"{endpoint}: {exc}") from None
+            st = None
         _print_notes(client, console)
         if st is None:
             if sd is not None:
@@ -419,7 +418,7 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
     try:
         cell_key = client.identify()  # before any request: an impostor gets nothing
     except NotTheCell as exc:
-        if "no reply" not in str(exc):
+        if exc.answered:
             session.close()
             raise UserError(f"{endpoint}: {exc}; sending it nothing") from None
         console.print(f"worker: {exc}; waiting for the cell", highlight=False)

@@ -130,7 +130,7 @@ def test_gossiping_attacker_captures_no_secret_and_cannot_impersonate_the_cell(t
 
 
 def test_captured_signed_request_cannot_be_replayed(tmp_path, free_port):
-    cell = FakeCell(sweep_s=2.0)
+    cell = FakeCell(sweep_s=10.0)  # still running when the commands come (teardown aborts it)
     with Running(tmp_path, free_port, cell, speeds=(2000,)) as r:
         topic = f"cell/{r.camp.cell_id}/cmd/pause"
         body = b'{"reason": "once"}'
@@ -175,12 +175,11 @@ class Squatter:
 
 def test_port_squatter_is_not_the_cell_and_gets_nothing(tmp_path, free_port):
     # a daemon ran on this state directory (its key, credential and daemon.json stay after a crash)
-    cell = FakeCell(sweep_s=0.05)
-    with Running(tmp_path, free_port, cell, speeds=(2000,)) as r:
+    cell = FakeCell(sweep_s=5.0)
+    with Running(tmp_path, free_port, cell, speeds=(2000,)) as r:  # leaving it aborts the daemon
         sd = r.d.state_dir
         daemon_json = (sd / "daemon.json").read_text()
         cell_id = r.camp.cell_id
-        r.t.join(timeout=20)
     (sd / "daemon.json").write_text(daemon_json)  # as kill -9 leaves it
     cred_file = tmp_path / "cred"
     cred_file.write_text(CRED)
@@ -357,7 +356,7 @@ def test_mutual_tls_deployment_on_loopback(tmp_path, free_port):
     text = campaign_text(tmp_path / "state", free_port, speeds=(2000, 3000)).replace(
         f'endpoints = ["tcp/127.0.0.1:{free_port}"]',
         f'endpoints = ["tls/127.0.0.1:{free_port}"]\ntls_dir = "{tmp_path / "tls"}"')
-    cell = FakeCell(sweep_s=1.0)
+    cell = FakeCell(sweep_s=3.0)
     d = Daemon(parse_campaign(text, "tls.toml"), run_attempt=cell.run_attempt, probe=cell.probe,
                analyze=fake_analyze)
     d.prepare()
