@@ -432,3 +432,27 @@ def test_an_older_journal_holding_the_inline_credential_is_scrubbed_on_resume(tm
         assert secret not in (sd / "campaign.toml").read_text()
     finally:
         d.release()
+
+
+def test_request_macs_are_bound_to_key_time_and_credential(monkeypatch):
+    from cellctl import auth
+
+    signer, verifier = RequestSigner(CRED), auth.RequestVerifier(CRED)
+    body = b'{"worker": "w"}'
+    att = signer.attachment("cell/c/sweeps/s/claim", body)
+    assert verifier.check("cell/c/cmd/abort", body, att) == "bad signature (not the cell's credential)"
+    assert verifier.check("cell/c/sweeps/s/claim", body + b" ", att).startswith("bad signature")
+    assert auth.RequestVerifier("another-cred").check("cell/c/sweeps/s/claim", body, att).startswith("bad")
+    assert verifier.check("cell/c/sweeps/s/claim", body, att) is None
+    real_time = time.time
+    monkeypatch.setattr(auth.time, "time", lambda: real_time() - 120)  # a request made 2 min ago
+    old = signer.attachment("cell/c/sweeps/s/claim", body)
+    monkeypatch.setattr(auth.time, "time", real_time)
+    assert verifier.check("cell/c/sweeps/s/claim", body, old).startswith("stale timestamp")
+    ident = CellIdentity.generate()
+    cell_att = ident.attachment("cell/c/status", b"{}", "nonce1")
+    v = auth.CellVerifier(ident.public_b64)
+    assert v.check("cell/c/status", b"{}", cell_att, "nonce1") is None
+    assert v.check("cell/c/status", b"{}", cell_att, "nonce2") == "not signed with the cell's key"
+    assert auth.CellVerifier(CellIdentity.generate().public_b64).check(
+        "cell/c/status", b"{}", cell_att, "nonce1") == "not signed with the cell's key"
