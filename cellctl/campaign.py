@@ -232,6 +232,8 @@ class OperatorSection(_Strict):
     credential_env: str | None = None  # name of an environment variable holding it
     status_period_s: float = Field(default=1.0, ge=0.01, le=3600.0)
     allow_remote: bool = False  # listen on non-loopback endpoints
+    tls_dir: str | None = None  # ca.pem, cell.pem, cell.key for tls/ endpoints (`cellctl certs`)
+    bind_wait_s: float = Field(default=30.0, ge=0, le=3600)  # retry a taken endpoint this long
 
     @model_validator(mode="after")
     def _loopback(self) -> "OperatorSection":
@@ -338,9 +340,14 @@ class Campaign(_Strict):
         if op.credential_file is not None:
             path = self.resolve(op.credential_file)
             try:
-                return path.read_text().strip()
+                mode = path.stat().st_mode & 0o777
+                text = path.read_text().strip()
             except OSError as exc:
                 raise UserError(f"operator.credential_file: cannot read {path}: {exc.strerror}") from None
+            if mode & 0o077:
+                raise UserError(f"operator.credential_file: {path} can be read by other users (mode "
+                                f"{mode:04o}); `chmod 600 {path}` and change the credential")
+            return text
         if op.credential_env is not None:
             val = os.environ.get(op.credential_env)
             if not val:
@@ -445,7 +452,21 @@ def load_campaign(path: str | Path) -> Campaign:
         # a binary file given by mistake, most often a recording in place of the campaign
         kind = "an MDF4 recording" if p.read_bytes()[:3] == b"MDF" else "binary, not UTF-8 text"
         raise UserError(f"{p}: not a campaign TOML file ({kind})") from None
-    return parse_campaign(text, source=p.name, path=str(p.resolve()))
+    camp = parse_campaign(text, source=p.name, path=str(p.resolve()))
+    check_inline_secret(camp, p)
+    return camp
+
+
+def check_inline_secret(camp: Campaign, path: Path) -> None:
+    """Refuse an inline credential in a file other users can read: the secret is exposed
+    already, and a warning would scroll by unseen in an unattended service's log."""
+    if camp.operator.credential is None:
+        return
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise UserError(f"{path.name}: operator.credential is inline in a file other users can read "
+                        f"(mode {mode:04o}); `chmod 600 {path}` (and change the credential), or use "
+                        "operator.credential_file")
 
 
 def demo_campaign_path() -> Path:
