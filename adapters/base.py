@@ -35,7 +35,7 @@ import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, fields
 from enum import Enum
-from typing import Any, Callable, ClassVar, Mapping
+from typing import Any, Callable, ClassVar, Iterable, Mapping
 
 from sweeps import schema
 
@@ -383,11 +383,28 @@ class CellAdapter(ABC):
 
 
 # ---- registry: kind -> "module:Class", imported on first use (python-can's BACKENDS) -------
+#: Entry-point group through which other packages add back ends, as python-can's
+#: ``can.interface``: ``[project.entry-points."cellctl.adapters"] mycell = "pkg.mod:MyAdapter"``.
+ENTRY_POINT_GROUP = "cellctl.adapters"
+
+#: The back ends shipped here (also declared as entry points in pyproject.toml, so an
+#: installation without its metadata, e.g. a source tree on PYTHONPATH, still has them).
 BACKENDS: dict[str, str] = {
     "sim": "adapters.sim:SimAdapter",
     "can": "adapters.can:CanAdapter",
     "zenoh": "adapters.zenoh_adapter:ZenohAdapter",
 }
+
+
+def _entry_point_backends() -> dict[str, str]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def available_adapters() -> tuple[str, ...]:
+    """Every registered back end's name, sorted: shipped, entry points, register_adapter()."""
+    return tuple(sorted({**_entry_point_backends(), **BACKENDS}))
 
 
 def register_adapter(kind: str, target: str | type[CellAdapter]) -> None:
@@ -398,11 +415,47 @@ def register_adapter(kind: str, target: str | type[CellAdapter]) -> None:
 
 
 def adapter_class(kind: str) -> type[CellAdapter]:
+    """The class registered as ``kind`` (imported now); AdapterConfigError names the valid kinds."""
+    target = BACKENDS.get(kind) or _entry_point_backends().get(kind)
+    if target is None:
+        raise AdapterConfigError(f"unknown adapter {kind!r}; choose one of {', '.join(available_adapters())}")
+    module_name, _, class_name = target.partition(":")
     try:
-        module_name, class_name = BACKENDS[kind].split(":")
-    except KeyError:
-        raise AdapterConfigError(f"unknown adapter {kind!r}; choose one of {', '.join(sorted(BACKENDS))}") from None
-    return getattr(importlib.import_module(module_name), class_name)
+        cls = getattr(importlib.import_module(module_name), class_name)
+    except (ImportError, AttributeError) as exc:
+        raise AdapterConfigError(f"adapter {kind!r}: cannot load {target}: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, CellAdapter)):
+        raise AdapterConfigError(f"adapter {kind!r}: {target} is not a CellAdapter")
+    return cls
+
+
+def accepts_option(kind_or_cls: str | type[CellAdapter], name: str) -> bool:
+    """Whether the back end's constructor takes the keyword ``name`` (campaign context such as
+    the engine file or the sweep's starting point goes only to back ends that take it)."""
+    cls = adapter_class(kind_or_cls) if isinstance(kind_or_cls, str) else kind_or_cls
+    params = inspect.signature(cls).parameters
+    return name in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
+
+
+def parse_adapter_options(pairs: Iterable[str]) -> dict[str, Any]:
+    """``["key=value", ...]`` -> options for :func:`make_adapter` (python-can's ``--bus-kwargs``).
+
+    A value is read as a TOML value when it is one (``3``, ``0.5``, ``true``, ``"text"``,
+    ``[1, 2]``), else kept as the plain string (``channel=can0``).
+    """
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise AdapterConfigError(f"adapter option {pair!r}: expected KEY=VALUE with KEY a name")
+        try:
+            out[key] = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key] = text.strip()
+    return out
 
 
 def make_adapter(kind: str, **config: Any) -> CellAdapter:

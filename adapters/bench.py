@@ -17,11 +17,11 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
-from adapters.base import ActuatorCommand, CellAdapter, LinkError, make_adapter
+from adapters.base import ActuatorCommand, AdapterConfigError, CellAdapter, LinkError, make_adapter
 
 
 @dataclass(frozen=True)
@@ -63,28 +63,46 @@ def _zenoh_cell(engine: str | None, timeout_s: float = 60.0) -> Iterator[CellAda
 
 
 @contextlib.contextmanager
-def _open(kind: str, engine: str | None) -> Iterator[CellAdapter]:
-    if kind == "sim":
-        with make_adapter("sim", engine=engine, speed_rpm=3000.0, pace="max") as cell:
-            yield cell
-    elif kind == "can":
-        from adapters.can import CanGateway
-        from adapters.sim import build_simulator
+def _sim_cell(engine: str | None) -> Iterator[CellAdapter]:
+    with make_adapter("sim", engine=engine, speed_rpm=3000.0, pace="max") as cell:
+        yield cell
 
-        _, sim = build_simulator(engine)
-        sim.reset(speed_rpm=3000.0)
-        channel = f"cellctl-bench-{uuid.uuid4().hex}"
-        with CanGateway(sim, interface="virtual", channel=channel) as gw:
-            with make_adapter("can", interface="virtual", channel=channel, pace="max", metadata=gw.metadata()) as cell:
-                yield cell
-    else:
-        with _zenoh_cell(engine) as cell:
+
+@contextlib.contextmanager
+def _loopback_cell(kind: str, engine: str | None, **options) -> Iterator[CellAdapter]:
+    """A back end with the simulated engine behind its own link in this process
+    (:class:`adapters.capabilities.LoopbackSimulation`)."""
+    from adapters.base import adapter_class
+    from adapters.sim import build_simulator, simulator_metadata
+
+    eng, sim = build_simulator(engine)
+    sim.reset(speed_rpm=3000.0)
+    served = adapter_class(kind).serve_simulator(sim, {"pace": "max", **options}, simulator_metadata(sim, eng))
+    if served is None:
+        raise LinkError(f"{kind} with {options} names a real cell; the bench needs a simulated one")
+    opts, stop = served
+    try:
+        with make_adapter(kind, **opts) as cell:
             yield cell
+    finally:
+        stop()
+
+
+#: The bench's cells by name: each runs the simulated engine behind one back end's link.
+BENCH_CELLS: dict[str, Callable[[str | None], contextlib.AbstractContextManager[CellAdapter]]] = {
+    "sim": _sim_cell,
+    "can": lambda engine: _loopback_cell("can", engine, interface="virtual", channel=f"cellctl-bench-{uuid.uuid4().hex}"),
+    "zenoh": _zenoh_cell,
+}
 
 
 def bench_adapter(kind: str, periods: int = 2000, engine: str | None = None) -> BenchRow:
     """Run ``periods`` control periods through adapter ``kind`` and time them."""
-    with _open(kind, engine) as cell:
+    try:
+        open_cell = BENCH_CELLS[kind]
+    except KeyError:
+        raise AdapterConfigError(f"no bench set-up for {kind!r}; choose one of {', '.join(BENCH_CELLS)}") from None
+    with open_cell(engine) as cell:
         m = cell.read()
         th0 = m["throttle_deg"]
         laps = np.empty(periods)

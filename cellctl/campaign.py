@@ -79,9 +79,18 @@ class EngineSection(_Strict):
 
 
 class AdapterSection(_Strict):
-    kind: Literal["sim", "can", "zenoh"] = "sim"
-    pace: str = "max"  # sim only: max | realtime | xN
+    kind: str = "sim"  # a registered back end (adapters.base.available_adapters)
+    pace: str = "max"  # simulated cells: max | realtime | xN
     options: dict[str, Any] = Field(default_factory=dict)  # passed to adapters.make_adapter
+
+    @field_validator("kind")
+    @classmethod
+    def _kind(cls, v: str) -> str:
+        from adapters.base import available_adapters
+
+        if v not in available_adapters():
+            raise ValueError(f"unknown adapter {v!r}; choose one of {', '.join(available_adapters())}")
+        return v
 
     @field_validator("pace")
     @classmethod

@@ -22,10 +22,15 @@ from cellctl.suspenders import Observation
 def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
                  first_speed_rpm: float | None = None):
     """Build and open the campaign's adapter (``adapters.make_adapter``)."""
-    from adapters.base import AdapterError, make_adapter
+    from adapters.base import AdapterError, adapter_class, make_adapter
+    from adapters.capabilities import SimulatedCell
 
     opts = dict(campaign.adapter.options)
-    if kind == "sim":
+    try:
+        simulated = issubclass(adapter_class(kind), SimulatedCell)
+    except AdapterError as exc:
+        raise UserError(f"adapter {kind}: {exc}") from None
+    if simulated:
         engine = campaign.engine_path()
         opts.setdefault("engine", str(engine) if engine else None)
         opts.setdefault("pace", pace)

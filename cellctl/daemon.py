@@ -259,7 +259,7 @@ class Daemon:
     # -- the bridge's hooks ------------------------------------------------------------------
     def _request_for(self, row) -> dict:
         req: dict = {"analysis": dict(self.campaign.analysis.options), "reference": None}
-        if self.adapter_kind == "sim" and self.campaign.analysis.sim_reference:
+        if self._simulated_cell() and self.campaign.analysis.sim_reference:
             d = row.definition
             engine = self.campaign.engine_path()
             req["reference"] = {"engine_file": str(engine) if engine else None,
@@ -267,6 +267,16 @@ class Daemon:
                                 "evc_deg": d["evc_deg"], "dp_th_pa": d["dp_th_pa"],
                                 "p_min_pa": d["p_min_pa"], "p_max_pa": d["p_max_pa"]}
         return req
+
+    def _simulated_cell(self) -> bool:
+        """The campaign's cell is the simulated engine of its engine file (reference curve valid)."""
+        from adapters.base import AdapterError, adapter_class
+        from adapters.capabilities import SimulatedCell
+
+        try:
+            return issubclass(adapter_class(self.adapter_kind), SimulatedCell)
+        except AdapterError:
+            return False
 
     def _on_result(self, row, summary: dict):
         return verdict(summary, self.campaign.quality)
@@ -283,6 +293,7 @@ class Daemon:
     # -- run -------------------------------------------------------------------------------
     def run(self) -> str:
         """Run the campaign to its end; returns completed | aborted | failed."""
+        from adapters.capabilities import Resumable, SimulatedCell
         from adapters.zenoh_session import open_session
 
         if self.journal is None:
@@ -330,12 +341,12 @@ class Daemon:
                 first = self.journal.next_pending()
                 adapter = open_adapter(c, self.adapter_kind, self.pace, self._pace_explicit,
                                        first.speed_rpm if first is not None else None)
-                run_attempt = make_run_attempt(adapter, c, engine if self.adapter_kind == "sim" else None,
+                run_attempt = make_run_attempt(adapter, c, engine if isinstance(adapter, SimulatedCell) else None,
                                                limits, self.publish, engine_file=engine)
                 stale_channels = tuple(limits.stale_channels)
                 probe = make_probe(adapter, 0.1, stale_channels)
                 on_pause = adapter.safe_state
-                on_resume = getattr(adapter, "resume", None)
+                on_resume = adapter.resume if isinstance(adapter, Resumable) else None
                 limit_map = self.plan.limits
             sus = suspenders_for(c, limit_map, sd)
             if stale_channels is not None:

@@ -127,6 +127,23 @@ class CanAdapter(CellAdapter):
         self._counters: dict[str, int] = {}
         self._bus: can.BusABC | None = None
 
+    @classmethod
+    def serve_simulator(cls, simulator: Any, options: Mapping[str, Any],
+                        metadata: Mapping[str, Any]) -> tuple[dict[str, Any], Any] | None:
+        """On python-can's ``virtual`` interface (the default), put ``simulator`` behind the
+        bus as the simulated ECU (:class:`adapters.can.CanGateway`) in this process; a real
+        interface names a real cell: None (capability ``LoopbackSimulation``)."""
+        opts = dict(options)
+        if opts.setdefault("interface", "virtual") != "virtual":
+            return None
+        from adapters.can.gateway import CanGateway
+
+        opts.setdefault("channel", f"cellctl-sim-{id(object()):x}")
+        gateway = CanGateway(simulator, interface="virtual", channel=opts["channel"], dbc=opts.get("dbc"),
+                             control_period_s=float(opts.get("control_period_s", 0.01))).start()
+        opts.setdefault("metadata", dict(metadata))
+        return opts, gateway.stop
+
     # ---- lifecycle -------------------------------------------------------------------------
     def _open(self) -> None:
         self.codec = FrameCodec(self._dbc)

@@ -32,6 +32,18 @@ def _console():
 
 
 # -- run / plan -------------------------------------------------------------------------
+def _is_simulated(kind: str, option: str = "adapter") -> bool:
+    """Whether back end ``kind`` is a simulated cell (its pace is simulated time); valid
+    names come from the adapter registry, an unknown one is the user's mistake."""
+    from adapters.base import AdapterError, adapter_class
+    from adapters.capabilities import SimulatedCell
+
+    try:
+        return issubclass(adapter_class(kind), SimulatedCell)
+    except AdapterError as exc:
+        raise UserError(f"{option}: {exc}") from None
+
+
 @app.command("plan")
 def plan_cmd(campaign: Path = CampaignArg, pace: str = PaceOpt) -> None:
     """Pre-flight: the ordered sweep list, estimated duration and finish time, limit checks."""
@@ -41,7 +53,7 @@ def plan_cmd(campaign: Path = CampaignArg, pace: str = PaceOpt) -> None:
     camp = load_campaign(campaign)
     plan = build_plan(camp)
     try:
-        factor = parse_pace(pace or camp.adapter.pace) if camp.adapter.kind == "sim" else 1.0
+        factor = parse_pace(pace or camp.adapter.pace) if _is_simulated(camp.adapter.kind) else 1.0
     except ValueError as exc:
         raise UserError(f"--pace: {exc}") from None
     print_plan(plan, _console(), pace=factor)
@@ -68,8 +80,8 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
     """
     from cellctl.campaign import load_campaign
 
-    if adapter is not None and adapter not in ("sim", "can", "zenoh"):
-        raise UserError(f"--adapter: {adapter!r} is not one of sim, can, zenoh")
+    if adapter is not None:
+        _is_simulated(adapter, option="--adapter")  # an unknown name: one line listing the valid ones
     camp = load_campaign(campaign)
     if listen:
         _check_listen(listen, allow_remote=camp.operator.allow_remote)

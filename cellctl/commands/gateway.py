@@ -72,14 +72,17 @@ def sim_gateway(
 @bench_app.command("adapters")
 def bench_adapters(
     periods: int = typer.Option(2000, "--periods", help="control periods (10 ms) per adapter"),
-    adapters: str = typer.Option("sim,can,zenoh", "--adapters", help="comma-separated: sim, can, zenoh"),
+    adapters: str = typer.Option("sim,can,zenoh", "--adapters", help="comma-separated back ends that have a "
+                                 "bench set-up (adapters.bench.BENCH_CELLS: sim, can, zenoh, xcp-udp, xcp-can...)"),
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped one)"),
 ) -> None:
     """Control-loop speed of each adapter on the simulated engine (pace max), as a table."""
+    from adapters.bench import BENCH_CELLS
+
     kinds = [k.strip() for k in adapters.split(",") if k.strip()]
-    bad = [k for k in kinds if k not in ("sim", "can", "zenoh")]
+    bad = [k for k in kinds if k not in BENCH_CELLS]
     if bad or not kinds:
-        raise UserError(f"--adapters: choose from sim, can, zenoh (got {adapters!r})")
+        raise UserError(f"--adapters: choose from {', '.join(BENCH_CELLS)} (got {adapters!r})")
     if not 10 <= periods <= 1_000_000:
         raise UserError(f"--periods must be between 10 and 1000000, not {periods}")
     if engine is not None and not engine.is_file():

@@ -39,35 +39,64 @@ def _fault_spec(text: str):
 
 
 def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, speed_rpm: float,
-                  p_im_pa: float, faults: tuple, endpoint: Optional[str], can_channel: Optional[str],
-                  can_interface: str = "virtual"):
-    from adapters.base import make_adapter
+                  p_im_pa: float, faults: tuple, options: dict):
+    """(adapter, closer) for ``--adapter KIND`` with ``--adapter-opt`` options.
 
-    if kind == "sim":
-        return make_adapter("sim", engine=None if engine_path is None else str(engine_path), pace=pace,
-                            seed=seed, speed_rpm=speed_rpm, p_im_pa=p_im_pa, faults=faults), None
+    Which context a back end gets is decided by its capabilities, never by its name: a
+    :class:`~adapters.capabilities.SimulatedCell` runs the engine file itself; a
+    :class:`~adapters.capabilities.LoopbackSimulation` serves the simulated engine behind
+    its own link in this process unless its options name a real cell; any other back
+    end gets the sweep's start point (``reset``) and the engine's metadata (``metadata``),
+    a real cell cannot send, when its constructor takes them.
+    """
+    from adapters.base import accepts_option, adapter_class, make_adapter
+    from adapters.capabilities import LoopbackSimulation, SimulatedCell
+
+    cls = adapter_class(kind)
+    opts = dict(options)
+    engine = None if engine_path is None else str(engine_path)
+    if issubclass(cls, SimulatedCell):
+        for key, value in (("engine", engine), ("pace", pace), ("seed", seed), ("speed_rpm", speed_rpm),
+                           ("p_im_pa", p_im_pa), ("faults", faults)):
+            opts.setdefault(key, value)
+        return make_adapter(kind, **opts), None
     if faults:
-        raise UserError("--fault works with --adapter sim only (inject faults at the gateway otherwise)")
-    if kind == "can" and can_interface != "virtual":
-        # a real bus: the cell is out there; CAN does not carry the engine's geometry, so
-        # the recording's metadata come from the engine file
-        from adapters.sim import build_simulator, simulator_metadata
+        raise UserError(f"--fault works with a simulated cell only (--adapter sim), not {kind!r}: "
+                        "inject faults at the gateway")
+    from adapters.sim import build_simulator, simulator_metadata
 
-        eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
-        md = simulator_metadata(sim, eng)
-        md["producer"] = "can"
-        if can_channel is None:
-            raise UserError(f"--can-interface {can_interface} needs --can-channel (e.g. can0)")
-        return make_adapter("can", interface=can_interface, channel=can_channel, pace="realtime",
-                            metadata=md), None
-    if kind == "can":
-        return open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel)
-    if kind == "zenoh":
-        # the gateway serves its own engine (cellctl sim-gateway --engine): reset it to the
-        # sweep's starting point; --engine here must name the same engine (limits, maps)
-        return make_adapter("zenoh", pace=pace, reset={"speed_rpm": speed_rpm, "p_im_pa": p_im_pa},
-                            **({"endpoint": endpoint} if endpoint else {})), None
-    raise UserError(f"--adapter must be sim, can or zenoh, not {kind!r}")
+    eng, sim = build_simulator(engine, seed)
+    md = simulator_metadata(sim, eng)
+    md["producer"] = kind
+    if issubclass(cls, LoopbackSimulation):
+        sim.reset(speed_rpm=speed_rpm, p_im_pa=p_im_pa)
+        served = cls.serve_simulator(sim, {"pace": pace, **opts}, md)
+        if served is not None:
+            opts, stop = served
+            try:
+                return make_adapter(kind, **opts), stop
+            except BaseException:
+                stop()
+                raise
+    if accepts_option(cls, "reset"):  # a remote simulated cell (zenoh gateway) serving its own engine
+        opts.setdefault("reset", {"speed_rpm": speed_rpm, "p_im_pa": p_im_pa})
+        opts.setdefault("pace", pace)
+    elif accepts_option(cls, "metadata"):  # a real cell: the engine's geometry its link does not carry
+        opts.setdefault("metadata", md)
+    return make_adapter(kind, **opts), None
+
+
+def _legacy_adapter_options(endpoint: Optional[str], can_interface: Optional[str],
+                            can_channel: Optional[str]) -> dict:
+    """The shorthand flags --endpoint, --can-interface, --can-channel as adapter options."""
+    out: dict = {}
+    if endpoint:
+        out["endpoint"] = endpoint
+    if can_interface:
+        out["interface"] = can_interface
+    if can_channel:
+        out["channel"] = can_channel
+    return out
 
 
 def _preflight(sweep, limits) -> None:
@@ -114,21 +143,8 @@ def _load_limits(path: Optional[Path], eng):
 def open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, channel=None):
     """A CAN cell on python-can's in-process ``virtual`` bus, served by the simulated-ECU
     gateway (adapters.can.CanGateway) in this process: the whole CAN path end to end."""
-    from adapters.base import make_adapter
-    from adapters.can import CanGateway
-    from adapters.sim import build_simulator, simulator_metadata
-
-    channel = channel or f"cellctl-sweep-{id(object())}"
-    eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
-    sim.reset(speed_rpm=speed_rpm, p_im_pa=p_im_pa)
-    gateway = CanGateway(sim, interface="virtual", channel=channel).start()
-    try:
-        cell = make_adapter("can", interface="virtual", channel=channel, pace=pace,
-                            metadata=simulator_metadata(sim, eng))
-    except BaseException:
-        gateway.stop()
-        raise
-    return cell, gateway.stop
+    options = {"interface": "virtual", **({"channel": channel} if channel else {})}
+    return _open_adapter("can", engine_path, pace, seed, speed_rpm, p_im_pa, (), options)
 
 
 @app.command("sweep")
@@ -137,7 +153,10 @@ def sweep_command(
     ramp: float = typer.Option(30.0, "--ramp", help="ramp time, s (up and down)"),
     smoothing: float = typer.Option(0.2, "--smoothing", help="smoothing factor f, 0..1 (6.8)"),
     out: Path = typer.Option(Path("recordings"), "--out", help="output directory of the MDF4 file"),
-    adapter: str = typer.Option("sim", "--adapter", help="cell: sim | can | zenoh"),
+    adapter: str = typer.Option("sim", "--adapter", help="cell back end: sim, can, zenoh, xcp or any "
+                                "installed one (an unknown name lists them all)"),
+    adapter_opt: list[str] = typer.Option([], "--adapter-opt", help="back-end option KEY=VALUE, repeatable "
+                                          "(the adapter's constructor keywords, e.g. channel=can0 bitrate=500000)"),
     controller: str = typer.Option("closed", "--controller", help="closed (PID + feed-forward) | open (6.17)-(6.20)"),
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped 1.0 l GTDI)"),
     pace: str = typer.Option("max", "--pace", help="max | realtime | xN (simulated cells)"),
@@ -153,11 +172,13 @@ def sweep_command(
     feedforward: Optional[Path] = typer.Option(None, "--ff", help="feed-forward: a map JSON, or an earlier recording .mf4 to learn it from (default: the engine's steady state)"),
     fault: list[str] = typer.Option([], "--fault", help="sim only: inject KIND[:CHANNEL]@START_S, e.g. wastegate_stuck_closed@30"),
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
-    endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448)"),
-    can_interface: str = typer.Option("virtual", "--can-interface", help="can: python-can interface; virtual "
+    endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448); "
+                                           "shorthand for --adapter-opt endpoint=..."),
+    can_interface: Optional[str] = typer.Option(None, "--can-interface", help="can: python-can interface; virtual "
                                       "(default) runs the simulated ECU on an in-process bus, anything else "
                                       "(socketcan, pcan, vector, kvaser...) talks to a real cell"),
-    can_channel: Optional[str] = typer.Option(None, "--can-channel", help="can: python-can channel (e.g. can0)"),
+    can_channel: Optional[str] = typer.Option(None, "--can-channel", help="can: python-can channel (e.g. can0); "
+                                              "shorthand for --adapter-opt channel=..."),
     json_out: bool = typer.Option(False, "--json", help="print the outcome as JSON instead of the table"),
 ) -> None:
     """Run one smoothed dual-ramp MAP sweep under control, record it to MDF4, print the tracking."""
@@ -173,8 +194,14 @@ def sweep_command(
     console = Console(stderr=True)
     if controller not in ("closed", "open"):
         raise UserError(f"--controller must be open or closed, not {controller!r}")
-    if adapter not in ("sim", "can", "zenoh"):
-        raise UserError(f"--adapter must be sim, can or zenoh, not {adapter!r}")
+    from adapters.base import AdapterError, adapter_class, parse_adapter_options, parse_pace
+
+    try:
+        adapter_class(adapter)
+        options = {**_legacy_adapter_options(endpoint, can_interface, can_channel),
+                   **parse_adapter_options(adapter_opt)}
+    except AdapterError as exc:
+        raise UserError(f"--adapter {adapter}: {exc}") from None
     _positive("speed", speed)
     _positive("ramp", ramp)
     _positive("p-min", p_min_kpa)
@@ -182,8 +209,6 @@ def sweep_command(
         raise UserError(f"--hold must be >= 0, not {hold}")
     if engine is not None and not engine.is_file():
         raise UserError(f"--engine {engine}: no such file")
-    from adapters.base import AdapterError, parse_pace
-
     try:
         parse_pace(pace)
     except AdapterError as exc:
@@ -226,8 +251,7 @@ def sweep_command(
     out_path = out / f"sweep_{speed:.0f}rpm_{ramp:g}s_{controller}_{adapter}_{stamp}.mf4"
 
     try:
-        cell, closer = _open_adapter(adapter, engine, pace, seed, speed, sweep.p_min_pa, faults,
-                                     endpoint, can_channel, can_interface)
+        cell, closer = _open_adapter(adapter, engine, pace, seed, speed, sweep.p_min_pa, faults, options)
     except AdapterError as exc:
         raise UserError(str(exc)) from None
     try:

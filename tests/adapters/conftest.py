@@ -24,11 +24,11 @@ from typing import Any, Callable
 
 import pytest
 
-from adapters.base import CellAdapter, make_adapter
+from adapters.base import CellAdapter, available_adapters, make_adapter
 from simulator import FaultSpec
 from tests.adapters.fake_sim import FakeFault
 
-BACKENDS = ["sim", "can", "zenoh"]
+BACKENDS = list(available_adapters())  # every registered back end: the contract is for all
 REPO_ROOT = Path(__file__).resolve().parents[2]
 INITIAL = dict(speed_rpm=2000.0, p_im_pa=50e3)
 
@@ -200,10 +200,27 @@ def engine_sim():
     return EngineSimulator(load_engine(), seed=1)
 
 
+@pytest.fixture
+def sim_contract_cell(engine_sim) -> Cell:
+    return _sim_cell(engine_sim)
+
+
+@pytest.fixture
+def can_contract_cell(engine_sim) -> Cell:
+    return _can_cell(engine_sim)
+
+
+@pytest.fixture
+def zenoh_contract_cell(zenoh_gateway, zenoh_probe) -> Cell:
+    return _zenoh_cell(zenoh_gateway, zenoh_probe)
+
+
 @pytest.fixture(params=BACKENDS)
 def simulated_cell(request) -> Cell:
-    if request.param == "sim":
-        return _sim_cell(request.getfixturevalue("engine_sim"))
-    if request.param == "can":
-        return _can_cell(request.getfixturevalue("engine_sim"))
-    return _zenoh_cell(request.getfixturevalue("zenoh_gateway"), request.getfixturevalue("zenoh_probe"))
+    """The contract suite's cell for every registered back end: the fixture named
+    ``<kind>_contract_cell`` (a third-party back end ships its own, e.g. in a pytest
+    plugin); a registered back end without one is skipped and says so."""
+    try:
+        return request.getfixturevalue(f"{request.param}_contract_cell")
+    except pytest.FixtureLookupError:
+        pytest.skip(f"back end {request.param!r} provides no {request.param}_contract_cell fixture")
