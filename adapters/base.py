@@ -393,6 +393,7 @@ BACKENDS: dict[str, str] = {
     "sim": "adapters.sim:SimAdapter",
     "can": "adapters.can:CanAdapter",
     "zenoh": "adapters.zenoh_adapter:ZenohAdapter",
+    "xcp": "adapters.xcp:XcpAdapter",
 }
 
 

@@ -111,13 +111,10 @@ class SimulatedEcu:
         self.ram[off:off + obj.size] = d.pack(obj, value)
 
     def _hold_demands_from_engine(self) -> None:
-        """Before any master: demands = what the engine does now (safe throttle/wastegate/speed)."""
+        """Before any master: the demand RAM holds what the engine's actuators do now."""
         sensors = self.sim.sensors()
-        self._set("Cal_speed_demand_rpm", self.safe.idle_speed_rpm)
-        self._set("Cal_throttle_deg", self.safe.idle_throttle_deg)
-        self._set("Cal_wastegate", 1.0)
-        for cam in ("ivo_deg", "evc_deg"):
-            self._set(f"Cal_{cam}", sensors.get(cam, 0.0))
+        for name in d.DEMAND_NAMES:
+            self._set(f"Cal_{name}", sensors.get(name, 0.0))
 
     def _on_write(self, address: int, size: int) -> None:
         """A DOWNLOAD landed (slave lock held): a write covering the counter applies the block."""
