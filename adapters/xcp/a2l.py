@@ -10,6 +10,7 @@ a b: phys = a*raw + b) and RAT_FUNC with the linear subset of its COEFFS (raw = 
 
 from __future__ import annotations
 
+import logging
 import math
 import tempfile
 from pathlib import Path
@@ -17,6 +18,13 @@ from pathlib import Path
 from adapters.base import AdapterConfigError
 from adapters.xcp import definitions as d
 from adapters.xcp.definitions import EcuObject
+
+
+def _quiet(record: logging.LogRecord) -> bool:
+    return record.levelno >= logging.ERROR
+
+
+_QUIET = _quiet  # a filter, kept by the logger when pya2l sets its level again
 
 
 def _q(text: str) -> str:
@@ -32,6 +40,7 @@ def generate(project: str = "cellctl_sim_ecu") -> str:
     out = ["ASAP2_VERSION 1 71", f"/begin PROJECT {project} {_q('cellctl simulated engine ECU')}",
            '  /begin HEADER "" VERSION "1" /end HEADER',
            f"  /begin MODULE SIM_ECU {_q('simulated engine behind XCP (cellctl sim-xcp-ecu)')}",
+           '    /begin A2ML block "IF_DATA" taggedunion if_data { "CELLCTL" struct { uint; }; }; /end A2ML',
            '    /begin MOD_COMMON "" BYTE_ORDER MSB_LAST ALIGNMENT_BYTE 1 ALIGNMENT_WORD 2 '
            'ALIGNMENT_LONG 4 ALIGNMENT_FLOAT32_IEEE 4 /end MOD_COMMON',
            '    /begin MOD_PAR ""',
@@ -88,6 +97,10 @@ def read(path: str | Path, names: set[str] | None = None) -> tuple[dict[str, Ecu
     import pya2l
     from pya2l import model
 
+    for name in ("pya2l.A2LDB", "pya2l.AMLParser", "pya2l.IfDataParser"):
+        logger = logging.getLogger(name)  # pya2l resets their levels to INFO on every parse
+        if _QUIET not in logger.filters:
+            logger.addFilter(_QUIET)
     path = Path(path)
     if not path.is_file():
         raise AdapterConfigError(f"A2L file {path}: no such file")

@@ -55,8 +55,6 @@ def read_a2l_cached(path: Path, names: set[str]) -> tuple[dict[str, EcuObject], 
         raise AdapterConfigError(f"A2L file {path}: {exc.strerror or exc}") from None
     key = (digest, frozenset(names))
     if key not in _A2L_CACHE:
-        for name in ("pya2l", "pya2l.A2LDB", "a2lparser"):
-            logging.getLogger(name).setLevel(logging.ERROR)
         _A2L_CACHE[key] = a2l_io.read(path, names)
     return _A2L_CACHE[key]
 

@@ -67,8 +67,7 @@ def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, 
 
     eng, sim = build_simulator(engine, seed)
     md = simulator_metadata(sim, eng)
-    md["producer"] = kind
-    if issubclass(cls, LoopbackSimulation):
+    if issubclass(cls, LoopbackSimulation):  # the recording is of the simulated engine (ground truth valid)
         sim.reset(speed_rpm=speed_rpm, p_im_pa=p_im_pa)
         served = cls.serve_simulator(sim, {"pace": pace, **opts}, md)
         if served is not None:
@@ -82,7 +81,7 @@ def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, 
         opts.setdefault("reset", {"speed_rpm": speed_rpm, "p_im_pa": p_im_pa})
         opts.setdefault("pace", pace)
     elif accepts_option(cls, "metadata"):  # a real cell: the engine's geometry its link does not carry
-        opts.setdefault("metadata", md)
+        opts.setdefault("metadata", {**md, "producer": kind})
     return make_adapter(kind, **opts), None
 
 

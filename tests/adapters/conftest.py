@@ -99,6 +99,32 @@ def _can_cell(engine_sim) -> Cell:
                 fault=FaultSpec)
 
 
+def _xcp_cell(engine_sim, transport: str = "udp") -> Cell:
+    """The simulated ECU as an XCP slave in this process (loopback UDP or the virtual CAN
+    bus), its A2L generated, and the XcpAdapter on pyxcp talking to it."""
+    from adapters.sim import simulator_metadata
+    from adapters.xcp.adapter import XcpAdapter
+
+    state: dict[str, Any] = {}
+
+    @contextlib.contextmanager
+    def open_(**overrides):
+        sim = RecordingSimulator(engine_sim)
+        sim.reset(**INITIAL)
+        state["sim"] = sim
+        opts, stop = XcpAdapter.serve_simulator(sim, {"pace": "max", "transport": transport},
+                                                simulator_metadata(engine_sim))
+        try:
+            opts.update(overrides)
+            with make_adapter("xcp", **opts) as cell:
+                yield cell
+        finally:
+            stop()
+
+    return Cell("xcp", open_, inject=lambda f: state["sim"].inject(f), last_command=lambda: state["sim"].last_command,
+                fault=FaultSpec)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -213,6 +239,11 @@ def can_contract_cell(engine_sim) -> Cell:
 @pytest.fixture
 def zenoh_contract_cell(zenoh_gateway, zenoh_probe) -> Cell:
     return _zenoh_cell(zenoh_gateway, zenoh_probe)
+
+
+@pytest.fixture
+def xcp_contract_cell(engine_sim) -> Cell:
+    return _xcp_cell(engine_sim, "udp")
 
 
 @pytest.fixture(params=BACKENDS)

@@ -1,4 +1,4 @@
-"""The adapter contract: one suite, run unchanged against every back end (sim, can, zenoh)."""
+"""The adapter contract: one suite, run unchanged against every registered back end with a fixture."""
 
 from __future__ import annotations
 
@@ -151,10 +151,11 @@ def test_unknown_kind_and_unknown_option_are_config_errors():
 def test_the_same_commands_give_the_same_trajectory_through_every_adapter(engine_sim, zenoh_gateway, zenoh_probe):
     """Same engine, seed and command sequence: sim, CAN (quantised by the DBC) and zenoh
     (float64) must record the same trajectory, so their recordings are interchangeable."""
-    from tests.adapters.conftest import _can_cell, _sim_cell, _zenoh_cell
+    from tests.adapters.conftest import _can_cell, _sim_cell, _xcp_cell, _zenoh_cell
 
     traces = {}
-    for cell_factory in (_sim_cell(engine_sim), _can_cell(engine_sim), _zenoh_cell(zenoh_gateway, zenoh_probe)):
+    for cell_factory in (_sim_cell(engine_sim), _can_cell(engine_sim), _zenoh_cell(zenoh_gateway, zenoh_probe),
+                         _xcp_cell(engine_sim, "udp")):
         with cell_factory.open() as cell:
             m = cell.read()
             if m.time_s < 0.5 * cell.control_period_s:
@@ -174,6 +175,12 @@ def test_the_same_commands_give_the_same_trajectory_through_every_adapter(engine
     for a, b in zip(sim, can_):
         assert b[0] == pytest.approx(a[0], abs=1e-3)
         assert b[1] == pytest.approx(a[1], abs=20.0)  # p_im [Pa]: 2 Pa bits + 0.002 deg throttle bits
+        assert b[2] == pytest.approx(a[2], abs=20.0)
+        assert b[3] == pytest.approx(a[3], abs=0.05)
+        assert b[4] == pytest.approx(a[4], abs=1e-4)
+    for a, b in zip(sim, traces["xcp"]):  # float32 measurements, UWORD demands (0.002 deg throttle)
+        assert b[0] == pytest.approx(a[0], abs=1e-9)
+        assert b[1] == pytest.approx(a[1], abs=20.0)
         assert b[2] == pytest.approx(a[2], abs=20.0)
         assert b[3] == pytest.approx(a[3], abs=0.05)
         assert b[4] == pytest.approx(a[4], abs=1e-4)
