@@ -105,11 +105,16 @@ def make_probe(adapter, advance_s: float, channels) -> Callable[[], Observation]
     """One look at the cell, ``advance_s`` of cell time after the last one."""
     n = max(1, int(round(advance_s / adapter.control_period_s)))
 
+    from adapters.base import AdapterError
+
     def probe() -> Observation:
-        for _ in range(n):
-            adapter.wait_next()
-        m = adapter.read()
-        h = adapter.health()
+        try:
+            for _ in range(n):
+                adapter.wait_next()
+            m = adapter.read()
+            h = adapter.health()
+        except AdapterError:  # a back end that reports a lost link by raising (XCP): link down
+            return Observation(float("nan"), {}, {}, False)
         q = {k: getattr(v, "value", str(v)) for k, v in m.quality.items() if k in channels}
         return Observation(m.time_s, dict(m.values), q, bool(h.link_ok))
     return probe

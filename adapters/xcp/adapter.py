@@ -144,9 +144,14 @@ class XcpAdapter(CellAdapter):
         self._cmd: ActuatorCommand | None = None
         self._counter = 0
         self._odt_buf: list[bytes] = []
-        self._stop = threading.Event()
         self._sender: threading.Thread | None = None
-        self._connect()
+        self._establish(self.open_timeout_s)
+        self._pacer.start()
+
+    def _establish(self, timeout_s: float) -> None:
+        """Connect, read the first measurement and the held demands, start DAQ (and the sender)."""
+        self._stop = threading.Event()
+        self._connect(timeout_s)
         try:
             self._first = self._poll_once()
             self._held = self._read_demands()
@@ -157,14 +162,26 @@ class XcpAdapter(CellAdapter):
         except BaseException:
             self._shutdown()
             raise
-        self._pacer.start()
+
+    def _reconnect(self) -> None:
+        """After a lost link: one short try to reach the ECU again (a slave restarted, a bus back)."""
+        reason = self._link_error
+        self._shutdown()
+        try:
+            self._establish(min(self.open_timeout_s, 0.5))
+        except (LinkError, AdapterConfigError) as exc:
+            raise LinkError(f"{reason}; still unreachable ({str(exc).split(':')[0]})") from None
+        with self._cond:
+            self._link_error = None
+            self._sample = None
+            self._counters["reconnects"] = self._counters.get("reconnects", 0) + 1
 
     def _where(self) -> str:
         t = self.cell_file.transport
         return (f"udp/{t.host}:{t.port}" if t.layer == "eth" and t.protocol == "UDP" else
                 f"tcp/{t.host}:{t.port}" if t.layer == "eth" else f"can/{t.interface}:{t.channel}")
 
-    def _connect(self) -> None:
+    def _connect(self, timeout_s: float) -> None:
         from pyxcp.config import create_application_from_config
         from pyxcp.master import Master
 
@@ -191,7 +208,7 @@ class XcpAdapter(CellAdapter):
         except Exception as exc:  # noqa: BLE001 - pyxcp raises anything from a bad transport
             self._master = None
             raise LinkError(f"cannot open XCP transport {self._where()}: {exc}") from None
-        deadline = time.monotonic() + self.open_timeout_s
+        deadline = time.monotonic() + timeout_s
         while True:
             try:
                 self._master.connect()
@@ -200,7 +217,7 @@ class XcpAdapter(CellAdapter):
                 if time.monotonic() >= deadline:
                     self._close_transport()
                     raise LinkError(f"no answer to XCP CONNECT from {self._where()} within "
-                                    f"{self.open_timeout_s:g} s: is the ECU (or cellctl sim-xcp-ecu) running? "
+                                    f"{timeout_s:g} s: is the ECU (or cellctl sim-xcp-ecu) running? "
                                     f"({type(exc).__name__})") from None
         props = self._master.slaveProperties
         self._max_cto, self._max_dto = int(props.maxCto), int(props.maxDto)
@@ -427,15 +444,16 @@ class XcpAdapter(CellAdapter):
             pacer.tick()
 
     def _wait_next(self) -> None:
-        if self._link_error is None:
-            if self.lockstep:
-                self._exchange()
-            else:
-                self._pacer.tick()
-                s = self._sample
-                age = (time.monotonic() - (s.wall if s else self._opened_wall())) * self._pacer.factor
-                if age > self.stale_timeout_s:
-                    self._lost(f"XCP {self._where()}: no DAQ sample for {age:.2f} s of cell time")
+        if self._link_error is not None:
+            self._reconnect()  # raises LinkError while the ECU stays unreachable
+        if self.lockstep:
+            self._exchange()
+        else:
+            self._pacer.tick()
+            s = self._sample
+            age = (time.monotonic() - (s.wall if s else self._opened_wall())) * self._pacer.factor
+            if age > self.stale_timeout_s:
+                self._lost(f"XCP {self._where()}: no DAQ sample for {age:.2f} s of cell time")
         with self._cond:
             self._period += 1
             error = self._link_error

@@ -134,12 +134,9 @@ class SimulatedEcu:
 
     def _take_over(self) -> None:
         """Master gone (silent, or DISCONNECT): the ECU's own safe demands."""
-        sensors = self.sim.sensors()
         self._set("Cal_speed_demand_rpm", self.safe.idle_speed_rpm)
         self._set("Cal_throttle_deg", self.safe.idle_throttle_deg)
-        self._set("Cal_wastegate", 1.0)
-        for cam in ("ivo_deg", "evc_deg"):  # cams held where they are
-            self._set(f"Cal_{cam}", sensors.get(cam, self._value(f"Cal_{cam}")))
+        self._set("Cal_wastegate", 1.0)  # the cams keep their last demand: no cam move while unattended
         self.bypass_active, self.taken_over = False, True
         self._apply_demands()
 
