@@ -2,8 +2,10 @@
 
 Each back end runs the same loop, ``apply -> wait_next -> read``, for ``periods`` control
 periods of 10 ms at pace ``max``: in process (sim), through the virtual CAN bus and the
-simulated-ECU gateway in this process (can), and over loopback zenoh to a
-``cellctl sim-gateway`` subprocess (zenoh). Reported: wall time per period (mean and
+simulated-ECU gateway in this process (can), over loopback zenoh to a
+``cellctl sim-gateway`` subprocess (zenoh), and through pyxcp to the simulated XCP ECU
+in this process on loopback UDP (xcp-udp) or the virtual CAN bus (xcp-can): the figure
+includes the slave's work, which a real ECU does on its own processor. Reported: wall time per period (mean and
 99th percentile) and the speed as a multiple of real time.
 """
 
@@ -93,6 +95,8 @@ BENCH_CELLS: dict[str, Callable[[str | None], contextlib.AbstractContextManager[
     "sim": _sim_cell,
     "can": lambda engine: _loopback_cell("can", engine, interface="virtual", channel=f"cellctl-bench-{uuid.uuid4().hex}"),
     "zenoh": _zenoh_cell,
+    "xcp-udp": lambda engine: _loopback_cell("xcp", engine, transport="udp"),
+    "xcp-can": lambda engine: _loopback_cell("xcp", engine, transport="can"),
 }
 
 
@@ -114,7 +118,7 @@ def bench_adapter(kind: str, periods: int = 2000, engine: str | None = None) -> 
             laps[k] = time.perf_counter() - t0
         counters = cell.health().counters
         errors = sum(int(counters.get(k, 0)) for k in ("unknown", "malformed", "checksum", "out_of_range",
-                                                       "reply_timeouts"))
+                                                       "reply_timeouts", "lost_odts", "daq_gaps"))
         dt = cell.control_period_s
     return BenchRow(kind, periods, 1e3 * laps.mean(), 1e3 * float(np.percentile(laps, 99)),
                     dt / laps.mean(), errors)

@@ -151,6 +151,7 @@ class XcpAdapter(CellAdapter):
     def _establish(self, timeout_s: float) -> None:
         """Connect, read the first measurement and the held demands, start DAQ (and the sender)."""
         self._stop = threading.Event()
+        self._written: dict[str, bytes] = {}  # raw bytes last written per demand
         self._connect(timeout_s)
         try:
             self._first = self._poll_once()
@@ -191,7 +192,10 @@ class XcpAdapter(CellAdapter):
         else:
             layer = {"CAN": {k: v for k, v in (("interface", t.interface), ("channel", t.channel),
                                                ("bitrate", t.bitrate), ("can_id_master", t.can_id_master),
-                                               ("can_id_slave", t.can_id_slave), ("fd", t.fd)) if v is not None}}
+                                               ("can_id_slave", t.can_id_slave), ("fd", t.fd or None))
+                            if v is not None}}
+            if t.interface == "virtual":  # pyxcp warns that a virtual bus has no bit rate: it has none to have
+                logging.getLogger("pyxcp.transport").setLevel(logging.ERROR)
         general = {"disable_error_handling": True, "connect_retries": 0}
         if cf.xcp.seed_n_key_dll:
             general["seed_n_key_dll"] = str(cf.xcp.seed_n_key_dll)
@@ -290,7 +294,8 @@ class XcpAdapter(CellAdapter):
             self._master.download(data[i:i + step])
 
     def _write_block(self, values: Mapping[str, float]) -> int:
-        """Write the demands (physical values) and then the counter; returns the counter written."""
+        """Write the demands (physical values) that changed since the last write, then the
+        counter; returns the counter written. Contiguous objects go in one write."""
         chunks = []
         for ch, obj in self._demands.items():
             v = values.get(ch)
@@ -298,7 +303,10 @@ class XcpAdapter(CellAdapter):
                 continue
             if not obj.lo - 1e-9 <= v <= obj.hi + 1e-9:
                 raise CommandError(f"{ch} = {v} outside the ECU's limits [{obj.lo:g}, {obj.hi:g}] of {obj.name}")
-            chunks.append((obj.address, pack(obj, v, self._byte_order)))
+            raw = pack(obj, v, self._byte_order)
+            if self._written.get(ch) != raw or self._counter_obj is None:
+                chunks.append((obj.address, raw))
+                self._written[ch] = raw
         self._counter = (self._counter + 1) & 0xFFFF
         counter_chunk = None
         if self._counter_obj is not None:
@@ -311,8 +319,12 @@ class XcpAdapter(CellAdapter):
                 runs.append([address, bytearray(data)])
         if counter_chunk is not None:  # the counter goes last: it is what applies the block
             runs.sort(key=lambda r: r[0] <= counter_chunk[0] < r[0] + len(r[1]))
-        for address, data in runs:
-            self._download(address, bytes(data))
+        try:
+            for address, data in runs:
+                self._download(address, bytes(data))
+        except BaseException:
+            self._written.clear()  # what landed is unknown: write everything next time
+            raise
         with self._cond:
             self._counters["writes"] += 1
         return self._counter

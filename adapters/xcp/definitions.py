@@ -26,6 +26,10 @@ from sweeps import schema
 RAM_BASE = 0x0001_0000
 EVENT_NAME = "10ms"  # the event channel the DAQ list runs on (one per control period)
 DEMAND_NAMES = ("speed_demand_rpm", "throttle_deg", "wastegate", "ivo_deg", "evc_deg")
+# In RAM the demands that change every period during a sweep come last, next to the
+# counter: a master that writes only what changed then writes one 6-byte run (one
+# SET_MTA + one DOWNLOAD on CAN).
+_DEMAND_RAM_ORDER = ("speed_demand_rpm", "ivo_deg", "evc_deg", "throttle_deg", "wastegate")
 
 
 @dataclass(frozen=True)
@@ -84,7 +88,7 @@ def _build() -> tuple[tuple[EcuObject, ...], tuple[EcuObject, ...]]:
         addr += 4
     cal = []
     addr = RAM_BASE + 0x400
-    for name in DEMAND_NAMES:
+    for name in _DEMAND_RAM_ORDER:
         ch = schema.CHANNELS[name]
         factor, offset = _DEMAND_SCALING[name]
         cal.append(EcuObject(f"Cal_{name}", addr, "UWORD", ch.unit, f"bypass demand: {ch.description}",

@@ -72,7 +72,7 @@ def sim_gateway(
 @bench_app.command("adapters")
 def bench_adapters(
     periods: int = typer.Option(2000, "--periods", help="control periods (10 ms) per adapter"),
-    adapters: str = typer.Option("sim,can,zenoh", "--adapters", help="comma-separated back ends that have a "
+    adapters: str = typer.Option("sim,can,zenoh,xcp-udp,xcp-can", "--adapters", help="comma-separated back ends that have a "
                                  "bench set-up (adapters.bench.BENCH_CELLS: sim, can, zenoh, xcp-udp, xcp-can...)"),
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped one)"),
 ) -> None:
