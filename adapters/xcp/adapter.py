@@ -152,6 +152,10 @@ class XcpAdapter(CellAdapter):
         """Connect, read the first measurement and the held demands, start DAQ (and the sender)."""
         self._stop = threading.Event()
         self._written: dict[str, bytes] = {}  # raw bytes last written per demand
+        self._last_write_wall = -math.inf
+        # an ECU falls back to its own demands after a silence (the simulated one after 0.2 s):
+        # after a gap of a few periods every demand is written again, changed or not
+        self._rewrite_after_s = max(0.05, 3 * self.control_period_s / min(self._pacer.factor, 1e9))
         self._connect(timeout_s)
         try:
             self._first = self._poll_once()
@@ -296,6 +300,10 @@ class XcpAdapter(CellAdapter):
     def _write_block(self, values: Mapping[str, float]) -> int:
         """Write the demands (physical values) that changed since the last write, then the
         counter; returns the counter written. Contiguous objects go in one write."""
+        now = time.monotonic()
+        if now - self._last_write_wall > self._rewrite_after_s:
+            self._written.clear()  # after a pause the ECU may have taken over: write every demand
+        self._last_write_wall = now
         chunks = []
         for ch, obj in self._demands.items():
             v = values.get(ch)

@@ -227,3 +227,44 @@ def test_xcp_cli_mistakes_are_one_line(args, needle):
     assert res.returncode == 2, res.stdout + res.stderr
     assert "Traceback" not in res.stderr and needle in res.stderr
 
+
+
+def test_after_the_ecu_took_over_the_master_writes_every_demand_again(engine_sim):
+    """The master writes only changed demands; after a pause the ECU has reverted to its
+    own, so an unchanged demand must go out again (it did not: the speed stayed at idle)."""
+    from adapters.sim import simulator_metadata
+    from adapters.xcp.adapter import XcpAdapter
+
+    engine_sim.reset(speed_rpm=2000.0, p_im_pa=50e3)
+    served = {}
+    real_serve = __import__("adapters.xcp.serve", fromlist=["serve_simulated_ecu"]).serve_simulated_ecu
+
+    def spy(*a, **kw):
+        served["ecu"] = real_serve(*a, **kw)
+        return served["ecu"]
+
+    import adapters.xcp.serve as serve_mod
+
+    orig, serve_mod.serve_simulated_ecu = serve_mod.serve_simulated_ecu, spy
+    try:
+        opts, stop = XcpAdapter.serve_simulator(engine_sim, {"pace": "max", "transport": "udp"},
+                                                simulator_metadata(engine_sim))
+    finally:
+        serve_mod.serve_simulated_ecu = orig
+    try:
+        with make_adapter("xcp", **opts) as cell:
+            m0 = cell.read()
+            cmd = ActuatorCommand(2500.0, m0["throttle_deg"] + 3.0, 0.8)
+            for _ in range(5):
+                cell.apply(cmd)
+                cell.wait_next()
+            ecu = served["ecu"].ecu
+            time.sleep(0.5)  # longer than the ECU's bypass timeout
+            assert not ecu.bypass_active and ecu.last_command.speed_demand_rpm == pytest.approx(ecu.safe.idle_speed_rpm)
+            cell.apply(cmd)
+            cell.wait_next()
+            assert ecu.bypass_active
+            assert ecu.last_command.speed_demand_rpm == pytest.approx(2500.0, abs=0.25)
+            assert ecu.last_command.wastegate == pytest.approx(0.8, abs=1e-4)
+    finally:
+        stop()
