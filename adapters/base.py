@@ -394,6 +394,7 @@ BACKENDS: dict[str, str] = {
     "can": "adapters.can:CanAdapter",
     "zenoh": "adapters.zenoh_adapter:ZenohAdapter",
     "xcp": "adapters.xcp:XcpAdapter",
+    "can-dbc": "adapters.can.mapped:DbcCanAdapter",
 }
 
 

@@ -241,6 +241,39 @@ def zenoh_contract_cell(zenoh_gateway, zenoh_probe) -> Cell:
     return _zenoh_cell(zenoh_gateway, zenoh_probe)
 
 
+FOREIGN_MAPPING = Path(__file__).parent / "data" / "foreign_cell_map.toml"
+
+
+def _dbc_cell(engine_sim) -> Cell:
+    """The simulated engine behind a foreign DBC (tests/adapters/data) on the virtual bus."""
+    from adapters.can.mapped import DbcCanAdapter
+    from adapters.sim import simulator_metadata
+
+    state: dict[str, Any] = {}
+
+    @contextlib.contextmanager
+    def open_(**overrides):
+        sim = RecordingSimulator(engine_sim)
+        sim.reset(**INITIAL)
+        state["sim"] = sim
+        opts, stop = DbcCanAdapter.serve_simulator(sim, {"pace": "max", "mapping": str(FOREIGN_MAPPING)},
+                                                   simulator_metadata(engine_sim))
+        try:
+            opts.update(overrides)
+            with make_adapter("can-dbc", **opts) as cell:
+                yield cell
+        finally:
+            stop()
+
+    return Cell("can-dbc", open_, inject=lambda f: state["sim"].inject(f),
+                last_command=lambda: state["sim"].last_command, fault=FaultSpec)
+
+
+@pytest.fixture
+def can_dbc_contract_cell(engine_sim) -> Cell:
+    return _dbc_cell(engine_sim)
+
+
 @pytest.fixture
 def xcp_contract_cell(engine_sim) -> Cell:
     return _xcp_cell(engine_sim, "udp")
@@ -249,9 +282,10 @@ def xcp_contract_cell(engine_sim) -> Cell:
 @pytest.fixture(params=BACKENDS)
 def simulated_cell(request) -> Cell:
     """The contract suite's cell for every registered back end: the fixture named
-    ``<kind>_contract_cell`` (a third-party back end ships its own, e.g. in a pytest
+    ``<kind>_contract_cell`` (``-`` read as ``_``; a third-party back end ships its own, e.g. in a pytest
     plugin); a registered back end without one is skipped and says so."""
     try:
-        return request.getfixturevalue(f"{request.param}_contract_cell")
+        name = f"{request.param.replace('-', '_')}_contract_cell"
+        return request.getfixturevalue(name)
     except pytest.FixtureLookupError:
-        pytest.skip(f"back end {request.param!r} provides no {request.param}_contract_cell fixture")
+        pytest.skip(f"back end {request.param!r} provides no {name} fixture")
