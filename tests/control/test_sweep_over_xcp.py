@@ -1,8 +1,11 @@
 """run_sweep over XCP (pyxcp master, simulated XCP ECU in this process, on loopback UDP
-and on the virtual CAN bus) records what the SimAdapter records, and the analysis gives
-the same observer DRA figures against the simulator's reference."""
+and on the virtual CAN bus) and over CAN with a foreign DBC and its mapping file records
+what the SimAdapter records, and the analysis gives the same observer DRA figures
+against the simulator's reference."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
@@ -32,7 +35,10 @@ def _dra_errors(paths):
     return out
 
 
-def test_xcp_over_udp_and_can_records_what_sim_records(tmp_path):
+FOREIGN_MAPPING = str(Path(__file__).resolve().parents[1] / "adapters" / "data" / "foreign_cell_map.toml")
+
+
+def test_xcp_and_a_foreign_dbc_record_what_sim_records(tmp_path):
     from simulator import load_engine
 
     eng = load_engine()
@@ -41,7 +47,8 @@ def test_xcp_over_udp_and_can_records_what_sim_records(tmp_path):
     limits = LimitConfig.for_engine(eng)
     outcomes = {}
     for name, kind, options in (("sim", "sim", {}), ("udp", "xcp", {"transport": "udp"}),
-                                ("can", "xcp", {"transport": "can"})):
+                                ("can", "xcp", {"transport": "can"}),
+                                ("dbc", "can-dbc", {"mapping": FOREIGN_MAPPING})):
         cell, stop = _open_adapter(kind, None, "max", 0, 3000.0, 30e3, (), options)
         try:
             with cell:
@@ -52,11 +59,11 @@ def test_xcp_over_udp_and_can_records_what_sim_records(tmp_path):
                 stop()
     assert all(o.status == "recorded" for o in outcomes.values()), {k: o.reason for k, o in outcomes.items()}
     a, ma = read_recording(outcomes["sim"].recording_path)
-    for name in ("udp", "can"):
+    for name, adapter in (("udp", "xcp"), ("can", "xcp"), ("dbc", "can-dbc")):
         b, mb = read_recording(outcomes[name].recording_path)
         assert list(a.columns) == list(b.columns) and len(a) == len(b)
-        assert mb["adapter"] == "xcp" and mb["displacement_m3"] == ma["displacement_m3"]
-    errors = _dra_errors([outcomes[n].recording_path for n in ("sim", "udp", "can")])
+        assert mb["adapter"] == adapter and mb["displacement_m3"] == ma["displacement_m3"]
+    errors = _dra_errors([outcomes[n].recording_path for n in ("sim", "udp", "can", "dbc")])
     for e in errors[1:]:
         for method in ("observer", "observer_uie", "maf"):
             for figure in ("rmse_pct", "mae_pct"):
