@@ -152,6 +152,7 @@ class XcpAdapter(CellAdapter):
         """Connect, read the first measurement and the held demands, start DAQ (and the sender)."""
         self._stop = threading.Event()
         self._written: dict[str, bytes] = {}  # raw bytes last written per demand
+        self._lost_odts_seen = self._counters["lost_odts"]
         self._last_write_wall = -math.inf
         # an ECU falls back to its own demands after a silence (the simulated one after 0.2 s):
         # after a gap of a few periods every demand is written again, changed or not
@@ -474,6 +475,12 @@ class XcpAdapter(CellAdapter):
             age = (time.monotonic() - (s.wall if s else self._opened_wall())) * self._pacer.factor
             if age > self.stale_timeout_s:
                 self._lost(f"XCP {self._where()}: no DAQ sample for {age:.2f} s of cell time")
+        with self._cond:
+            lost = self._counters["lost_odts"]
+            if lost > self._lost_odts_seen:  # an ODT went missing: a DAQ overrun, the sample is gone
+                self._link_error = self._link_error or (
+                    f"XCP {self._where()}: DAQ overrun, {lost - self._lost_odts_seen} ODT(s) lost")
+            self._lost_odts_seen = lost
         with self._cond:
             self._period += 1
             error = self._link_error

@@ -82,3 +82,28 @@ def test_mapping_mistakes_are_one_line_config_errors(tmp_path, edit, needle):
 
 
 
+
+
+def test_a_silent_cell_fails_the_next_period(engine_sim):
+    from adapters.base import ActuatorCommand, LinkError, make_adapter
+    from adapters.can.mapped import DbcCanAdapter
+    from adapters.sim import simulator_metadata
+
+    engine_sim.reset(speed_rpm=2000.0, p_im_pa=50e3)
+    opts, stop = DbcCanAdapter.serve_simulator(engine_sim, {"pace": "max", "mapping": str(FOREIGN_MAPPING)},
+                                               simulator_metadata(engine_sim))
+    stopped = False
+    try:
+        with make_adapter("can-dbc", reply_timeout_s=0.2, **opts) as cell:
+            m0 = cell.read()
+            for _ in range(3):
+                cell.apply(ActuatorCommand(2000.0, m0["throttle_deg"], 1.0))
+                cell.wait_next()
+            stop()
+            stopped = True
+            with pytest.raises(LinkError, match="silent"):
+                cell.wait_next()
+            assert not cell.health().link_ok
+    finally:
+        if not stopped:
+            stop()

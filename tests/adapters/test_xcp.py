@@ -112,7 +112,7 @@ def test_the_slave_takes_over_with_its_safe_demands_when_the_master_falls_silent
         ecu.handle(bytes([P.CONNECT, 0]))
         values = {"Cal_speed_demand_rpm": 3000.0, "Cal_throttle_deg": 30.0, "Cal_wastegate": 0.2,
                   "Cal_ivo_deg": 20.0, "Cal_evc_deg": 10.0, "Cal_cmd_counter": 1.0}
-        block = b"".join(d.pack(d.BY_NAME[n], v) for n, v in values.items())
+        block = b"".join(d.pack(o, values[o.name]) for o in d.CHARACTERISTICS)  # in RAM order
         res = ecu.handle(struct.pack("<BBBBI", P.SHORT_DOWNLOAD, len(block), 0, 0, d.CHARACTERISTICS[0].address)
                          + block)
         assert res == bytes([P.PID_ERR, P.ERR_OUT_OF_RANGE])  # 8 + 12 bytes do not fit MAX_CTO 8
@@ -268,3 +268,51 @@ def test_after_the_ecu_took_over_the_master_writes_every_demand_again(engine_sim
             assert ecu.last_command.wastegate == pytest.approx(0.8, abs=1e-4)
     finally:
         stop()
+
+
+def test_a_lost_odt_fails_the_period_it_belongs_to(engine_sim):
+    """DAQ overrun on CAN (an ODT of the sample never arrives): that period raises."""
+    from adapters.sim import simulator_metadata
+    from adapters.xcp.adapter import XcpAdapter
+    import adapters.xcp.serve as serve_mod
+
+    engine_sim.reset(speed_rpm=2000.0, p_im_pa=50e3)
+    served = {}
+    orig = serve_mod.serve_simulated_ecu
+
+    def spy(*a, **kw):
+        served["ecu"] = orig(*a, **kw)
+        return served["ecu"]
+
+    serve_mod.serve_simulated_ecu = spy
+    try:
+        opts, stop = XcpAdapter.serve_simulator(engine_sim, {"pace": "max", "transport": "can"},
+                                                simulator_metadata(engine_sim))
+    finally:
+        serve_mod.serve_simulated_ecu = orig
+    try:
+        opts["cell_config"]["transport"]["timeout_s"] = 0.2
+        with make_adapter("xcp", **opts) as cell:
+            for _ in range(3):
+                cell.wait_next()
+            ecu = served["ecu"].ecu
+            send, dropped = ecu.send, []
+
+            def lossy(packet):
+                if packet[0] == 2 and not dropped:  # the third ODT of the next sample
+                    dropped.append(packet)
+                    return
+                send(packet)
+            ecu.send = lossy
+            with pytest.raises(LinkError, match="DAQ"):
+                cell.wait_next()
+            assert dropped and cell.health().counters["lost_odts"] >= 1
+    finally:
+        stop()
+
+
+def test_the_documented_cell_files_load():
+    for name in ("xcp_eth.toml", "xcp_can.toml"):
+        cf = load_cell_file(REPO_ROOT / "docs" / "cells" / name)
+        assert set(cf.demands) == {"speed_demand_rpm", "throttle_deg", "wastegate", "ivo_deg", "evc_deg"}
+        assert all(n in d.BY_NAME for n in cf.object_names())
