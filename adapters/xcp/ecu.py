@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import math
 import threading
+from functools import partial
 import time
 from typing import Any, Callable
 
 from adapters.base import ActuatorCommand, SafeState, parse_pace
 from adapters.xcp import definitions as d
+from adapters.xcp.seedkey import key_for
 from adapters.xcp.slave import XcpSlave
 
 BYPASS_TIMEOUT_S = 0.2
@@ -42,12 +44,14 @@ class SimulatedEcu:
     pace : ``"max"`` | ``"realtime"`` | ``"x<N>"``.
     bypass_timeout_s : master silence [s wall] after which the ECU takes over.
     safe : the ECU's own safe demands (default: the engine's idle values).
+    key_secret : protect calibration and DAQ by seed and key (:mod:`adapters.xcp.seedkey`).
     """
 
     def __init__(self, simulator: Any, max_cto: int, max_dto: int, send: Callable[[bytes], None] | None = None,
                  control_period_s: float = 0.01, pace: str | float = "max",
                  bypass_timeout_s: float = BYPASS_TIMEOUT_S, safe: SafeState | None = None,
-                 actuators_factory: Callable[[ActuatorCommand], Any] | None = None) -> None:
+                 actuators_factory: Callable[[ActuatorCommand], Any] | None = None,
+                 key_secret: bytes | None = None) -> None:
         if actuators_factory is None:
             from adapters.sim import to_actuators as actuators_factory
         from adapters.sim import engine_idle_values
@@ -67,7 +71,8 @@ class SimulatedEcu:
         self.slave = XcpSlave(d.RAM_BASE, self.ram, [(block_start, block_size)], max_cto, max_dto,
                               ids={0: "cellctl simulated engine ECU (XCP slave)", 1: "cellctl_sim_ecu"},
                               event_name=d.EVENT_NAME, event_cycle_ms=round(1e3 * self.control_period_s),
-                              on_write=self._on_write, on_disconnect=self._take_over)
+                              on_write=self._on_write, on_disconnect=self._take_over,
+                              key_of=None if key_secret is None else partial(key_for, key_secret))
         self.bypass_active = False
         self.taken_over = False  # the ECU runs the engine on its own clock (master silent or gone)
         self.last_command: ActuatorCommand | None = None

@@ -24,7 +24,8 @@ class ServedEcu:
 
 def serve_simulated_ecu(simulator: Any, listen: str, control_period_s: float = 0.01, pace: str | float = "max",
                         bypass_timeout_s: float = BYPASS_TIMEOUT_S, can_id_master: int = DEFAULT_CAN_ID_MASTER,
-                        can_id_slave: int = DEFAULT_CAN_ID_SLAVE, bus: Any = None) -> ServedEcu:
+                        can_id_slave: int = DEFAULT_CAN_ID_SLAVE, bus: Any = None,
+                        key_secret: bytes | None = None) -> ServedEcu:
     """Serve ``simulator`` as an XCP slave and start its clock.
 
     Parameters
@@ -35,6 +36,7 @@ def serve_simulated_ecu(simulator: Any, listen: str, control_period_s: float = 0
     control_period_s, pace, bypass_timeout_s : see :class:`adapters.xcp.ecu.SimulatedEcu`.
     can_id_master, can_id_slave : XCP on CAN identifiers (bit 31: extended).
     bus : an open python-can bus to serve on instead of opening one.
+    key_secret : protect calibration and DAQ by seed and key (:mod:`adapters.xcp.seedkey`).
     """
     from adapters.base import LinkError
 
@@ -43,14 +45,14 @@ def serve_simulated_ecu(simulator: Any, listen: str, control_period_s: float = 0
         if not interface or not channel:
             raise LinkError(f"--listen {listen!r}: expected can/INTERFACE:CHANNEL, e.g. can/virtual:cell0")
         ecu = SimulatedEcu(simulator, servers.CAN_MAX_CTO, servers.CAN_MAX_DTO, control_period_s=control_period_s,
-                           pace=pace, bypass_timeout_s=bypass_timeout_s)
+                           pace=pace, bypass_timeout_s=bypass_timeout_s, key_secret=key_secret)
         server = servers.CanServer(ecu.handle, can_id_master, can_id_slave, interface=interface, channel=channel,
                                    bus=bus)
         endpoint = listen
     else:
         _, host, port = servers.parse_listen(listen)
         ecu = SimulatedEcu(simulator, servers.UDP_MAX_CTO, servers.UDP_MAX_DTO, control_period_s=control_period_s,
-                           pace=pace, bypass_timeout_s=bypass_timeout_s)
+                           pace=pace, bypass_timeout_s=bypass_timeout_s, key_secret=key_secret)
         server = servers.UdpServer(ecu.handle, host, port)
         endpoint = f"udp/{server.address[0]}:{server.address[1]}"
     ecu.send = server.send

@@ -5,7 +5,8 @@ engine-free (:mod:`adapters.xcp.ecu` puts the simulator behind it). Implemented,
 standard's byte layouts, in Intel byte order:
 
 * standard: CONNECT, DISCONNECT, GET_STATUS, SYNCH, GET_COMM_MODE_INFO, GET_ID, SET_MTA,
-  UPLOAD, SHORT_UPLOAD, GET_VERSION;
+  UPLOAD, SHORT_UPLOAD, GET_VERSION, and GET_SEED / UNLOCK when calibration and DAQ are
+  protected (``key_of``);
 * calibration: DOWNLOAD, SHORT_DOWNLOAD;
 * dynamic DAQ: FREE_DAQ, ALLOC_DAQ, ALLOC_ODT, ALLOC_ODT_ENTRY, SET_DAQ_PTR, WRITE_DAQ,
   SET_DAQ_LIST_MODE, GET_DAQ_LIST_MODE, START_STOP_DAQ_LIST, START_STOP_SYNCH,
@@ -19,6 +20,7 @@ ignored (no answer), as the standard asks. DTOs use absolute ODT numbers as PIDs
 
 from __future__ import annotations
 
+import os
 import struct
 import threading
 import time
@@ -62,13 +64,17 @@ class XcpSlave:
     def __init__(self, ram_base: int, ram: bytearray, writable: list[tuple[int, int]], max_cto: int,
                  max_dto: int, ids: dict[int, str], event_name: str = "10ms", event_cycle_ms: int = 10,
                  on_write: Callable[[int, int], None] | None = None,
-                 on_disconnect: Callable[[], None] | None = None) -> None:
+                 on_disconnect: Callable[[], None] | None = None,
+                 key_of: Callable[[int, bytes], bytes] | None = None) -> None:
         self.ram_base, self.ram = ram_base, ram
         self.writable = list(writable)
         self.max_cto, self.max_dto = int(max_cto), int(max_dto)
         self.on_write = on_write or (lambda a, n: None)
         self.on_disconnect = on_disconnect or (lambda: None)
         self.lock = threading.RLock()
+        self.key_of = key_of  # seed and key: (resource bit, seed) -> key; None: nothing protected
+        self.protected = 0
+        self._seed: tuple[int, bytes] | None = None
         self.connected = False
         self.mta = 0
         self.daq: list[DaqList] = []
@@ -94,8 +100,12 @@ class XcpSlave:
             P.START_STOP_SYNCH: self._start_stop_synch, P.CLEAR_DAQ_LIST: self._clear_daq_list,
             P.GET_DAQ_CLOCK: self._get_daq_clock, P.GET_DAQ_PROCESSOR_INFO: self._get_daq_processor_info,
             P.GET_DAQ_RESOLUTION_INFO: self._get_daq_resolution_info, P.GET_DAQ_LIST_INFO: self._get_daq_list_info,
-            P.GET_DAQ_EVENT_INFO: self._get_daq_event_info,
+            P.GET_DAQ_EVENT_INFO: self._get_daq_event_info, P.GET_SEED: self._get_seed, P.UNLOCK: self._unlock,
         }
+        self._needs = {P.DOWNLOAD: P.RES_CAL_PAG, P.SHORT_DOWNLOAD: P.RES_CAL_PAG,
+                       **{c: P.RES_DAQ for c in (P.FREE_DAQ, P.ALLOC_DAQ, P.ALLOC_ODT, P.ALLOC_ODT_ENTRY,
+                                                 P.SET_DAQ_PTR, P.WRITE_DAQ, P.SET_DAQ_LIST_MODE,
+                                                 P.START_STOP_DAQ_LIST, P.START_STOP_SYNCH, P.CLEAR_DAQ_LIST)}}
 
     # ---- entry points ------------------------------------------------------------------------
     def handle(self, cto: bytes) -> bytes | None:
@@ -111,6 +121,8 @@ class XcpSlave:
             handler = self._handlers.get(cto[0])
             if handler is None:
                 return self._err(P.ERR_CMD_UNKNOWN)
+            if self.protected & self._needs.get(cto[0], 0):
+                return self._err(P.ERR_ACCESS_LOCKED)
             try:
                 return handler(cto)
             except _XcpError as exc:
@@ -173,6 +185,8 @@ class XcpSlave:
 
     # ---- standard commands -----------------------------------------------------------------------
     def _connect(self, cto: bytes) -> bytes:
+        if not self.connected:
+            self.protected = (P.RES_CAL_PAG | P.RES_DAQ) if self.key_of is not None else 0
         self.connected = True
         resource = P.RES_CAL_PAG | P.RES_DAQ
         comm_mode_basic = 0x80  # OPTIONAL: GET_COMM_MODE_INFO available; byte granularity, Intel, no block mode
@@ -187,7 +201,30 @@ class XcpSlave:
 
     def _get_status(self, cto: bytes) -> bytes:
         session = 0x40 if self.daq_running else 0x00
-        return struct.pack("<BBBBH", P.PID_RES, session, 0x00, 0x00, 0x0000)
+        return struct.pack("<BBBBH", P.PID_RES, session, self.protected, 0x00, 0x0000)
+
+    def _get_seed(self, cto: bytes) -> bytes:
+        mode, resource = cto[1], cto[2]
+        if mode != 0 or resource not in (P.RES_CAL_PAG, P.RES_DAQ, P.RES_STIM, P.RES_PGM, P.RES_DBG):
+            raise _XcpError(P.ERR_OUT_OF_RANGE)  # a 4-byte seed always fits: no "remaining part"
+        if not self.protected & resource:
+            return bytes([P.PID_RES, 0])  # not protected: length 0, no seed
+        seed = os.urandom(4)
+        self._seed = (resource, seed)
+        return bytes([P.PID_RES, len(seed)]) + seed
+
+    def _unlock(self, cto: bytes) -> bytes:
+        n = cto[1]
+        if self._seed is None or not 1 <= n <= len(cto) - 2:
+            raise _XcpError(P.ERR_SEQUENCE)
+        resource, seed = self._seed
+        self._seed = None
+        if bytes(cto[2:2 + n]) != self.key_of(resource, seed):
+            self._stop_all()
+            self.connected = False  # a wrong key ends the session, as the standard asks
+            return self._err(P.ERR_ACCESS_LOCKED)
+        self.protected &= ~resource
+        return bytes([P.PID_RES, self.protected])
 
     def _synch(self, cto: bytes) -> bytes:
         return bytes([P.PID_ERR, P.ERR_CMD_SYNCH])

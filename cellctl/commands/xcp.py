@@ -27,6 +27,9 @@ def sim_xcp_ecu(
                                          "takes over with its own safe demands"),
     can_id_master: str = typer.Option("0x7E0", "--can-id-master", help="XCP on CAN: command id (0x8... = extended)"),
     can_id_slave: str = typer.Option("0x7E1", "--can-id-slave", help="XCP on CAN: response/DAQ id"),
+    protect: bool = typer.Option(False, "--protect", help="protect calibration and DAQ by seed and key "
+                                 "(secret from $CELLCTL_XCP_SECRET; the master's key function: "
+                                 "adapters.xcp.seedkey:sim_ecu_key)"),
 ) -> None:
     """Serve the simulated engine as an XCP slave until Ctrl-C / SIGTERM (pyxcp's xcp-info talks to it)."""
     import signal
@@ -50,6 +53,13 @@ def sim_xcp_ecu(
         raise UserError(f"--pace: {exc}") from None
     except ValueError:
         raise UserError(f"--can-id-master/--can-id-slave: not integers ({can_id_master!r}, {can_id_slave!r})") from None
+    import os
+
+    from adapters.xcp.seedkey import SECRET_ENV
+
+    secret = os.environ.get(SECRET_ENV, "").encode() if protect else None
+    if protect and not secret:
+        raise UserError(f"--protect needs the secret in ${SECRET_ENV}")
     if a2l_out is not None:
         try:
             a2l.write(a2l_out)
@@ -62,7 +72,7 @@ def sim_xcp_ecu(
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     try:
         served = serve_simulated_ecu(sim, listen, control_period_s=dt, pace=pace, bypass_timeout_s=bypass_timeout,
-                                     can_id_master=ids[0], can_id_slave=ids[1])
+                                     can_id_master=ids[0], can_id_slave=ids[1], key_secret=secret)
     except AdapterError as exc:
         raise UserError(str(exc)) from None
     print(f"cellctl sim-xcp-ecu: XCP slave on {served.endpoint}"

@@ -316,3 +316,46 @@ def test_the_documented_cell_files_load():
         cf = load_cell_file(REPO_ROOT / "docs" / "cells" / name)
         assert set(cf.demands) == {"speed_demand_rpm", "throttle_deg", "wastegate", "ivo_deg", "evc_deg"}
         assert all(n in d.BY_NAME for n in cf.object_names())
+
+
+@pytest.mark.parametrize("secret_for_master, opens", [("s3cret", True), ("wrong", False)])
+def test_seed_and_key_through_pyxcp(engine_sim, tmp_path, monkeypatch, secret_for_master, opens):
+    """A protected ECU refuses DAQ and downloads until unlocked; the cell file's key
+    function (called by pyxcp's cond_unlock) unlocks it, a wrong key is a one-line error."""
+    from adapters.xcp.seedkey import SECRET_ENV
+    from adapters.xcp.serve import serve_simulated_ecu
+
+    engine_sim.reset(speed_rpm=2000.0, p_im_pa=50e3)
+    served = serve_simulated_ecu(engine_sim, "udp/127.0.0.1:0", key_secret=b"s3cret")
+    try:
+        path = a2l.write(tmp_path / "ecu.a2l")
+        cfg = simulated_ecu_cell(path, served.endpoint)
+        cfg["xcp"]["seed_n_key"] = "adapters.xcp.seedkey:sim_ecu_key"
+        monkeypatch.setenv(SECRET_ENV, secret_for_master)
+        cell = make_adapter("xcp", cell_config=cfg, pace="max")
+        if not opens:
+            with pytest.raises(LinkError, match="cannot unlock"):
+                cell.open()
+            return
+        with cell:
+            cell.wait_next()
+            assert cell.health().link_ok and served.ecu.slave.protected == 0
+    finally:
+        served.stop()
+
+
+def test_a_protected_ecu_refuses_downloads_until_unlocked(engine_sim):
+    from adapters.xcp.seedkey import key_for
+
+    ecu, _ = _ecu(engine_sim, key_secret=b"k")
+    ecu.handle(bytes([P.CONNECT, 0]))
+    assert ecu.handle(bytes([P.GET_STATUS]))[2] == P.RES_CAL_PAG | P.RES_DAQ
+    assert ecu.handle(struct.pack("<BBH", P.ALLOC_DAQ, 0, 1)) == bytes([P.PID_ERR, P.ERR_ACCESS_LOCKED])
+    res = ecu.handle(bytes([P.GET_SEED, 0, P.RES_DAQ]))
+    seed = res[2:2 + res[1]]
+    key = key_for(b"k", P.RES_DAQ, seed)
+    assert ecu.handle(bytes([P.UNLOCK, len(key)]) + key) == bytes([P.PID_RES, P.RES_CAL_PAG])
+    assert ecu.handle(struct.pack("<BBH", P.ALLOC_DAQ, 0, 1)) == bytes([P.PID_RES])
+    res = ecu.handle(bytes([P.GET_SEED, 0, P.RES_CAL_PAG]))
+    assert ecu.handle(bytes([P.UNLOCK, 4, 0, 0, 0, 0])) == bytes([P.PID_ERR, P.ERR_ACCESS_LOCKED])
+    assert ecu.handle(bytes([P.GET_STATUS])) is None  # a wrong key ended the session
