@@ -17,8 +17,10 @@ Timing, chosen by ``pace`` as for the CAN adapter:
 * ``"realtime"`` / ``"x<N>"``: a sender thread writes the demands every period (a real
   ECU's bypass expects them at a steady rate); ``wait_next()`` sleeps to the deadline.
 
-Safety: an XCP command left unanswered for the cell file's ``timeout_s`` (the slave
-killed, the bus silent), or no DAQ sample for ``stale_timeout_s``, marks the link lost;
+Safety: a demand write left unanswered for the cell file's ``timeout_s`` is followed by
+SYNCH and the same write once more (the standard's error handling); a second timeout
+(the slave killed, the bus silent), or no DAQ sample for ``stale_timeout_s``, marks the
+link lost;
 the next ``wait_next()`` raises :class:`~adapters.base.LinkError` with the reason, so a
 sweep fails in that control period and goes to its safe state. The ECU itself falls
 back to its own safe demands when the master falls silent (the simulated ECU after
@@ -338,6 +340,21 @@ class XcpAdapter(CellAdapter):
             self._counters["writes"] += 1
         return self._counter
 
+    def _write_reliably(self, values: Mapping[str, float]) -> int:
+        """``_write_block`` with the standard's answer to a timeout: SYNCH, then the same
+        block once more (same counter: an ECU applies a counter value once). A second
+        timeout, or none to SYNCH, raises: the link is lost."""
+        try:
+            return self._write_block(values)
+        except CommandError:
+            raise
+        except Exception:  # noqa: BLE001 - pyxcp's timeout or transport error
+            with self._cond:
+                self._counters["reply_timeouts"] += 1
+            self._master.synch()
+            self._counter = (self._counter - 1) & 0xFFFF
+            return self._write_block(values)
+
     # ---- DAQ -------------------------------------------------------------------------------------
     def _setup_daq(self) -> None:
         m, cf = self._master, self.cell_file
@@ -428,7 +445,7 @@ class XcpAdapter(CellAdapter):
         """Lock-step: write the demands, wait for the DAQ sample echoing their counter."""
         seq0 = self._sample.seq if self._sample is not None else 0
         try:
-            counter = self._write_block(self._current_demands())
+            counter = self._write_reliably(self._current_demands())
         except CommandError:
             raise
         except Exception as exc:  # noqa: BLE001 - a pyxcp timeout or transport error
@@ -454,7 +471,7 @@ class XcpAdapter(CellAdapter):
         pacer = Pacer(self._pacer.factor, self.control_period_s)
         while not self._stop.is_set() and self._link_error is None:
             try:
-                self._write_block(self._current_demands())
+                self._write_reliably(self._current_demands())
             except CommandError:
                 pass
             except Exception as exc:  # noqa: BLE001

@@ -75,6 +75,7 @@ class SimulatedEcu:
                               key_of=None if key_secret is None else partial(key_for, key_secret))
         self.bypass_active = False
         self.taken_over = False  # the ECU runs the engine on its own clock (master silent or gone)
+        self._applied_counter: int | None = None
         self.last_command: ActuatorCommand | None = None
         self.steps = 0
         self._last_demand_wall = time.monotonic()
@@ -127,6 +128,10 @@ class SimulatedEcu:
         if not (address <= c.address and c.address + c.size <= address + size):
             return
         self._last_demand_wall = time.monotonic()
+        counter = int(self._value("Cal_cmd_counter"))
+        if counter == self._applied_counter and self.bypass_active:
+            return  # a repeated block (the master's retry after a lost answer): applied once
+        self._applied_counter = counter
         self.bypass_active, self.taken_over = True, False
         self._apply_demands()
         if math.isinf(self.pace):
@@ -143,6 +148,7 @@ class SimulatedEcu:
         self._set("Cal_throttle_deg", self.safe.idle_throttle_deg)
         self._set("Cal_wastegate", 1.0)  # the cams keep their last demand: no cam move while unattended
         self.bypass_active, self.taken_over = False, True
+        self._applied_counter = None
         self._apply_demands()
 
     def _step(self) -> None:

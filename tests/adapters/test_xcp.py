@@ -359,3 +359,29 @@ def test_a_protected_ecu_refuses_downloads_until_unlocked(engine_sim):
     res = ecu.handle(bytes([P.GET_SEED, 0, P.RES_CAL_PAG]))
     assert ecu.handle(bytes([P.UNLOCK, 4, 0, 0, 0, 0])) == bytes([P.PID_ERR, P.ERR_ACCESS_LOCKED])
     assert ecu.handle(bytes([P.GET_STATUS])) is None  # a wrong key ended the session
+
+
+@pytest.mark.parametrize("cell", ["xcp-udp", "xcp-can"])
+def test_bench_runs_the_xcp_control_loop_without_frame_errors(cell):
+    from adapters.bench import bench_adapter
+
+    row = bench_adapter(cell, periods=20)
+    assert row.adapter == cell and row.periods == 20 and row.frame_errors == 0
+    assert row.mean_ms > 0 and row.x_realtime == pytest.approx(10.0 / row.mean_ms)
+
+
+def test_a_repeated_demand_block_is_applied_once(engine_sim):
+    """The master repeats a block whose answer was lost (same counter): one engine step."""
+    ecu, sent = _ecu(engine_sim, max_cto=255, max_dto=1400)
+    ecu.handle(bytes([P.CONNECT, 0]))
+    values = {o.name: ecu._value(o.name) for o in d.CHARACTERISTICS}
+    values["Cal_cmd_counter"] = 7.0
+    block = b"".join(d.pack(o, values[o.name]) for o in d.CHARACTERISTICS)
+    request = struct.pack("<BBBBI", P.SHORT_DOWNLOAD, len(block), 0, 0, d.CHARACTERISTICS[0].address) + block
+    for _ in range(2):
+        assert ecu.handle(request) == bytes([P.PID_RES])
+    assert ecu.steps == 1
+    values["Cal_cmd_counter"] = 8.0
+    block = b"".join(d.pack(o, values[o.name]) for o in d.CHARACTERISTICS)
+    ecu.handle(struct.pack("<BBBBI", P.SHORT_DOWNLOAD, len(block), 0, 0, d.CHARACTERISTICS[0].address) + block)
+    assert ecu.steps == 2

@@ -32,7 +32,7 @@ def _udp_port() -> int:
 def _cell_file(path: Path, a2l: Path, port: int) -> Path:
     from adapters.xcp.cellfile import simulated_ecu_cell
 
-    cfg = simulated_ecu_cell(a2l, f"udp/127.0.0.1:{port}", timeout_s=0.3)
+    cfg = simulated_ecu_cell(a2l, f"udp/127.0.0.1:{port}")
     lines = []
     for section, table in cfg.items():
         lines.append(f"[{section}]")
@@ -75,7 +75,8 @@ def test_a_campaign_on_xcp_survives_the_ecu_being_killed_mid_sweep(tmp_path, fre
         stop_process(ecu.proc)
     j = Journal.open(sd, readonly=True)
     sweeps = j.sweeps()
-    assert [s.status for s in sweeps] == ["analysed"] * 2
+    history = [(s.sweep_id, a.outcome, a.reason) for s in sweeps for a in j.attempts(s.sweep_id)]
+    assert [s.status for s in sweeps] == ["analysed"] * 2, history
     first = j.attempts(sweeps[0].sweep_id)
     discarded = [a for a in first if a.outcome == "discarded"]
     assert len(discarded) == 1 and "XCP" in discarded[0].reason, [(a.outcome, a.reason) for a in first]
