@@ -22,10 +22,15 @@ from cellctl.suspenders import Observation
 def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
                  first_speed_rpm: float | None = None):
     """Build and open the campaign's adapter (``adapters.make_adapter``)."""
-    from adapters.base import AdapterError, make_adapter
+    from adapters.base import AdapterError, adapter_class, make_adapter
+    from adapters.capabilities import SimulatedCell
 
     opts = dict(campaign.adapter.options)
-    if kind == "sim":
+    try:
+        simulated = issubclass(adapter_class(kind), SimulatedCell)
+    except AdapterError as exc:
+        raise UserError(f"adapter {kind}: {exc}") from None
+    if simulated:
         engine = campaign.engine_path()
         opts.setdefault("engine", str(engine) if engine else None)
         opts.setdefault("profile", campaign.engine.profile)
@@ -116,11 +121,16 @@ def make_probe(adapter, advance_s: float, channels) -> Callable[[], Observation]
     """One look at the cell, ``advance_s`` of cell time after the last one."""
     n = max(1, int(round(advance_s / adapter.control_period_s)))
 
+    from adapters.base import AdapterError
+
     def probe() -> Observation:
-        for _ in range(n):
-            adapter.wait_next()
-        m = adapter.read()
-        h = adapter.health()
+        try:
+            for _ in range(n):
+                adapter.wait_next()
+            m = adapter.read()
+            h = adapter.health()
+        except AdapterError:  # a back end that reports a lost link by raising (XCP): link down
+            return Observation(float("nan"), {}, {}, False)
         q = {k: getattr(v, "value", str(v)) for k, v in m.quality.items() if k in channels}
         return Observation(m.time_s, dict(m.values), q, bool(h.link_ok))
     return probe
