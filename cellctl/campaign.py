@@ -65,7 +65,7 @@ class CamPoint(_Strict):
     def _from_pair(cls, v: Any) -> Any:
         if isinstance(v, (list, tuple)):
             if len(v) != 2:
-                raise ValueError(f"a cam point is [IVO, EVC], got {list(v)}")
+                raise ValueError(f"a cam point is [IVO, EVC], got {_short(repr(list(v)))}")
             return {"ivo_deg": v[0], "evc_deg": v[1]}
         return v
 

@@ -110,6 +110,10 @@ def _convert(value, what: str, default_unit: str):
         return [_convert(v, f"{what}[{i}]", default_unit) for i, v in enumerate(value)]
     if value is None or isinstance(value, bool):
         return value
+    if isinstance(value, str) and not any(c.isalpha() for c in value):
+        # in a file a number is written as a number; text must say its unit ("1.5bar")
+        raise UserError(f"{what}: {value!r} is text without a unit: write the number {value.strip()} "
+                        f"({default_unit}) or give the unit, e.g. \"{value.strip()}{default_unit}\"")
     return parse_pressure_pa(value, what, default_unit)
 
 

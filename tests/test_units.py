@@ -37,8 +37,8 @@ def test_campaign_kpa_keys_and_old_pa_keys_mean_the_same():
     for c in (new, old):
         assert (c.sweeps.p_min_pa, c.sweeps.p_max_pa, c.sweeps.dp_th_pa) == (40e3, 160e3, 10e3)
         assert c.limits.p_im_max_pa == 230e3
-    # the shipped demo campaign is written in kPa
-    assert load_campaign(demo_campaign_path()).sweeps.p_max_pa == 160e3
+    # the shipped demo campaign is written in kPa (its p_max follows the full-load curve)
+    assert load_campaign(demo_campaign_path()).sweeps.p_min_pa == 30e3
 
 
 def test_campaign_pressure_mistakes_are_one_line():

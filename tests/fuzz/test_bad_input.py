@@ -162,7 +162,7 @@ def test_an_all_nan_steady_table_is_refused_not_printed(monkeypatch, capsys):
 
     monkeypatch.setattr(simulator, "steady_curve", nothing_settles)
     with pytest.raises(SystemExit) as exc:
-        main(["sim", "steady", "--p-im", "0.4:1.0:0.2"])
+        main(["sim", "steady", "--p-im", "40:100:20"])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "no steady state found" in err and "Traceback" not in err
 

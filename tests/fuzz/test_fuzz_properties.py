@@ -114,6 +114,7 @@ def test_campaign_file_is_refused_in_one_line_or_planned_finite(engine, path, va
     try:
         camp = parse_campaign(text, "fuzz.toml")
         plan = build_plan(camp, engine)
+        plan.check()  # what `cellctl plan` / `run` do with a failed pre-flight: one line
     except UserError as exc:
         one_line(exc)
         return

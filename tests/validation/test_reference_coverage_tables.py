@@ -15,16 +15,16 @@ def _study(coverage):
     rows = [{"speed_rpm": 2000.0, "ramp_s": 30.0, "smoothing": 0.2, "method": m, "ramp": r,
              "rmse_pct": 0.3, "mae_pct": 0.6, "ramp_down_s": None, "kind": "grid",
              "reference_coverage": coverage}
-            for m in ("actual", "observer", "observer_uie", "maf") for r in ("up", "down", "dra")]
+            for m in ("actual", "observer", "observer_tlc", "observer_uie", "maf") for r in ("up", "down", "dra")]
     return {"engine": "i6_3l0", "config": {"smoothings": [0.2]}, "rows": rows, "cases": [],
             "recommended": [], "wall_s": 1.0, "workers": 1}
 
 
 def test_partial_reference_fails_in_both_tables_and_the_recommendation():
     full, partial = _study(1.0), _study(19 / 37)
-    assert "| pass | 100 % |" in markdown_report(full)
+    assert "| pass | pass | 100 % |" in markdown_report(full)  # observer, observer + TLC, coverage
     md = markdown_report(partial)
-    assert "fail (partial reference) | 51 % |" in md and "| pass |" not in md
+    assert "fail (partial reference) | fail (partial reference) | 51 % |" in md and "| pass |" not in md
     buf = io.StringIO()
     print_report(partial, console=Console(file=buf, width=200))
     text = buf.getvalue()
