@@ -20,13 +20,13 @@ pytestmark = pytest.mark.slow
 
 def _dra_errors(paths):
     """``cellctl analyze``'s errors of each recording against one simulator reference."""
-    from cellctl.sim_reference import simulator_reference, simulator_sensor_config
+    from cellctl.sim_reference import simulator_reference
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
 
     out, ref = [], None
     for path in paths:
         df, meta = read_recording(path)
-        result = analyze_sweep(df, simulator_sensor_config(AnalysisConfig(), None))
+        result = analyze_sweep(df, AnalysisConfig())  # the same analysis for every back end
         if ref is None:
             ref, note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg, result.evc_deg,
                                             result.p_im_pa, None)
