@@ -16,8 +16,11 @@ import pytest
 @pytest.mark.skipif(sys.platform == "win32", reason="process groups")
 def test_ctrl_c_stops_validate_with_a_resume_hint(tmp_path):
     out = tmp_path / "val"
-    # long cases (a 480 s ramp alone takes ~45 s of wall time here), two workers
-    cmd = [sys.executable, "-m", "cellctl.cli", "validate", "--speeds", "2000", "--ramps", "3,480",
+    # one short case and one long one on two workers: the 1200 s ramp takes ~40 s of wall
+    # time on a quiet machine, far longer than the short case even when the machine is
+    # loaded, so the interrupt always lands while it runs (with 480 s a loaded machine
+    # could finish both before the signal)
+    cmd = [sys.executable, "-m", "cellctl.cli", "validate", "--speeds", "2000", "--ramps", "3,1200",
            "--no-extras", "--extend-max", "0", "--workers", "2", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
