@@ -28,6 +28,7 @@ from adapters.base import ActuatorCommand
 from adapters.can import layout
 from adapters.can.adapter import open_bus
 from adapters.can.codec import FRAME_ERRORS, CounterCheck, DecodedFrame, FrameCodec
+from adapters.service_thread import ServiceThread
 
 _STATE_CODE = {v: k for k, v in layout.STATES.items()}
 
@@ -58,8 +59,8 @@ class CanGateway:
         self._given_bus = bus
         self._frames = layout.MEASUREMENT_FRAMES + (layout.TRUTH_FRAMES if truth else ())
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._service = ServiceThread("cellctl-can-gateway")
+        self._stop = self._service.stopping
         self._bus: can.BusABC | None = None
         self._tx_counter: dict[str, int] = {}
         self._check = CounterCheck()
@@ -72,16 +73,11 @@ class CanGateway:
     # ---- lifecycle -----------------------------------------------------------------------------
     def start(self) -> "CanGateway":
         self._bus = self._given_bus or open_bus(*self._bus_config)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name="cellctl-can-gateway", daemon=True)
-        self._thread.start()
+        self._service.start_thread(self._serve)
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        self._service.stop_thread()
         if self._given_bus is None and self._bus is not None:
             self._bus.shutdown()
         self._bus = None

@@ -35,6 +35,7 @@ from adapters.can.adapter import open_bus
 from adapters.can.mapping import CanMapping, load_mapping
 from adapters.pacing import Pacer
 from sweeps import schema
+from adapters.service_thread import ServiceThread
 
 ERRORS = ("unknown", "malformed", "checksum", "counter_repeat")
 
@@ -337,20 +338,17 @@ class DbcCanGateway:
         self._ids = {mapping.db.get_message_by_name(m).frame_id for m, _ in self._meas_frames}
         self._demands: dict[str, float] = {}
         self._tx: dict = {}
-        self._stop = threading.Event()
-        self._thread = None
+        self._service = ServiceThread("cellctl-can-dbc-gateway")
+        self._stop = self._service.stopping
         self.last_command: ActuatorCommand | None = None
         self.counters = {"steps": 0, "rx_frames": 0, "errors": 0}
 
     def start(self) -> "DbcCanGateway":
-        self._thread = threading.Thread(target=self._serve, name="cellctl-can-dbc-gateway", daemon=True)
-        self._thread.start()
+        self._service.start_thread(self._serve)
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._service.stop_thread()
         if self._own_bus:
             self._bus.shutdown()
 

@@ -19,7 +19,6 @@ takes over again.
 from __future__ import annotations
 
 import math
-import threading
 from functools import partial
 import time
 from typing import Any, Callable
@@ -28,6 +27,7 @@ from adapters.base import ActuatorCommand, SafeState, parse_pace
 from adapters.xcp import definitions as d
 from adapters.xcp.seedkey import key_for
 from adapters.xcp.slave import XcpSlave
+from adapters.service_thread import ServiceThread
 
 BYPASS_TIMEOUT_S = 0.2
 
@@ -79,23 +79,18 @@ class SimulatedEcu:
         self.last_command: ActuatorCommand | None = None
         self.steps = 0
         self._last_demand_wall = time.monotonic()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._service = ServiceThread("cellctl-xcp-ecu")
+        self._stop = self._service.stopping
         self._hold_demands_from_engine()
         self._publish()
 
     # ---- lifecycle ------------------------------------------------------------------------------
     def start(self) -> "SimulatedEcu":
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._clock, name="cellctl-xcp-ecu", daemon=True)
-        self._thread.start()
+        self._service.start_thread(self._clock)
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        self._service.stop_thread()
 
     def handle(self, cto: bytes) -> bytes | None:
         """One command from the master (the server calls this)."""

@@ -15,6 +15,7 @@ import threading
 from typing import Any, Callable
 
 from adapters.base import LinkError
+from adapters.service_thread import ServiceThread
 
 _ETH_HEADER = struct.Struct("<HH")
 CAN_EXTENDED_FLAG = 0x8000_0000
@@ -47,19 +48,16 @@ class UdpServer:
         self._peer: Any = None
         self._ctr = 0
         self._tx_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._service = ServiceThread("cellctl-xcp-udp")
+        self._stop = self._service.stopping
         self.counters = {"rx_packets": 0, "tx_packets": 0, "malformed": 0}
 
     def start(self) -> "UdpServer":
-        self._thread = threading.Thread(target=self._serve, name="cellctl-xcp-udp", daemon=True)
-        self._thread.start()
+        self._service.start_thread(self._serve)
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._service.stop_thread()
         self._sock.close()
 
     def send(self, packet: bytes) -> None:
@@ -118,20 +116,17 @@ class CanServer:
             except (can.CanError, OSError, ValueError, ImportError) as exc:
                 raise LinkError(f"cannot open CAN bus {interface}:{channel}: {exc}") from None
         self._bus = bus
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._service = ServiceThread("cellctl-xcp-can")
+        self._stop = self._service.stopping
         self._tx_lock = threading.Lock()
         self.counters = {"rx_packets": 0, "tx_packets": 0, "tx_errors": 0}
 
     def start(self) -> "CanServer":
-        self._thread = threading.Thread(target=self._serve, name="cellctl-xcp-can", daemon=True)
-        self._thread.start()
+        self._service.start_thread(self._serve)
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._service.stop_thread()
         if self._given_bus is None:
             self._bus.shutdown()
 

@@ -101,3 +101,24 @@ def test_cli_adapter_mistakes_are_one_line(args, needle):
     res = subprocess.run([sys.executable, "-m", "cellctl.cli", *args], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2, res.stderr
     assert "Traceback" not in res.stderr and needle in res.stderr
+
+
+def test_a_service_thread_stops_before_start_twice_and_after_start():
+    import threading
+
+    from adapters.service_thread import ServiceThread
+
+    svc = ServiceThread("t")
+    svc.stop_thread()  # before start: nothing to join
+    ran = threading.Event()
+
+    def loop():
+        ran.set()
+        svc.stopping.wait(5.0)
+
+    svc.start_thread(loop)
+    svc.start_thread(loop)  # running: a second start does nothing
+    assert ran.wait(2.0) and svc.running
+    svc.stop_thread()
+    svc.stop_thread()
+    assert not svc.running
