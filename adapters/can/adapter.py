@@ -42,6 +42,7 @@ from adapters.can import layout
 from adapters.can.codec import FRAME_ERRORS, CounterCheck, DecodedFrame, FrameCodec
 from adapters.pacing import Pacer
 from sweeps import schema
+from adapters.service_thread import ServiceThread
 
 _MODE_CODE = {v: k for k, v in layout.MODES.items()}
 _MEASURED = {s.name for f in layout.MEASUREMENT_FRAMES + layout.TRUTH_FRAMES for s in f.signals}
@@ -171,15 +172,14 @@ class CanAdapter(CellAdapter):
         self._safe_frames_sent = 0
         self._bus = self._given_bus or open_bus(*self._bus_config)
         self._notifier = can.Notifier(self._bus, [_Listener(self)], timeout=0.05)
-        self._stop = threading.Event()
-        self._sender: threading.Thread | None = None
+        self._sender = ServiceThread("cellctl-can-tx", join_timeout_s=1.0)
+        self._stop = self._sender.stopping
         try:
             if self.lockstep:
                 if not self._first_exchange(self.open_timeout_s):
                     raise LinkError(self._no_reply_text(self.open_timeout_s))
             else:
-                self._sender = threading.Thread(target=self._send_loop, name="cellctl-can-tx", daemon=True)
-                self._sender.start()
+                self._sender.start_thread(self._send_loop)
                 self._wait_for_complete_set(self.open_timeout_s)
         except BaseException:
             self._shutdown()
@@ -213,10 +213,7 @@ class CanAdapter(CellAdapter):
             self._shutdown()
 
     def _shutdown(self) -> None:
-        self._stop.set()
-        if self._sender is not None:
-            self._sender.join(timeout=1.0)
-            self._sender = None
+        self._sender.stop_thread()
         self._notifier.stop(timeout=0.5)
         if self._given_bus is None and self._bus is not None:
             self._bus.shutdown()

@@ -109,15 +109,14 @@ class DbcCanAdapter(CellAdapter):
         self._period = 0
         self._cmd: ActuatorCommand | None = None
         self._link_error: str | None = None
-        self._stop = threading.Event()
-        self._sender = None
+        self._sender = ServiceThread("cellctl-can-dbc-tx", join_timeout_s=1.0)
+        self._stop = self._sender.stopping
         self._start_bus()
         try:
             if self.lockstep:
                 self._request_first()
             else:
-                self._sender = threading.Thread(target=self._send_loop, name="cellctl-can-dbc-tx", daemon=True)
-                self._sender.start()
+                self._sender.start_thread(self._send_loop)
                 self._wait_complete(self.open_timeout_s)
         except BaseException:
             self._shutdown()
@@ -157,10 +156,7 @@ class DbcCanAdapter(CellAdapter):
         self._shutdown()
 
     def _shutdown(self) -> None:
-        self._stop.set()
-        if self._sender is not None:
-            self._sender.join(timeout=1.0)
-            self._sender = None
+        self._sender.stop_thread()
         if self._bus is not None:
             self._notifier.stop(timeout=0.5)
             self._bus.shutdown()

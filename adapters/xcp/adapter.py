@@ -45,6 +45,7 @@ from adapters.xcp import a2l as a2l_io
 from adapters.xcp.cellfile import CellFile, load_cell_file
 from adapters.xcp.definitions import EcuObject, pack, unpack
 from sweeps import schema
+from adapters.service_thread import ServiceThread
 
 _A2L_CACHE: dict[tuple[str, frozenset], tuple[dict[str, EcuObject], str]] = {}
 
@@ -146,13 +147,14 @@ class XcpAdapter(CellAdapter):
         self._cmd: ActuatorCommand | None = None
         self._counter = 0
         self._odt_buf: list[bytes] = []
-        self._sender: threading.Thread | None = None
+        self._sender = ServiceThread("cellctl-xcp-tx", join_timeout_s=1.0)
         self._establish(self.open_timeout_s)
         self._pacer.start()
 
     def _establish(self, timeout_s: float) -> None:
         """Connect, read the first measurement and the held demands, start DAQ (and the sender)."""
-        self._stop = threading.Event()
+        self._stop = self._sender.stopping  # cleared again when the sender (re)starts
+        self._stop.clear()
         self._written: dict[str, bytes] = {}  # raw bytes last written per demand
         self._lost_odts_seen = self._counters["lost_odts"]
         self._last_write_wall = -math.inf
@@ -165,8 +167,7 @@ class XcpAdapter(CellAdapter):
             self._held = self._read_demands()
             self._setup_daq()
             if not self.lockstep:
-                self._sender = threading.Thread(target=self._send_loop, name="cellctl-xcp-tx", daemon=True)
-                self._sender.start()
+                self._sender.start_thread(self._send_loop)
         except BaseException:
             self._shutdown()
             raise
@@ -253,10 +254,7 @@ class XcpAdapter(CellAdapter):
         self._shutdown()
 
     def _shutdown(self) -> None:
-        self._stop.set()
-        if self._sender is not None:
-            self._sender.join(timeout=1.0)
-            self._sender = None
+        self._sender.stop_thread()
         if self._master is not None and self._link_error is None:
             for call in (lambda: self._master.startStopSynch(0), self._master.disconnect):
                 try:
