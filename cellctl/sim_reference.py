@@ -16,11 +16,13 @@ from typing import Optional
 
 
 def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: float, p_im_pa,
-                        engine_path: Optional[Path] = None):
+                        engine_path: Optional[Path] = None, engine=None):
     """The simulator's steady-state eta_v at the recording's operating point, or ``None``.
 
     Returns ``(ReferenceCurve, note)``; ``note`` says why there is no reference or
-    warns when the engine file's hash differs from the one recorded.
+    warns when the engine file's hash differs from the one recorded. ``engine``: an
+    ``EngineDefinition`` to use instead of loading ``engine_path`` (a perturbed engine
+    of ``cellctl validate --perturb``).
     """
     import numpy as np
 
@@ -28,7 +30,8 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
     from sweeps.analysis import ReferenceCurve
 
     # the reference is the engine the recording was made on: same file, same realism
-    eng = load_engine(engine_path, profile=meta.get("simulator_profile") or "ideal")
+    eng = engine if engine is not None else load_engine(
+        engine_path, profile=meta.get("simulator_profile") or "ideal")
     note = ""
     recorded = meta.get("engine_file_sha256")
     current = getattr(eng, "file_sha256", None) or getattr(eng, "sha256", None)

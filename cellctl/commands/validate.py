@@ -64,6 +64,9 @@ def validate(
     out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json, validation.md, ramp_times.toml and the case log cases.jsonl here."),
     resume: bool = typer.Option(False, "--resume", help="Reuse the finished cases logged in --out DIR/cases.jsonl by an interrupted run."),
     profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
+    seeds: int = typer.Option(1, "--seeds", help="Run every grid case on this many noise seeds (0, 1, ...); the recommendation then needs --confidence of them to pass."),
+    confidence: float = typer.Option(0.95, "--confidence", help="Share of the seeds whose DRA must meet RMSE < 1 %, MAE < 2 % for a ramp to be recommended (0 < c <= 1)."),
+    perturb: float = typer.Option(0.0, "--perturb", help="Also perturb volumes, thermal capacities / time constants and turbocharger maps of the simulated engine by up to +/- this fraction, per seed (e.g. 0.1; docs/validation.md)."),
 ) -> None:
     """Validate the method on the simulated engine: errors per speed x ramp time, recommended ramp times."""
     from cellctl.validation import study as st
@@ -72,6 +75,7 @@ def validate(
     rp = _floats(ramps, "ramps", st.DEFAULT_RAMPS_S)
     sm = _floats(smoothing, "smoothing", st.DEFAULT_SMOOTHING)
     _check_args(sp, rp, sm, workers)
+    _check_confidence_args(seeds, confidence, perturb)
     if extend_max < 0:
         raise UserError(f"--extend-max: {extend_max:g} s must be >= 0")
     if engine is not None and not engine.is_file():
@@ -79,7 +83,8 @@ def validate(
     cfg = st.StudyConfig(speeds_rpm=sp, ramps_s=rp, smoothings=sm,
                          engine_path=None if engine is None else str(engine),
                          smoothing_study=extras, asymmetric=extras, extend_max_s=extend_max,
-                         workers=workers, profile=parse_profile(profile))
+                         workers=workers, profile=parse_profile(profile),
+                         seeds=seeds, confidence=confidence, perturb=perturb)
     from cellctl.validation._case import preflight, speeds_for_engine
 
     if not speeds:  # the defaults adapt to the engine; explicit speeds are checked strictly
@@ -110,6 +115,17 @@ def validate(
         raise typer.Exit(1)
 
 
+def _check_confidence_args(seeds: int, confidence: float, perturb: float) -> None:
+    from cellctl.validation.perturb import MAX_PERTURB
+
+    if not 1 <= seeds <= 1000:
+        raise UserError(f"--seeds: {seeds} must be 1 .. 1000")
+    if not (confidence == confidence and 0 < confidence <= 1):
+        raise UserError(f"--confidence: {confidence:g} must be in (0, 1], e.g. 0.95")
+    if not (perturb == perturb and 0 <= perturb <= MAX_PERTURB):
+        raise UserError(f"--perturb: {perturb:g} must be in [0, {MAX_PERTURB:g}] (a fraction: 0.1 = +/-10 %)")
+
+
 def _command(cfg, extras, extend_max, workers, json_out, out) -> str:
     """The command line that reproduces this study (for the outputs' provenance)."""
     j = lambda xs: ",".join(f"{x:g}" for x in xs)  # noqa: E731
@@ -119,6 +135,12 @@ def _command(cfg, extras, extend_max, workers, json_out, out) -> str:
     if cfg.engine_path:
         parts.append(f"--engine {shlex.quote(cfg.engine_path)}")
     parts.append(f"--speeds {j(cfg.speeds_rpm)} --ramps {j(cfg.ramps_s)} --smoothing {j(cfg.smoothings)}")
+    if cfg.seeds != 1:
+        parts.append(f"--seeds {cfg.seeds}")
+    if cfg.confidence != 0.95:
+        parts.append(f"--confidence {cfg.confidence:g}")
+    if cfg.perturb:
+        parts.append(f"--perturb {cfg.perturb:g}")
     if not extras:
         parts.append("--no-extras")
     if extend_max != 480.0:
@@ -215,7 +237,8 @@ def _write_outputs(report, d: dict, out: Path) -> None:
 
     (out / "validation.json").write_text(json.dumps(d, indent=1))
     (out / "validation.md").write_text(markdown_report(d))
-    recs = recommend(report.rows, smoothing=report.config.recommend_smoothing())
+    recs = recommend(report.rows, smoothing=report.config.recommend_smoothing(),
+                     confidence=report.config.confidence, seeds=report.config.seeds)
     (out / "ramp_times.toml").write_text(
         campaign_snippet(recs, engine=report.engine_name, command=d.get("command", "")))
     d["figures"] = [str(p) for p in plot_study(report.rows, out,

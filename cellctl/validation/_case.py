@@ -99,9 +99,10 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
 
     t0 = time.perf_counter()
     eng, limits, sweep = build_sweep(case)
+    plant = _plant(case, eng)
     with tempfile.TemporaryDirectory(prefix="cellctl-validate-") as tmp:
         out_path = Path(tmp) / "case.mf4"
-        with make_adapter("sim", engine=eng, pace="max", seed=case.seed, speed_rpm=case.speed_rpm,
+        with make_adapter("sim", engine=plant, pace="max", seed=case.seed, speed_rpm=case.speed_rpm,
                           p_im_pa=sweep.p_min_pa, control_period_s=CONTROL_PERIOD_S) as cell:
             outcome = run_sweep(cell, sweep, controller="closed", limits=limits, out_path=out_path,
                                 metadata={"command": "cellctl validate"}, engine=eng)
@@ -112,9 +113,10 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
                               failure=f"sweep {outcome.status}: {outcome.reason}")
         cfg = simulator_sensor_config(AnalysisConfig(), None if case.engine_path is None
                                       else Path(case.engine_path))
-        result = analyze_sweep(outcome.recording_path, cfg)
+        result = analyze_sweep(outcome.recording_path, _nominal_geometry(cfg, case, eng))
     sweep_md = result.metadata.get("sweep") or {}
-    ref, note = _reference(case.engine_path, json.dumps({"engine_file_sha256": result.metadata.get(
+    ref, note = _plant_reference(case, plant, result, sweep) if plant is not eng else _reference(
+        case.engine_path, json.dumps({"engine_file_sha256": result.metadata.get(
         "engine_file_sha256"), "simulator_profile": result.metadata.get("simulator_profile"),
         "sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}}),
         float(case.speed_rpm), float(result.ivo_deg), float(result.evc_deg), tuple(result.p_im_pa))
@@ -134,6 +136,35 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
         extra["note"] = note
     return CaseResult(case, errors=result.errors, wall_s=time.perf_counter() - t0,
                       simulated_s=sweep_sim_s(sweep), extra=_plain(extra))
+
+
+def _plant(case: StudyCase, eng):
+    """The engine in the cell: ``eng``, or its perturbation for the case's seed (``--perturb``)."""
+    if not getattr(case, "perturb", 0.0):
+        return eng
+    from cellctl.validation.perturb import perturbed_engine
+
+    return perturbed_engine(eng, case.seed, case.perturb)
+
+
+def _nominal_geometry(cfg, case: StudyCase, eng):
+    """A perturbed plant records its own volumes; the analysis gets the engine file's, as a
+    user's analysis would (the perturbation is then a volume error, perturb.py)."""
+    if not getattr(case, "perturb", 0.0):
+        return cfg
+    from dataclasses import replace
+
+    return replace(cfg, volumes_m3=tuple(eng.volumes_m3), boost_hot_volume_m3=eng.boost_hot_volume_m3)
+
+
+def _plant_reference(case: StudyCase, plant, result, sweep):
+    """Steady state of the perturbed plant itself (not cached: one engine per seed)."""
+    from cellctl.sim_reference import simulator_reference
+
+    sweep_md = result.metadata.get("sweep") or {}
+    return simulator_reference({"sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}},
+                               float(case.speed_rpm), float(result.ivo_deg), float(result.evc_deg),
+                               result.p_im_pa, engine=plant)
 
 
 def sweep_sim_s(sweep) -> float:

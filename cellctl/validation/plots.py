@@ -6,6 +6,10 @@ Fig. 8.23-8.32. PNG files, matplotlib's Agg back end (no display needed).
 * ``dra_observer_by_speed.png``: the observer's DRA RMSE and MAE for every speed
   (Fig. 8.31/8.32);
 * ``smoothing.png``: MAE over ramp time per smoothing factor (Fig. 8.19/8.20).
+
+With several noise seeds (``--seeds N``) the lines are the medians over the seeds; the
+observer-by-speed figure draws whiskers from the best to the worst seed, the per-speed
+figures a band over the seeds for the DRA lines.
 """
 
 from __future__ import annotations
@@ -47,11 +51,23 @@ def _save(plt, fig, path: Path) -> Path:
 
 
 def _series(rows: Iterable[Mapping], measure: str) -> dict[tuple, tuple[list, list]]:
-    pts: dict[tuple, dict[float, float]] = defaultdict(dict)
+    """Per (method, ramp): ramp times and the median over the seeds of ``measure``."""
+    return {k: (x, med) for k, (x, med, _, _) in _spread(rows, measure).items()}
+
+
+def _spread(rows: Iterable[Mapping], measure: str) -> dict[tuple, tuple[list, list, list, list]]:
+    """Per (method, ramp): ramp times, median, best and worst of ``measure`` over the seeds."""
+    import numpy as np
+
+    pts: dict[tuple, dict[float, list]] = defaultdict(lambda: defaultdict(list))
     for r in rows:
         if r[measure] is not None:
-            pts[(r["method"], r["ramp"])][float(r["ramp_s"])] = float(r[measure])
-    return {k: (sorted(v), [v[x] for x in sorted(v)]) for k, v in pts.items()}
+            pts[(r["method"], r["ramp"])][float(r["ramp_s"])].append(float(r[measure]))
+    out = {}
+    for k, v in pts.items():
+        x = sorted(v)
+        out[k] = (x, [float(np.median(v[i])) for i in x], [min(v[i]) for i in x], [max(v[i]) for i in x])
+    return out
 
 
 def _decorate(ax, measure: str, ramps=None) -> None:
@@ -76,15 +92,18 @@ def plot_speed(rows: Iterable[Mapping], speed_rpm: float, out_dir: Path, *,
     sel = [r for r in _grid_rows(rows, smoothing) if float(r["speed_rpm"]) == float(speed_rpm)]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, measure in zip(axes, ("rmse_pct", "mae_pct")):
-        series = _series(sel, measure)
+        series = _spread(sel, measure)
         for method in METHODS:
             for ramp in RAMPS:
                 if (method, ramp) not in series:
                     continue
-                x, y = series[(method, ramp)]
+                x, y, lo, hi = series[(method, ramp)]
                 ls, mk = _STYLES[ramp]
                 ax.plot(x, [max(v, 1e-3) for v in y], ls=ls, marker=mk, color=_COLOURS[method],
                         label=f"{method} {ramp}", ms=4)
+                if ramp == "dra" and lo != hi:  # the seeds' spread
+                    ax.fill_between(x, [max(v, 1e-3) for v in lo], [max(v, 1e-3) for v in hi],
+                                    color=_COLOURS[method], alpha=0.15, lw=0)
         _decorate(ax, measure, {float(r["ramp_s"]) for r in sel})
     axes[1].legend(fontsize=7, ncol=2)
     fig.suptitle(f"{engine} {speed_rpm:g} rpm, smoothing {smoothing:g}: error vs steady state")
@@ -100,13 +119,21 @@ def plot_by_speed(rows: Iterable[Mapping], out_dir: Path, *, method: str = "obse
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, measure in zip(axes, ("rmse_pct", "mae_pct")):
         for n in speeds:
-            s = _series([r for r in sel if float(r["speed_rpm"]) == n], measure)
+            s = _spread([r for r in sel if float(r["speed_rpm"]) == n], measure)
             if (method, "dra") in s:
-                x, y = s[(method, "dra")]
-                ax.plot(x, [max(v, 1e-3) for v in y], marker="o", ms=4, label=f"{n:g} rpm")
+                x, y, lo, hi = s[(method, "dra")]
+                y = [max(v, 1e-3) for v in y]
+                if lo != hi:  # whiskers from the best to the worst seed
+                    err = [[yy - max(v, 1e-3) for yy, v in zip(y, lo)],
+                           [max(v, 1e-3) - yy for yy, v in zip(y, hi)]]
+                    ax.errorbar(x, y, yerr=err, marker="o", ms=4, capsize=3, label=f"{n:g} rpm")
+                else:
+                    ax.plot(x, y, marker="o", ms=4, label=f"{n:g} rpm")
         _decorate(ax, measure, {float(r["ramp_s"]) for r in sel})
     axes[1].legend(fontsize=8)
-    fig.suptitle(f"{engine} {method} DRA over ramp time per speed (smoothing {smoothing:g})")
+    n_seeds = len({r.get("seed", 0) for r in sel})
+    over = f", median and best..worst of {n_seeds} seeds" if n_seeds > 1 else ""
+    fig.suptitle(f"{engine} {method} DRA over ramp time per speed (smoothing {smoothing:g}{over})")
     return _save(plt, fig, Path(out_dir) / f"dra_{method}_by_speed.png")
 
 
@@ -118,6 +145,8 @@ def plot_smoothing(rows: Iterable[Mapping], out_dir: Path, *, engine: str = "") 
     if not study:
         return None
     speed = float(study[0]["speed_rpm"])
+    first = study[0].get("seed", 0)  # the smoothing study runs on the first seed only
+    sel = [r for r in sel if r.get("seed", 0) == first]
     ramps = {float(r["ramp_s"]) for r in study}
     sel = [r for r in sel if float(r["speed_rpm"]) == speed and float(r["ramp_s"]) in ramps]
     plt = _pyplot()

@@ -3,7 +3,10 @@
 Per speed and method (``observer``: the AEKF chain; ``maf``: MAF-only DRA), the
 recommended ramp time is the shortest tested ramp time whose dual-ramp-averaged
 eta_v meets the measure of success (RMSE < 1 %, MAE < 2 %, method.md 5) **and from
-which on every longer tested ramp time meets it too**. The second condition keeps a
+which on every longer tested ramp time meets it too**. With several noise seeds
+(``--seeds N``) "meets" means: in at least the ``confidence`` share of the seeds
+(:mod:`cellctl.validation.spread`); the figures shown are the medians over the seeds,
+beside the worst. The second condition keeps a
 lucky short ramp (a pass between two failures) from being recommended: the error
 falls with ramp time, so a failure above a pass means the pass was noise.
 
@@ -18,6 +21,7 @@ from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 
+from cellctl.validation.spread import DEFAULT_CONFIDENCE, meets_with_confidence, summary_rows
 from cellctl.validation.study import T_HIGH_S, T_LOW_S
 
 #: steady-state reference of the accounting: points per curve and time per point [s]
@@ -53,6 +57,16 @@ class Recommendation:
         Per reference (``steady_state``, ``slow_dual``, ``slow_single``):
         ``{"t_ref_s", "t_save_s", "saving_pct"}``.
     note : str
+    confidence : float
+        Share of the seeds that must meet the measure of success.
+    seeds : int
+        Seeds run per ramp time.
+    passes : int or None
+        Seeds meeting the measure of success at ``ramp_s``.
+    rmse_pct_worst, mae_pct_worst : float or None
+        Worst seed's errors at ``ramp_s`` (``rmse_pct``, ``mae_pct``: the medians).
+    pass_counts : list of [ramp_s, passes, seeds]
+        Per tested ramp time, how many seeds met the measure of success.
     """
 
     speed_rpm: float
@@ -66,6 +80,12 @@ class Recommendation:
     sweep_s: float | None = None
     savings: dict[str, dict[str, float]] = field(default_factory=dict)
     note: str = ""
+    confidence: float = DEFAULT_CONFIDENCE
+    seeds: int = 1
+    passes: int | None = None
+    rmse_pct_worst: float | None = None
+    mae_pct_worst: float | None = None
+    pass_counts: list[list[float]] = field(default_factory=list)
 
 
 def passes(rmse_pct: float | None, mae_pct: float | None) -> bool:
@@ -83,47 +103,70 @@ def recommend(
     smoothing: float = 0.2,
     methods: Sequence[str] = ("observer", "maf"),
     ramp: str = "dra",
+    confidence: float = DEFAULT_CONFIDENCE,
+    seeds: int | None = None,
 ) -> dict[float, dict[str, Recommendation]]:
     """Per speed and method, the recommended ramp time (see the module docstring).
 
     Only symmetric sweeps of the grid and the extension rounds at ``smoothing``
     count; the smoothing study and the asymmetric case are reported on their own.
 
+    Parameters
+    ----------
+    rows : iterable of mapping
+        The study's rows (``rows_from``), one per case, seed, method and ramp.
+    confidence : float
+        Share of the seeds that must meet the measure of success (0 .. 1].
+    seeds : int, optional
+        Seeds the study ran per case; a seed without rows (its sweep failed) counts as
+        a miss. None: the seeds found in the rows.
+
     Returns
     -------
     dict
         ``{speed_rpm: {method: Recommendation}}``, speeds ascending.
     """
-    by: dict[tuple[float, str], dict[float, tuple]] = defaultdict(dict)
-    for r in rows:
-        if (r["ramp"] != ramp or r["method"] not in methods or r.get("ramp_down_s") is not None
-                or r.get("kind", "grid") not in ("grid", "extension")
-                or abs(float(r["smoothing"]) - smoothing) > 1e-9):
-            continue
-        by[(float(r["speed_rpm"]), r["method"])][float(r["ramp_s"])] = (r["rmse_pct"], r["mae_pct"])
+    if not 0 < confidence <= 1:
+        raise ValueError(f"confidence {confidence!r} must be in (0, 1]")
+    sel = [r for r in rows
+           if r["ramp"] == ramp and r["method"] in methods and r.get("ramp_down_s") is None
+           and r.get("kind", "grid") in ("grid", "extension")
+           and abs(float(r["smoothing"]) - smoothing) <= 1e-9]
+    by: dict[tuple[float, str], dict[float, dict]] = defaultdict(dict)
+    for s in summary_rows(sel, seeds):
+        by[(float(s["speed_rpm"]), s["method"])][float(s["ramp_s"])] = s
     out: dict[float, dict[str, Recommendation]] = {}
     for (speed, method), per_ramp in sorted(by.items()):
-        out.setdefault(speed, {})[method] = _recommend_one(speed, method, smoothing, per_ramp)
+        out.setdefault(speed, {})[method] = _recommend_one(speed, method, smoothing, per_ramp,
+                                                           confidence)
     return out
 
 
 def _recommend_one(speed: float, method: str, smoothing: float,
-                   per_ramp: dict[float, tuple]) -> Recommendation:
+                   per_ramp: dict[float, dict], confidence: float) -> Recommendation:
     ramps = sorted(per_ramp)
-    ok = [passes(*per_ramp[r]) for r in ramps]
+    ok = [meets_with_confidence(per_ramp[r]["passes"], per_ramp[r]["seeds"], confidence)
+          for r in ramps]
     passing = [r for r, p in zip(ramps, ok) if p]
     chosen = None
     for i in range(len(ramps)):
         if all(ok[i:]):
             chosen = ramps[i]
             break
+    n_seeds = max((per_ramp[r]["seeds"] for r in ramps), default=1)
     rec = Recommendation(speed, method, smoothing, chosen, tested_ramps_s=ramps,
-                         passing_ramps_s=passing)
+                         passing_ramps_s=passing, confidence=confidence, seeds=n_seeds,
+                         pass_counts=[[r, per_ramp[r]["passes"], per_ramp[r]["seeds"]] for r in ramps])
+    criterion = "RMSE < 1 %, MAE < 2 %" + (
+        f" in {confidence * 100:g} % of {n_seeds} seeds" if n_seeds > 1 else "")
     if chosen is None:
-        rec.note = (f"no tested ramp time up to {ramps[-1]:g} s meets RMSE < 1 %, MAE < 2 %"
+        rec.note = (f"no tested ramp time up to {ramps[-1]:g} s meets {criterion}"
                     if ramps else "no results")
         return rec
-    rec.rmse_pct, rec.mae_pct = per_ramp[chosen]
+    s = per_ramp[chosen]
+    rec.rmse_pct, rec.mae_pct = s["rmse_pct"], s["mae_pct"]
+    rec.rmse_pct_worst, rec.mae_pct_worst = s["rmse_pct_worst"], s["mae_pct_worst"]
+    rec.passes = s["passes"]
     rec.sweep_s = sweep_duration_s(chosen)
     rec.savings = savings(rec.sweep_s)
     if passing and passing[0] < chosen:
@@ -169,7 +212,10 @@ def campaign_snippet(recs: Mapping[float, Mapping[str, Recommendation]], *,
     Speeds without a qualifying ramp time are left out, with a comment saying so,
     so that a campaign never silently runs a ramp the study did not validate.
     """
-    lines = [f"# recommended {method} ramp times: shortest ramp meeting RMSE < 1 %, MAE < 2 %"]
+    any_rec = next((by[method] for by in recs.values() if by.get(method)), None)
+    in_seeds = (f" in >= {any_rec.confidence * 100:g} % of {any_rec.seeds} seeds"
+                if any_rec is not None and any_rec.seeds > 1 else "")
+    lines = [f"# recommended {method} ramp times: shortest ramp meeting RMSE < 1 %, MAE < 2 %{in_seeds}"]
     if engine:
         lines.append(f"# engine: {engine}")
     if command:

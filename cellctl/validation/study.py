@@ -80,6 +80,9 @@ class StudyCase:
         Sensor-noise seed of the simulator.
     profile : str
         Realism profile of the simulated engine (``"cell"`` or ``"ideal"``).
+    perturb : float
+        Half-width of the relative perturbation of the engine's parameters for this
+        seed (``--perturb``, :mod:`cellctl.validation.perturb`); 0: the nominal engine.
     """
 
     speed_rpm: float
@@ -90,12 +93,14 @@ class StudyCase:
     engine_path: str | None = None
     seed: int = 0
     profile: str = "cell"
+    perturb: float = 0.0
 
     @property
     def key(self) -> tuple:
-        """What makes two cases the same sweep (the kind does not)."""
+        """What makes two cases the same sweep (the kind does not; the seed does)."""
         return (float(self.speed_rpm), float(self.ramp_s), float(self.smoothing),
-                None if self.ramp_down_s is None else float(self.ramp_down_s), self.profile)
+                None if self.ramp_down_s is None else float(self.ramp_down_s), self.profile,
+                int(self.seed), float(self.perturb))
 
     @property
     def sweep_s(self) -> float:
@@ -105,7 +110,8 @@ class StudyCase:
 
     def label(self) -> str:
         down = "" if self.ramp_down_s is None else f"/{self.ramp_down_s:g}"
-        return f"{self.speed_rpm:g} rpm, {self.ramp_s:g}{down} s, f={self.smoothing:g}"
+        seed = f", seed {self.seed}" if self.seed or self.perturb else ""
+        return f"{self.speed_rpm:g} rpm, {self.ramp_s:g}{down} s, f={self.smoothing:g}{seed}"
 
 
 @dataclass
@@ -160,6 +166,7 @@ class CaseResult:
 CaseFn = Callable[[StudyCase], CaseResult]
 
 from cellctl.validation.parallel import default_workers, run_cases  # noqa: E402  (uses the types above)
+from cellctl.validation.spread import summary_rows  # noqa: E402
 
 _run_cases = run_cases
 
@@ -175,6 +182,7 @@ def plan_cases(
     asymmetric: bool = True,
     seed: int = 0,
     profile: str = "cell",
+    perturb: float = 0.0,
 ) -> list[StudyCase]:
     """The cases of the study, without duplicates, grid first.
 
@@ -191,7 +199,7 @@ def plan_cases(
     def add(c: StudyCase) -> None:
         cases.setdefault(c.key, c)
 
-    common = dict(engine_path=engine_path, seed=seed, profile=profile)
+    common = dict(engine_path=engine_path, seed=seed, profile=profile, perturb=perturb)
     for n in speeds_rpm:
         for f in smoothings:
             for r in ramps_s:
@@ -220,7 +228,7 @@ def rows_from(results: Iterable[CaseResult]) -> list[dict]:
     """The study's JSON rows: one per (case, method, ramp) that has a figure.
 
     Keys: ``speed_rpm, ramp_s, smoothing, method, ramp, rmse_pct, mae_pct``, plus
-    ``ramp_down_s`` (``None`` for a symmetric sweep) and ``kind``.
+    ``ramp_down_s`` (``None`` for a symmetric sweep), ``kind`` and ``seed``.
     """
     rows = []
     for res in results:
@@ -240,6 +248,7 @@ def rows_from(results: Iterable[CaseResult]) -> list[dict]:
                     "mae_pct": _num(e.get("mae_pct")),
                     "ramp_down_s": c.ramp_down_s,
                     "kind": c.kind,
+                    "seed": c.seed,
                 })
     return rows
 
@@ -268,6 +277,17 @@ class StudyConfig:
     seed: int = 0
     #: realism profile of the simulated engine: "cell" (what a real cell adds) or "ideal"
     profile: str = "cell"
+    #: noise seeds per grid case: seed, seed + 1, ..., seed + seeds - 1 (``--seeds``)
+    seeds: int = 1
+    #: share of the seeds that must meet the measure of success (``--confidence``)
+    confidence: float = 0.95
+    #: half-width of the per-seed relative perturbation of engine parameters (``--perturb``)
+    perturb: float = 0.0
+
+    @property
+    def seed_list(self) -> list[int]:
+        """The noise seeds of every grid case; the extras run on the first only."""
+        return list(range(int(self.seed), int(self.seed) + max(1, int(self.seeds))))
 
     def recommend_smoothing(self) -> float:
         """The smoothing whose grid the recommendation uses: 0.2 if run, else the first."""
@@ -295,12 +315,14 @@ class StudyReport:
     def to_dict(self) -> dict:
         from cellctl.validation.recommend import recommend, recommendations_to_dict
 
-        recs = recommend(self.rows, smoothing=self.config.recommend_smoothing())
+        recs = recommend(self.rows, smoothing=self.config.recommend_smoothing(),
+                         confidence=self.config.confidence, seeds=self.config.seeds)
         cfg = asdict(self.config)
         return {
             "engine": self.engine_name,
             "config": cfg,
             "rows": self.rows,
+            "summary": summary_rows(self.rows, self.config.seeds),
             "recommended": recommendations_to_dict(recs),
             "asymmetric": asymmetric_summary(self.results),
             "cases": [{k: v for k, v in r.to_dict().items() if k != "errors"} for r in self.results],
@@ -328,6 +350,7 @@ def run_study(
     from cellctl.validation.recommend import recommend
 
     t0 = time.perf_counter()
+    seeds = config.seed_list
     workers = default_workers() if config.workers is None else max(1, config.workers)
     done = {r.case.key: r for r in previous if not r.failure}
 
@@ -336,9 +359,11 @@ def run_study(
         fresh = iter(_run_cases(todo, case_fn, workers=workers, on_done=on_done))
         return [replace(done[c.key], case=c) if c.key in done else next(fresh) for c in cases]
 
-    cases = plan_cases(config.speeds_rpm, config.ramps_s, config.smoothings,
-                       engine_path=config.engine_path, smoothing_study=config.smoothing_study,
-                       asymmetric=config.asymmetric, seed=config.seed, profile=config.profile)
+    cases = [c for s in seeds for c in plan_cases(
+        config.speeds_rpm, config.ramps_s, config.smoothings, engine_path=config.engine_path,
+        smoothing_study=config.smoothing_study and s == seeds[0],
+        asymmetric=config.asymmetric and s == seeds[0], seed=s, profile=config.profile,
+        perturb=config.perturb)]
     if on_planned:
         on_planned(sum(c.key not in done for c in cases))
     results = run_cases(cases, case_fn, workers=workers, on_done=on_done)
@@ -346,12 +371,13 @@ def run_study(
     ramp = max(config.ramps_s)
     stopped: dict[float, str] = {}
     while config.extend_max_s and ramp * 2.0 <= config.extend_max_s:
-        recs = recommend(rows_from(results), smoothing=f, methods=("observer",))
+        recs = recommend(rows_from(results), smoothing=f, methods=("observer",),
+                         confidence=config.confidence, seeds=config.seeds)
         unresolved = [float(n) for n in config.speeds_rpm
                       if recs.get(float(n), {}).get("observer") is None
                       or recs[float(n)]["observer"].ramp_s is None]
         for n in unresolved:
-            why = _not_worth_extending(results, n, f, ramp)
+            why = _not_worth_extending(results, n, f, ramp, len(seeds), config.confidence)
             if why and n not in stopped:
                 stopped[n] = why
         unresolved = [n for n in unresolved if n not in stopped]
@@ -359,7 +385,8 @@ def run_study(
             break
         ramp *= 2.0
         more = [StudyCase(n, ramp, f, kind="extension", engine_path=config.engine_path,
-                          seed=config.seed, profile=config.profile) for n in unresolved]
+                          seed=s, profile=config.profile, perturb=config.perturb)
+                for n in unresolved for s in seeds]
         if on_planned:
             on_planned(sum(c.key not in done for c in more))
         results += run_cases(more, case_fn, workers=workers, on_done=on_done)
@@ -379,17 +406,28 @@ def _score(res: CaseResult) -> float:
 
 
 def _not_worth_extending(results: list[CaseResult], speed_rpm: float, smoothing: float,
-                         longest_s: float) -> str:
-    """Why doubling the ramp at this speed is pointless ("" if it is worth a try)."""
-    ok = sorted((r.case.ramp_s, _score(r)) for r in results
-                if r.case.speed_rpm == speed_rpm and r.case.ramp_down_s is None and not r.failure
-                and r.errors and abs(r.case.smoothing - smoothing) < 1e-9
-                and r.case.kind in ("grid", "extension"))
-    ok = [(ramp, sc) for ramp, sc in ok if sc == sc]
+                         longest_s: float, n_seeds: int = 1, confidence: float = 0.95) -> str:
+    """Why doubling the ramp at this speed is pointless ("" if it is worth a try).
+
+    Per ramp time, the score compared is the one the seeds meet with ``confidence``
+    (:func:`cellctl.validation.spread.confidence_score`): the recommendation's criterion.
+    """
+    from collections import defaultdict
+
+    from cellctl.validation.spread import confidence_score
+
+    per_ramp: dict[float, list[float]] = defaultdict(list)
+    for r in results:
+        if (r.case.speed_rpm == speed_rpm and r.case.ramp_down_s is None
+                and abs(r.case.smoothing - smoothing) < 1e-9 and r.case.kind in ("grid", "extension")):
+            per_ramp[float(r.case.ramp_s)].append(float("inf") if r.failure or not r.errors else _score(r))
+    ok = sorted((ramp, confidence_score(sc, n_seeds, confidence)) for ramp, sc in per_ramp.items())
+    ok = [(ramp, sc) for ramp, sc in ok if sc < float("inf")]
+    in_seeds = " in too many seeds" if n_seeds > 1 else ""
     if not ok:
-        return "every sweep at this speed failed"
+        return f"every sweep at this speed failed{in_seeds}"
     if ok[-1][0] < longest_s:
-        return f"the {longest_s:g} s sweep failed"
+        return f"the {longest_s:g} s sweep failed{in_seeds}"
     if len(ok) >= 2 and ok[-1][1] > EXTENSION_MIN_GAIN * ok[-2][1]:
         return (f"the observer's error barely falls from {ok[-2][0]:g} s to {ok[-1][0]:g} s ramps "
                 f"(score {ok[-2][1]:.2f} -> {ok[-1][1]:.2f}): a steady error, not a dynamic one")

@@ -16,6 +16,37 @@ def index_rows(rows) -> dict[tuple, dict]:
              r["method"], r["ramp"]): r for r in rows}
 
 
+def seed_count(d: Mapping) -> int:
+    """Noise seeds per grid case of a study's JSON (1 before ``--seeds`` existed)."""
+    return max(1, int((d.get("config") or {}).get("seeds") or 1))
+
+
+def grid_rows(d: Mapping) -> list:
+    """The rows the grid tables show: medians over the seeds (``summary``), else the rows."""
+    return d.get("summary") or d["rows"]
+
+
+def first_seed_rows(d: Mapping) -> list:
+    """The rows of the first seed: the smoothing study and the asymmetric case run on it alone."""
+    first = int((d.get("config") or {}).get("seed") or 0)
+    return [r for r in d["rows"] if int(r.get("seed", first)) == first]
+
+
+def pass_count(row: Mapping | None) -> str:
+    """``k/N`` seeds meeting the measure of success, from a summary row."""
+    if not row or row.get("seeds") is None:
+        return "-"
+    return f"{row['passes']}/{row['seeds']}"
+
+
+def confidence_verdict(row: Mapping | None, confidence: float) -> str:
+    from cellctl.validation.spread import meets_with_confidence
+
+    if not row or row.get("seeds") is None:
+        return "fail"
+    return "pass" if meets_with_confidence(row["passes"], row["seeds"], confidence) else "fail"
+
+
 def single_ramp_mae(idx, speed, ramp_s, f, method, down=None):
     """Worse of the up- and down-ramp MAE [%] (``None`` if either is missing)."""
     v = [idx.get((speed, ramp_s, f, down, method, r), {}).get("mae_pct") for r in ("up", "down")]
@@ -32,7 +63,8 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
 
     console = console or Console()
     f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
-    idx = index_rows(d["rows"])
+    n_seeds, conf = seed_count(d), float(d["config"].get("confidence", 0.95))
+    idx = index_rows(grid_rows(d))
     grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
                    if r.get("ramp_down_s") is None and r.get("kind") in ("grid", "extension")
                    and float(r["smoothing"]) == f})
@@ -45,6 +77,11 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         t.add_column(f"{m}\nRMSE", justify="right")
         t.add_column(f"{m}\nMAE", justify="right")
     t.add_column("obs\nDRA", justify="right")
+    if n_seeds > 1:
+        t.title += f" (median of {n_seeds} seeds)"
+        t.add_column("obs worst\nRMSE", justify="right")
+        t.add_column("obs worst\nMAE", justify="right")
+        t.add_column("obs\nk/N", justify="right")
     s1 = Table(title="Single ramps: MAE [%] of observer and MAF-based eta_v, and MAF / observer",
                box=box.SIMPLE_HEAD, padding=(0, 1))
     for col in ("rpm", "ramp s", "obs\nup", "obs\ndown", "MAF\nup", "MAF\ndown", "MAF/obs\nup",
@@ -61,7 +98,12 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         cells = [_f(g(m, meas)) for m in ("actual", "observer", "observer_uie", "maf")
                  for meas in ("rmse_pct", "mae_pct")]
         ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"))
-        t.add_row(f"{speed:g}", f"{ramp:g}", *cells, "[green]pass[/]" if ok else "[red]fail[/]")
+        more = []
+        if n_seeds > 1:
+            row = idx.get((speed, ramp, f, None, "observer", "dra"))
+            ok = confidence_verdict(row, conf) == "pass"
+            more = [_f(g("observer", "rmse_pct_worst")), _f(g("observer", "mae_pct_worst")), pass_count(row)]
+        t.add_row(f"{speed:g}", f"{ramp:g}", *cells, "[green]pass[/]" if ok else "[red]fail[/]", *more)
         o_up, o_dn = g("observer", "mae_pct", "up"), g("observer", "mae_pct", "down")
         m_up, m_dn = g("maf", "mae_pct", "up"), g("maf", "mae_pct", "down")
         ratio = lambda a, b: "-" if not a or b is None else f"{b / a:.1f}x"  # noqa: E731
@@ -73,10 +115,12 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         if (speed, ramp) not in grid:
             console.print(f"  [red]{speed:g} rpm, {ramp:g} s failed[/]: {escape(why)}")
 
-    t = Table(title="Recommended ramp time (DRA meets RMSE < 1 %, MAE < 2 %) and what one sweep saves",
+    in_seeds = f" in >= {conf * 100:g} % of {n_seeds} seeds" if n_seeds > 1 else ""
+    t = Table(title=f"Recommended ramp time (DRA meets RMSE < 1 %, MAE < 2 %{in_seeds}) and what one sweep saves",
               box=box.SIMPLE_HEAD, padding=(0, 1))
     for col in ("rpm", "observer\nramp s", "sweep s", "saved vs\nsteady", "saved vs\nslow dual",
-                "saved vs\nslow single", "MAF-only\nramp s"):
+                "saved vs\nslow single", "MAF-only\nramp s") + (
+                    ("obs\nk/N", "obs worst\nRMSE / MAE", "MAF\nk/N") if n_seeds > 1 else ()):
         t.add_column(col, justify="right")
     notes = []
     for rec in d["recommended"]:
@@ -86,7 +130,9 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         t.add_row(f"{rec['speed_rpm']:g}", _f(o.get("ramp_s"), "{:g}"), _f(o.get("sweep_s"), "{:g}"),
                   pct("steady_state"), pct("slow_dual"), pct("slow_single"),
                   _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None
-                  else f"> {max(m.get('tested_ramps_s') or [0]):g}")
+                  else f"> {max(m.get('tested_ramps_s') or [0]):g}",
+                  *((_kn(o), f"{_f(o.get('rmse_pct_worst'))} / {_f(o.get('mae_pct_worst'))}", _kn(m))
+                    if n_seeds > 1 else ()))
         for who, r in (("observer", o), ("MAF-only", m)):
             if r.get("note"):
                 notes.append(f"{rec['speed_rpm']:g} rpm, {who}: {r['note']}")
@@ -96,6 +142,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     for n in notes:
         console.print(f"  {escape(n)}")
 
+    idx = index_rows(first_seed_rows(d))  # the smoothing study runs on the first seed
     smooth = [r for r in d["rows"] if r.get("kind") == "smoothing" or
               (r.get("ramp_down_s") is None and r["ramp"] == "dra")]
     study = {(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"] if r.get("kind") == "smoothing"}
@@ -214,22 +261,36 @@ def markdown_report(d: Mapping) -> str:
     from cellctl.validation.recommend import passes
 
     f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
-    idx = index_rows(d["rows"])
+    n_seeds, conf = seed_count(d), float(d["config"].get("confidence", 0.95))
+    idx = index_rows(grid_rows(d))
     g = lambda n, r, m, meas, rr="dra", ff=f, dn=None: idx.get((n, r, ff, dn, m, rr), {}).get(meas)  # noqa: E731
     grid = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"]
                    if r.get("ramp_down_s") is None and r.get("kind") in ("grid", "extension")
                    and float(r["smoothing"]) == f})
+    spread = n_seeds > 1
+    pert = float(d["config"].get("perturb") or 0.0)
+    over = (f" Median over {n_seeds} noise seeds{f' (engine parameters perturbed by +/-{pert * 100:g} % per seed)' if pert else ''}; "
+            f"worst = the worst seed; k/N = seeds meeting RMSE < 1 % and MAE < 2 %, pass = in at least "
+            f"{conf * 100:g} % of them." if spread else "")
     out = [f"Engine `{d['engine']}`, {(d.get('config') or {}).get('profile', 'ideal')} profile, smoothing {f:g}. Errors of eta_v against the simulator's "
-           "steady state [%], RMSE / MAE (MAE = max |e|, (8.7)).", "",
+           f"steady state [%], RMSE / MAE (MAE = max |e|, (8.7)).{over}", "",
            "| rpm | ramp s | actual DRA | observer DRA | UIE DRA | MAF DRA | observer up / down MAE "
-           "| MAF up / down MAE | observer DRA |",
-           "|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+           "| MAF up / down MAE | observer DRA |" + (" observer DRA worst | observer k/N | MAF k/N |" if spread else ""),
+           "|---:|---:|---:|---:|---:|---:|---:|---:|:---:|" + ("---:|---:|---:|" if spread else "")]
     for n, r in grid:
-        pair = lambda m: f"{_f(g(n, r, m, 'rmse_pct'))} / {_f(g(n, r, m, 'mae_pct'))}"  # noqa: E731
+        pair = lambda m, sfx="": f"{_f(g(n, r, m, 'rmse_pct' + sfx))} / {_f(g(n, r, m, 'mae_pct' + sfx))}"  # noqa: E731
         ud = lambda m: f"{_f(g(n, r, m, 'mae_pct', 'up'))} / {_f(g(n, r, m, 'mae_pct', 'down'))}"  # noqa: E731
-        ok = passes(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"))
-        out.append(f"| {n:g} | {r:g} | {pair('actual')} | {pair('observer')} | {pair('observer_uie')} "
-                   f"| {pair('maf')} | {ud('observer')} | {ud('maf')} | {'pass' if ok else 'fail'} |")
+        row = idx.get((n, r, f, None, "observer", "dra"))
+        if spread:
+            verdict = confidence_verdict(row, conf)
+        else:
+            verdict = "pass" if passes(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct")) else "fail"
+        line = (f"| {n:g} | {r:g} | {pair('actual')} | {pair('observer')} | {pair('observer_uie')} "
+                f"| {pair('maf')} | {ud('observer')} | {ud('maf')} | {verdict} |")
+        if spread:
+            line += (f" {pair('observer', '_worst')} | {pass_count(row)} "
+                     f"| {pass_count(idx.get((n, r, f, None, 'maf', 'dra')))} |")
+        out.append(line)
     failed = [c for c in d["cases"] if c["failure"]]
     if failed:
         out += ["", "Failed sweeps (no figures):", ""]
@@ -238,11 +299,12 @@ def markdown_report(d: Mapping) -> str:
         down = "" if cs["ramp_down_s"] is None else f"/{cs['ramp_down_s']:g}"
         out.append(f"- {cs['speed_rpm']:g} rpm, {cs['ramp_s']:g}{down} s, f={cs['smoothing']:g} "
                    f"({cs['kind']}): {c['failure']}")
-    out += ["", "Recommended ramp time: shortest tested ramp whose DRA meets RMSE < 1 % and MAE < 2 % "
+    in_seeds = f" in at least {conf * 100:g} % of {n_seeds} seeds" if spread else ""
+    out += ["", f"Recommended ramp time: shortest tested ramp whose DRA meets RMSE < 1 % and MAE < 2 %{in_seeds} "
             "(and every longer one does too); one sweep = 2 x 10 s low hold + 10 s high hold + 2 ramps.", "",
             "| rpm | observer ramp s | sweep s | saved vs 60 x 120 s steady state | vs dual slow ramp (20 min) "
-            "| vs single slow ramp | MAF-only ramp s |",
-            "|---:|---:|---:|---:|---:|---:|---:|"]
+            "| vs single slow ramp | MAF-only ramp s |" + (" observer k/N | observer RMSE / MAE median | worst | MAF-only k/N |" if spread else ""),
+            "|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|---:|---:|" if spread else "")]
     notes = []
     for rec in d["recommended"]:
         o, m = rec.get("observer") or {}, rec.get("maf") or {}
@@ -250,8 +312,12 @@ def markdown_report(d: Mapping) -> str:
         sv = lambda k: (f"{s[k]['t_save_s'] / 60:.1f} min ({s[k]['saving_pct']:.1f} %)" if k in s else "-")  # noqa: E731
         maf = _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None \
             else f"> {max(m.get('tested_ramps_s') or [0]):g}"
-        out.append(f"| {rec['speed_rpm']:g} | {_f(o.get('ramp_s'), '{:g}')} | {_f(o.get('sweep_s'), '{:g}')} "
-                   f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {maf} |")
+        line = (f"| {rec['speed_rpm']:g} | {_f(o.get('ramp_s'), '{:g}')} | {_f(o.get('sweep_s'), '{:g}')} "
+                f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {maf} |")
+        if spread:
+            line += (f" {_kn(o)} | {_f(o.get('rmse_pct'))} / {_f(o.get('mae_pct'))} "
+                     f"| {_f(o.get('rmse_pct_worst'))} / {_f(o.get('mae_pct_worst'))} | {_kn(m)} |")
+        out.append(line)
         for who, r in (("observer", o), ("MAF-only", m)):
             if r.get("note"):
                 notes.append(f"- {rec['speed_rpm']:g} rpm, {who}: {r['note']}")
@@ -260,7 +326,11 @@ def markdown_report(d: Mapping) -> str:
     if notes:
         out += [""] + notes
     study = sorted({(float(r["speed_rpm"]), float(r["ramp_s"])) for r in d["rows"] if r.get("kind") == "smoothing"})
+    idx0 = index_rows(first_seed_rows(d))  # the smoothing study runs on the first seed
+    g = lambda n, r, m, meas, rr="dra", ff=f, dn=None: idx0.get((n, r, ff, dn, m, rr), {}).get(meas)  # noqa: E731
     if study:
+        if spread:
+            out += ["", "Smoothing study and asymmetric case: first seed only."]
         fs = sorted({float(r["smoothing"]) for r in d["rows"] if r.get("ramp_down_s") is None
                      and (float(r["speed_rpm"]), float(r["ramp_s"])) in study})
         out += ["", "Smoothing study: DRA MAE [%], observer / MAF-based.", "",
@@ -288,6 +358,17 @@ def markdown_report(d: Mapping) -> str:
     out += ["", f"{len(d['cases'])} sweeps ({sim / 60:.0f} min simulated) in {d['wall_s']:.0f} s wall time "
             f"on {d['workers']} worker process(es); {len(failed)} failed."]
     return "\n".join(out) + "\n"
+
+
+def _kn(rec: Mapping) -> str:
+    """``k/N`` at the recommended ramp, or at the longest tested one when none qualifies."""
+    counts = rec.get("pass_counts") or []
+    if rec.get("ramp_s") is not None:
+        return f"{rec.get('passes')}/{rec.get('seeds')}"
+    if counts:
+        ramp, k, n = counts[-1]
+        return f"{k}/{n} at {ramp:g} s"
+    return "-"
 
 
 def comparison_for(d: Mapping) -> tuple[list[tuple[str, str, str]], str]:
@@ -320,14 +401,20 @@ def _verdict(rmse, mae) -> str:
 def real_engine_comparison(d: Mapping) -> list[tuple[str, str, str]]:
     """(finding, thesis real engine, this run) for the calibration targets of the cell profile."""
     f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
-    idx = index_rows(d["rows"])
+    idx = index_rows(grid_rows(d))
     g = lambda n, r, m, meas, rr="dra", down=None: idx.get((n, r, f, down, m, rr), {}).get(meas)  # noqa: E731
     rows = []
     n = 3000.0
+    n_seeds, conf = seed_count(d), float(d["config"].get("confidence", 0.95))
     for r, key in ((30.0, "dra_30"), (60.0, "dra_60"), (120.0, "dra_120")):
         if g(n, r, "observer", "mae_pct") is not None:
-            rows.append((f"observer DRA RMSE / MAE, 3000 rpm, {r:g} s", THESIS_REAL[key],
-                         _verdict(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"))))
+            text = _verdict(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"))
+            if n_seeds > 1:  # the verdict of the confidence criterion, the median beside it
+                row = idx.get((n, r, f, None, "observer", "dra"))
+                text = (f"{'passes' if confidence_verdict(row, conf) == 'pass' else 'fails'} in "
+                        f"{pass_count(row)} seeds: median {text.split(': ', 1)[-1]}, worst "
+                        f"{_f(g(n, r, 'observer', 'rmse_pct_worst'))} / {_f(g(n, r, 'observer', 'mae_pct_worst'))} %")
+            rows.append((f"observer DRA RMSE / MAE, 3000 rpm, {r:g} s", THESIS_REAL[key], text))
     up, dn = g(n, 60.0, "observer", "mae_pct", "up"), g(n, 60.0, "observer", "mae_pct", "down")
     if up is not None and dn is not None:
         rows.append(("observer single-ramp MAE, 3000 rpm, 60 s", THESIS_REAL["single_60"],
@@ -367,7 +454,7 @@ THESIS = {
 def thesis_comparison(d: Mapping) -> list[tuple[str, str, str]]:
     """(finding, thesis, this run) for the headline results of the thesis's chapter 8."""
     f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
-    idx = index_rows(d["rows"])
+    idx = index_rows(grid_rows(d))
     g = lambda n, r, m, meas, rr="dra", ff=f: idx.get((n, r, ff, None, m, rr), {}).get(meas)  # noqa: E731
     rows = []
     n, r = 3000.0, 30.0

@@ -36,3 +36,17 @@ def flat_case(case: StudyCase) -> CaseResult:
     res = fake_case(case)
     res.errors["observer"]["dra"] = {"rmse_pct": 2.0, "mae_pct": 3.0}
     return res
+
+
+def seed_noisy_case(case: StudyCase) -> CaseResult:
+    """``fake_case`` whose observer errors grow with the seed: x (1 + 0.5 seed).
+
+    At 3000 rpm the observer's DRA MAE is 25 / ramp_s x (1 + 0.5 seed) [%], so over
+    seeds 0..3 a 20 s ramp passes in 2, a 30 s ramp in 3, a 60 s ramp in all 4.
+    """
+    res = fake_case(case)
+    k = 1.0 + 0.5 * case.seed
+    for r in RAMPS:
+        e = res.errors["observer"][r]
+        res.errors["observer"][r] = {m: v * k for m, v in e.items()}
+    return res

@@ -35,7 +35,7 @@ def test_reduced_plan_adds_the_symmetric_twin_of_the_asymmetric_case():
     cases = st.plan_cases((3000,), (3, 10))
     keys = {c.key for c in cases}
     up, down = st.ASYMMETRIC_RAMPS_BY_PROFILE_S["cell"][0]
-    assert (3000.0, up, 0.2, down, "cell") in keys and (3000.0, up, 0.2, None, "cell") in keys
+    assert (3000.0, up, 0.2, down, "cell", 0, 0.0) in keys and (3000.0, up, 0.2, None, "cell", 0, 0.0) in keys
     assert len(cases) == 2 + 4 + 2  # grid, smoothing 0/0.5 x 2 ramps, asymmetric + twin
 
 
@@ -210,7 +210,7 @@ def test_markdown_report_has_every_table_and_the_failures():
     from cellctl.validation.tables import markdown_report
 
     rep = st.run_study(st.StudyConfig(speeds_rpm=(3000,), ramps_s=(3, 10, 30), extend_max_s=0,
-                                      workers=1), case_fn=failing_case)
+                                      workers=1, profile="ideal"), case_fn=failing_case)
     md = markdown_report(json.loads(json.dumps(rep.to_dict())))
     assert "| 3000 | 30 | " in md and "| pass |" in md
     assert "Failed sweeps" in md and "controller lost track" in md

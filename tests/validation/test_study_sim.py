@@ -45,7 +45,7 @@ def test_the_asymmetric_sweep_really_ramps_down_faster(report):
 
 
 def test_observer_beats_maf_on_single_ramps_and_recommendation_is_a_tested_ramp(report):
-    res = next(r for r in report.results if r.case.key == (SPEED, 10.0, 0.2, None, "ideal"))
+    res = next(r for r in report.results if r.case.key == (SPEED, 10.0, 0.2, None, "ideal", 0, 0.0))
     for ramp in ("up", "down"):
         assert res.error("observer", ramp, "rmse_pct") < res.error("maf", ramp, "rmse_pct")
     rec = recommend(report.rows)[SPEED]["observer"]
