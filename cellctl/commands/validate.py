@@ -66,6 +66,7 @@ def validate(
     profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
     seeds: int = typer.Option(1, "--seeds", help="Run every grid case on this many noise seeds (0, 1, ...); the recommendation then needs --confidence of them to pass."),
     confidence: float = typer.Option(0.95, "--confidence", help="Share of the seeds whose DRA must meet RMSE < 1 %, MAE < 2 % for a ramp to be recommended (0 < c <= 1)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run the cases on the Dask distributed cluster of this scheduler (tcp://host:8786); default: worker processes here."),
     perturb: float = typer.Option(0.0, "--perturb", help="Also perturb volumes, thermal capacities / time constants and turbocharger maps of the simulated engine by up to +/- this fraction, per seed (e.g. 0.1; docs/validation.md)."),
 ) -> None:
     """Validate the method on the simulated engine: errors per speed x ramp time, recommended ramp times."""
@@ -84,7 +85,8 @@ def validate(
                          engine_path=None if engine is None else str(engine),
                          smoothing_study=extras, asymmetric=extras, extend_max_s=extend_max,
                          workers=workers, profile=parse_profile(profile),
-                         seeds=seeds, confidence=confidence, perturb=perturb)
+                         seeds=seeds, confidence=confidence, perturb=perturb,
+                         scheduler=_check_scheduler(scheduler))
     from cellctl.validation._case import preflight, speeds_for_engine
 
     if not speeds:  # the defaults adapt to the engine; explicit speeds are checked strictly
@@ -113,6 +115,20 @@ def validate(
         print_report(d, out)
     if report.failures and len(report.failures) == len(report.results):
         raise typer.Exit(1)
+
+
+def _check_scheduler(address: Optional[str]) -> Optional[str]:
+    """A scheduler address as Dask takes it (``tcp://host:port``; ``host:port`` gets tcp://)."""
+    if address is None:
+        return None
+    address = address.strip()
+    if "://" not in address:
+        address = f"tcp://{address}"
+    scheme, _, rest = address.partition("://")
+    host, _, port = rest.rpartition(":")
+    if scheme not in ("tcp", "tls", "inproc", "ws", "wss") or not host or not port.isdigit():
+        raise UserError(f"--scheduler: {address!r} is not a scheduler address (tcp://host:port)")
+    return address
 
 
 def _check_confidence_args(seeds: int, confidence: float, perturb: float) -> None:

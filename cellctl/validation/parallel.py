@@ -24,16 +24,23 @@ def run_cases(
     *,
     workers: int | None = None,
     on_done: Callable[[CaseResult], None] | None = None,
+    client=None,
 ) -> list[CaseResult]:
     """Run every case, in parallel when ``workers > 1``; results in the order of ``cases``.
 
     Longest sweeps are submitted first, so the last worker to finish is not stuck
     with a 120 s ramp while the other idles. A case that raises becomes a
-    ``CaseResult`` with ``failure`` set; the study goes on.
+    ``CaseResult`` with ``failure`` set; the study goes on. ``client``: a Dask
+    ``distributed.Client``; the cases then run on its cluster
+    (:mod:`cellctl.validation.distributed`) and ``workers`` is not used.
     """
     from cellctl.validation.study import CaseResult, simulate_case
 
     case_fn = case_fn or simulate_case
+    if client is not None:
+        from cellctl.validation.distributed import run_cases_on_dask
+
+        return run_cases_on_dask(client, cases, case_fn, on_done)
     workers = default_workers() if workers is None else max(1, int(workers))
     order = sorted(range(len(cases)), key=lambda i: -cases[i].sweep_s)
     results: list[CaseResult | None] = [None] * len(cases)

@@ -283,6 +283,8 @@ class StudyConfig:
     confidence: float = 0.95
     #: half-width of the per-seed relative perturbation of engine parameters (``--perturb``)
     perturb: float = 0.0
+    #: Dask scheduler address (``--scheduler``); None: worker processes on this machine
+    scheduler: str | None = None
 
     @property
     def seed_list(self) -> list[int]:
@@ -346,17 +348,31 @@ def run_study(
     grid, once per extension round), ``on_done`` about every case newly finished.
     ``previous``: results of an interrupted run of the same study (``--resume``);
     a planned case found there without a failure is taken from it, not run again.
+    With ``config.scheduler`` the cases run on that Dask cluster.
     """
+    if config.scheduler:
+        from cellctl.validation.distributed import dask_client
+
+        with dask_client(config.scheduler) as client:
+            return _run_study(config, case_fn, on_planned, on_done, previous, client)
+    return _run_study(config, case_fn, on_planned, on_done, previous, None)
+
+
+def _run_study(config, case_fn, on_planned, on_done, previous, client) -> StudyReport:
     from cellctl.validation.recommend import recommend
 
     t0 = time.perf_counter()
     seeds = config.seed_list
     workers = default_workers() if config.workers is None else max(1, config.workers)
+    if client is not None:
+        from cellctl.validation.distributed import worker_count
+
+        workers = worker_count(client)
     done = {r.case.key: r for r in previous if not r.failure}
 
     def run_cases(cases, case_fn, workers, on_done):  # noqa: F811 - reuse, then run the rest
         todo = [c for c in cases if c.key not in done]
-        fresh = iter(_run_cases(todo, case_fn, workers=workers, on_done=on_done))
+        fresh = iter(_run_cases(todo, case_fn, workers=workers, on_done=on_done, client=client))
         return [replace(done[c.key], case=c) if c.key in done else next(fresh) for c in cases]
 
     cases = [c for s in seeds for c in plan_cases(

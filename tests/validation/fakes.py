@@ -50,3 +50,16 @@ def seed_noisy_case(case: StudyCase) -> CaseResult:
         e = res.errors["observer"][r]
         res.errors["observer"][r] = {m: v * k for m, v in e.items()}
     return res
+
+
+def slow_logged_case(log_path: str, case: StudyCase) -> CaseResult:
+    """``fake_case`` after 1 s of work, logging every start to ``log_path`` as
+    ``ramp_s pid`` (a case re-run after a lost worker shows twice). Bind ``log_path``
+    with functools.partial."""
+    import os
+    import time
+
+    with open(log_path, "a") as fh:
+        fh.write(f"{case.ramp_s:g} {os.getpid()}\n")
+    time.sleep(1.0)
+    return fake_case(case)

@@ -143,3 +143,19 @@ def test_the_real_engine_comparison_uses_the_confidence_verdict():
     # 30 s: the median passes (0.58 / 1.46 %) but only 3 of 4 seeds do
     assert "| fails in 3/4 seeds: median 0.58 / 1.46 %, worst 0.83 / 2.08 % |" in md
     assert "| passes in 4/4 seeds: median 0.29 / 0.73 %, worst 0.42 / 1.04 % |" in md
+
+
+@pytest.mark.parametrize("args, needle", [
+    (("--seeds", "0"), "--seeds: 0"),
+    (("--confidence", "0"), "--confidence: 0"),
+    (("--confidence", "1.5"), "--confidence: 1.5"),
+    (("--perturb", "-0.1"), "--perturb: -0.1"),
+    (("--perturb", "0.9"), "--perturb: 0.9"),
+])
+def test_bad_confidence_arguments_are_one_line_exit_2(capsys, args, needle):
+    from cellctl.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["validate", "--speeds", "3000", *args])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.startswith(f"cellctl: error: {needle}") and len(err.splitlines()) == 1
