@@ -20,7 +20,14 @@ The study is
   ramp time is doubled (up to ``extend_max_s``) until one does, so the study says
   what that speed needs instead of "more than 120 s".
 
-Cases run in parallel in worker processes (one per core). Each worker builds its own
+* **seeds**: with ``seeds = N`` every grid and extension case runs on N noise seeds
+  (optionally each on its own perturbed engine, ``perturb``), and a ramp passes when
+  the ``confidence`` share of them meets the measure of success
+  (:mod:`cellctl.validation.spread`); the smoothing study and the asymmetric case run
+  on the first seed.
+
+Cases run in parallel in worker processes (one per core), or on a Dask cluster
+(``scheduler``, :mod:`cellctl.validation.distributed`). Each worker builds its own
 simulator; numba's on-disk cache (``cache=True``) shares the compiled code. The
 per-case function is injectable (``case_fn``) so the aggregation and the
 recommendation logic can be exercised on hand-made outcomes.
