@@ -69,7 +69,8 @@ def summary_rows(rows: Iterable[Mapping], seeds: int | None = None) -> list[dict
 
     ``rmse_pct`` / ``mae_pct`` are the medians; ``*_p95``, ``*_worst`` (max) and
     ``*_best`` (min) the spread; ``passes`` the seeds meeting the measure of success,
-    of ``seeds`` (the study's seed count, or the rows found if larger or not given).
+    of ``seeds`` (the study's seed count for grid and extension rows, or the rows found
+    if larger, not given, or of the first-seed-only smoothing and asymmetric cases).
     """
     groups: dict[tuple, list[Mapping]] = defaultdict(list)
     for r in rows:
@@ -83,7 +84,9 @@ def summary_rows(rows: Iterable[Mapping], seeds: int | None = None) -> list[dict
             row[measure] = st["median"]
             for name in ("p95", "worst", "best"):
                 row[f"{measure}_{name}"] = st[name]
-        row["seeds"] = max(int(seeds or 0), len(grp))
+        # the smoothing study and the asymmetric case run on the first seed only
+        on_every_seed = row["kind"] in ("grid", "extension") and row["ramp_down_s"] is None
+        row["seeds"] = max(int(seeds or 0) if on_every_seed else 0, len(grp))
         row["passes"] = sum(seed_passes(g.get("rmse_pct"), g.get("mae_pct")) for g in grp)
         out.append(row)
     return out

@@ -159,3 +159,11 @@ def test_bad_confidence_arguments_are_one_line_exit_2(capsys, args, needle):
         main(["validate", "--speeds", "3000", *args])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and err.startswith(f"cellctl: error: {needle}") and len(err.splitlines()) == 1
+
+
+def test_summary_of_a_first_seed_only_case_counts_one_seed():
+    d = _study(case_fn=fake_case, smoothing_study=True, asymmetric=True, ramps_s=(10, 30), seeds=3).to_dict()
+    by_kind = {}
+    for r in d["summary"]:
+        by_kind.setdefault(r["kind"], set()).add(r["seeds"])
+    assert by_kind["grid"] == {3} and by_kind["smoothing"] == {1} and by_kind["asymmetric"] == {1}
