@@ -11,6 +11,11 @@ setting) and every error names the field and the value, e.g.
 raised as :class:`cellctl.errors.UserError` (one line, exit code 2).
 Relative paths in the file are relative to the file's directory.
 
+Pressures (docs/units.md): a key ``<name>_kpa`` takes kPa (``p_min_kpa = 40``) or a value
+with its unit (``p_max_kpa = "1.6bar"``); a key ``<name>_pa`` stays Pa, as older files
+wrote it (``p_min_pa = 40000.0``), and also takes a value with a unit. Both for one
+name is an error. The validated campaign holds Pa (``p_min_pa``) either way.
+
 Minimal file (everything else has a working default)::
 
     name = "gtdi-baseline"
@@ -23,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import ipaddress
+import math
 import os
 import re
 import tomllib
@@ -34,17 +40,25 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from cellctl.errors import UserError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# physical ranges of a test cell (upper bounds of the campaign's numbers)
+MAX_SPEED_RPM = 20000.0
+MAX_PRESSURE_PA = 1e6
+MAX_RAMP_S = 3600.0
+MAX_HOLD_S = 3600.0
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: a boolean is not a number (``ramp_s = true`` is refused, not read as 1 s) and
+    # a string is not a number; no NaN or infinity anywhere. Upper bounds below are what a
+    # test cell can physically do, so a typo of a few orders of magnitude is an error.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class CamPoint(_Strict):
     """One cam phasing: intake valve opening and exhaust valve closing [crank deg]."""
 
-    ivo_deg: float
-    evc_deg: float
+    ivo_deg: float = Field(ge=-180.0, le=180.0)
+    evc_deg: float = Field(ge=-180.0, le=180.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -57,8 +71,8 @@ class CamPoint(_Strict):
 
 
 class PressureRange(_Strict):
-    p_min_pa: float = Field(gt=0)
-    p_max_pa: float = Field(gt=0)
+    p_min_pa: float = Field(gt=0, le=MAX_PRESSURE_PA)
+    p_max_pa: float = Field(gt=0, le=MAX_PRESSURE_PA)
 
     @model_validator(mode="after")
     def _ordered(self) -> "PressureRange":
@@ -70,21 +84,30 @@ class PressureRange(_Strict):
 class RampRule(_Strict):
     """``ramp_s`` for every speed below ``below_rpm`` (the first matching rule wins)."""
 
-    below_rpm: float = Field(gt=0)
-    ramp_s: float = Field(gt=0)
+    below_rpm: float = Field(gt=0, le=MAX_SPEED_RPM)
+    ramp_s: float = Field(gt=0, le=MAX_RAMP_S)
 
 
 class EngineSection(_Strict):
-    file: str | None = None  # engine definition TOML (simulator); None: the default engine
+    file: str | None = Field(default=None, max_length=4096)  # engine definition TOML; None: the default engine
     # realism of the simulated engine: "cell" adds what a real test cell adds (slow walls,
     # coolant, catalyst, ECU enrichment, sensor realities); "ideal" is the thesis's simulation
     profile: Literal["cell", "ideal"] = "cell"
 
 
 class AdapterSection(_Strict):
-    kind: Literal["sim", "can", "zenoh"] = "sim"
-    pace: str = "max"  # sim only: max | realtime | xN
+    kind: str = "sim"  # a registered back end (adapters.base.available_adapters)
+    pace: str = "max"  # simulated cells: max | realtime | xN
     options: dict[str, Any] = Field(default_factory=dict)  # passed to adapters.make_adapter
+
+    @field_validator("kind")
+    @classmethod
+    def _kind(cls, v: str) -> str:
+        from adapters.base import available_adapters
+
+        if v not in available_adapters():
+            raise ValueError(f"unknown adapter {v!r}; choose one of {', '.join(available_adapters())}")
+        return v
 
     @field_validator("pace")
     @classmethod
@@ -96,18 +119,18 @@ class AdapterSection(_Strict):
 class SweepsSection(_Strict):
     speeds_rpm: list[float] = Field(min_length=1)
     cam_points: list[CamPoint] = Field(default_factory=list)  # empty: the engine's default cams
-    p_min_pa: float | None = Field(default=None, gt=0)  # None: from the engine's limits
-    p_max_pa: float | None = Field(default=None, gt=0)
+    p_min_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)  # None: from the engine's limits
+    p_max_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
     pressure_per_speed: dict[str, PressureRange] = Field(default_factory=dict)  # key: speed [rpm]
-    ramp_s: float = Field(default=30.0, gt=0)
+    ramp_s: float = Field(default=30.0, gt=0, le=MAX_RAMP_S)
     ramp_per_speed: dict[str, float] = Field(default_factory=dict)  # key: speed [rpm]
     ramp_rules: list[RampRule] = Field(default_factory=list)
     smoothing: float = Field(default=0.2, ge=0.0, le=1.0)
-    t_low_s: float = Field(default=5.0, ge=0)
-    t_high_s: float = Field(default=5.0, ge=0)
-    dp_th_pa: float = Field(default=10000.0, ge=0)
-    sample_rate_hz: float = Field(default=100.0, gt=0)
-    p_ambient_pa: float = Field(default=101325.0, gt=0)
+    t_low_s: float = Field(default=5.0, ge=0, le=MAX_HOLD_S)
+    t_high_s: float = Field(default=5.0, ge=0, le=MAX_HOLD_S)
+    dp_th_pa: float = Field(default=10000.0, ge=0, le=1e5)
+    sample_rate_hz: float = Field(default=100.0, ge=1.0, le=10000.0)
+    p_ambient_pa: float = Field(default=101325.0, ge=5e4, le=1.2e5)
 
     @field_validator("speeds_rpm")
     @classmethod
@@ -115,6 +138,8 @@ class SweepsSection(_Strict):
         for i, s in enumerate(v):
             if s <= 0:
                 raise ValueError(f"speeds_rpm[{i}]: {s:g} rpm must be positive")
+            if s > MAX_SPEED_RPM:
+                raise ValueError(f"speeds_rpm[{i}]: {s:g} rpm is beyond any engine ({MAX_SPEED_RPM:g} rpm)")
         seen: set[float] = set()
         for i, s in enumerate(v):
             if s in seen:
@@ -144,6 +169,8 @@ class SweepsSection(_Strict):
         for k, r in self.ramp_per_speed.items():
             if r <= 0:
                 raise ValueError(f"ramp_per_speed[{k}]: {r:g} s must be positive")
+            if r > MAX_RAMP_S:
+                raise ValueError(f"ramp_per_speed[{k}]: {r:g} s is longer than {MAX_RAMP_S:g} s")
         return self
 
     def ramp_for(self, speed_rpm: float) -> float:
@@ -165,19 +192,22 @@ class SweepsSection(_Strict):
 
 class ControlSection(_Strict):
     mode: Literal["closed", "open"] = "closed"
-    settle_s: float = Field(default=2.0, ge=0)  # stabilise at the operating point before a ramp
+    settle_s: float = Field(default=2.0, ge=0, le=MAX_HOLD_S)  # stabilise at the operating point before a ramp
+    # simulated cell, closed loop: feed-forward learnt from a first slow sweep on the PIDs
+    # alone (a real cell's), the simulator's exact steady state, or none (cellctl.calibration)
+    feedforward: Literal["learned", "exact", "none"] = "learned"
 
 
 class LimitsSection(_Strict):
     """Limits enforced by the limit monitor; ``None``: the engine file's limit."""
 
-    speed_max_rpm: float | None = Field(default=None, gt=0)
-    p_im_max_pa: float | None = Field(default=None, gt=0)
-    p_im_min_pa: float | None = Field(default=None, gt=0)
-    p2_max_pa: float | None = Field(default=None, gt=0)
-    n_tc_max_rpm: float | None = Field(default=None, gt=0)
-    t_em_max_k: float | None = Field(default=None, gt=0)
-    stale_timeout_s: float | None = Field(default=None, gt=0)
+    speed_max_rpm: float | None = Field(default=None, gt=0, le=MAX_SPEED_RPM)
+    p_im_max_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
+    p_im_min_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
+    p2_max_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
+    n_tc_max_rpm: float | None = Field(default=None, gt=0, le=5e5)
+    t_em_max_k: float | None = Field(default=None, gt=0, le=2000.0)
+    stale_timeout_s: float | None = Field(default=None, gt=0, le=60.0)
     on_trip: Literal["next_sweep", "stop_campaign"] = "next_sweep"
 
 
@@ -189,19 +219,19 @@ class SuspendersSection(_Strict):
     operator_lock: bool = True  # STATE_DIR/operator.lock present -> paused
     limit_warning_fraction: float | None = Field(default=0.95, gt=0, le=1.0)  # of each limit
     hysteresis_fraction: float = Field(default=0.03, ge=0, lt=0.5)
-    settle_s: float = Field(default=5.0, ge=0)  # clear this long before resuming
-    poll_s: float = Field(default=0.1, gt=0)
+    settle_s: float = Field(default=5.0, ge=0, le=MAX_HOLD_S)  # clear this long before resuming
+    poll_s: float = Field(default=0.1, ge=0.001, le=60.0)
 
 
 class QualitySection(_Strict):
     """Quality gate: re-run a sweep with a longer ramp when its analysis misses a criterion."""
 
-    max_hysteresis_rms_pct: float | None = Field(default=None, gt=0)
+    max_hysteresis_rms_pct: float | None = Field(default=None, gt=0, le=100.0)
     min_dra_coverage: float | None = Field(default=None, gt=0, le=1.0)
-    rerun_budget: int = Field(default=0, ge=0)  # extra sweeps allowed in the whole campaign
-    max_reruns_per_sweep: int = Field(default=1, ge=0)
-    ramp_factor: float = Field(default=2.0, gt=1.0)
-    max_ramp_s: float = Field(default=600.0, gt=0)
+    rerun_budget: int = Field(default=0, ge=0, le=100000)  # extra sweeps allowed in the whole campaign
+    max_reruns_per_sweep: int = Field(default=1, ge=0, le=100)
+    ramp_factor: float = Field(default=2.0, gt=1.0, le=100.0)
+    max_ramp_s: float = Field(default=600.0, gt=0, le=MAX_RAMP_S)
 
 
 class OperatorSection(_Strict):
@@ -209,8 +239,10 @@ class OperatorSection(_Strict):
     credential: str | None = None  # the secret itself (prefer credential_file or credential_env)
     credential_file: str | None = None
     credential_env: str | None = None  # name of an environment variable holding it
-    status_period_s: float = Field(default=1.0, gt=0)
+    status_period_s: float = Field(default=1.0, ge=0.01, le=3600.0)
     allow_remote: bool = False  # listen on non-loopback endpoints
+    tls_dir: str | None = None  # ca.pem, cell.pem, cell.key for tls/ endpoints (`cellctl certs`)
+    bind_wait_s: float = Field(default=30.0, ge=0, le=3600)  # retry a taken endpoint this long
 
     @model_validator(mode="after")
     def _loopback(self) -> "OperatorSection":
@@ -230,18 +262,46 @@ class OperatorSection(_Strict):
 class AnalysisSection(_Strict):
     options: dict[str, Any] = Field(default_factory=dict)  # sweeps.analysis.AnalysisConfig fields
     sim_reference: bool = True  # sim adapter: errors against the simulator's steady state
+    # cell calibration JSON (`cellctl calibrate`); none: on the sim adapter, identified on a
+    # calibration sweep of the engine, elsewhere the analysis defaults
+    calibration: str | None = None
+
+    @field_validator("options")
+    @classmethod
+    def _options(cls, v: dict) -> dict:
+        """Known AnalysisConfig fields only; a number where the default is one (no booleans,
+        no NaN or infinity): checked at plan time, not when the first sweep is analysed."""
+        from dataclasses import fields as dc_fields
+
+        from sweeps.errors import SweepDefinitionError
+        from sweeps.sweep_result import AnalysisConfig
+
+        defaults = AnalysisConfig()
+        for f in dc_fields(AnalysisConfig):
+            if f.name not in v:
+                continue
+            given, default = v[f.name], getattr(defaults, f.name)
+            numeric = isinstance(default, (int, float)) and not isinstance(default, bool)
+            if numeric and given is not None and (isinstance(given, bool) or not isinstance(given, (int, float))
+                                                   or not math.isfinite(given)):
+                raise ValueError(f"{f.name}: must be a finite number, not {given!r}")
+        try:
+            AnalysisConfig.from_dict(v, strict=True)
+        except (SweepDefinitionError, TypeError, ValueError) as exc:
+            raise ValueError(str(exc)) from None
+        return v
 
 
 class BridgeSection(_Strict):
     in_process_worker: bool = True  # False: analysis only by `cellctl worker` processes
-    reoffer_s: float = Field(default=15.0, gt=0)  # re-publish unacknowledged sweeps this often
+    reoffer_s: float = Field(default=15.0, ge=0.1, le=3600.0)  # re-publish unacknowledged sweeps this often
 
 
 class Campaign(_Strict):
     name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
     cell_id: str = Field(default="cell1", pattern=r"^[A-Za-z0-9_-]+$")
     description: str = ""
-    state_dir: str | None = None  # None: ./cellctl-state/<name>
+    state_dir: str | None = Field(default=None, max_length=4096)  # None: ./cellctl-state/<name>
     engine: EngineSection = Field(default_factory=EngineSection)
     adapter: AdapterSection = Field(default_factory=AdapterSection)
     sweeps: SweepsSection
@@ -289,9 +349,14 @@ class Campaign(_Strict):
         if op.credential_file is not None:
             path = self.resolve(op.credential_file)
             try:
-                return path.read_text().strip()
+                mode = path.stat().st_mode & 0o777
+                text = path.read_text().strip()
             except OSError as exc:
                 raise UserError(f"operator.credential_file: cannot read {path}: {exc.strerror}") from None
+            if mode & 0o077:
+                raise UserError(f"operator.credential_file: {path} can be read by other users (mode "
+                                f"{mode:04o}); `chmod 600 {path}` and change the credential")
+            return text
         if op.credential_env is not None:
             val = os.environ.get(op.credential_env)
             if not val:
@@ -332,6 +397,11 @@ def _loc(loc: tuple) -> str:
     return out
 
 
+def _short(text: str, limit: int = 80) -> str:
+    """A value as it fits in one line of an error message."""
+    return text if len(text) <= limit else f"{text[:limit // 2]}...{text[-20:]} ({len(text)} characters)"
+
+
 def format_validation_error(source: str, exc: ValidationError) -> str:
     """One line: ``file: field.path[i]: message (got value)`` for the first error."""
     err = exc.errors()[0]
@@ -350,7 +420,7 @@ def format_validation_error(source: str, exc: ValidationError) -> str:
     elif err["type"] == "missing":
         msg = "required setting is missing"
     elif "input" in err and not isinstance(err["input"], (dict, list)):
-        got = f" (got {err['input']!r})"
+        got = f" (got {_short(repr(err['input']))})"
     prefix = f"{where}: " if where else ""
     return f"{source}: {prefix}{msg}{got}"
 
@@ -361,8 +431,18 @@ def parse_campaign(text: str, source: str = "<campaign>", path: str | None = Non
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses per nesting level
+        raise UserError(f"{source}: not a campaign file: nested too deeply") from None
+    from cellctl.units import pressure_keys_to_pa
+
+    try:
+        data = pressure_keys_to_pa(data)
+    except UserError as exc:
+        raise UserError(f"{source}: {exc}") from None
     try:
         camp = Campaign.model_validate(data)
+    except RecursionError:
+        raise UserError(f"{source}: not a campaign file: nested too deeply") from None
     except ValidationError as exc:
         raise UserError(format_validation_error(source, exc)) from None
     return camp.model_copy(update={"source_path": path, "source_text": text})
@@ -381,7 +461,21 @@ def load_campaign(path: str | Path) -> Campaign:
         # a binary file given by mistake, most often a recording in place of the campaign
         kind = "an MDF4 recording" if p.read_bytes()[:3] == b"MDF" else "binary, not UTF-8 text"
         raise UserError(f"{p}: not a campaign TOML file ({kind})") from None
-    return parse_campaign(text, source=p.name, path=str(p.resolve()))
+    camp = parse_campaign(text, source=p.name, path=str(p.resolve()))
+    check_inline_secret(camp, p)
+    return camp
+
+
+def check_inline_secret(camp: Campaign, path: Path) -> None:
+    """Refuse an inline credential in a file other users can read: the secret is exposed
+    already, and a warning would scroll by unseen in an unattended service's log."""
+    if camp.operator.credential is None:
+        return
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise UserError(f"{path.name}: operator.credential is inline in a file other users can read "
+                        f"(mode {mode:04o}); `chmod 600 {path}` (and change the credential), or use "
+                        "operator.credential_file")
 
 
 def demo_campaign_path() -> Path:

@@ -22,10 +22,15 @@ from cellctl.suspenders import Observation
 def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
                  first_speed_rpm: float | None = None):
     """Build and open the campaign's adapter (``adapters.make_adapter``)."""
-    from adapters.base import AdapterError, make_adapter
+    from adapters.base import AdapterError, adapter_class, make_adapter
+    from adapters.capabilities import SimulatedCell
 
     opts = dict(campaign.adapter.options)
-    if kind == "sim":
+    try:
+        simulated = issubclass(adapter_class(kind), SimulatedCell)
+    except AdapterError as exc:
+        raise UserError(f"adapter {kind}: {exc}") from None
+    if simulated:
         engine = campaign.engine_path()
         opts.setdefault("engine", str(engine) if engine else None)
         opts.setdefault("profile", campaign.engine.profile)
@@ -37,7 +42,7 @@ def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
 
             try:
                 opts["faults"] = tuple(FaultSpec(**f) if isinstance(f, dict) else f for f in faults)
-            except TypeError as exc:
+            except (TypeError, ValueError) as exc:
                 raise UserError(f"adapter.options.faults: {exc}") from None
         if first_speed_rpm is not None:
             opts.setdefault("speed_rpm", first_speed_rpm)
@@ -51,15 +56,22 @@ def open_adapter(campaign: Campaign, kind: str, pace: str, pace_explicit: bool,
 
 
 def engine_metadata(engine) -> dict:
-    """Geometry of the campaign's engine file, as recording metadata (schema METADATA_KEYS)."""
+    """Geometry of the campaign's engine file, as recording metadata (schema METADATA_KEYS):
+    what a user measured (the hot part of V2 from the pipe lengths, not the simulator's split)."""
+    from cellctl.calibration import measured_geometry
+
     try:
         from simulator.layout import R_AIR
     except ImportError:  # pragma: no cover - the simulator package always ships it
         R_AIR = 287.05
+    from adapters.sim import engine_file_text
+
+    text = engine_file_text(engine)
+    vols, hot = measured_geometry(engine)
     return {"engine_name": engine.name, "engine_file_sha256": getattr(engine, "sha256", None),
+            **({"engine_toml": text} if text is not None else {}),
             "displacement_m3": float(engine.displacement_m3),
-            "volumes_m3": [float(v) for v in engine.volumes_m3],
-            "boost_hot_volume_m3": float(getattr(engine, "boost_hot_volume_m3", 0.0)),
+            "volumes_m3": list(vols), "boost_hot_volume_m3": float(hot),
             "gas_constant_j_kg_k": float(R_AIR)}
 
 
@@ -80,12 +92,20 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
 
     def run_attempt(task: SweepTask, should_abort, on_progress) -> AttemptOutcome:
         sweep = DualRampSweep.from_dict(task.definition)
+        feedforward = None  # open loop / no engine: run_sweep's own rule
+        if engine is not None and campaign.control.mode == "closed":
+            from cellctl.calibration import resolve_feedforward
+
+            try:
+                feedforward = resolve_feedforward(campaign.control.feedforward, engine, sweep, limits)
+            except RuntimeError as exc:  # the learning sweep did not record
+                return AttemptOutcome("failed", f"feed-forward: {exc}", None, False)
         md = {**base, "campaign": campaign.name, "campaign_sha256": campaign.sha256,
               "cell_id": campaign.cell_id, "sweep_id": task.sweep_id, "attempt": task.attempt,
               "software_version": __version__}
         out = run_sweep(adapter, sweep, controller=campaign.control.mode, limits=limits,
                         out_path=task.recording_path, metadata=md, should_abort=should_abort,
-                        on_progress=on_progress, engine=engine)
+                        on_progress=on_progress, engine=engine, feedforward=feedforward)
         for e in out.trips:
             d = e.to_dict()
             publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})
@@ -101,11 +121,16 @@ def make_probe(adapter, advance_s: float, channels) -> Callable[[], Observation]
     """One look at the cell, ``advance_s`` of cell time after the last one."""
     n = max(1, int(round(advance_s / adapter.control_period_s)))
 
+    from adapters.base import AdapterError
+
     def probe() -> Observation:
-        for _ in range(n):
-            adapter.wait_next()
-        m = adapter.read()
-        h = adapter.health()
+        try:
+            for _ in range(n):
+                adapter.wait_next()
+            m = adapter.read()
+            h = adapter.health()
+        except AdapterError:  # a back end that reports a lost link by raising (XCP): link down
+            return Observation(float("nan"), {}, {}, False)
         q = {k: getattr(v, "value", str(v)) for k, v in m.quality.items() if k in channels}
         return Observation(m.time_s, dict(m.values), q, bool(h.link_ok))
     return probe

@@ -1,11 +1,11 @@
-"""The simulated engine as the reference of an analysis: its steady state and its sensors.
+"""The simulated engine as the reference of an analysis: its steady state.
 
 When a recording came from the simulated engine (metadata ``producer`` names the
 simulator), the simulator's own steady-state eta_v curve at the recording's speed and
 cams is the reference the eta_v errors (8.5)-(8.7) are scored against, as in the
-thesis's simulation study (Sec. 8.1.1); and the thermocouple time constants a real cell
-identifies once (thesis Sec. 5.4) are read from the engine file. ``cellctl analyze`` and
-``cellctl validate`` both configure their analysis with these functions.
+thesis's simulation study (Sec. 8.1.1). It scores the analysis and never feeds it: the
+thermocouple lag and the volumes come from the cell's calibration
+(:mod:`sweeps.calibration`, ``cellctl calibrate``), not from the simulator's sensor model.
 Heavy imports stay inside the functions so ``cellctl --help`` is fast.
 """
 
@@ -15,23 +15,61 @@ from pathlib import Path
 from typing import Optional
 
 
+def recording_engine(meta: dict, engine_path: Optional[Path] = None, mismatch_ok: bool = False):
+    """The engine definition a recording was made on (issue 13, item 3).
+
+    * the recording carries its engine file (metadata ``engine_toml``): that, unless
+      ``engine_path`` is given;
+    * ``engine_path`` given: that file; if its hash is not the recorded
+      ``engine_file_sha256``, a :class:`UserError` unless ``mismatch_ok``;
+    * neither (an older recording): the shipped engine, under the same hash check.
+
+    Returns ``(EngineDefinition, note)``; ``note`` says which engine is used when it is
+    not the recording's own (``mismatch_ok``).
+    """
+    import tempfile
+
+    from cellctl.errors import UserError
+    from simulator import load_engine
+
+    recorded = meta.get("engine_file_sha256")
+    name = meta.get("engine_name") or "?"
+    text = meta.get("engine_toml")
+    if engine_path is None and isinstance(text, str) and text:
+        with tempfile.TemporaryDirectory(prefix="cellctl-engine-") as tmp:
+            path = Path(tmp) / f"{name if name.isidentifier() else 'engine'}.toml"
+            path.write_text(text, encoding="utf-8")
+            return load_engine(path), ""
+    eng = load_engine(engine_path)
+    if not recorded or recorded == eng.sha256:
+        return eng, ""
+    which = f"--engine {engine_path}" if engine_path is not None else f"the shipped engine {eng.name!r}"
+    what = (f"{which} is not the engine the recording was made on ({name!r}, sha256 "
+            f"{recorded[:12]}..., this file {eng.sha256[:12]}...)")
+    if mismatch_ok:
+        return eng, f"{what}; scored against it as asked (--engine-mismatch-ok)"
+    hint = ("drop --engine to use the definition the recording carries, or " if text else
+            "pass --engine with the engine file it was made on, or ")
+    raise UserError(f"{what}: {hint}--engine-mismatch-ok to score against it anyway")
+
+
 def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: float, p_im_pa,
-                        engine_path: Optional[Path] = None, engine=None):
+                        engine_path=None):
     """The simulator's steady-state eta_v at the recording's operating point, or ``None``.
 
+    ``engine_path``: an engine file, an ``EngineDefinition`` (e.g. from
+    :func:`recording_engine`) or ``None`` (the shipped engine).
     Returns ``(ReferenceCurve, note)``; ``note`` says why there is no reference or
-    warns when the engine file's hash differs from the one recorded. ``engine``: an
-    ``EngineDefinition`` to use instead of loading ``engine_path`` (a perturbed engine
-    of ``cellctl validate --perturb``).
+    warns when the engine file's hash differs from the one recorded.
     """
     import numpy as np
 
     from simulator import load_engine, steady_curve
     from sweeps.analysis import ReferenceCurve
 
+    eng = engine_path if hasattr(engine_path, "limits") else load_engine(engine_path)
     # the reference is the engine the recording was made on: same file, same realism
-    eng = engine if engine is not None else load_engine(
-        engine_path, profile=meta.get("simulator_profile") or "ideal")
+    eng = eng.with_profile(meta.get("simulator_profile") or "ideal")
     note = ""
     recorded = meta.get("engine_file_sha256")
     current = getattr(eng, "file_sha256", None) or getattr(eng, "sha256", None)
@@ -43,27 +81,19 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
         kw["dp_th_pa"] = float(sweep["dp_th_pa"])
     p = np.asarray(p_im_pa, dtype=float)
     curve = steady_curve(eng, float(speed_rpm), p, ivo_deg=float(ivo_deg), evc_deg=float(evc_deg), **kw)
-    ok = np.isfinite(curve["eta_v"].to_numpy(dtype=float))
+    eta_v = curve["eta_v"].to_numpy(dtype=float)
+    ok = np.isfinite(eta_v)
     if "reached" in curve.columns:  # a target the engine cannot hold is not a reference point
         ok &= curve["reached"].to_numpy(dtype=bool)
     if ok.sum() < 2:
         return None, "simulator steady state failed on the sweep's p_im range"
-    return ReferenceCurve(curve["p_im_pa"].to_numpy(dtype=float)[ok], curve["eta_v"].to_numpy(dtype=float)[ok],
-                          f"steady state ({eng.name}, simulator)"), note
-
-
-def simulator_sensor_config(cfg, engine_path: Optional[Path] = None):
-    """``cfg`` with the thermocouple time constants of the simulated engine's sensors.
-
-    A real cell identifies tau(mdot) of its thermocouples once (thesis Sec. 5.4);
-    for the simulated engine they are in its engine file.
-    """
-    from dataclasses import replace
-
-    from simulator import load_engine
-
-    s = load_engine(engine_path).sensors
-    tau = {"bare": s.tc_bare_tau_s, "shielded": s.tc_shielded_tau_s}
-    return replace(cfg, thermocouple_tau_s=(tau[s.t1_type], tau[s.t2_type], tau[s.t_im_type]),
-                   thermocouple_tau_c_out_s=tau[s.t_c_out_type],
-                   thermocouple_mdot_ref_kg_s=s.tc_ref_flow_kg_s, thermocouple_flow_exponent=s.tc_flow_exponent)
+    # unreached points stay in as NaN: the grid points next to them are then not covered
+    # (ReferenceCurve.at), so the scoring sees the gap instead of interpolating over it
+    ref = ReferenceCurve(p, np.where(ok, eta_v, np.nan), f"steady state ({eng.name}, simulator)")
+    if not ok.all():
+        missed = p[~ok]
+        gap = (f"the engine does not settle at {int((~ok).sum())} of {ok.size} p_im points "
+               f"({missed.min() / 1e3:.0f}-{missed.max() / 1e3:.0f} kPa): reference covers "
+               f"{100 * ref.coverage_of(p):.0f} % of the sweep, no pass")
+        note = f"{note}; {gap}" if note else gap
+    return ref, note

@@ -34,8 +34,8 @@ import numpy as np
 from numba import njit
 
 from simulator.components import (
-    charge_cooling_factor, enrichment_lambda, exhaust_back_pressure,
-    compressor_map, compressor_outlet, eta_v_true, exhaust_gas_temperature, incompressible_flow, port_heating_factor,
+    charge_cooling_factor, enrichment_lambda,
+    compressor_map, compressor_outlet, eta_v_true, exhaust_back_pressure, exhaust_gas_temperature, incompressible_flow, port_heating_factor,
     port_wall_settled_k, psi_constants, psi_flow, restriction_flow, shaft_acceleration,
     speed_density_flow, turbine_power, throttle_angle_for, throttle_cda, turbine_efficiency,
 )
@@ -301,9 +301,15 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
 
         # turbine (3.11)-(3.12) + wastegate in parallel, exhaust manifold -> exhaust system;
         # turbine power (3.15)
-        p_es = x[os_ + S_P_ES]
         p_em, t_em = p[iem], T[iem]
         cda_wg = P[P_WG_AMAX] * x[os_ + S_WG]
+        # the downstream loss scales with the gas density in the catalyst (cell profile)
+        k_bp = P[P_E_KBP]
+        if P[P_CAT_ON] > 0.5:
+            k_bp *= x[os_ + S_T_CAT] / P[P_CAT_TREF]
+        p_es = exhaust_back_pressure(P[P_T_CDA] + cda_wg, p_em, t_em, p_amb, t_amb,
+                                     k_bp, ge, pce, x[os_ + S_P_ES])
+        x[os_ + S_P_ES] = p_es
         ft, dta, _d1 = restriction_flow(P[P_T_CDA], p_em, t_em, p_es, t_amb, ge, pce)
         wg_ratio = cda_wg / P[P_T_CDA]  # same law and pressures: the wastegate scales
         fw, dwa = ft * wg_ratio, dta * wg_ratio
@@ -319,7 +325,6 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
         dE[iem] -= ge * q_out * t_em
         eta_t, expn = turbine_efficiency(omega, p_em, t_em, p_es, P)
         p_turb = turbine_power(q_t, t_em, eta_t, expn, ge)
-        t_cat = P[P_CAT_TREF]
         if P[P_CAT_ON] > 0.5:
             # turbine housing + catalyst: heated by the gas leaving the turbine (3.13) and
             # the wastegate; their temperature sets the gas density, so the back-pressure
@@ -332,8 +337,6 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             else:
                 x[os_ + S_T_CAT] += dt * (ha_cat * (t_after - x[os_ + S_T_CAT])
                                           - P[P_CAT_LOSS] * (x[os_ + S_T_CAT] - t_amb)) / P[P_CAT_C]
-            t_cat = x[os_ + S_T_CAT]
-        x[os_ + S_P_ES] = exhaust_back_pressure(q_out, t_cat, P)
 
         # ---- 3. cells --------------------------------------------------------------------
         for i in range(nc):

@@ -209,6 +209,22 @@ def _grid(p_an: np.ndarray, cfg: AnalysisConfig) -> np.ndarray:
     return grid
 
 
+def _thermal_lag_curves(p_pa, eta, k_split, ts, grid, cfg: AnalysisConfig):
+    """The observer's eta_v referred to settled walls (sweeps.thermal_lag), and the fit.
+
+    ``k_split`` splits the analysed samples into up- (..k) and down-ramp (k..)."""
+    from sweeps.thermal_lag import correction_factor, identify_thermal_lag
+
+    is_up = np.zeros(p_pa.size, bool)
+    is_up[: k_split + 1] = True
+    is_down = ~is_up
+    is_down[k_split] = True
+    fit = identify_thermal_lag(p_pa, eta, is_up, is_down, ts, grid, min_coverage=cfg.min_bin_samples)
+    if not fit.applied:
+        return eta.copy(), fit
+    return eta / correction_factor(p_pa / 1e5, ts, fit), fit
+
+
 def _hysteresis(c) -> tuple[float, float]:
     """RMS and max of |up - down| / dra * 100 over the points both ramps cover [%]."""
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -218,6 +234,26 @@ def _hysteresis(c) -> tuple[float, float]:
 
 
 # --------------------------------------------------------------------------- entry point
+#: the plausible range of a volumetric efficiency referred to manifold conditions [-]
+ETA_V_PLAUSIBLE = (0.05, 2.0)
+
+
+def _check_result(c) -> None:
+    """Refuse a result that cannot be right rather than store it: a DRA curve with no
+    finite point, or an eta_v far outside what any engine breathes (a MAF in the wrong
+    unit, a wrong displacement or volume)."""
+    valid = np.isfinite(c.dra)
+    if not valid.any():
+        raise RecordingError("analysis gave no finite eta_v on the dual-ramp average: the up and "
+                             "down ramps share no pressure range with enough samples")
+    med = float(np.median(c.dra[valid]))
+    lo, hi = ETA_V_PLAUSIBLE
+    if not lo <= med <= hi:
+        raise RecordingError(f"analysis gave eta_v {med:.3g} (median of the dual-ramp average), outside "
+                             f"the plausible {lo:g} .. {hi:g}: check the MAF unit, the displacement and "
+                             "the volumes in the recording's metadata")
+
+
 def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResult:
     """Analyse one recorded dual-ramp MAP sweep: filter, observe, split, DRA, score.
 
@@ -275,10 +311,22 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
                                       min_coverage=cfg.min_bin_samples, local_fit=cfg.dra_local_fit)
             dra_curves[m] = c
             curves[m] = {"up": c.up, "down": c.down, "dra": c.dra}
+    if cfg.thermal_lag_correction:
+        tlc, fit = _thermal_lag_curves(sig["p_im_pa"][lo:hi], obs.eta["observer"][lo:hi], k, ts, grid, cfg)
+        obs.eta["observer_tlc"] = np.concatenate([obs.eta["observer"][:lo], tlc,
+                                                  obs.eta["observer"][hi:]])
+        dra_curves["observer_tlc"] = c_tlc = dra.dual_ramp_average(
+            p_an[: k + 1], tlc[: k + 1], p_an[k:], tlc[k:], grid,
+            min_coverage=cfg.min_bin_samples, local_fit=cfg.dra_local_fit)
+        curves["observer_tlc"] = {"up": c_tlc.up, "down": c_tlc.down, "dra": c_tlc.dra}
+        curves = {m: curves[m] for m in METHODS if m in curves}
+    else:
+        fit = None
     c0 = dra_curves["observer"]
     coverage = {"up": c0.coverage_up.astype(float), "down": c0.coverage_down.astype(float),
                 "dra": np.minimum(c0.coverage_up, c0.coverage_down).astype(float)}
 
+    _check_result(c0)
     h_rms, h_max = _hysteresis(c0)
     innov = {name: InnovationStats(*innovation_statistics(obs.chain.innovation[name][lo:hi],
                                                           obs.chain.innovation_var[name][lo:hi]))
@@ -289,7 +337,8 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
         hysteresis_maf_rms_pct=_hysteresis(dra_curves["maf"])[0],
         dra_coverage_fraction=float(c0.valid.mean()), innovations=innov, n_samples=int(hi - lo),
         duration_s=float(t[hi - 1] - t[lo]), t_split_s=float(t[lo + k]),
-        p_im_min_pa=float(p_an.min()), p_im_max_pa=float(p_an.max()))
+        p_im_min_pa=float(p_an.min()), p_im_max_pa=float(p_an.max()),
+        thermal_lag={} if fit is None else fit.to_dict())
 
     errors, ref_on_grid = {}, None
     if cfg.reference is not None:  # (8.5)-(8.7)

@@ -32,19 +32,49 @@ def _console():
 
 
 # -- run / plan -------------------------------------------------------------------------
+def _is_simulated(kind: str, option: str = "adapter") -> bool:
+    """Whether back end ``kind`` is a simulated cell (its pace is simulated time); valid
+    names come from the adapter registry, an unknown one is the user's mistake."""
+    from adapters.base import AdapterError, adapter_class
+    from adapters.capabilities import SimulatedCell
+
+    try:
+        return issubclass(adapter_class(kind), SimulatedCell)
+    except AdapterError as exc:
+        raise UserError(f"{option}: {exc}") from None
+
+
 @app.command("plan")
-def plan_cmd(campaign: Path = CampaignArg, pace: str = PaceOpt) -> None:
-    """Pre-flight: the ordered sweep list, estimated duration and finish time, limit checks."""
+def plan_cmd(campaign: Path = CampaignArg, pace: str = PaceOpt,
+             json_out: bool = typer.Option(False, "--json", help="print the plan as JSON (every sweep, "
+                                           "its start time, reachability, the violations)"),
+             reach: bool = typer.Option(True, "--reach/--no-reach", help="check that every sweep's start "
+                                        "point and p_max are reachable (steady state of the engine file)")) -> None:
+    """Pre-flight: the ordered sweep list, estimated duration and finish time, limit and reachability checks."""
     from cellctl.campaign import load_campaign, parse_pace
-    from cellctl.preflight import build_plan, print_plan
+    from cellctl.preflight import build_plan, check_reachability, load_engine_for, plan_json, print_plan
 
     camp = load_campaign(campaign)
-    plan = build_plan(camp)
+    eng = load_engine_for(camp)
+    plan = build_plan(camp, engine=eng)
     try:
-        factor = parse_pace(pace or camp.adapter.pace) if camp.adapter.kind == "sim" else 1.0
+        factor = parse_pace(pace or camp.adapter.pace) if _is_simulated(camp.adapter.kind) else 1.0
     except ValueError as exc:
         raise UserError(f"--pace: {exc}") from None
-    print_plan(plan, _console(), pace=factor)
+    reachability = None
+    if reach and plan.sweeps:
+        from rich.console import Console
+
+        err = Console(stderr=True)
+        with err.status("reachability: steady state at each sweep's p_min and p_max ...") as status:
+            reachability = check_reachability(
+                plan, eng, progress=lambda i, n: status.update(f"reachability: sweep {i} of {n} ..."))
+    if json_out:
+        import json
+
+        typer.echo(json.dumps(plan_json(plan, reachability, pace=factor), indent=1))
+    else:
+        print_plan(plan, _console(), pace=factor, reach=reachability)
     if plan.violations:  # the table above lists them all; stderr gets the one-line verdict
         more = f" (and {len(plan.violations) - 1} more, listed above)" if len(plan.violations) > 1 else ""
         raise UserError(f"{campaign.name}: pre-flight failed: {plan.violations[0]}{more}")
@@ -64,18 +94,27 @@ def run_cmd(campaign: Path = CampaignArg, adapter: str = AdapterOpt, pace: str =
     """Run a campaign unattended (resumes where it stopped if the state directory has it).
 
     Exit code 0 completed, 3 aborted (command, SIGTERM, Ctrl-C), 4 stopped by a limit,
-    2 a user mistake.
+    2 a user mistake, 75 the operator endpoint stayed taken by another process (retried
+    for operator.bind_wait_s, default 30 s; a service manager should restart on it).
     """
     from cellctl.campaign import load_campaign
 
-    if adapter is not None and adapter not in ("sim", "can", "zenoh"):
-        raise UserError(f"--adapter: {adapter!r} is not one of sim, can, zenoh")
+    if adapter is not None:
+        _is_simulated(adapter, option="--adapter")  # an unknown name: one line listing the valid ones
     camp = load_campaign(campaign)
     if listen:
         _check_listen(listen, allow_remote=camp.operator.allow_remote)
-    outcome, _ = _run_daemon(camp, adapter=adapter, pace=pace, state_dir=state_dir,
-                             listen=listen or None, worker=worker, report=report, quiet=quiet,
-                             retry_failed=retry_failed)
+    from cellctl.daemon import EXIT_ENDPOINT_BUSY, EndpointBusy
+
+    try:
+        outcome, _ = _run_daemon(camp, adapter=adapter, pace=pace, state_dir=state_dir,
+                                 listen=listen or None, worker=worker, report=report, quiet=quiet,
+                                 retry_failed=retry_failed)
+    except EndpointBusy as exc:  # not the user's mistake: a restart later may find the port free
+        import sys
+
+        print(f"cellctl: error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_ENDPOINT_BUSY) from None
     if outcome != "completed":
         raise typer.Exit(EXIT_CODES[outcome])
 
@@ -145,9 +184,14 @@ def _credential(state_dir: Path | None, credential: str | None, credential_file:
         return credential
     if credential_file is not None:
         try:
-            return credential_file.read_text().strip()
+            mode = credential_file.stat().st_mode & 0o777
+            text = credential_file.read_text().strip()
         except OSError as exc:
             raise UserError(f"--credential-file: cannot read {credential_file}: {exc.strerror}") from None
+        if mode & 0o077:
+            raise UserError(f"--credential-file: {credential_file} can be read by other users (mode "
+                            f"{mode:04o}); `chmod 600 {credential_file}` and change the credential")
+        return text
     if os.environ.get("CELLCTL_CREDENTIAL"):
         return os.environ["CELLCTL_CREDENTIAL"]
     if state_dir is not None:
@@ -163,16 +207,39 @@ def _credential(state_dir: Path | None, credential: str | None, credential_file:
     return None
 
 
-def _client(cell: str, endpoint: str, timeout_s: float):
+def _tls(tls_dir: Path | None):
+    """Client TLS files (ca.pem, client.pem, client.key) of --tls-dir or $CELLCTL_TLS_DIR."""
+    from adapters.zenoh_session import TlsFiles
+
+    d = tls_dir or (Path(os.environ["CELLCTL_TLS_DIR"]) if os.environ.get("CELLCTL_TLS_DIR") else None)
+    if d is None:
+        return None
+    try:
+        return TlsFiles.from_dir(d, "client")
+    except FileNotFoundError as exc:
+        raise UserError(f"--tls-dir: {exc}") from None
+
+
+def _client(cell: str, endpoint: str, timeout_s: float, state_dir: Path | None = None,
+            credential: str | None = None, tls_dir: Path | None = None):
     from adapters.zenoh_session import open_session
+    from cellctl.auth import pinned_key
     from cellctl.status import CellClient
 
     _check_listen([endpoint], "--connect")
     try:
-        session = open_session(connect=[endpoint])
+        session = open_session(connect=[endpoint], tls=_tls(tls_dir))
     except Exception as exc:
         raise UserError(f"--connect: cannot use endpoint {endpoint}: {exc}") from None
-    return session, CellClient(session, cell, timeout_s=timeout_s)
+    return session, CellClient(session, cell, timeout_s=timeout_s, cell_key=pinned_key(cell, state_dir),
+                               credential=credential)
+
+
+def _print_notes(client, console) -> None:
+    import sys
+
+    for note in client.notes:
+        print(f"cellctl: {note}", file=sys.stderr)
 
 
 def _print_status(st: dict, console) -> None:
@@ -235,6 +302,8 @@ CellOpt = typer.Option(None, "--cell", help="cell id")
 ConnectOpt = typer.Option(None, "--connect", help="zenoh endpoint of the daemon, e.g. tcp/127.0.0.1:7447")
 StateDirClientOpt = typer.Option(None, "--state-dir", help="state directory of a daemon on this machine")
 TimeoutOpt = typer.Option(5.0, "--timeout", help="seconds to wait for the daemon's reply")
+TlsDirOpt = typer.Option(None, "--tls-dir", help="ca.pem, client.pem, client.key for tls/ endpoints "
+                         "(default $CELLCTL_TLS_DIR; `cellctl certs` makes them)")
 
 
 @app.command("status")
@@ -242,16 +311,25 @@ def status_cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect
                watch: bool = typer.Option(False, "--watch", help="follow status and events"),
                sweeps: bool = typer.Option(False, "--sweeps", help="also list every sweep "
                                            "(needs --state-dir)"),
-               as_json: bool = typer.Option(False, "--json"), timeout: float = TimeoutOpt) -> None:
+               as_json: bool = typer.Option(False, "--json"), timeout: float = TimeoutOpt,
+               tls_dir: Path = TlsDirOpt) -> None:
     """Status of a cell over zenoh (or from its journal when the daemon is not running)."""
+    from cellctl.status import NotTheCell
+
     console = _console()
     cell_id, endpoint, sd = _target(state_dir, cell, connect)
     if not cell_id:
         _offline_status(sd, console, as_json)
         return
-    session, client = _client(cell_id, endpoint, timeout)
+    session, client = _client(cell_id, endpoint, timeout, sd, tls_dir=tls_dir)
     try:
-        st = client.status()
+        try:
+            st = client.status()
+        except NotTheCell as exc:
+            if exc.answered:
+                raise UserError(f"{endpoint}: {exc}") from None
+            st = None
+        _print_notes(client, console)
         if st is None:
             if sd is not None:
                 _offline_status(sd, console, as_json)
@@ -286,7 +364,8 @@ def status_cmd(state_dir: Path = StateDirClientOpt, cell: str = CellOpt, connect
         session.close()
 
 
-def _command(name: str, state_dir, cell, connect, credential, credential_file, reason, timeout) -> None:
+def _command(name: str, state_dir, cell, connect, credential, credential_file, reason, timeout,
+             tls_dir=None) -> None:
     console = _console()
     cell_id, endpoint, sd = _target(state_dir, cell, connect)
     if not cell_id:
@@ -294,13 +373,16 @@ def _command(name: str, state_dir, cell, connect, credential, credential_file, r
     cred = _credential(sd, credential, credential_file)
     if not cred:
         raise UserError("no credential: use --credential-file, CELLCTL_CREDENTIAL or --state-dir")
-    session, client = _client(cell_id, endpoint, timeout)
+    session, client = _client(cell_id, endpoint, timeout, sd, cred, tls_dir)
     try:
         ok, body = client.command(name, cred, reason)
     finally:
         session.close()
+    _print_notes(client, console)
     if not ok:
         err = body.get("error") or body
+        if body.get("not_the_cell"):
+            raise UserError(f"{name}: {endpoint}: {err}; nothing was sent to it")
         if "command" not in body:  # nobody answered
             raise UserError(f"{name}: {err}")
         raise UserError(f"{name} refused by cell {cell_id}: {err}")
@@ -313,8 +395,8 @@ def _make_cmd(name: str, help_text: str):
                                            "(prefer --credential-file or CELLCTL_CREDENTIAL)"),
             credential_file: Path = typer.Option(None, "--credential-file"),
             reason: str = typer.Option(None, "--reason", help="logged with the command"),
-            timeout: float = TimeoutOpt) -> None:
-        _command(name, state_dir, cell, connect, credential, credential_file, reason, timeout)
+            timeout: float = TimeoutOpt, tls_dir: Path = TlsDirOpt) -> None:
+        _command(name, state_dir, cell, connect, credential, credential_file, reason, timeout, tls_dir)
     cmd.__doc__ = help_text
     app.command(name)(cmd)
 
@@ -337,11 +419,14 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
                                               "(prefer --credential-file or CELLCTL_CREDENTIAL)"),
                credential_file: Path = typer.Option(None, "--credential-file"),
                state_dir: Path = typer.Option(None, "--state-dir", help="read the credential from a "
-                                              "state directory on this machine")) -> None:
+                                              "state directory on this machine"),
+               tls_dir: Path = TlsDirOpt) -> None:
     """Analyse recorded sweeps of a cell (sweeps.analyze_sweep) as a separate process."""
     import socket
 
     from adapters.zenoh_session import DEFAULT_CELL_ENDPOINT, open_session
+    from cellctl.auth import pinned_key
+    from cellctl.status import CellClient, NotTheCell
     from cellctl.worker import Worker
 
     if fetch not in ("auto", "always"):
@@ -353,12 +438,25 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
                         "CELLCTL_CREDENTIAL or --state-dir")
     _check_listen([endpoint], "--connect")
     base = name or f"{socket.gethostname()}-{os.getpid()}"
-    session = open_session(connect=[endpoint])
-    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}", fetch=fetch, credential=cred)
-               for i in range(count)]
+    try:
+        session = open_session(connect=[endpoint], tls=_tls(tls_dir))
+    except Exception as exc:
+        raise UserError(f"--connect: cannot use endpoint {endpoint}: {exc}") from None
+    console = _console()
+    client = CellClient(session, cell, timeout_s=5.0, cell_key=pinned_key(cell, state_dir), credential=cred)
+    cell_key = None
+    try:
+        cell_key = client.identify()  # before any request: an impostor gets nothing
+    except NotTheCell as exc:
+        if exc.answered:
+            session.close()
+            raise UserError(f"{endpoint}: {exc}; sending it nothing") from None
+        console.print(f"worker: {exc}; waiting for the cell", highlight=False)
+    _print_notes(client, console)
+    workers = [Worker(session, cell, base if count == 1 else f"{base}-{i}", fetch=fetch, credential=cred,
+                      cell_key=cell_key) for i in range(count)]
     for w in workers:
         w.start()
-    console = _console()
     console.print(f"worker {base} x{count}: analysing sweeps of cell {cell} via {endpoint}", highlight=False)
     end = time.monotonic() + duration if duration else None
     try:

@@ -18,58 +18,169 @@ from cellctl.commands.profile_option import PROFILE_HELP, parse_profile
 from cellctl.sweep_range import default_p_max_pa
 
 
-def _positive(name: str, value: float) -> float:
+def _positive(name: str, value: float, most: float | None = None, unit: str = "") -> float:
     if not (math.isfinite(value) and value > 0):
         raise UserError(f"--{name} must be a positive number, not {value}")
+    if most is not None and value > most:
+        raise UserError(f"--{name} {value:g} {unit} is beyond what a test cell does (at most {most:g} {unit})")
+    return value
+
+
+#: magnitude units per channel unit (factor to the channel's SI unit)
+_MAGNITUDE_UNITS = {"Pa": {"Pa": 1.0, "kPa": 1e3, "hPa": 1e2, "mbar": 1e2, "bar": 1e5},
+                    "K": {"K": 1.0}, "rpm": {"rpm": 1.0}, "kg/s": {"kg/s": 1.0, "g/s": 1e-3},
+                    "deg": {"deg": 1.0}, "degCA": {"deg": 1.0, "degCA": 1.0}, "1": {"": 1.0}}
+FAULT_SYNTAX = ("KIND[:CHANNEL]@START_S[:MAGNITUDE], e.g. wastegate_stuck_closed@30, "
+                "dropout:t_em_k@25, stuck_actuator:throttle_deg@25, spike:p_im_pa@20:+60kPa, "
+                "drift:p_im_pa@10:500Pa/s")
+
+
+def _magnitude(kind: str, channel: str, text: str) -> float:
+    """``+60kPa`` (spike) / ``500Pa/s`` (drift) -> the channel's SI unit (per second for drift)."""
+    import re
+
+    from sweeps import schema
+
+    unit = schema.CHANNELS[channel].unit if channel in schema.CHANNELS else None
+    if unit is None:
+        raise ValueError(f"unknown sensor channel {channel!r}")
+    m = re.fullmatch(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*([A-Za-z/%]*)\s*", text)
+    if not m:
+        raise ValueError(f"magnitude {text!r} is not a number with a unit")
+    value, given = float(m.group(1)), m.group(2)
+    if kind == "drift":
+        if given and not given.endswith("/s"):
+            raise ValueError(f"a drift is a rate: give {unit}/s, e.g. 500Pa/s")
+        given = given.removesuffix("/s")
+    units = _MAGNITUDE_UNITS.get(unit, {unit: 1.0})
+    if given not in units and not (given == "" and "" not in units):
+        raise ValueError(f"unit {given!r} does not fit {channel} ({unit}); use one of "
+                         f"{', '.join(u for u in units if u) or 'no unit'}")
+    value *= units.get(given, 1.0)
+    if not math.isfinite(value) or value == 0.0:
+        raise ValueError(f"magnitude must be a finite, non-zero number, not {text!r}")
     return value
 
 
 def _fault_spec(text: str):
-    """``KIND[:CHANNEL]@START_S`` -> simulator.FaultSpec (sim adapter only)."""
+    """``KIND[:CHANNEL]@START_S[:MAGNITUDE]`` -> simulator.FaultSpec (sim adapter only).
+
+    ``spike`` and ``drift`` need a magnitude with its unit (a spike lasts one 10 ms
+    sample; a drift grows at the given rate from START_S); the other kinds take none.
+    """
     from simulator import FaultSpec
 
     try:
-        head, start = text.split("@") if "@" in text else (text, "0")
+        head, _, tail = text.partition("@")
         kind, _, channel = head.partition(":")
-        kw = {"kind": kind, "start_s": float(start)}
+        start, _, magnitude = (tail or "0").partition(":")
+        start_s = float(start)
+        if not (math.isfinite(start_s) and start_s >= 0):
+            raise ValueError(f"start {start!r} must be a time >= 0 s")
+        kw = {"kind": kind, "start_s": start_s}
         if channel:
             kw["channel"] = channel
+        if kind in ("spike", "drift"):
+            if not magnitude:
+                raise ValueError(f"{kind} needs a magnitude, e.g. "
+                                 + ("spike:p_im_pa@20:+60kPa" if kind == "spike" else "drift:p_im_pa@10:500Pa/s"))
+            kw["magnitude"] = _magnitude(kind, channel, magnitude)
+        elif magnitude:
+            raise ValueError(f"{kind} takes no magnitude")
         return FaultSpec(**kw)
     except Exception as exc:  # noqa: BLE001 - any parse problem is the user's
-        raise UserError(f"--fault {text!r}: expected KIND[:CHANNEL]@START_S ({exc})") from None
+        raise UserError(f"--fault {text!r}: {exc} (expected {FAULT_SYNTAX})") from None
+
+
+def _non_finite_paths(obj, path: str = "") -> list[str]:
+    """Dotted paths of the NaN / infinite floats in a JSON-like tree."""
+    if isinstance(obj, dict):
+        return [p for k, v in obj.items() for p in _non_finite_paths(v, f"{path}.{k}" if path else str(k))]
+    if isinstance(obj, (list, tuple)):
+        return [p for i, v in enumerate(obj) for p in _non_finite_paths(v, f"{path}[{i}]")]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return [path]
+    return []
+
+
+def _strict_json(doc: dict) -> str:
+    """Strict JSON (RFC 8259 has no NaN): undefined figures are ``null``, and ``null_fields``
+    says which ones and why, so a strict parser reads the outcome and a reader is not left
+    guessing whether ``null`` means zero."""
+    import json
+
+    from sweeps.sweep_result import jsonable
+
+    missing = _non_finite_paths(doc)
+    out = jsonable(doc)
+    if missing:
+        out["null_fields"] = {p: "not a finite number: undefined for this sweep (e.g. no sample "
+                                 "in the window it is computed over, or the sweep ended early)"
+                              for p in missing}
+    return json.dumps(out, indent=1, default=str, allow_nan=False)
 
 
 def _open_adapter(kind: str, engine_path: Optional[Path], pace: str, seed: int, speed_rpm: float,
-                  p_im_pa: float, faults: tuple, endpoint: Optional[str], can_channel: Optional[str],
-                  can_interface: str = "virtual", profile: str = "cell"):
-    from adapters.base import make_adapter
+                  p_im_pa: float, faults: tuple, options: dict, profile: str = "cell"):
+    """(adapter, closer) for ``--adapter KIND`` with ``--adapter-opt`` options.
 
-    if kind == "sim":
-        return make_adapter("sim", engine=None if engine_path is None else str(engine_path), pace=pace,
-                            seed=seed, speed_rpm=speed_rpm, p_im_pa=p_im_pa, faults=faults,
-                            profile=profile), None
+    Which context a back end gets is decided by its capabilities, never by its name: a
+    :class:`~adapters.capabilities.SimulatedCell` runs the engine file itself; a
+    :class:`~adapters.capabilities.LoopbackSimulation` serves the simulated engine behind
+    its own link in this process unless its options name a real cell; any other back
+    end gets the sweep's start point (``reset``) and the engine's metadata (``metadata``),
+    a real cell cannot send, when its constructor takes them. ``profile``: realism of a
+    simulated engine run here (``--profile``).
+    """
+    from adapters.base import accepts_option, adapter_class, make_adapter
+    from adapters.capabilities import LoopbackSimulation, SimulatedCell
+
+    cls = adapter_class(kind)
+    opts = dict(options)
+    engine = None if engine_path is None else str(engine_path)
+    if issubclass(cls, SimulatedCell):
+        for key, value in (("engine", engine), ("pace", pace), ("seed", seed), ("speed_rpm", speed_rpm),
+                           ("p_im_pa", p_im_pa), ("faults", faults)):
+            opts.setdefault(key, value)
+        if accepts_option(cls, "profile"):
+            opts.setdefault("profile", profile)
+        return make_adapter(kind, **opts), None
     if faults:
-        raise UserError("--fault works with --adapter sim only (inject faults at the gateway otherwise)")
-    if kind == "can" and can_interface != "virtual":
-        # a real bus: the cell is out there; CAN does not carry the engine's geometry, so
-        # the recording's metadata come from the engine file
-        from adapters.sim import build_simulator, simulator_metadata
+        raise UserError(f"--fault works with a simulated cell only (--adapter sim), not {kind!r}: "
+                        "inject faults at the gateway")
+    from adapters.sim import build_simulator, simulator_metadata
 
-        eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
-        md = simulator_metadata(sim, eng)
-        md["producer"] = "can"
-        if can_channel is None:
-            raise UserError(f"--can-interface {can_interface} needs --can-channel (e.g. can0)")
-        return make_adapter("can", interface=can_interface, channel=can_channel, pace="realtime",
-                            metadata=md), None
-    if kind == "can":
-        return open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, can_channel)
-    if kind == "zenoh":
-        # the gateway serves its own engine (cellctl sim-gateway --engine): reset it to the
-        # sweep's starting point; --engine here must name the same engine (limits, maps)
-        return make_adapter("zenoh", pace=pace, reset={"speed_rpm": speed_rpm, "p_im_pa": p_im_pa},
-                            **({"endpoint": endpoint} if endpoint else {})), None
-    raise UserError(f"--adapter must be sim, can or zenoh, not {kind!r}")
+    eng, sim = build_simulator(engine, seed, profile)
+    md = simulator_metadata(sim, eng)
+    if issubclass(cls, LoopbackSimulation):  # the recording is of the simulated engine (ground truth valid)
+        sim.reset(speed_rpm=speed_rpm, p_im_pa=p_im_pa)
+        served = cls.serve_simulator(sim, {"pace": pace, **opts}, md)
+        if served is not None:
+            opts, stop = served
+            try:
+                return make_adapter(kind, **opts), stop
+            except BaseException:
+                stop()
+                raise
+    if accepts_option(cls, "reset"):  # a remote simulated cell (zenoh gateway) serving its own engine
+        opts.setdefault("reset", {"speed_rpm": speed_rpm, "p_im_pa": p_im_pa})
+        opts.setdefault("pace", pace)
+    elif accepts_option(cls, "metadata"):  # a real cell: the engine's geometry its link does not carry
+        opts.setdefault("metadata", {**md, "producer": kind})
+    return make_adapter(kind, **opts), None
+
+
+def _legacy_adapter_options(endpoint: Optional[str], can_interface: Optional[str],
+                            can_channel: Optional[str]) -> dict:
+    """The shorthand flags --endpoint, --can-interface, --can-channel as adapter options."""
+    out: dict = {}
+    if endpoint:
+        out["endpoint"] = endpoint
+    if can_interface:
+        out["interface"] = can_interface
+    if can_channel:
+        out["channel"] = can_channel
+    return out
 
 
 def _preflight(sweep, limits) -> None:
@@ -113,24 +224,12 @@ def _load_limits(path: Optional[Path], eng):
         raise UserError(f"--limits {path}: {where}: {err['msg']}") from None
 
 
-def open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, channel=None):
+def open_can_cell(engine_path, seed, speed_rpm, p_im_pa, pace, channel=None, profile: str = "cell"):
     """A CAN cell on python-can's in-process ``virtual`` bus, served by the simulated-ECU
-    gateway (adapters.can.CanGateway) in this process: the whole CAN path end to end."""
-    from adapters.base import make_adapter
-    from adapters.can import CanGateway
-    from adapters.sim import build_simulator, simulator_metadata
-
-    channel = channel or f"cellctl-sweep-{id(object())}"
-    eng, sim = build_simulator(None if engine_path is None else str(engine_path), seed)
-    sim.reset(speed_rpm=speed_rpm, p_im_pa=p_im_pa)
-    gateway = CanGateway(sim, interface="virtual", channel=channel).start()
-    try:
-        cell = make_adapter("can", interface="virtual", channel=channel, pace=pace,
-                            metadata=simulator_metadata(sim, eng))
-    except BaseException:
-        gateway.stop()
-        raise
-    return cell, gateway.stop
+    gateway (adapters.can.CanGateway) in this process: the whole CAN path end to end.
+    ``profile``: realism of the simulated engine behind the gateway."""
+    options = {"interface": "virtual", **({"channel": channel} if channel else {})}
+    return _open_adapter("can", engine_path, pace, seed, speed_rpm, p_im_pa, (), options, profile=profile)
 
 
 @app.command("sweep")
@@ -139,13 +238,16 @@ def sweep_command(
     ramp: float = typer.Option(30.0, "--ramp", help="ramp time, s (up and down)"),
     smoothing: float = typer.Option(0.2, "--smoothing", help="smoothing factor f, 0..1 (6.8)"),
     out: Path = typer.Option(Path("recordings"), "--out", help="output directory of the MDF4 file"),
-    adapter: str = typer.Option("sim", "--adapter", help="cell: sim | can | zenoh"),
+    adapter: str = typer.Option("sim", "--adapter", help="cell back end: sim, can, zenoh, xcp or any "
+                                "installed one (an unknown name lists them all)"),
+    adapter_opt: list[str] = typer.Option([], "--adapter-opt", help="back-end option KEY=VALUE, repeatable "
+                                          "(the adapter's constructor keywords, e.g. channel=can0 bitrate=500000)"),
     controller: str = typer.Option("closed", "--controller", help="closed (PID + feed-forward) | open (6.17)-(6.20)"),
     engine: Optional[Path] = typer.Option(None, "--engine", help="engine TOML (default: the shipped 1.0 l GTDI)"),
     pace: str = typer.Option("max", "--pace", help="max | realtime | xN (simulated cells)"),
-    p_min_kpa: float = typer.Option(30.0, "--p-min", help="low manifold pressure, kPa abs"),
-    p_max_kpa: Optional[float] = typer.Option(None, "--p-max", help="high manifold pressure, kPa abs (default: engine limit rule)"),
-    dp_th_kpa: float = typer.Option(10.0, "--dp-th", help="throttle pressure reserve, kPa (6.21)"),
+    p_min_kpa: str = typer.Option("30", "--p-min", help="low manifold pressure, kPa abs, or with a unit (40kPa, 0.4bar)"),
+    p_max_kpa: Optional[str] = typer.Option(None, "--p-max", help="high manifold pressure, kPa abs, or with a unit (default: engine limit rule)"),
+    dp_th_kpa: str = typer.Option("10", "--dp-th", help="throttle pressure reserve, kPa, or with a unit (6.21)"),
     hold: float = typer.Option(10.0, "--hold", help="hold time at p_min and p_max, s"),
     ivo: Optional[float] = typer.Option(None, "--ivo", help="IVO, deg (default: engine default)"),
     evc: Optional[float] = typer.Option(None, "--evc", help="EVC, deg (default: engine default)"),
@@ -153,14 +255,19 @@ def sweep_command(
     limits_file: Optional[Path] = typer.Option(None, "--limits", help="limit overrides, TOML or JSON "
                                                "(LimitConfig fields, e.g. p_boost_max_pa = {abort_sweep = 2.4e5})"),
     feedforward: Optional[Path] = typer.Option(None, "--ff", help="feed-forward: a map JSON, or an earlier recording .mf4 to learn it from (default: the engine's steady state)"),
-    fault: list[str] = typer.Option([], "--fault", help="sim only: inject KIND[:CHANNEL]@START_S, e.g. wastegate_stuck_closed@30"),
+    fault: list[str] = typer.Option([], "--fault", help="sim only: inject a fault, KIND[:CHANNEL]@START_S[:MAGNITUDE]: "
+                                 "wastegate_stuck_closed@30, dropout:t_em_k@25, freeze:p2_pa@20, "
+                                 "stuck_actuator:throttle_deg@25, spike:p_im_pa@20:+60kPa (one 10 ms "
+                                 "sample), drift:p_im_pa@10:500Pa/s (START_S: simulator time, s)"),
     seed: int = typer.Option(0, "--seed", help="sensor-noise seed (sim)"),
     profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
-    endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448)"),
-    can_interface: str = typer.Option("virtual", "--can-interface", help="can: python-can interface; virtual "
+    endpoint: Optional[str] = typer.Option(None, "--endpoint", help="zenoh: gateway endpoint (default tcp/127.0.0.1:7448); "
+                                           "shorthand for --adapter-opt endpoint=..."),
+    can_interface: Optional[str] = typer.Option(None, "--can-interface", help="can: python-can interface; virtual "
                                       "(default) runs the simulated ECU on an in-process bus, anything else "
                                       "(socketcan, pcan, vector, kvaser...) talks to a real cell"),
-    can_channel: Optional[str] = typer.Option(None, "--can-channel", help="can: python-can channel (e.g. can0)"),
+    can_channel: Optional[str] = typer.Option(None, "--can-channel", help="can: python-can channel (e.g. can0); "
+                                              "shorthand for --adapter-opt channel=..."),
     json_out: bool = typer.Option(False, "--json", help="print the outcome as JSON instead of the table"),
 ) -> None:
     """Run one smoothed dual-ramp MAP sweep under control, record it to MDF4, print the tracking."""
@@ -176,17 +283,26 @@ def sweep_command(
     console = Console(stderr=True)
     if controller not in ("closed", "open"):
         raise UserError(f"--controller must be open or closed, not {controller!r}")
-    if adapter not in ("sim", "can", "zenoh"):
-        raise UserError(f"--adapter must be sim, can or zenoh, not {adapter!r}")
-    _positive("speed", speed)
-    _positive("ramp", ramp)
-    _positive("p-min", p_min_kpa)
-    if hold < 0:
-        raise UserError(f"--hold must be >= 0, not {hold}")
+    from adapters.base import AdapterError, adapter_class, parse_adapter_options, parse_pace
+
+    try:
+        adapter_class(adapter)
+        options = {**_legacy_adapter_options(endpoint, can_interface, can_channel),
+                   **parse_adapter_options(adapter_opt)}
+    except AdapterError as exc:
+        raise UserError(f"--adapter {adapter}: {exc}") from None
+    _positive("speed", speed, 20000.0, "rpm")
+    _positive("ramp", ramp, 3600.0, "s")
+    from cellctl.units import check_manifold_pressure_pa, parse_pressure_pa
+
+    p_min_pa = check_manifold_pressure_pa(parse_pressure_pa(p_min_kpa, "--p-min"), "--p-min")
+    dp_th_pa = parse_pressure_pa(dp_th_kpa, "--dp-th")
+    if not 0.0 <= dp_th_pa <= 100e3:
+        raise UserError(f"--dp-th: {dp_th_pa / 1e3:g} kPa is outside 0 .. 100 kPa")
+    if not (math.isfinite(hold) and 0 <= hold <= 3600.0):
+        raise UserError(f"--hold must be 0 .. 3600 s, not {hold}")
     if engine is not None and not engine.is_file():
         raise UserError(f"--engine {engine}: no such file")
-    from adapters.base import AdapterError, parse_pace
-
     try:
         parse_pace(pace)
     except AdapterError as exc:
@@ -211,13 +327,13 @@ def sweep_command(
     p_amb_pa = float(getattr(getattr(eng, "ambient", None), "p_amb_pa", 101325.0))
     limits = _load_limits(limits_file, eng)
     if p_max_kpa is None:
-        p_max_pa = default_p_max_pa(eng, speed, limits, 1e3 * dp_th_kpa, ivo, evc)
+        p_max_pa = default_p_max_pa(eng, speed, limits, dp_th_pa, ivo, evc)
     else:
-        p_max_pa = 1e3 * _positive("p-max", p_max_kpa)
+        p_max_pa = check_manifold_pressure_pa(parse_pressure_pa(p_max_kpa, "--p-max"), "--p-max")
     try:
-        sweep = DualRampSweep(p_min_pa=1e3 * p_min_kpa, p_max_pa=p_max_pa, t_ramp_s=ramp,
+        sweep = DualRampSweep(p_min_pa=p_min_pa, p_max_pa=p_max_pa, t_ramp_s=ramp,
                               speed_rpm=speed, t_low_s=hold, t_high_s=hold, smoothing=smoothing,
-                              dp_th_pa=1e3 * dp_th_kpa, ivo_deg=ivo, evc_deg=evc, p_ambient_pa=p_amb_pa)
+                              dp_th_pa=dp_th_pa, ivo_deg=ivo, evc_deg=evc, p_ambient_pa=p_amb_pa)
     except SweepDefinitionError as exc:
         raise UserError(str(exc)) from None
     _preflight(sweep, limits)
@@ -230,8 +346,8 @@ def sweep_command(
     out_path = out / f"sweep_{speed:.0f}rpm_{ramp:g}s_{controller}_{adapter}_{stamp}.mf4"
 
     try:
-        cell, closer = _open_adapter(adapter, engine, pace, seed, speed, sweep.p_min_pa, faults,
-                                     endpoint, can_channel, can_interface, profile=profile)
+        cell, closer = _open_adapter(adapter, engine, pace, seed, speed, sweep.p_min_pa, faults, options,
+                                     profile=profile)
     except AdapterError as exc:
         raise UserError(str(exc)) from None
     try:
@@ -256,9 +372,7 @@ def sweep_command(
             closer()
 
     if json_out:
-        import json
-
-        print(json.dumps(outcome.to_dict(), indent=1, default=str))
+        print(_strict_json(outcome.to_dict()))
         if outcome.status != "recorded":
             raise typer.Exit(1)
         return
@@ -387,7 +501,9 @@ def bench_control(
             rows.append(_bench_sweep(eng, s, r, "closed" if c in ("pid", "rec") else c,
                                      hold=min(10.0, max(2.0, r / 3)), feedforward=ff))
     if json_out:
-        print(_json.dumps(rows, indent=1))
+        from sweeps.sweep_result import jsonable
+
+        print(_json.dumps(jsonable(rows), indent=1, allow_nan=False))  # strict JSON: NaN -> null
         return
     t = Table(title=f"air-path control on {eng.name}: smoothing 0.2, p_im 30 kPa .. reachable full load, pace max")
     for col in ("rpm", "ramp s", "loop", "status", "RMS err %rng", "max err %rng",

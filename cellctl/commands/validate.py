@@ -63,6 +63,8 @@ def validate(
     json_out: bool = typer.Option(False, "--json", help="Print the full result as JSON."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write figures, validation.json, validation.md, ramp_times.toml and the case log cases.jsonl here."),
     resume: bool = typer.Option(False, "--resume", help="Reuse the finished cases logged in --out DIR/cases.jsonl by an interrupted run."),
+    feedforward: str = typer.Option("learned", "--feedforward", help="Controller feed-forward: learned (from a first slow sweep on the PIDs alone, as a real cell has it) | exact (the simulator's steady state) | none (PID alone)."),
+    tune_volumes: bool = typer.Option(False, "--tune-volumes/--measured-volumes", help="Tune the observer volumes on the calibration sweep (thesis 6.3.2) or use the engine file's."),
     profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
     seeds: int = typer.Option(1, "--seeds", help="Run every grid case on this many noise seeds (0, 1, ...); the recommendation then needs --confidence of them to pass."),
     confidence: float = typer.Option(0.95, "--confidence", help="Share of the seeds whose DRA must meet RMSE < 1 %, MAE < 2 % for a ramp to be recommended (0 < c <= 1)."),
@@ -81,12 +83,16 @@ def validate(
         raise UserError(f"--extend-max: {extend_max:g} s must be >= 0")
     if engine is not None and not engine.is_file():
         raise UserError(f"--engine: {engine}: no such file")
+    from cellctl.calibration import FEEDFORWARD_CHOICES
+
+    if feedforward not in FEEDFORWARD_CHOICES:
+        raise UserError(f"--feedforward: {feedforward!r} is not one of {' | '.join(FEEDFORWARD_CHOICES)}")
     cfg = st.StudyConfig(speeds_rpm=sp, ramps_s=rp, smoothings=sm,
                          engine_path=None if engine is None else str(engine),
                          smoothing_study=extras, asymmetric=extras, extend_max_s=extend_max,
-                         workers=workers, profile=parse_profile(profile),
-                         seeds=seeds, confidence=confidence, perturb=perturb,
-                         scheduler=_check_scheduler(scheduler))
+                         workers=workers, profile=parse_profile(profile), feedforward=feedforward,
+                         tune_volumes=tune_volumes, seeds=seeds, confidence=confidence,
+                         perturb=perturb, scheduler=_check_scheduler(scheduler))
     from cellctl.validation._case import preflight, speeds_for_engine
 
     if not speeds:  # the defaults adapt to the engine; explicit speeds are checked strictly
@@ -102,13 +108,19 @@ def validate(
         raise UserError("--resume needs --out DIR (the directory of the interrupted run)")
     log = None if out is None else CaseLog(out, cfg.engine_path)
     previous = log.load() if (log is not None and resume) else []
-    report = _run_with_progress(cfg, log, previous)
+    try:
+        report = _run_with_progress(cfg, log, previous)
+    except KeyboardInterrupt:
+        _say_interrupted(cfg, extras, extend_max, workers, json_out, out, log)
+        raise typer.Exit(130) from None
     d = report.to_dict()
     d["command"] = _command(cfg, extras, extend_max, workers, json_out, out)
     if out is not None:
         _write_outputs(report, d, out)
     if json_out:
-        typer.echo(json.dumps(d, indent=1))
+        from sweeps.sweep_result import jsonable
+
+        typer.echo(json.dumps(jsonable(d), indent=1, allow_nan=False))  # strict JSON: NaN -> null
     else:
         from cellctl.validation.tables import print_report
 
@@ -142,6 +154,21 @@ def _check_confidence_args(seeds: int, confidence: float, perturb: float) -> Non
         raise UserError(f"--perturb: {perturb:g} must be in [0, {MAX_PERTURB:g}] (a fraction: 0.1 = +/-10 %)")
 
 
+def _say_interrupted(cfg, extras, extend_max, workers, json_out, out, log) -> None:
+    """Ctrl-C: one message on what was kept and how to go on (issue 13, item 7)."""
+    if log is None:
+        typer.echo("cellctl: validate stopped (Ctrl-C); without --out nothing was kept. Run with "
+                   "--out DIR to keep each finished case and continue an interrupted run with --resume.",
+                   err=True)
+        return
+    n = 0
+    if log.path.is_file():
+        n = sum(1 for line in log.path.read_text().splitlines() if line.strip())
+    again = _command(cfg, extras, extend_max, workers, json_out, out) + " --resume"
+    typer.echo(f"cellctl: validate stopped (Ctrl-C); {n} finished case(s) kept in {log.path}. "
+               f"Continue with: {again}", err=True)
+
+
 def _command(cfg, extras, extend_max, workers, json_out, out) -> str:
     """The command line that reproduces this study (for the outputs' provenance)."""
     j = lambda xs: ",".join(f"{x:g}" for x in xs)  # noqa: E731
@@ -163,6 +190,10 @@ def _command(cfg, extras, extend_max, workers, json_out, out) -> str:
         parts.append(f"--extend-max {extend_max:g}")
     if workers is not None:
         parts.append(f"--workers {workers}")
+    if cfg.feedforward != "learned":
+        parts.append(f"--feedforward {cfg.feedforward}")
+    if cfg.tune_volumes:
+        parts.append("--tune-volumes")
     if json_out:
         parts.append("--json")
     if out is not None:
@@ -286,7 +317,9 @@ def bench(
     with console.status("benchmarks") as status:
         res = benchmarks.run_all(names, on_start=lambda n: status.update(f"bench: {n} ..."))
     if json_out:
-        typer.echo(json.dumps(res, indent=1))
+        from sweeps.sweep_result import jsonable
+
+        typer.echo(json.dumps(jsonable(res), indent=1, allow_nan=False))  # strict JSON: NaN -> null
     else:
         from cellctl.validation.tables import print_bench
 

@@ -88,13 +88,15 @@ class Recommendation:
     pass_counts: list[list[float]] = field(default_factory=list)
 
 
-def passes(rmse_pct: float | None, mae_pct: float | None) -> bool:
-    """The measure of success of method.md 5 (missing figures fail)."""
+def passes(rmse_pct: float | None, mae_pct: float | None,
+           reference_coverage: float | None = None) -> bool:
+    """The measure of success of method.md 5 (missing figures fail; so does a reference
+    covering less than the swept grid, ``reference_coverage`` < 1; ``None``: not recorded)."""
     if rmse_pct is None or mae_pct is None or rmse_pct != rmse_pct or mae_pct != mae_pct:
         return False
-    from sweeps.metrics import meets_success
+    from sweeps.metrics import covers_sweep, meets_success
 
-    return bool(meets_success(rmse_pct, mae_pct))
+    return bool(meets_success(rmse_pct, mae_pct)) and covers_sweep(reference_coverage)
 
 
 def recommend(

@@ -33,13 +33,14 @@ def meets_with_confidence(passed: int, n_seeds: int, confidence: float) -> bool:
     return n_seeds > 0 and passed >= required_passes(n_seeds, confidence)
 
 
-def seed_passes(rmse_pct, mae_pct) -> bool:
-    """One seed's figures meet the measure of success (missing or NaN figures do not)."""
+def seed_passes(rmse_pct, mae_pct, reference_coverage=None) -> bool:
+    """One seed's figures meet the measure of success (missing or NaN figures do not, nor
+    does a reference covering less than the swept grid)."""
     if rmse_pct is None or mae_pct is None:
         return False
-    from sweeps.metrics import meets_success
+    from sweeps.metrics import covers_sweep, meets_success
 
-    return bool(meets_success(float(rmse_pct), float(mae_pct)))
+    return bool(meets_success(float(rmse_pct), float(mae_pct))) and covers_sweep(reference_coverage)
 
 
 def confidence_score(scores: Sequence[float], n_seeds: int, confidence: float) -> float:
@@ -87,6 +88,10 @@ def summary_rows(rows: Iterable[Mapping], seeds: int | None = None) -> list[dict
         # the smoothing study and the asymmetric case run on the first seed only
         on_every_seed = row["kind"] in ("grid", "extension") and row["ramp_down_s"] is None
         row["seeds"] = max(int(seeds or 0) if on_every_seed else 0, len(grp))
-        row["passes"] = sum(seed_passes(g.get("rmse_pct"), g.get("mae_pct")) for g in grp)
+        row["passes"] = sum(seed_passes(g.get("rmse_pct"), g.get("mae_pct"), g.get("reference_coverage"))
+                            for g in grp)
+        cov = [g.get("reference_coverage") for g in grp if g.get("reference_coverage") is not None]
+        if cov:
+            row["reference_coverage"] = min(cov)
         out.append(row)
     return out

@@ -4,7 +4,8 @@ against the simulator's steady-state reference (the thesis's chapter 8 as one co
 A *case* is one sweep: (speed, ramp time, smoothing[, a different down-ramp time]).
 Its outcome is the error table of :func:`sweeps.analysis.analyze_sweep`,
 ``errors[method][ramp] = {"rmse_pct", "mae_pct"}`` (method.md Sec. 5, (8.5)-(8.7)),
-for the four estimates ``actual | observer | observer_uie | maf`` on ``up | down | dra``.
+for the five estimates ``actual | observer | observer_tlc | observer_uie | maf`` on ``up | down | dra``
+(``observer_tlc``: the observer with the thermal-lag correction of :mod:`sweeps.thermal_lag`).
 
 The study is
 
@@ -41,7 +42,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-METHODS: tuple[str, ...] = ("actual", "observer", "observer_uie", "maf")
+METHODS: tuple[str, ...] = ("actual", "observer", "observer_tlc", "observer_uie", "maf")
 RAMPS: tuple[str, ...] = ("up", "down", "dra")
 KINDS: tuple[str, ...] = ("grid", "smoothing", "asymmetric", "extension")
 
@@ -90,6 +91,12 @@ class StudyCase:
     perturb : float
         Half-width of the relative perturbation of the engine's parameters for this
         seed (``--perturb``, :mod:`cellctl.validation.perturb`); 0: the nominal engine.
+    feedforward : str
+        The controller's feed-forward (``cellctl.calibration.FEEDFORWARD_CHOICES``):
+        ``learned`` from a first slow sweep (a real cell's), ``exact`` (the simulator's
+        steady state) or ``none`` (PID alone).
+    tune_volumes : bool
+        Tune the observer volumes on the calibration sweep (thesis Sec. 6.3.2).
     """
 
     speed_rpm: float
@@ -101,6 +108,8 @@ class StudyCase:
     seed: int = 0
     profile: str = "cell"
     perturb: float = 0.0
+    feedforward: str = "learned"
+    tune_volumes: bool = False
 
     @property
     def key(self) -> tuple:
@@ -190,6 +199,8 @@ def plan_cases(
     seed: int = 0,
     profile: str = "cell",
     perturb: float = 0.0,
+    feedforward: str = "learned",
+    tune_volumes: bool = False,
 ) -> list[StudyCase]:
     """The cases of the study, without duplicates, grid first.
 
@@ -206,7 +217,8 @@ def plan_cases(
     def add(c: StudyCase) -> None:
         cases.setdefault(c.key, c)
 
-    common = dict(engine_path=engine_path, seed=seed, profile=profile, perturb=perturb)
+    common = dict(engine_path=engine_path, seed=seed, profile=profile, perturb=perturb,
+                  feedforward=feedforward, tune_volumes=tune_volumes)
     for n in speeds_rpm:
         for f in smoothings:
             for r in ramps_s:
@@ -235,7 +247,9 @@ def rows_from(results: Iterable[CaseResult]) -> list[dict]:
     """The study's JSON rows: one per (case, method, ramp) that has a figure.
 
     Keys: ``speed_rpm, ramp_s, smoothing, method, ramp, rmse_pct, mae_pct``, plus
-    ``ramp_down_s`` (``None`` for a symmetric sweep), ``kind`` and ``seed``.
+    ``ramp_down_s`` (``None`` for a symmetric sweep), ``kind``, ``seed`` and
+    ``reference_coverage`` (share of the swept grid the reference covers, ``None`` if not
+    recorded).
     """
     rows = []
     for res in results:
@@ -256,6 +270,8 @@ def rows_from(results: Iterable[CaseResult]) -> list[dict]:
                     "ramp_down_s": c.ramp_down_s,
                     "kind": c.kind,
                     "seed": c.seed,
+                    # share of the swept grid the steady-state reference covers (no pass below 1)
+                    "reference_coverage": _num(res.extra.get("reference_coverage")),
                 })
     return rows
 
@@ -292,6 +308,10 @@ class StudyConfig:
     perturb: float = 0.0
     #: Dask scheduler address (``--scheduler``); None: worker processes on this machine
     scheduler: str | None = None
+    #: feed-forward of every sweep (``StudyCase.feedforward``)
+    feedforward: str = "learned"
+    #: tune the observer volumes on the calibration sweep (``StudyCase.tune_volumes``)
+    tune_volumes: bool = False
 
     @property
     def seed_list(self) -> list[int]:
@@ -325,6 +345,7 @@ class StudyReport:
         from cellctl.validation.recommend import recommend, recommendations_to_dict
 
         recs = recommend(self.rows, smoothing=self.config.recommend_smoothing(),
+                         methods=("observer", "observer_tlc", "maf"),
                          confidence=self.config.confidence, seeds=self.config.seeds)
         cfg = asdict(self.config)
         return {
@@ -375,7 +396,9 @@ def _run_study(config, case_fn, on_planned, on_done, previous, client) -> StudyR
         from cellctl.validation.distributed import worker_count
 
         workers = worker_count(client)
-    done = {r.case.key: r for r in previous if not r.failure}
+    # a logged case run with another feed-forward or volume setting is another case
+    done = {r.case.key: r for r in previous if not r.failure and r.case.feedforward == config.feedforward
+            and bool(r.case.tune_volumes) == bool(config.tune_volumes)}
 
     def run_cases(cases, case_fn, workers, on_done):  # noqa: F811 - reuse, then run the rest
         todo = [c for c in cases if c.key not in done]
@@ -386,7 +409,7 @@ def _run_study(config, case_fn, on_planned, on_done, previous, client) -> StudyR
         config.speeds_rpm, config.ramps_s, config.smoothings, engine_path=config.engine_path,
         smoothing_study=config.smoothing_study and s == seeds[0],
         asymmetric=config.asymmetric and s == seeds[0], seed=s, profile=config.profile,
-        perturb=config.perturb)]
+        perturb=config.perturb, feedforward=config.feedforward, tune_volumes=config.tune_volumes)]
     if on_planned:
         on_planned(sum(c.key not in done for c in cases))
     results = run_cases(cases, case_fn, workers=workers, on_done=on_done)
@@ -408,7 +431,8 @@ def _run_study(config, case_fn, on_planned, on_done, previous, client) -> StudyR
             break
         ramp *= 2.0
         more = [StudyCase(n, ramp, f, kind="extension", engine_path=config.engine_path,
-                          seed=s, profile=config.profile, perturb=config.perturb)
+                          seed=s, profile=config.profile, perturb=config.perturb,
+                          feedforward=config.feedforward, tune_volumes=config.tune_volumes)
                 for n in unresolved for s in seeds]
         if on_planned:
             on_planned(sum(c.key not in done for c in more))

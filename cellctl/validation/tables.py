@@ -53,6 +53,15 @@ def single_ramp_mae(idx, speed, ramp_s, f, method, down=None):
     return None if any(x is None for x in v) else max(v)
 
 
+def _ramp_or_more(rec: Mapping | None) -> str:
+    """A recommendation's ramp [s], "> longest tested" when none passed, "-" when absent."""
+    if not rec:
+        return "-"
+    if rec.get("ramp_s") is not None:
+        return _f(rec["ramp_s"], "{:g}")
+    return f"> {max(rec.get('tested_ramps_s') or [0]):g}"
+
+
 def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     from rich import box
     from rich.console import Console
@@ -60,8 +69,10 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     from rich.table import Table
 
     from cellctl.validation.recommend import passes
+    from sweeps.metrics import covers_sweep
 
     console = console or Console()
+    notes_partial = []
     f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
     n_seeds, conf = seed_count(d), float(d["config"].get("confidence", 0.95))
     idx = index_rows(grid_rows(d))
@@ -73,10 +84,12 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
                     "error vs steady state [%]", box=box.SIMPLE_HEAD, padding=(0, 1))
     t.add_column("rpm", justify="right")
     t.add_column("ramp s", justify="right")
-    for m in ("act", "obs", "UIE", "MAF"):
+    for m in ("act", "obs", "TLC", "UIE", "MAF"):
         t.add_column(f"{m}\nRMSE", justify="right")
         t.add_column(f"{m}\nMAE", justify="right")
     t.add_column("obs\nDRA", justify="right")
+    t.add_column("TLC\nDRA", justify="right")
+    t.add_column("ref.\ncovers", justify="right")
     if n_seeds > 1:
         t.title += f" (median of {n_seeds} seeds)"
         t.add_column("obs worst\nRMSE", justify="right")
@@ -92,25 +105,39 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
                  and float(c["case"]["smoothing"]) == f}
     for speed, ramp in sorted(set(grid) | set(failed_at)):
         if (speed, ramp) in failed_at and (speed, ramp) not in grid:
-            t.add_row(f"{speed:g}", f"{ramp:g}", "[red]failed[/]", *[""] * 8)
+            t.add_row(f"{speed:g}", f"{ramp:g}", "[red]failed[/]", *[""] * 12)
             continue
         g = lambda m, meas, rr="dra": idx.get((speed, ramp, f, None, m, rr), {}).get(meas)  # noqa: E731
-        cells = [_f(g(m, meas)) for m in ("actual", "observer", "observer_uie", "maf")
+        cells = [_f(g(m, meas)) for m in ("actual", "observer", "observer_tlc", "observer_uie", "maf")
                  for meas in ("rmse_pct", "mae_pct")]
-        ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"))
+        cov = g("observer", "reference_coverage")
+        ok = passes(g("observer", "rmse_pct"), g("observer", "mae_pct"), cov)
+        ok_tlc = passes(g("observer_tlc", "rmse_pct"), g("observer_tlc", "mae_pct"), cov)
         more = []
-        if n_seeds > 1:
+        if n_seeds > 1:  # the confidence criterion decides; medians shown, the worst beside
             row = idx.get((speed, ramp, f, None, "observer", "dra"))
             ok = confidence_verdict(row, conf) == "pass"
+            ok_tlc = confidence_verdict(idx.get((speed, ramp, f, None, "observer_tlc", "dra")), conf) == "pass"
             more = [_f(g("observer", "rmse_pct_worst")), _f(g("observer", "mae_pct_worst")), pass_count(row)]
-        t.add_row(f"{speed:g}", f"{ramp:g}", *cells, "[green]pass[/]" if ok else "[red]fail[/]", *more)
+        partial = not covers_sweep(cov)
+        fail = "[red]fail: partial ref.[/]" if partial else "[red]fail[/]"
+        t.add_row(f"{speed:g}", f"{ramp:g}", *cells, "[green]pass[/]" if ok else fail,
+                  ("[green]pass[/]" if ok_tlc else fail) if g("observer_tlc", "mae_pct") is not None else "-",
+                  _coverage_cell(cov), *more)
+        if partial:
+            notes_partial.append((speed, ramp, cov))
         o_up, o_dn = g("observer", "mae_pct", "up"), g("observer", "mae_pct", "down")
         m_up, m_dn = g("maf", "mae_pct", "up"), g("maf", "mae_pct", "down")
         ratio = lambda a, b: "-" if not a or b is None else f"{b / a:.1f}x"  # noqa: E731
         s1.add_row(f"{speed:g}", f"{ramp:g}", _f(o_up), _f(o_dn), _f(m_up), _f(m_dn),
                    ratio(o_up, m_up), ratio(o_dn, m_dn))
     console.print(t)
+    for speed, ramp, cov in notes_partial:
+        console.print(f"  [red]{speed:g} rpm, {ramp:g} s: the steady-state reference covers only "
+                      f"{100 * cov:.0f} % of the swept p_im grid (the engine does not settle on the rest): "
+                      "not a pass[/]")
     console.print(s1)
+    print_controller_table(d, console)
     for (speed, ramp), why in sorted(failed_at.items()):
         if (speed, ramp) not in grid:
             console.print(f"  [red]{speed:g} rpm, {ramp:g} s failed[/]: {escape(why)}")
@@ -119,7 +146,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
     t = Table(title=f"Recommended ramp time (DRA meets RMSE < 1 %, MAE < 2 %{in_seeds}) and what one sweep saves",
               box=box.SIMPLE_HEAD, padding=(0, 1))
     for col in ("rpm", "observer\nramp s", "sweep s", "saved vs\nsteady", "saved vs\nslow dual",
-                "saved vs\nslow single", "MAF-only\nramp s") + (
+                "saved vs\nslow single", "MAF-only\nramp s", "obs + TLC\nramp s") + (
                     ("obs\nk/N", "obs worst\nRMSE / MAE", "MAF\nk/N") if n_seeds > 1 else ()):
         t.add_column(col, justify="right")
     notes = []
@@ -129,8 +156,7 @@ def print_report(d: Mapping, out: Path | None = None, console=None) -> None:
         pct = lambda k: (f"{s[k]['saving_pct']:.1f} %" if k in s else "-")  # noqa: E731
         t.add_row(f"{rec['speed_rpm']:g}", _f(o.get("ramp_s"), "{:g}"), _f(o.get("sweep_s"), "{:g}"),
                   pct("steady_state"), pct("slow_dual"), pct("slow_single"),
-                  _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None
-                  else f"> {max(m.get('tested_ramps_s') or [0]):g}",
+                  _ramp_or_more(m), _ramp_or_more(rec.get("observer_tlc")),
                   *((_kn(o), f"{_f(o.get('rmse_pct_worst'))} / {_f(o.get('mae_pct_worst'))}", _kn(m))
                     if n_seeds > 1 else ()))
         for who, r in (("observer", o), ("MAF-only", m)):
@@ -222,6 +248,31 @@ BENCH_FIGURES = {
 }
 
 
+def print_controller_table(d: Mapping, console) -> None:
+    """Per case: the feed-forward, how well the PIDs tracked the target, the up/down rate
+    asymmetry that DRA with MAF alone cannot cancel, and the calibration the analysis used."""
+    from rich import box
+    from rich.table import Table
+
+    cases = [c for c in d["cases"] if not c["failure"] and c.get("extra")]
+    if not cases:
+        return
+    t = Table(title="Controller and calibration per sweep (what a real cell has: learned feed-forward, "
+                    "identified thermocouple lag)", box=box.SIMPLE_HEAD, padding=(0, 1))
+    for col in ("rpm", "ramp s", "ff", "tracking\nRMS %", "rate\nasym. %", "tau air/im\ns", "V1/V2/V3\nx meas."):
+        t.add_column(col, justify="right")
+    for c in sorted(cases, key=lambda c: (c["case"]["speed_rpm"], c["case"]["ramp_s"],
+                                          c["case"]["ramp_down_s"] or 0.0)):
+        cs, x = c["case"], c["extra"]
+        down = "" if cs["ramp_down_s"] is None else f"/{cs['ramp_down_s']:g}"
+        vf = x.get("volume_factors") or []
+        t.add_row(f"{cs['speed_rpm']:g}", f"{cs['ramp_s']:g}{down}", str(x.get("feedforward", cs.get("feedforward", "-"))),
+                  _f(x.get("tracking_rms_pct")), _f(x.get("rate_asymmetry_pct")),
+                  f"{_f(x.get('tc_tau_air_s'))}/{_f(x.get('tc_tau_im_s'))}",
+                  "/".join(f"{v:.2f}" for v in vf) or "-")
+    console.print(t)
+
+
 def bench_rows(res: Mapping) -> list[tuple[str, str]]:
     """(label, value) of every figure of a ``cellctl bench`` result."""
     rows = []
@@ -256,9 +307,15 @@ def print_bench(res: Mapping, console=None) -> None:
     console.print(t)
 
 
+def _coverage_cell(coverage: float | None) -> str:
+    """The reference's share of the swept grid [%] ("-": not recorded)."""
+    return "-" if coverage is None else f"{100 * coverage:.0f} %"
+
+
 def markdown_report(d: Mapping) -> str:
     """The study as Markdown tables (what ``--out`` writes to ``validation.md``)."""
     from cellctl.validation.recommend import passes
+    from sweeps.metrics import covers_sweep
 
     f = 0.2 if 0.2 in d["config"]["smoothings"] else float(d["config"]["smoothings"][0])
     n_seeds, conf = seed_count(d), float(d["config"].get("confidence", 0.95))
@@ -274,21 +331,27 @@ def markdown_report(d: Mapping) -> str:
             f"{conf * 100:g} % of them." if spread else "")
     out = [f"Engine `{d['engine']}`, {(d.get('config') or {}).get('profile', 'ideal')} profile, smoothing {f:g}. Errors of eta_v against the simulator's "
            f"steady state [%], RMSE / MAE (MAE = max |e|, (8.7)).{over}", "",
-           "| rpm | ramp s | actual DRA | observer DRA | UIE DRA | MAF DRA | observer up / down MAE "
-           "| MAF up / down MAE | observer DRA |" + (" observer DRA worst | observer k/N | MAF k/N |" if spread else ""),
-           "|---:|---:|---:|---:|---:|---:|---:|---:|:---:|" + ("---:|---:|---:|" if spread else "")]
+           "| rpm | ramp s | actual DRA | observer DRA | observer + TLC DRA | UIE DRA | MAF DRA "
+           "| observer up / down MAE | MAF up / down MAE | observer DRA | observer + TLC DRA | reference covers |"
+           + (" observer DRA worst | observer k/N | observer + TLC k/N | MAF k/N |" if spread else ""),
+           "|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|:---:|---:|" + ("---:|---:|---:|---:|" if spread else "")]
     for n, r in grid:
         pair = lambda m, sfx="": f"{_f(g(n, r, m, 'rmse_pct' + sfx))} / {_f(g(n, r, m, 'mae_pct' + sfx))}"  # noqa: E731
         ud = lambda m: f"{_f(g(n, r, m, 'mae_pct', 'up'))} / {_f(g(n, r, m, 'mae_pct', 'down'))}"  # noqa: E731
-        row = idx.get((n, r, f, None, "observer", "dra"))
+        cov = g(n, r, "observer", "reference_coverage")
+        ok = passes(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct"), cov)
+        ok_tlc = passes(g(n, r, "observer_tlc", "rmse_pct"), g(n, r, "observer_tlc", "mae_pct"), cov)
+        row, row_tlc = (idx.get((n, r, f, None, m, "dra")) for m in ("observer", "observer_tlc"))
+        if spread:  # the confidence criterion decides; the medians are shown
+            ok = confidence_verdict(row, conf) == "pass"
+            ok_tlc = confidence_verdict(row_tlc, conf) == "pass"
+        fail = "fail (partial reference)" if not covers_sweep(cov) else "fail"
+        tlc_verdict = "-" if g(n, r, "observer_tlc", "mae_pct") is None else ("pass" if ok_tlc else fail)
+        line = (f"| {n:g} | {r:g} | {pair('actual')} | {pair('observer')} | {pair('observer_tlc')} "
+                f"| {pair('observer_uie')} | {pair('maf')} | {ud('observer')} | {ud('maf')} "
+                f"| {'pass' if ok else fail} | {tlc_verdict} | {_coverage_cell(cov)} |")
         if spread:
-            verdict = confidence_verdict(row, conf)
-        else:
-            verdict = "pass" if passes(g(n, r, "observer", "rmse_pct"), g(n, r, "observer", "mae_pct")) else "fail"
-        line = (f"| {n:g} | {r:g} | {pair('actual')} | {pair('observer')} | {pair('observer_uie')} "
-                f"| {pair('maf')} | {ud('observer')} | {ud('maf')} | {verdict} |")
-        if spread:
-            line += (f" {pair('observer', '_worst')} | {pass_count(row)} "
+            line += (f" {pair('observer', '_worst')} | {pass_count(row)} | {pass_count(row_tlc)} "
                      f"| {pass_count(idx.get((n, r, f, None, 'maf', 'dra')))} |")
         out.append(line)
     failed = [c for c in d["cases"] if c["failure"]]
@@ -303,8 +366,9 @@ def markdown_report(d: Mapping) -> str:
     out += ["", f"Recommended ramp time: shortest tested ramp whose DRA meets RMSE < 1 % and MAE < 2 %{in_seeds} "
             "(and every longer one does too); one sweep = 2 x 10 s low hold + 10 s high hold + 2 ramps.", "",
             "| rpm | observer ramp s | sweep s | saved vs 60 x 120 s steady state | vs dual slow ramp (20 min) "
-            "| vs single slow ramp | MAF-only ramp s |" + (" observer k/N | observer RMSE / MAE median | worst | MAF-only k/N |" if spread else ""),
-            "|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|---:|---:|" if spread else "")]
+            "| vs single slow ramp | MAF-only ramp s | observer + TLC ramp s |"
+            + (" observer k/N | observer RMSE / MAE median | worst | MAF-only k/N |" if spread else ""),
+            "|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|---:|---:|" if spread else "")]
     notes = []
     for rec in d["recommended"]:
         o, m = rec.get("observer") or {}, rec.get("maf") or {}
@@ -313,7 +377,8 @@ def markdown_report(d: Mapping) -> str:
         maf = _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None \
             else f"> {max(m.get('tested_ramps_s') or [0]):g}"
         line = (f"| {rec['speed_rpm']:g} | {_f(o.get('ramp_s'), '{:g}')} | {_f(o.get('sweep_s'), '{:g}')} "
-                f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {maf} |")
+                f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {maf} "
+                f"| {_ramp_or_more(rec.get('observer_tlc'))} |")
         if spread:
             line += (f" {_kn(o)} | {_f(o.get('rmse_pct'))} / {_f(o.get('mae_pct'))} "
                      f"| {_f(o.get('rmse_pct_worst'))} / {_f(o.get('mae_pct_worst'))} | {_kn(m)} |")
@@ -431,6 +496,11 @@ def real_engine_comparison(d: Mapping) -> list[tuple[str, str, str]]:
         txt = ", ".join(f"{s:g} rpm: {_f((x.get('observer') or {}).get('ramp_s'), '{:g} s')}"
                         for s, x in sorted(recs.items()))
         rows.append(("shortest observer ramp meeting RMSE < 1 %, MAE < 2 %", THESIS_REAL["min_ramp"], txt))
+        tlc = ", ".join(f"{s:g} rpm: {_ramp_or_more(x.get('observer_tlc'))} s" for s, x in sorted(recs.items())
+                        if x.get("observer_tlc"))
+        if tlc:
+            rows.append(("the same with the thermal-lag correction (beyond the thesis, sweeps.thermal_lag)",
+                         "(further work: Sec. 9.4.3, 10.3)", tlc))
     for a in d.get("asymmetric") or []:
         o, m = a["observer"]["asymmetric"], a["maf"]["asymmetric"]
         rows.append((f"asymmetric {a['ramp_up_s']:g} s up / {a['ramp_down_s']:g} s down, {a['speed_rpm']:g} rpm",

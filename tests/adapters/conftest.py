@@ -24,11 +24,11 @@ from typing import Any, Callable
 
 import pytest
 
-from adapters.base import CellAdapter, make_adapter
+from adapters.base import CellAdapter, available_adapters, make_adapter
 from simulator import FaultSpec
 from tests.adapters.fake_sim import FakeFault
 
-BACKENDS = ["sim", "can", "zenoh"]
+BACKENDS = list(available_adapters())  # every registered back end: the contract is for all
 REPO_ROOT = Path(__file__).resolve().parents[2]
 INITIAL = dict(speed_rpm=2000.0, p_im_pa=50e3)
 
@@ -96,6 +96,32 @@ def _can_cell(engine_sim) -> Cell:
                 yield cell
 
     return Cell("can", open_, inject=lambda f: state["gw"].inject(f), last_command=lambda: state["sim"].last_command,
+                fault=FaultSpec)
+
+
+def _xcp_cell(engine_sim, transport: str = "udp") -> Cell:
+    """The simulated ECU as an XCP slave in this process (loopback UDP or the virtual CAN
+    bus), its A2L generated, and the XcpAdapter on pyxcp talking to it."""
+    from adapters.sim import simulator_metadata
+    from adapters.xcp.adapter import XcpAdapter
+
+    state: dict[str, Any] = {}
+
+    @contextlib.contextmanager
+    def open_(**overrides):
+        sim = RecordingSimulator(engine_sim)
+        sim.reset(**INITIAL)
+        state["sim"] = sim
+        opts, stop = XcpAdapter.serve_simulator(sim, {"pace": "max", "transport": transport},
+                                                simulator_metadata(engine_sim))
+        try:
+            opts.update(overrides)
+            with make_adapter("xcp", **opts) as cell:
+                yield cell
+        finally:
+            stop()
+
+    return Cell("xcp", open_, inject=lambda f: state["sim"].inject(f), last_command=lambda: state["sim"].last_command,
                 fault=FaultSpec)
 
 
@@ -200,10 +226,66 @@ def engine_sim():
     return EngineSimulator(load_engine(), seed=1)
 
 
+@pytest.fixture
+def sim_contract_cell(engine_sim) -> Cell:
+    return _sim_cell(engine_sim)
+
+
+@pytest.fixture
+def can_contract_cell(engine_sim) -> Cell:
+    return _can_cell(engine_sim)
+
+
+@pytest.fixture
+def zenoh_contract_cell(zenoh_gateway, zenoh_probe) -> Cell:
+    return _zenoh_cell(zenoh_gateway, zenoh_probe)
+
+
+FOREIGN_MAPPING = Path(__file__).parent / "data" / "foreign_cell_map.toml"
+
+
+def _dbc_cell(engine_sim) -> Cell:
+    """The simulated engine behind a foreign DBC (tests/adapters/data) on the virtual bus."""
+    from adapters.can.mapped import DbcCanAdapter
+    from adapters.sim import simulator_metadata
+
+    state: dict[str, Any] = {}
+
+    @contextlib.contextmanager
+    def open_(**overrides):
+        sim = RecordingSimulator(engine_sim)
+        sim.reset(**INITIAL)
+        state["sim"] = sim
+        opts, stop = DbcCanAdapter.serve_simulator(sim, {"pace": "max", "mapping": str(FOREIGN_MAPPING)},
+                                                   simulator_metadata(engine_sim))
+        try:
+            opts.update(overrides)
+            with make_adapter("can-dbc", **opts) as cell:
+                yield cell
+        finally:
+            stop()
+
+    return Cell("can-dbc", open_, inject=lambda f: state["sim"].inject(f),
+                last_command=lambda: state["sim"].last_command, fault=FaultSpec)
+
+
+@pytest.fixture
+def can_dbc_contract_cell(engine_sim) -> Cell:
+    return _dbc_cell(engine_sim)
+
+
+@pytest.fixture
+def xcp_contract_cell(engine_sim) -> Cell:
+    return _xcp_cell(engine_sim, "udp")
+
+
 @pytest.fixture(params=BACKENDS)
 def simulated_cell(request) -> Cell:
-    if request.param == "sim":
-        return _sim_cell(request.getfixturevalue("engine_sim"))
-    if request.param == "can":
-        return _can_cell(request.getfixturevalue("engine_sim"))
-    return _zenoh_cell(request.getfixturevalue("zenoh_gateway"), request.getfixturevalue("zenoh_probe"))
+    """The contract suite's cell for every registered back end: the fixture named
+    ``<kind>_contract_cell`` (``-`` read as ``_``; a third-party back end ships its own, e.g. in a pytest
+    plugin); a registered back end without one is skipped and says so."""
+    try:
+        name = f"{request.param.replace('-', '_')}_contract_cell"
+        return request.getfixturevalue(name)
+    except pytest.FixtureLookupError:
+        pytest.skip(f"back end {request.param!r} provides no {name} fixture")

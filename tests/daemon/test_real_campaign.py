@@ -133,7 +133,7 @@ def test_second_process_reads_status_pauses_resumes_aborts(tmp_path, free_port):
         j = Journal.open(sd, readonly=True)
         assert j.campaign().state == "aborted"
         assert [e.data["command"] for e in j.events(kind="command")] == ["pause", "resume", "abort"]
-        assert j.events(kind="command_refused")[0].data["why"] == "no credential"
+        assert j.events(kind="command_refused")[0].data["why"] == "not signed"
         assert j.sweeps()[0].status == "pending"  # resumable later with `cellctl run`
     finally:
         if session is not None:
@@ -249,8 +249,11 @@ def test_demo_command_end_to_end(tmp_path):
     assert last.startswith("report: ") and last.endswith("index.html"), last
     assert Path(last.removeprefix("report: ")).stat().st_size > 0
     j = Journal.open(tmp_path / "demo", readonly=True)
-    sweeps = j.sweeps()
-    assert len(sweeps) == 4 and all(s.status == "analysed" for s in sweeps)
+    # the quality gate may re-run a sweep with a longer ramp: the result of record per
+    # speed is the one nothing supersedes
+    sweeps = [s for s in j.sweeps() if s.superseded_by is None]
+    assert sorted(s.speed_rpm for s in sweeps) == [1500.0, 2000.0, 3000.0, 4500.0]
+    assert all(s.status == "analysed" for s in j.sweeps())
     for s in sweeps:
         obs = json.loads(Path(s.result_path).read_text())["result"]["errors"]["observer"]["dra"]
         assert obs["rmse_pct"] < 1.0 and obs["mae_pct"] < 2.0, (s.sweep_id, obs)
@@ -293,7 +296,10 @@ def test_overboost_trip_fails_the_sweep_and_on_trip_decides_the_campaign(tmp_pat
     d.prepare()
     assert d.run() == outcome
     first = d.journal.sweeps()[0]
-    assert first.status == "failed" and first.reason.startswith("limit trip: p_boost_max_pa abort_sweep")
+    # the stuck wastegate is caught as an actuator fault (it does not follow its demand)
+    # before it can overboost
+    assert first.status == "failed" and first.reason.startswith(("limit trip: p_boost_max_pa abort_sweep",
+                                                                 "limit trip: wastegate_follow abort_sweep"))
     assert [a.outcome for a in d.journal.attempts(first.sweep_id)] == ["failed"]  # not re-run
     assert any(k == "limit_trip" and data.get("reaction") == "abort_sweep" for k, data in events)
     second = d.journal.sweeps()[1].status

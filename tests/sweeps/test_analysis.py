@@ -98,7 +98,7 @@ def test_no_reference_no_errors_and_no_truth_no_actual(fast_noisy_sweep):
     df.attrs = fast_noisy_sweep.attrs
     res = analyze_sweep(df)
     assert res.errors == {} and res.reference is None
-    assert "actual" not in res.curves and res.methods == ("observer", "observer_uie", "maf")
+    assert "actual" not in res.curves and res.methods == ("observer", "observer_tlc", "observer_uie", "maf")
 
 
 def test_dra_resamples_by_local_line_by_default(fast_noisy_sweep, result):
@@ -129,6 +129,7 @@ def test_bad_recordings_raise_recording_error(fast_noisy_sweep):
         analyze_sweep(fast_noisy_sweep.drop(columns=["t_im_k"]))
     flat = lumped_sweep_recording(steady_p_im_pa=80e3, duration_s=2.0)
     flat["p_im_pa"] += np.linspace(0, 1e3, len(flat))  # peak at the very end: not a dual ramp
+    flat["mdot_maf_kg_s"] *= 1.0 + 1e-3 * np.sin(np.arange(len(flat)))  # a live MAF (a dead one is refused)
     with pytest.raises(RecordingError, match="dual-ramp"):
         analyze_sweep(flat, AnalysisConfig(trim_edges_s=0.0))
     with pytest.raises(RecordingError, match="sample_rate_hz"):

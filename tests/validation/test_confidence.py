@@ -50,8 +50,8 @@ def test_summary_rows_and_tables_show_the_spread():
     assert s[(30.0, "maf", "dra")]["passes"] == 0  # MAF: 250 / 30 = 8.3 %
     md = markdown_report(d)
     assert "Median over 4 noise seeds" in md
-    assert "| 3000 | 30 | " in md and "| fail | 0.83 / 2.08 | 3/4 | 0/4 |" in md
-    assert "| 3000 | 60 | " in md and "| pass | 0.42 / 1.04 | 4/4 | 0/4 |" in md
+    assert "| 3000 | 30 | " in md and "| fail | pass | - | 0.83 / 2.08 | 3/4 | 4/4 | 0/4 |" in md
+    assert "| 3000 | 60 | " in md and "| pass | pass | - | 0.42 / 1.04 | 4/4 | 4/4 | 0/4 |" in md
     assert "in at least 95 % of 4 seeds" in md
     assert "| 4/4 | 0.29 / 0.73 | 0.42 / 1.04 |" in md  # recommendation: k/N, median, worst
 
@@ -120,19 +120,29 @@ def test_perturbed_engine_is_deterministic_per_seed_and_within_the_bounds():
     assert perturbed_engine(eng, 5, 0.0) is eng
 
 
-def test_a_perturbed_case_is_analysed_with_the_engine_files_volumes():
-    from simulator import load_engine
+def test_a_perturbed_case_learns_on_the_perturbed_cell_with_the_engine_files_volumes(monkeypatch):
+    import cellctl.calibration as calibration
+    from cellctl.validation._case import _engine, run_simulated_case
 
-    from cellctl.validation._case import _nominal_geometry, _plant
-    from sweeps.sweep_result import AnalysisConfig
+    seen = {}
 
-    eng = load_engine(None, profile="cell")
+    def fake_feedforward(choice, engine, *a, **kw):
+        seen["feedforward_engine"] = engine
+        return None
+
+    def fake_calibrate(engine, limits, **kw):
+        seen["calibration_engine"], seen["geometry"] = engine, kw.get("geometry")
+        raise RuntimeError("stop here: no sweep needed")
+
+    monkeypatch.setattr(calibration, "resolve_feedforward", fake_feedforward)
+    monkeypatch.setattr(calibration, "calibrate_on_cell", fake_calibrate)
     case = st.StudyCase(3000.0, 30.0, 0.2, seed=4, perturb=0.2)
-    plant = _plant(case, eng)
-    assert plant.volumes_m3 != eng.volumes_m3
-    cfg = _nominal_geometry(AnalysisConfig(), case, eng)
-    assert tuple(cfg.volumes_m3) == eng.volumes_m3
-    assert cfg.boost_hot_volume_m3 == pytest.approx(eng.boost_hot_volume_m3)
+    res = run_simulated_case(case)
+    assert "stop here" in res.failure
+    nominal = _engine(None, "cell")
+    plant = seen["calibration_engine"]
+    assert plant is seen["feedforward_engine"] and plant.volumes_m3 != nominal.volumes_m3
+    assert seen["geometry"] == calibration.measured_geometry(nominal)  # what the user's file says
     assert case.key != st.StudyCase(3000.0, 30.0, 0.2, seed=4).key != st.StudyCase(3000.0, 30.0, 0.2).key
 
 

@@ -17,8 +17,11 @@ distributed = pytest.importorskip("distributed")
 def cluster():
     from distributed import LocalCluster
 
+    # dashboard off; the scheduler's bare HTTP endpoint (health, metrics) would still try the
+    # fixed port 8787 unless it is given a free loopback one
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, scheduler_port=0) as c:
+                      dashboard_address=None, scheduler_port=0,
+                      scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"}) as c:
         yield c
 
 
