@@ -3,9 +3,10 @@ exactly the one in its engine file.
 
 Per seed, each parameter below is multiplied by its own factor drawn uniformly from
 ``[1 - FRAC, 1 + FRAC]`` (deterministic per seed: the same seed gives the same engine).
-The simulated *plant* and its steady-state reference are the perturbed engine; the sweep
-plan (p_max, limits) and the analysis keep the engine file's nominal values, as a user
-plans and analyses with the file they have. What is perturbed, and why:
+The simulated *plant* and its steady-state reference are the perturbed engine, and so is
+the cell the feed-forward is learnt and the calibration sweep is run on; the sweep plan
+(p_max, limits) and the measured volumes handed to the calibration and the analysis stay
+the engine file's, as a user plans and analyses with the file they have. What is perturbed, and why:
 
 * **volumes** (air filter to compressor, boost, intake manifold): a user measures them,
   with an error of several per cent (thesis Sec. 6.3.2); the observer's storage terms
