@@ -118,19 +118,24 @@ def resolve_feedforward(choice: str, engine, sweep, limits, seed: int = 0, sim_o
 
 
 def calibrate_on_cell(engine, limits, *, feedforward: str = "learned", tune_volumes: bool = False,
-                      seed: int = 0, sim_options: tuple = ()):
+                      seed: int = 0, sim_options: tuple = (), geometry=None):
     """Run one fast calibration sweep on the simulated cell and identify its calibration.
 
+    ``geometry``: ``((V1, V2, V3), hot part of V2)`` as the user has them; None:
+    :func:`measured_geometry` of ``engine`` (``cellctl validate --perturb`` passes the
+    engine file's while ``engine`` is the perturbed cell).
     Returns ``(CellCalibration, tracking dict of the calibration sweep)``; cached per
     engine object and options.
     """
-    key = (id(engine), limits, feedforward, tune_volumes, seed, sim_options)
+    key = (id(engine), limits, feedforward, tune_volumes, seed, sim_options, geometry)
     if key not in _CALIBRATED:
-        _CALIBRATED[key] = (engine, _calibrate(engine, limits, feedforward, tune_volumes, seed, sim_options))
+        _CALIBRATED[key] = (engine, _calibrate(engine, limits, feedforward, tune_volumes, seed, sim_options,
+                                               geometry))
     return _CALIBRATED[key][1]
 
 
-def _calibrate(engine, limits, feedforward: str, tune_volumes: bool, seed: int, sim_options: tuple):
+def _calibrate(engine, limits, feedforward: str, tune_volumes: bool, seed: int, sim_options: tuple,
+               geometry=None):
     from cellctl.sweep_range import default_p_max_pa
     from sweeps.calibration import identify_calibration
     from sweeps.schedule import DualRampSweep
@@ -140,7 +145,7 @@ def _calibrate(engine, limits, feedforward: str, tune_volumes: bool, seed: int, 
                           t_ramp_s=CALIBRATION_RAMP_S, speed_rpm=speed, t_low_s=10.0, t_high_s=10.0,
                           smoothing=0.2, sample_time_s=0.01, dp_th_pa=float(engine.control.dp_th_default_pa),
                           p_ambient_pa=float(engine.ambient.p_amb_pa))
-    vols, hot = measured_geometry(engine)
+    vols, hot = measured_geometry(engine) if geometry is None else geometry
     with tempfile.TemporaryDirectory(prefix="cellctl-calibrate-") as tmp:
         out = _run(engine, sweep, limits, Path(tmp) / "calibration.mf4", seed=seed + 2,
                    feedforward=resolve_feedforward(feedforward, engine, sweep, limits, seed, sim_options),

@@ -66,6 +66,10 @@ def validate(
     feedforward: str = typer.Option("learned", "--feedforward", help="Controller feed-forward: learned (from a first slow sweep on the PIDs alone, as a real cell has it) | exact (the simulator's steady state) | none (PID alone)."),
     tune_volumes: bool = typer.Option(False, "--tune-volumes/--measured-volumes", help="Tune the observer volumes on the calibration sweep (thesis 6.3.2) or use the engine file's."),
     profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
+    seeds: int = typer.Option(1, "--seeds", help="Run every grid case on this many noise seeds (0, 1, ...); the recommendation then needs --confidence of them to pass."),
+    confidence: float = typer.Option(0.95, "--confidence", help="Share of the seeds whose DRA must meet RMSE < 1 %, MAE < 2 % for a ramp to be recommended (0 < c <= 1)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run the cases on the Dask distributed cluster of this scheduler (tcp://host:8786); default: worker processes here."),
+    perturb: float = typer.Option(0.0, "--perturb", help="Also perturb volumes, thermal capacities / time constants and turbocharger maps of the simulated engine by up to +/- this fraction, per seed (e.g. 0.1; docs/validation.md)."),
 ) -> None:
     """Validate the method on the simulated engine: errors per speed x ramp time, recommended ramp times."""
     from cellctl.validation import study as st
@@ -74,6 +78,7 @@ def validate(
     rp = _floats(ramps, "ramps", st.DEFAULT_RAMPS_S)
     sm = _floats(smoothing, "smoothing", st.DEFAULT_SMOOTHING)
     _check_args(sp, rp, sm, workers)
+    _check_confidence_args(seeds, confidence, perturb)
     if extend_max < 0:
         raise UserError(f"--extend-max: {extend_max:g} s must be >= 0")
     if engine is not None and not engine.is_file():
@@ -86,7 +91,8 @@ def validate(
                          engine_path=None if engine is None else str(engine),
                          smoothing_study=extras, asymmetric=extras, extend_max_s=extend_max,
                          workers=workers, profile=parse_profile(profile), feedforward=feedforward,
-                         tune_volumes=tune_volumes)
+                         tune_volumes=tune_volumes, seeds=seeds, confidence=confidence,
+                         perturb=perturb, scheduler=_check_scheduler(scheduler))
     from cellctl.validation._case import preflight, speeds_for_engine
 
     if not speeds:  # the defaults adapt to the engine; explicit speeds are checked strictly
@@ -123,6 +129,31 @@ def validate(
         raise typer.Exit(1)
 
 
+def _check_scheduler(address: Optional[str]) -> Optional[str]:
+    """A scheduler address as Dask takes it (``tcp://host:port``; ``host:port`` gets tcp://)."""
+    if address is None:
+        return None
+    address = address.strip()
+    if "://" not in address:
+        address = f"tcp://{address}"
+    scheme, _, rest = address.partition("://")
+    host, _, port = rest.rpartition(":")
+    if scheme not in ("tcp", "tls", "inproc", "ws", "wss") or not host or not port.isdigit():
+        raise UserError(f"--scheduler: {address!r} is not a scheduler address (tcp://host:port)")
+    return address
+
+
+def _check_confidence_args(seeds: int, confidence: float, perturb: float) -> None:
+    from cellctl.validation.perturb import MAX_PERTURB
+
+    if not 1 <= seeds <= 1000:
+        raise UserError(f"--seeds: {seeds} must be 1 .. 1000")
+    if not (confidence == confidence and 0 < confidence <= 1):
+        raise UserError(f"--confidence: {confidence:g} must be in (0, 1], e.g. 0.95")
+    if not (perturb == perturb and 0 <= perturb <= MAX_PERTURB):
+        raise UserError(f"--perturb: {perturb:g} must be in [0, {MAX_PERTURB:g}] (a fraction: 0.1 = +/-10 %)")
+
+
 def _say_interrupted(cfg, extras, extend_max, workers, json_out, out, log) -> None:
     """Ctrl-C: one message on what was kept and how to go on (issue 13, item 7)."""
     if log is None:
@@ -147,6 +178,12 @@ def _command(cfg, extras, extend_max, workers, json_out, out) -> str:
     if cfg.engine_path:
         parts.append(f"--engine {shlex.quote(cfg.engine_path)}")
     parts.append(f"--speeds {j(cfg.speeds_rpm)} --ramps {j(cfg.ramps_s)} --smoothing {j(cfg.smoothings)}")
+    if cfg.seeds != 1:
+        parts.append(f"--seeds {cfg.seeds}")
+    if cfg.confidence != 0.95:
+        parts.append(f"--confidence {cfg.confidence:g}")
+    if cfg.perturb:
+        parts.append(f"--perturb {cfg.perturb:g}")
     if not extras:
         parts.append("--no-extras")
     if extend_max != 480.0:
@@ -247,7 +284,8 @@ def _write_outputs(report, d: dict, out: Path) -> None:
 
     (out / "validation.json").write_text(json.dumps(d, indent=1))
     (out / "validation.md").write_text(markdown_report(d))
-    recs = recommend(report.rows, smoothing=report.config.recommend_smoothing())
+    recs = recommend(report.rows, smoothing=report.config.recommend_smoothing(),
+                     confidence=report.config.confidence, seeds=report.config.seeds)
     (out / "ramp_times.toml").write_text(
         campaign_snippet(recs, engine=report.engine_name, command=d.get("command", "")))
     d["figures"] = [str(p) for p in plot_study(report.rows, out,

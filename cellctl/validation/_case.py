@@ -94,23 +94,25 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
     import json
 
     from adapters.base import make_adapter
-    from cellctl.calibration import calibrate_on_cell, resolve_feedforward
+    from cellctl.calibration import calibrate_on_cell, measured_geometry, resolve_feedforward
     from cellctl.sweep_runner import run_sweep
     from sweeps.analysis import AnalysisConfig, analyze_sweep, with_reference
     from sweeps.calibration import apply_calibration
 
     t0 = time.perf_counter()
     eng, limits, sweep = build_sweep(case)
-    try:
-        feedforward = resolve_feedforward(case.feedforward, eng, sweep, limits, case.seed)
-        calibration, _ = calibrate_on_cell(eng, limits, feedforward=case.feedforward,
-                                           tune_volumes=case.tune_volumes, seed=case.seed)
+    plant = _plant(case, eng)
+    try:  # learned and calibrated in the cell (the plant), with the engine file's volumes
+        feedforward = resolve_feedforward(case.feedforward, plant, sweep, limits, case.seed)
+        calibration, _ = calibrate_on_cell(plant, limits, feedforward=case.feedforward,
+                                           tune_volumes=case.tune_volumes, seed=case.seed,
+                                           geometry=measured_geometry(eng))
     except RuntimeError as exc:  # a learning or calibration sweep that did not record
         return CaseResult(case, wall_s=time.perf_counter() - t0, simulated_s=sweep_sim_s(sweep),
                           failure=str(exc))
     with tempfile.TemporaryDirectory(prefix="cellctl-validate-") as tmp:
         out_path = Path(tmp) / "case.mf4"
-        with make_adapter("sim", engine=eng, pace="max", seed=case.seed, speed_rpm=case.speed_rpm,
+        with make_adapter("sim", engine=plant, pace="max", seed=case.seed, speed_rpm=case.speed_rpm,
                           p_im_pa=sweep.p_min_pa, control_period_s=CONTROL_PERIOD_S) as cell:
             outcome = run_sweep(cell, sweep, controller="closed", limits=limits, out_path=out_path,
                                 metadata={"command": "cellctl validate"}, engine=eng,
@@ -122,7 +124,8 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
                               failure=f"sweep {outcome.status}: {outcome.reason}")
         result = analyze_sweep(outcome.recording_path, apply_calibration(AnalysisConfig(), calibration))
     sweep_md = result.metadata.get("sweep") or {}
-    ref, note = _reference(case.engine_path, json.dumps({"engine_file_sha256": result.metadata.get(
+    ref, note = _plant_reference(case, plant, result, sweep) if plant is not eng else _reference(
+        case.engine_path, json.dumps({"engine_file_sha256": result.metadata.get(
         "engine_file_sha256"), "simulator_profile": result.metadata.get("simulator_profile"),
         "sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}}),
         float(case.speed_rpm), float(result.ivo_deg), float(result.evc_deg), tuple(result.p_im_pa))
@@ -147,6 +150,34 @@ def run_simulated_case(case: StudyCase) -> CaseResult:
         extra["note"] = note
     return CaseResult(case, errors=result.errors, wall_s=time.perf_counter() - t0,
                       simulated_s=sweep_sim_s(sweep), extra=_plain(extra))
+
+
+def _plant(case: StudyCase, eng):
+    """The engine in the cell: ``eng``, or its perturbation for the case's seed (``--perturb``).
+
+    The perturbed engine is cached per seed, so the feed-forward learning and the
+    calibration sweep (cached per engine object) run once per seed and process."""
+    if not getattr(case, "perturb", 0.0):
+        return eng
+    return _perturbed(case.engine_path, case.profile, int(case.seed), float(case.perturb))
+
+
+@functools.lru_cache(maxsize=16)
+def _perturbed(engine_path, profile, seed: int, perturb: float):
+    from cellctl.validation.perturb import perturbed_engine
+
+    return perturbed_engine(_engine(engine_path, profile), seed, perturb)
+
+
+def _plant_reference(case: StudyCase, plant, result, sweep):
+    """Steady state of the perturbed plant itself (not cached: one engine per seed)."""
+    from cellctl.sim_reference import simulator_reference
+
+    sweep_md = result.metadata.get("sweep") or {}
+    meta = {"simulator_profile": plant.profile,
+            "sweep": {"dp_th_pa": sweep_md.get("dp_th_pa", sweep.dp_th_pa)}}
+    return simulator_reference(meta, float(case.speed_rpm), float(result.ivo_deg),
+                               float(result.evc_deg), result.p_im_pa, engine_path=plant)
 
 
 def sweep_sim_s(sweep) -> float:

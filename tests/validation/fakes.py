@@ -36,3 +36,30 @@ def flat_case(case: StudyCase) -> CaseResult:
     res = fake_case(case)
     res.errors["observer"]["dra"] = {"rmse_pct": 2.0, "mae_pct": 3.0}
     return res
+
+
+def seed_noisy_case(case: StudyCase) -> CaseResult:
+    """``fake_case`` whose observer errors grow with the seed: x (1 + 0.5 seed).
+
+    At 3000 rpm the observer's DRA MAE is 25 / ramp_s x (1 + 0.5 seed) [%], so over
+    seeds 0..3 a 20 s ramp passes in 2, a 30 s ramp in 3, a 60 s ramp in all 4.
+    """
+    res = fake_case(case)
+    k = 1.0 + 0.5 * case.seed
+    for r in RAMPS:
+        e = res.errors["observer"][r]
+        res.errors["observer"][r] = {m: v * k for m, v in e.items()}
+    return res
+
+
+def slow_logged_case(log_path: str, case: StudyCase) -> CaseResult:
+    """``fake_case`` after 1 s of work, logging every start to ``log_path`` as
+    ``ramp_s pid`` (a case re-run after a lost worker shows twice). Bind ``log_path``
+    with functools.partial."""
+    import os
+    import time
+
+    with open(log_path, "a") as fh:
+        fh.write(f"{case.ramp_s:g} {os.getpid()}\n")
+    time.sleep(1.0)
+    return fake_case(case)

@@ -35,7 +35,7 @@ def test_reduced_plan_adds_the_symmetric_twin_of_the_asymmetric_case():
     cases = st.plan_cases((3000,), (3, 10))
     keys = {c.key for c in cases}
     up, down = st.ASYMMETRIC_RAMPS_BY_PROFILE_S["cell"][0]
-    assert (3000.0, up, 0.2, down, "cell") in keys and (3000.0, up, 0.2, None, "cell") in keys
+    assert (3000.0, up, 0.2, down, "cell", 0, 0.0) in keys and (3000.0, up, 0.2, None, "cell", 0, 0.0) in keys
     assert len(cases) == 2 + 4 + 2  # grid, smoothing 0/0.5 x 2 ramps, asymmetric + twin
 
 
