@@ -84,6 +84,12 @@ def _stop_now(pool: ProcessPoolExecutor) -> None:
     would wait for every running sweep (tens of seconds) before Ctrl-C took effect. The
     finished cases are already logged (``on_done``), so nothing done is lost."""
     processes = list(getattr(pool, "_processes", {}).values())  # no public handle on them
+    # The pool's queue feeder thread may still be writing a task to a worker we are about
+    # to terminate; it prints that write's EBADF/EPIPE as a traceback unless multiprocessing
+    # believes it is exiting (the flag it sets itself at interpreter exit). We are.
+    import multiprocessing.util
+
+    multiprocessing.util._exiting = True
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         if proc.is_alive():
