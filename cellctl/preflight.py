@@ -77,6 +77,18 @@ def _interp(x: float, xs: list[float], ys: list[float]) -> float:
     return float(np.interp(x, xs, ys))
 
 
+def _default_p_max_pa(eng, speed_rpm: float, limits, dp_th_pa: float, cam: tuple[float, float]) -> float:
+    """High pressure of a speed with no p_max in the campaign [Pa]: the engine's full-load
+    curve, kept inside the limits and 5 % inside what its steady state holds there (at the
+    campaign's first cam point), as ``cellctl sweep`` and ``cellctl validate`` choose it."""
+    from cellctl.sweep_range import default_p_max_pa
+
+    try:
+        return float(default_p_max_pa(eng, speed_rpm, limits, dp_th_pa, cam[0], cam[1]))
+    except Exception:  # noqa: BLE001 - an engine the solver cannot hold: the limits decide alone
+        return float("inf")
+
+
 def load_engine_for(campaign: Campaign):
     try:
         from simulator import load_engine
@@ -156,7 +168,8 @@ def build_plan(campaign: Campaign, engine=None) -> Plan:
         where = f"sweeps.pressure_per_speed[{k}]" if k is not None else "sweeps"
         # Defaults from the engine: 5 % inside its range, so the limit monitor never trips on them.
         lo = lo if lo is not None else max(p_floor * 1.05, 30e3)
-        hi = hi if hi is not None else 0.95 * p_max_allowed(n)
+        if hi is None:  # the rule of `cellctl sweep` and validate: full load, limits, steady reach
+            hi = min(0.95 * p_max_allowed(n), _default_p_max_pa(eng, n, limits, sw.dp_th_pa, cams[0]))
         if lo < p_floor:
             bad.append(f"{where}.p_min_pa: {lo:g} Pa at {n:g} rpm is below the limit {p_floor:g} Pa")
         if hi > p_max_allowed(n):

@@ -126,7 +126,10 @@ def cached_steady_reference(ref: dict):
     k = (ref.get("engine_file"), profile, ref["speed_rpm"], ref["ivo_deg"], ref["evc_deg"],
          ref["dp_th_pa"], ref["p_min_pa"], ref["p_max_pa"])
     if k not in _REFERENCE_CACHE:
-        p = np.linspace(ref["p_min_pa"], ref["p_max_pa"], int(ref.get("n_points", 25)))
+        # a sweep's measured p_im overshoots its targets by a few kPa at both ends: the
+        # reference reaches 10 kPa beyond them, so those grid points are scored too
+        p = np.linspace(max(ref["p_min_pa"] - 10e3, 5e3), ref["p_max_pa"] + 10e3,
+                        int(ref.get("n_points", 25)) + 4)
         curve, _ = simulator_reference({"sweep": {"dp_th_pa": ref["dp_th_pa"]}, "simulator_profile": profile},
                                        ref["speed_rpm"],
                                        ref["ivo_deg"], ref["evc_deg"], p, engine_path=ref.get("engine_file"))

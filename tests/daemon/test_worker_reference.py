@@ -18,9 +18,15 @@ def _ref(profile):
 def test_the_reference_follows_the_requested_profile():
     p_cell, eta_cell = _ref("cell")
     p_ideal, eta_ideal = _ref("ideal")
-    assert len(eta_cell) == len(eta_ideal) == 4
+    assert np.array_equal(p_cell, p_ideal) and len(eta_cell) >= 4
     # the cell engine's hot ports cost eta_v at every point of a low-speed curve
     assert np.all(eta_cell < eta_ideal - 0.005)
+
+
+def test_the_reference_reaches_past_the_sweep_targets():
+    # a sweep's measured p_im overshoots its targets: the reference must cover that margin
+    p, _ = _ref("cell")
+    assert p.min() <= 30e3 - 5e3 and p.max() >= 90e3 + 5e3
 
 
 def test_a_request_without_a_profile_is_scored_as_before_the_profile_existed():
