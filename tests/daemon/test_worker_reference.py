@@ -19,8 +19,10 @@ def test_the_reference_follows_the_requested_profile():
     p_cell, eta_cell = _ref("cell")
     p_ideal, eta_ideal = _ref("ideal")
     assert np.array_equal(p_cell, p_ideal) and len(eta_cell) >= 4
-    # the cell engine's hot ports cost eta_v at every point of a low-speed curve
-    assert np.all(eta_cell < eta_ideal - 0.005)
+    # the cell engine's hot ports cost eta_v at every point of a low-speed curve (points it
+    # cannot hold at steady state stay NaN: a gap, never an interpolation)
+    both = np.isfinite(eta_cell) & np.isfinite(eta_ideal)
+    assert both.sum() >= 4 and np.all(eta_cell[both] < eta_ideal[both] - 0.005)
 
 
 def test_the_reference_reaches_past_the_sweep_targets():
