@@ -47,3 +47,15 @@ class ServiceThread:
         if self._thread is not None:
             self._thread.join(timeout=self.join_timeout_s)
             self._thread = None
+
+
+def warm_up(simulator) -> None:
+    """Read the simulator's sensors and truth once, here and now.
+
+    Without a numba cache (a fresh checkout) the first read compiles its kernel for
+    seconds; a simulated peer must do that before it serves, not inside a master's open
+    timeout while its first answer is awaited."""
+    for read in ("sensors", "truth"):
+        fn = getattr(simulator, read, None)
+        if callable(fn):
+            fn()

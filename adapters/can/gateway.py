@@ -28,7 +28,7 @@ from adapters.base import ActuatorCommand
 from adapters.can import layout
 from adapters.can.adapter import open_bus
 from adapters.can.codec import FRAME_ERRORS, CounterCheck, DecodedFrame, FrameCodec
-from adapters.service_thread import ServiceThread
+from adapters.service_thread import ServiceThread, warm_up
 
 _STATE_CODE = {v: k for k, v in layout.STATES.items()}
 
@@ -73,6 +73,7 @@ class CanGateway:
     # ---- lifecycle -----------------------------------------------------------------------------
     def start(self) -> "CanGateway":
         self._bus = self._given_bus or open_bus(*self._bus_config)
+        warm_up(self.sim)
         self._service.start_thread(self._serve)
         return self
 

@@ -35,7 +35,7 @@ from adapters.can.adapter import open_bus
 from adapters.can.mapping import CanMapping, load_mapping
 from adapters.pacing import Pacer
 from sweeps import schema
-from adapters.service_thread import ServiceThread
+from adapters.service_thread import ServiceThread, warm_up
 
 ERRORS = ("unknown", "malformed", "checksum", "counter_repeat")
 
@@ -340,6 +340,7 @@ class DbcCanGateway:
         self.counters = {"steps": 0, "rx_frames": 0, "errors": 0}
 
     def start(self) -> "DbcCanGateway":
+        warm_up(self.sim)
         self._service.start_thread(self._serve)
         return self
 

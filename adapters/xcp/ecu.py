@@ -27,7 +27,7 @@ from adapters.base import ActuatorCommand, SafeState, parse_pace
 from adapters.xcp import definitions as d
 from adapters.xcp.seedkey import key_for
 from adapters.xcp.slave import XcpSlave
-from adapters.service_thread import ServiceThread
+from adapters.service_thread import ServiceThread, warm_up
 
 BYPASS_TIMEOUT_S = 0.2
 
@@ -86,6 +86,7 @@ class SimulatedEcu:
 
     # ---- lifecycle ------------------------------------------------------------------------------
     def start(self) -> "SimulatedEcu":
+        warm_up(self.sim)
         self._service.start_thread(self._clock)
         return self
 

@@ -94,7 +94,7 @@ def test_a_silent_cell_fails_the_next_period(engine_sim):
                                                simulator_metadata(engine_sim))
     stopped = False
     try:
-        with make_adapter("can-dbc", reply_timeout_s=0.2, **opts) as cell:
+        with make_adapter("can-dbc", reply_timeout_s=0.2, open_timeout_s=10.0, **opts) as cell:
             m0 = cell.read()
             for _ in range(3):
                 cell.apply(ActuatorCommand(2000.0, m0["throttle_deg"], 1.0))
