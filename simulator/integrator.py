@@ -329,8 +329,8 @@ def advance_steps(x, P, cells, links, lay, n_steps, ctl, wk):
             # turbine housing + catalyst: heated by the gas leaving the turbine (3.13) and
             # the wastegate; their temperature sets the gas density, so the back-pressure
             q_tot = abs(q_out)
-            t_after = (q_t * t_em * (1.0 - eta_t * expn) + q_wg * t_em) / max(q_t + q_wg, 1e-9) \
-                if q_t + q_wg > 1e-9 else t_em
+            q_sum = q_t + q_wg
+            t_after = (q_t * t_em * (1.0 - eta_t * expn) + q_wg * t_em) / q_sum if q_sum > 1e-9 else t_em
             ha_cat = P[P_CAT_HA] * max(q_tot / P[P_E_QREF], 0.05) ** 0.8
             if settle:
                 x[os_ + S_T_CAT] = (ha_cat * t_after + P[P_CAT_LOSS] * t_amb) / (ha_cat + P[P_CAT_LOSS])

@@ -225,14 +225,6 @@ def _thermal_lag_curves(p_pa, eta, k_split, ts, grid, cfg: AnalysisConfig):
     return eta / correction_factor(p_pa / 1e5, ts, fit), fit
 
 
-def _hysteresis(c) -> tuple[float, float]:
-    """RMS and max of |up - down| / dra * 100 over the points both ramps cover [%]."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        h = np.abs(c.up - c.down) / c.dra * 100.0
-    h = h[np.isfinite(h)]
-    return (float(np.sqrt(np.mean(h * h))), float(h.max())) if h.size else (float("nan"),) * 2
-
-
 # --------------------------------------------------------------------------- entry point
 #: the plausible range of a volumetric efficiency referred to manifold conditions [-]
 ETA_V_PLAUSIBLE = (0.05, 2.0)
@@ -327,14 +319,14 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
                 "dra": np.minimum(c0.coverage_up, c0.coverage_down).astype(float)}
 
     _check_result(c0)
-    h_rms, h_max = _hysteresis(c0)
+    h_rms, h_max = dra.hysteresis_pct(c0)
     innov = {name: InnovationStats(*innovation_statistics(obs.chain.innovation[name][lo:hi],
                                                           obs.chain.innovation_var[name][lo:hi]))
              for name in FILTERS}
     quality = SweepQuality(
         hysteresis_rms_pct=h_rms, hysteresis_max_pct=h_max,
-        hysteresis_uie_rms_pct=_hysteresis(dra_curves["observer_uie"])[0],
-        hysteresis_maf_rms_pct=_hysteresis(dra_curves["maf"])[0],
+        hysteresis_uie_rms_pct=dra.hysteresis_pct(dra_curves["observer_uie"])[0],
+        hysteresis_maf_rms_pct=dra.hysteresis_pct(dra_curves["maf"])[0],
         dra_coverage_fraction=float(c0.valid.mean()), innovations=innov, n_samples=int(hi - lo),
         duration_s=float(t[hi - 1] - t[lo]), t_split_s=float(t[lo + k]),
         p_im_min_pa=float(p_an.min()), p_im_max_pa=float(p_an.max()),

@@ -177,6 +177,15 @@ def bin_on_grid(p_pa: np.ndarray, y: np.ndarray, p_grid_pa: np.ndarray,
     return value, n.astype(int)
 
 
+def hysteresis_pct(curve: DraCurve) -> tuple[float, float]:
+    """RMS and max of ``|up - down| / dra * 100`` over the grid points both ramps cover [%]:
+    what the estimate left for the dual-ramp average to cancel (NaN, NaN if none)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.abs(curve.up - curve.down) / curve.dra * 100.0
+    h = h[np.isfinite(h)]
+    return (float(np.sqrt(np.mean(h * h))), float(h.max())) if h.size else (float("nan"),) * 2
+
+
 def dual_ramp_average(p_up_pa: np.ndarray, y_up: np.ndarray, p_down_pa: np.ndarray,
                       y_down: np.ndarray, p_grid_pa: np.ndarray, *,
                       min_coverage: int = DEFAULT_MIN_COVERAGE,

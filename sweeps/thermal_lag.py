@@ -82,7 +82,8 @@ def wall_state_lag(p_bar: np.ndarray, ts_s: float, tau_s: float) -> np.ndarray:
     """x = w - p of the first-order wall state ``tau dw/dt = p - w``, ``w(0) = p(0)``.
 
     Discretised as ``w[k] = w[k-1] + a (p[k] - w[k-1])``, ``a = Ts / (tau + Ts)``
-    (backward Euler, as the filter of (6.23)).
+    (backward Euler: the first-order low pass of (6.23),
+    :func:`sweeps.filters.first_order_lowpass`, which starts settled at the first sample).
 
     Parameters
     ----------
@@ -93,18 +94,19 @@ def wall_state_lag(p_bar: np.ndarray, ts_s: float, tau_s: float) -> np.ndarray:
     tau_s : float
         Time constant [s], > 0.
     """
-    from scipy.signal import lfilter
+    from sweeps.filters import first_order_lowpass
 
-    p = np.asarray(p_bar, dtype=float)
-    a = ts_s / (tau_s + ts_s)
-    w, _ = lfilter([a], [1.0, -(1.0 - a)], p, zi=[(1.0 - a) * p[0]])
-    return w - p
+    p = np.ascontiguousarray(p_bar, dtype=float)
+    return first_order_lowpass(p, ts_s / (tau_s + ts_s)) - p
 
 
 def correction_factor(p_bar: np.ndarray, ts_s: float, fit: ThermalLagFit) -> np.ndarray:
     """``1 + k(p) x(t)``: divide a ramp's eta_v by it to refer it to settled walls."""
-    x = wall_state_lag(p_bar, ts_s, fit.tau_s)
-    return 1.0 + (fit.a_bar / np.maximum(p_bar, 1e-3) + fit.b) * x
+    return _factor(p_bar, ts_s, fit.tau_s, fit.a_bar, fit.b)
+
+
+def _factor(p_bar, ts_s, tau_s, a_bar, b):
+    return 1.0 + (a_bar / np.maximum(p_bar, 1e-3) + b) * wall_state_lag(p_bar, ts_s, tau_s)
 
 
 def _binned(p_pa, y, is_up, is_down, grid_pa, min_coverage):
@@ -113,17 +115,6 @@ def _binned(p_pa, y, is_up, is_down, grid_pa, min_coverage):
 
     return dual_ramp_average(p_pa[is_up], y[is_up], p_pa[is_down], y[is_down], grid_pa,
                              min_coverage=min_coverage)
-
-
-def _hysteresis(p_pa, eta, is_up, is_down, grid_pa, min_coverage):
-    c = _binned(p_pa, eta, is_up, is_down, grid_pa, min_coverage)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        h = (c.up - c.down) / c.dra
-    return h, c.valid & np.isfinite(h)
-
-
-def _rms_pct(h: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(h * h)) * 100.0) if h.size else float("nan")
 
 
 def identify_thermal_lag(p_im_pa: np.ndarray, eta_v: np.ndarray, is_up: np.ndarray, is_down: np.ndarray,
@@ -155,13 +146,18 @@ def identify_thermal_lag(p_im_pa: np.ndarray, eta_v: np.ndarray, is_up: np.ndarr
         hysteresis RMS, its tau is inside the searched range, and no sample is corrected
         by more than ``MAX_RELATIVE_CORRECTION``.
     """
+    from sweeps.dra import hysteresis_pct
+
     p_pa = np.asarray(p_im_pa, dtype=float)
     eta = np.asarray(eta_v, dtype=float)
     p_bar = p_pa / 1e5
-    h, ok = _hysteresis(p_pa, eta, is_up, is_down, grid_pa, min_coverage)
+    c = _binned(p_pa, eta, is_up, is_down, grid_pa, min_coverage)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = (c.up - c.down) / c.dra  # signed: the fit needs which ramp is higher
+    ok = c.valid & np.isfinite(h)
     if ok.sum() < 4:
         return ThermalLagFit(False, "fewer than 4 grid points covered by both ramps")
-    h_rms = _rms_pct(h[ok])
+    h_rms = hysteresis_pct(c)[0]
     g_bar = np.asarray(grid_pa, dtype=float)[ok] / 1e5
     best = None
     for tau in taus_s:
@@ -179,21 +175,14 @@ def identify_thermal_lag(p_im_pa: np.ndarray, eta_v: np.ndarray, is_up: np.ndarr
     if best is None:
         return ThermalLagFit(False, "no time constant gave a usable fit", hysteresis_rms_pct=h_rms)
     _, tau, a, b = best
-    fit = ThermalLagFit(True, "", tau, a, b, h_rms)
-    factor = correction_factor(p_bar, ts_s, fit)
-    h2, ok2 = _hysteresis(p_pa, eta / factor, is_up, is_down, grid_pa, min_coverage)
-    after = _rms_pct(h2[ok2])
-    fit = ThermalLagFit(True, "", tau, a, b, h_rms, after)
+    factor = _factor(p_bar, ts_s, tau, a, b)
+    after = hysteresis_pct(_binned(p_pa, eta / factor, is_up, is_down, grid_pa, min_coverage))[0]
     worst = float(np.nanmax(np.abs(factor[is_up | is_down] - 1.0)))
+    reason = ""
     if tau <= taus_s[0] or tau >= taus_s[-1]:
-        return _refused(fit, f"time constant at the edge of the searched {taus_s[0]:g}-{taus_s[-1]:g} s")
-    if not after <= (1.0 - MIN_HYSTERESIS_REDUCTION) * h_rms:
-        return _refused(fit, f"explains too little of the hysteresis ({h_rms:.2f} -> {after:.2f} % RMS)")
-    if not worst <= MAX_RELATIVE_CORRECTION:
-        return _refused(fit, f"would change eta_v by up to {100 * worst:.0f} %")
-    return fit
-
-
-def _refused(fit: ThermalLagFit, reason: str) -> ThermalLagFit:
-    return ThermalLagFit(False, reason, fit.tau_s, fit.a_bar, fit.b, fit.hysteresis_rms_pct,
-                         fit.hysteresis_after_rms_pct)
+        reason = f"time constant at the edge of the searched {taus_s[0]:g}-{taus_s[-1]:g} s"
+    elif not after <= (1.0 - MIN_HYSTERESIS_REDUCTION) * h_rms:
+        reason = f"explains too little of the hysteresis ({h_rms:.2f} -> {after:.2f} % RMS)"
+    elif not worst <= MAX_RELATIVE_CORRECTION:
+        reason = f"would change eta_v by up to {100 * worst:.0f} %"
+    return ThermalLagFit(not reason, reason, tau, a, b, h_rms, after)

@@ -374,10 +374,8 @@ def markdown_report(d: Mapping) -> str:
         o, m = rec.get("observer") or {}, rec.get("maf") or {}
         s = o.get("savings") or {}
         sv = lambda k: (f"{s[k]['t_save_s'] / 60:.1f} min ({s[k]['saving_pct']:.1f} %)" if k in s else "-")  # noqa: E731
-        maf = _f(m.get("ramp_s"), "{:g}") if m.get("ramp_s") is not None \
-            else f"> {max(m.get('tested_ramps_s') or [0]):g}"
         line = (f"| {rec['speed_rpm']:g} | {_f(o.get('ramp_s'), '{:g}')} | {_f(o.get('sweep_s'), '{:g}')} "
-                f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {maf} "
+                f"| {sv('steady_state')} | {sv('slow_dual')} | {sv('slow_single')} | {_ramp_or_more(m)} "
                 f"| {_ramp_or_more(rec.get('observer_tlc'))} |")
         if spread:
             line += (f" {_kn(o)} | {_f(o.get('rmse_pct'))} / {_f(o.get('mae_pct'))} "
