@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from cellctl.cli_app import app
+from cellctl.commands.profile_option import PROFILE_HELP, parse_profile
 from cellctl.errors import UserError
 
 
@@ -30,6 +31,7 @@ def sim_xcp_ecu(
     protect: bool = typer.Option(False, "--protect", help="protect calibration and DAQ by seed and key "
                                  "(secret from $CELLCTL_XCP_SECRET; the master's key function: "
                                  "adapters.xcp.seedkey:sim_ecu_key)"),
+    profile: str = typer.Option("cell", "--profile", help=PROFILE_HELP),
 ) -> None:
     """Serve the simulated engine as an XCP slave until Ctrl-C / SIGTERM (pyxcp's xcp-info talks to it)."""
     import signal
@@ -65,7 +67,7 @@ def sim_xcp_ecu(
             a2l.write(a2l_out)
         except OSError as exc:
             raise UserError(f"--a2l-out {a2l_out}: {exc.strerror or exc}") from None
-    _, sim = build_simulator(None if engine is None else str(engine), seed)
+    _, sim = build_simulator(None if engine is None else str(engine), seed, parse_profile(profile))
     sim.reset(speed_rpm=speed, p_im_pa=p_im_kpa * 1e3)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())

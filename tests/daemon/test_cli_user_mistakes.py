@@ -121,7 +121,8 @@ def test_a_journal_that_is_not_one(tmp_path, recording, content, command):
 
 @pytest.mark.parametrize("args", [("sim", "steady", "--profile", "real"),
                                   ("validate", "--profile", "bogus", "--speeds", "3000", "--ramps", "3"),
-                                  ("sweep", "--profile", "Cel l", "--ramp", "3")])
+                                  ("sweep", "--profile", "Cel l", "--ramp", "3"),
+                                  ("sim-xcp-ecu", "--profile", "real")])
 def test_an_unknown_simulator_profile_is_one_line(args):
     one_line_error(cli(*args), "--profile must be one of cell, ideal")
 
