@@ -7,6 +7,7 @@ Progress goes to stderr, so ``--json`` output on stdout stays machine-readable.
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -112,7 +113,12 @@ def validate(
         report = _run_with_progress(cfg, log, previous)
     except KeyboardInterrupt:
         _say_interrupted(cfg, extras, extend_max, workers, json_out, out, log)
-        raise typer.Exit(130) from None
+        # Every kept case is already in cases.jsonl (written and closed as it finished).
+        # Leave now: the process pool's exit hook joins its manager thread, which can wait
+        # for ever on the workers the interrupt terminated.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
     d = report.to_dict()
     d["command"] = _command(cfg, extras, extend_max, workers, json_out, out)
     if out is not None:
