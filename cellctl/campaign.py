@@ -88,6 +88,62 @@ class RampRule(_Strict):
     ramp_s: float = Field(gt=0, le=MAX_RAMP_S)
 
 
+AUTO = "auto"  # ``ramp_s = "auto"``: the ramp time is found in the cell (cellctl.ramp_search)
+
+
+def _ramp_value(where: str, v: Any) -> Any:
+    """A ramp time [s] or ``"auto"``; any other string is refused naming both choices."""
+    if isinstance(v, bool) or (isinstance(v, str) and v != AUTO) or v is None:
+        raise ValueError(f"{where}: {_short(repr(v))} is neither a ramp time in seconds nor \"auto\"")
+    return v
+
+
+class AutoRampSection(_Strict):
+    """``[sweeps.auto_ramp]``: the ramp search of speeds whose ramp is ``"auto"``
+    (docs/ramp-search.md derives the defaults).
+
+    Each auto speed's first cam point is swept at ``start_ramp_s`` (scaled to the speed,
+    see :meth:`start_for`), then ``factor`` times longer, until two successive dual-ramp
+    averages agree within ``agree_rms_pct`` / ``agree_max_pct`` and the longer one passes
+    the quality gate's checks; the longer ramp of that pair is the speed's ramp.
+    """
+
+    start_ramp_s: float = Field(default=10.0, gt=0, le=MAX_RAMP_S)  # at reference_speed_rpm
+    # filling and observer lag last a number of engine cycles: the start ramp of speed n is
+    # start_ramp_s * reference_speed_rpm / n (never below min_ramp_s)
+    reference_speed_rpm: float = Field(default=3000.0, gt=0, le=MAX_SPEED_RPM)
+    min_ramp_s: float = Field(default=10.0, gt=0, le=MAX_RAMP_S)
+    factor: float = Field(default=2.0, ge=1.5, le=10.0)
+    max_ramp_s: float = Field(default=480.0, gt=0, le=MAX_RAMP_S)
+    # agreement of DRA(T) and DRA(factor*T), noise removed [%]; half of the measure of
+    # success (RMSE < 1 %, max |e| < 2 %), the margin derived in docs/ramp-search.md
+    agree_rms_pct: float = Field(default=0.5, gt=0, le=50.0)
+    agree_max_pct: float = Field(default=1.0, gt=0, le=50.0)
+    # up/down hysteresis and DRA coverage the decided sweep must meet (the quality gate's
+    # checks; [quality]'s own thresholds win when they are set)
+    max_hysteresis_rms_pct: float = Field(default=5.0, gt=0, le=100.0)
+    min_dra_coverage: float = Field(default=0.8, gt=0, le=1.0)
+    # eta_v estimate compared (and the one the campaign's map of auto speeds should use):
+    # the thermal-lag corrected observer passes with far shorter ramps; where its model is
+    # refused for a sweep, that sweep's plain observer curve is used and the journal says so
+    estimate: Literal["observer_tlc", "observer"] = "observer_tlc"
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "AutoRampSection":
+        if self.min_ramp_s > self.max_ramp_s:
+            raise ValueError(f"min_ramp_s: {self.min_ramp_s:g} s is above max_ramp_s {self.max_ramp_s:g} s")
+        if self.start_ramp_s > self.max_ramp_s:
+            raise ValueError(f"start_ramp_s: {self.start_ramp_s:g} s is above max_ramp_s "
+                             f"{self.max_ramp_s:g} s")
+        return self
+
+    def start_for(self, speed_rpm: float) -> float:
+        """First ramp time of the search at a speed [s] (whole seconds above 10 s)."""
+        t = self.start_ramp_s * self.reference_speed_rpm / speed_rpm
+        t = float(round(t)) if t >= 10.0 else round(t, 1)
+        return min(max(t, self.min_ramp_s), self.max_ramp_s)
+
+
 class EngineSection(_Strict):
     file: str | None = Field(default=None, max_length=4096)  # engine definition TOML; None: the default engine
     # realism of the simulated engine: "cell" adds what a real test cell adds (slow walls,
@@ -122,9 +178,10 @@ class SweepsSection(_Strict):
     p_min_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)  # None: from the engine's limits
     p_max_pa: float | None = Field(default=None, gt=0, le=MAX_PRESSURE_PA)
     pressure_per_speed: dict[str, PressureRange] = Field(default_factory=dict)  # key: speed [rpm]
-    ramp_s: float = Field(default=30.0, gt=0, le=MAX_RAMP_S)
-    ramp_per_speed: dict[str, float] = Field(default_factory=dict)  # key: speed [rpm]
+    ramp_s: float | Literal["auto"] = Field(default=30.0)  # "auto": found in the cell
+    ramp_per_speed: dict[str, float | Literal["auto"]] = Field(default_factory=dict)  # key: speed [rpm]
     ramp_rules: list[RampRule] = Field(default_factory=list)
+    auto_ramp: AutoRampSection = Field(default_factory=AutoRampSection)
     smoothing: float = Field(default=0.2, ge=0.0, le=1.0)
     t_low_s: float = Field(default=5.0, ge=0, le=MAX_HOLD_S)
     t_high_s: float = Field(default=5.0, ge=0, le=MAX_HOLD_S)
@@ -147,6 +204,22 @@ class SweepsSection(_Strict):
             seen.add(s)
         return v
 
+    @field_validator("ramp_s", mode="before")
+    @classmethod
+    def _ramp_s(cls, v: Any) -> Any:
+        v = _ramp_value("ramp_s", v)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and not 0 < v <= MAX_RAMP_S:
+            raise ValueError(f"ramp_s: {v:g} s must be positive and at most {MAX_RAMP_S:g} s")
+        return v
+
+    @field_validator("ramp_per_speed", mode="before")
+    @classmethod
+    def _ramp_values(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            for k, r in v.items():
+                _ramp_value(f"ramp_per_speed[{k}]", r)
+        return v
+
     @field_validator("pressure_per_speed", "ramp_per_speed")
     @classmethod
     def _speed_keys(cls, v: dict) -> dict:
@@ -167,14 +240,17 @@ class SweepsSection(_Strict):
                 if float(k) not in speeds:
                     raise ValueError(f"{table}[{k}]: {k} rpm is not in speeds_rpm")
         for k, r in self.ramp_per_speed.items():
+            if r == AUTO:
+                continue
             if r <= 0:
                 raise ValueError(f"ramp_per_speed[{k}]: {r:g} s must be positive")
             if r > MAX_RAMP_S:
                 raise ValueError(f"ramp_per_speed[{k}]: {r:g} s is longer than {MAX_RAMP_S:g} s")
         return self
 
-    def ramp_for(self, speed_rpm: float) -> float:
-        """Ramp time [s] at a speed: explicit per-speed value, else the first rule, else ramp_s."""
+    def ramp_for(self, speed_rpm: float) -> float | str:
+        """Ramp time [s] at a speed: explicit per-speed value, else the first rule, else
+        ramp_s; ``"auto"`` where the ramp is found in the cell (:meth:`is_auto`)."""
         for k, r in self.ramp_per_speed.items():
             if float(k) == speed_rpm:
                 return r
@@ -182,6 +258,10 @@ class SweepsSection(_Strict):
             if speed_rpm < rule.below_rpm:
                 return rule.ramp_s
         return self.ramp_s
+
+    def is_auto(self, speed_rpm: float) -> bool:
+        """The speed's ramp time is searched in the cell (``"auto"``)."""
+        return self.ramp_for(speed_rpm) == AUTO
 
     def pressure_for(self, speed_rpm: float) -> tuple[float | None, float | None]:
         for k, pr in self.pressure_per_speed.items():

@@ -191,6 +191,8 @@ class Daemon:
         self._cell_done_at_start = 0.0
         self.report_path: Path | None = None
         self._figures = None  # BackgroundFigures: each sweep's report figures as it is stored
+        self._search_lock = threading.Lock()  # the bridge and the executor both advance the search
+        self._search_polled = 0.0
 
     # -- preparation -----------------------------------------------------------------
     def prepare(self) -> list[str]:
@@ -225,7 +227,8 @@ class Daemon:
             campaign_sha256=c.sha256, campaign_toml=source_text, engine_name=self.plan.engine_name,
             engine_sha256=self.plan.engine_sha256, software_version=__version__,
             sweeps=[{"sweep_id": s.sweep_id, "seq": s.seq, "definition": s.definition,
-                     "est_duration_s": s.est_duration_s} for s in self.plan.sweeps])
+                     "est_duration_s": s.est_duration_s, "ramp_search": s.ramp_search}
+                    for s in self.plan.sweeps])
         self.journal.scrub_campaign_toml(source_text)  # a journal of an older cellctl held the secret
         copy = sd / "campaign.toml"
         if source_text and (created or not copy.exists() or copy.read_text() != source_text):
@@ -236,6 +239,7 @@ class Daemon:
         for n in notes:
             self.journal.add_event("recovery", n)
         notes += [f"re-queued lost quality re-run {r}" for r in requeue_missed(self.journal, c.quality)]
+        notes += self._advance_ramp_search()  # a decision or next search sweep a crash lost
         return notes
 
     def _lock_state_dir(self, sd: Path) -> None:
@@ -323,8 +327,19 @@ class Daemon:
             "pause_reasons": list(ex.pause_reasons) if ex is not None else [],
             "outbox_pending": len(j.outbox(pending_only=True)),
             "last_result": self.last_result, "change": change,
+            **self._ramp_search_snapshot(j, ex),
             "time_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         }
+
+    @staticmethod
+    def _ramp_search_snapshot(j, ex) -> dict:
+        """``ramp_search``: per auto speed its state, ramp and why (only in auto campaigns)."""
+        from cellctl.ramp_search_hook import status_lines
+
+        lines = status_lines(j)
+        if not lines:
+            return {}
+        return {"ramp_search": lines, "holding": ex.holding if ex is not None else None}
 
     def command(self, name: str, reason: str) -> tuple[bool, str]:
         ex = self.executor
@@ -373,10 +388,30 @@ class Daemon:
                 self._figures = BackgroundFigures(self.state_dir)
             self._figures.submit(sweep_id)
         row = self.journal.sweep(sweep_id)
+        if row.ramp_search == "search":
+            self._advance_ramp_search()
         rerun = maybe_requeue(self.journal, row, row.quality_ok, row.quality_reason, self.campaign.quality)
         if rerun:
             self.publish("quality_rerun", f"{sweep_id}: {row.quality_reason}; re-queued as {rerun}",
                          {"sweep_id": sweep_id, "rerun_id": rerun})
+
+    # -- the ramp search (ramp_s = "auto", cellctl.ramp_search_hook) ------------------------
+    def _advance_ramp_search(self) -> list[str]:
+        from cellctl.ramp_search_hook import advance
+
+        if self.journal is None:
+            return []
+        with self._search_lock:
+            return advance(self.journal, self.campaign, self.publish)
+
+    def _hold(self) -> str | None:
+        """The executor's hold: no sweep can run, but a ramp search still waits."""
+        from cellctl.ramp_search_hook import waiting_reason
+
+        if time.monotonic() - self._search_polled > 1.0:  # a failed search sweep moves it on too
+            self._search_polled = time.monotonic()
+            self._advance_ramp_search()
+        return waiting_reason(self.journal)
 
     # -- the cell ------------------------------------------------------------------------
     # -- run -------------------------------------------------------------------------------
@@ -450,7 +485,8 @@ class Daemon:
                 suspenders=SuspenderSet(sus, c.suspenders.settle_s, publish=self.publish),
                 on_recorded=lambda sid: outbox.kick(), publish=self.publish, on_pause=on_pause,
                 on_resume=on_resume, paused_poll_s=c.suspenders.poll_s,
-                recording_path_for=lambda sid, n: str(sd / "recordings" / f"{sid}.a{n}.mf4"))
+                recording_path_for=lambda sid, n: str(sd / "recordings" / f"{sid}.a{n}.mf4"),
+                hold=self._hold)
             self._wall0 = time.monotonic()
             self._cell_done_at_start = sum(r.est_duration_s or 0.0 for r in self.journal.sweeps()
                                            if r.status in DONE_STATUSES)

@@ -101,7 +101,7 @@ class Executor:
                  on_resume: Callable[[], None] | None = None, paused_poll_s: float = 0.05,
                  after_sweep: Callable[[SweepRow], None] | None = None,
                  recording_path_for: Callable[[str, int], str] | None = None,
-                 max_cell_reruns: int = 3):
+                 max_cell_reruns: int = 3, hold: Callable[[], str | None] | None = None):
         self.journal = journal
         self.run_attempt = run_attempt
         self.probe = probe
@@ -114,6 +114,10 @@ class Executor:
         self.after_sweep = after_sweep or (lambda row: None)
         self.recording_path_for = recording_path_for or (lambda sid, n: f"{sid}.a{n}.mf4")
         self.max_cell_reruns = max_cell_reruns
+        # no sweep can run but the campaign is not finished (a ramp search waits for an
+        # analysis): the reason, or None
+        self.hold = hold or (lambda: None)
+        self.holding: str | None = None
         self._probe_failing = False
         self._lock = threading.RLock()
         self._req = _Requests()
@@ -222,7 +226,16 @@ class Executor:
                 continue
             row = self.journal.next_pending()
             if row is None:
-                return self._finish("completed", State.DONE, "all sweeps finished")
+                why = self.hold()
+                if why is None:
+                    return self._finish("completed", State.DONE, "all sweeps finished")
+                if why != self.holding:
+                    self.holding = why
+                    self._bump()
+                    self._publish("holding", why, {"reason": why})
+                time.sleep(self.paused_poll_s)
+                continue
+            self.holding = None
             outcome = self._run_one(row)
             if outcome is not None and outcome.stop_campaign:
                 return self._finish("failed", State.FAILED, f"stopped by {row.sweep_id}: {outcome.reason}")

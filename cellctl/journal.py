@@ -64,7 +64,7 @@ __all__ = ["Journal", "JOURNAL_FILE", "SWEEP_STATUSES", "CampaignRow", "SweepRow
 
 JOURNAL_FILE = "journal.sqlite"
 SWEEP_STATUSES = ("pending", "running", "recorded", "analysed", "failed", "skipped")
-SCHEMA_VERSION = 2  # the journal layout this code writes; older journals are migrated forward
+SCHEMA_VERSION = 3  # the journal layout this code writes; older journals are migrated forward
 
 # The layout of schema version 1 (cellctl up to the first release): every journal starts
 # here and is brought to SCHEMA_VERSION by the _MIGRATIONS, so a new journal and a
@@ -109,6 +109,11 @@ _MIGRATIONS: dict[int, tuple[str, tuple[str, ...]]] = {
     2: ("index the event log by kind and sweep (the bridge counts a sweep's analysis tries, "
         "status and report read events by kind)",
         ("CREATE INDEX events_by_kind ON events (kind, sweep_id)",)),
+    3: ("ramp times found in the cell (ramp_s = \"auto\"): a sweep's role in a speed's ramp "
+        "search, and each auto speed's search state (cellctl.ramp_search_hook)",
+        ("ALTER TABLE sweeps ADD COLUMN ramp_search TEXT",
+         "CREATE TABLE ramp_searches (speed_rpm REAL PRIMARY KEY, state TEXT NOT NULL, ramp_s REAL,"
+         " sweep_id TEXT, reason TEXT, data_json TEXT, updated_utc TEXT NOT NULL)")),
 }
 
 
@@ -311,7 +316,9 @@ class Journal:
         return out
 
     def next_pending(self) -> SweepRow | None:
-        rows = self._query("SELECT * FROM sweeps WHERE status = 'pending' ORDER BY seq LIMIT 1")
+        # a sweep held for its speed's ramp search ('held') waits until the ramp is decided
+        rows = self._query("SELECT * FROM sweeps WHERE status = 'pending' AND "
+                           "(ramp_search IS NULL OR ramp_search != 'held') ORDER BY seq LIMIT 1")
         return _row(SweepRow, rows[0], {"definition": "definition_json"}) if rows else None
 
     # -- campaign ----------------------------------------------------------------
@@ -354,9 +361,14 @@ class Journal:
     @staticmethod
     def _plan_difference(db, sweeps: list[dict]) -> str | None:
         """First difference between the stored plan (quality re-runs aside) and ``sweeps``."""
-        stored = db.execute("SELECT sweep_id, definition_json FROM sweeps WHERE parent_id IS NULL"
-                            " ORDER BY seq").fetchall()
+        stored = db.execute("SELECT sweep_id, definition_json, ramp_search FROM sweeps WHERE parent_id"
+                            " IS NULL ORDER BY seq").fetchall()
         old = {r["sweep_id"]: json.loads(r["definition_json"]) for r in stored}
+        for r in stored:  # a held sweep's ramp was set by its speed's search, not by the file
+            if r["ramp_search"] == "released" and r["sweep_id"] in old:
+                new_def = next((s["definition"] for s in sweeps if s["sweep_id"] == r["sweep_id"]), None)
+                if new_def is not None:
+                    old[r["sweep_id"]] = {**old[r["sweep_id"]], "t_ramp_s": new_def.get("t_ramp_s")}
         new = {s["sweep_id"]: s["definition"] for s in sweeps}
         for sid in old.keys() | new.keys():
             if sid not in new:
@@ -375,11 +387,11 @@ class Journal:
         d = s["definition"]
         db.execute(
             "INSERT INTO sweeps (sweep_id, seq, speed_rpm, ivo_deg, evc_deg, p_min_pa, p_max_pa,"
-            " t_ramp_s, est_duration_s, definition_json, status, attempt, parent_id)"
-            " VALUES (?,?,?,?,?,?,?,?,?,?,'pending',0,?)",
+            " t_ramp_s, est_duration_s, definition_json, status, attempt, parent_id, ramp_search)"
+            " VALUES (?,?,?,?,?,?,?,?,?,?,'pending',0,?,?)",
             (s["sweep_id"], s["seq"], d["speed_rpm"], d["ivo_deg"], d["evc_deg"], d.get("p_min_pa"),
              d.get("p_max_pa"), d.get("t_ramp_s"), s.get("est_duration_s"), json.dumps(d),
-             s.get("parent_id")))
+             s.get("parent_id"), s.get("ramp_search")))
 
     def scrub_campaign_toml(self, campaign_toml: str) -> bool:
         """Replace the stored campaign text (e.g. by its redacted form), zeroing the old
@@ -567,3 +579,65 @@ class Journal:
             db.execute("UPDATE sweeps SET superseded_by=? WHERE sweep_id=?", (sweep_id, parent_id))
             self._event(db, "quality_rerun", f"{parent_id}: re-queued as {sweep_id} ({reason})",
                         parent_id, {"rerun_id": sweep_id, "reason": reason})
+
+    # -- ramp search (ramp_s = "auto", cellctl.ramp_search_hook) --------------------------
+    def ramp_searches(self) -> list[dict]:
+        """Every auto speed's search state: speed_rpm, state (searching | decided | gave_up),
+        ramp_s, sweep_id (the sweep that decided), reason, data, updated_utc."""
+        rows = self._query("SELECT * FROM ramp_searches ORDER BY speed_rpm")
+        return [{**{k: r[k] for k in r.keys() if k != "data_json"},
+                 "data": json.loads(r["data_json"]) if r["data_json"] else {}} for r in rows]
+
+    def set_ramp_search(self, speed_rpm: float, state: str, reason: str, *, ramp_s: float | None = None,
+                        sweep_id: str | None = None, data: dict | None = None,
+                        event: str | None = None) -> None:
+        """Write one speed's search state (and, with ``event``, log it in the same transaction)."""
+        with self._tx() as db:
+            db.execute("INSERT INTO ramp_searches (speed_rpm, state, ramp_s, sweep_id, reason, data_json,"
+                       " updated_utc) VALUES (?,?,?,?,?,?,?) ON CONFLICT(speed_rpm) DO UPDATE SET"
+                       " state=excluded.state, ramp_s=excluded.ramp_s, sweep_id=excluded.sweep_id,"
+                       " reason=excluded.reason, data_json=excluded.data_json,"
+                       " updated_utc=excluded.updated_utc",
+                       (float(speed_rpm), state, ramp_s, sweep_id, reason,
+                        json.dumps(data) if data is not None else None, utc_now()))
+            if event is not None:
+                self._event(db, event, f"{speed_rpm:g} rpm: {reason}", sweep_id,
+                            {"speed_rpm": speed_rpm, "state": state, "ramp_s": ramp_s, **(data or {})})
+
+    def add_search_sweep(self, after_id: str, sweep_id: str, definition: dict, est_duration_s: float,
+                         reason: str) -> bool:
+        """Queue the next, longer search sweep right behind ``after_id``; ``False`` if it is there."""
+        with self._tx() as db:
+            if db.execute("SELECT 1 FROM sweeps WHERE sweep_id=?", (sweep_id,)).fetchone():
+                return False
+            p = db.execute("SELECT seq FROM sweeps WHERE sweep_id=?", (after_id,)).fetchone()
+            db.execute("UPDATE sweeps SET seq = seq + 1 WHERE seq > ?", (p["seq"],))
+            self._insert_sweep(db, {"sweep_id": sweep_id, "seq": p["seq"] + 1, "definition": definition,
+                                    "est_duration_s": est_duration_s, "parent_id": after_id,
+                                    "ramp_search": "search"})
+            self._event(db, "ramp_search", f"{after_id}: {reason}; next search sweep {sweep_id} "
+                        f"({definition['t_ramp_s']:g} s)", sweep_id,
+                        {"after": after_id, "t_ramp_s": definition["t_ramp_s"]})
+            return True
+
+    def release_held(self, speed_rpm: float, ramp_s: float, est_duration_s_of, keep_id: str | None,
+                     search_ids: list[str]) -> list[str]:
+        """A speed's ramp is decided: its held sweeps get ``ramp_s`` and may run; the other
+        search sweeps are superseded by ``keep_id`` (the one in the map). One transaction."""
+        with self._tx() as db:
+            rows = db.execute("SELECT sweep_id, definition_json FROM sweeps WHERE speed_rpm=? AND "
+                              "ramp_search='held'", (float(speed_rpm),)).fetchall()
+            out = []
+            for r in rows:
+                d = json.loads(r["definition_json"])
+                d["t_ramp_s"] = float(ramp_s)
+                db.execute("UPDATE sweeps SET definition_json=?, t_ramp_s=?, est_duration_s=?,"
+                           " ramp_search='released' WHERE sweep_id=?",
+                           (json.dumps(d), float(ramp_s), est_duration_s_of(d), r["sweep_id"]))
+                out.append(r["sweep_id"])
+            if keep_id is not None:
+                for sid in search_ids:
+                    if sid != keep_id:
+                        db.execute("UPDATE sweeps SET superseded_by=? WHERE sweep_id=? AND "
+                                   "superseded_by IS NULL", (keep_id, sid))
+            return out

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from datetime import datetime, timezone
 from typing import Any
 
@@ -58,6 +58,9 @@ class SweepRow:
     superseded_by: str | None  # quality-gate re-run that replaces this sweep in the map
     quality_ok: bool | None
     quality_reason: str | None
+    # ramp_s = "auto": search (a sweep of the speed's ramp search), held (waits for the
+    # speed's ramp), released (runs with the ramp the search chose); None: a fixed ramp
+    ramp_search: str | None = None
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,8 @@ def _row(cls, row: sqlite3.Row, json_cols: dict[str, str] | None = None):
         if src is not None:
             raw = row[src]
             values[f.name] = json.loads(raw) if raw is not None else None
+        elif f.name not in row.keys() and f.default is not MISSING:  # an older journal, read-only
+            values[f.name] = f.default
         elif f.name == "quality_ok":
             values[f.name] = None if row[f.name] is None else bool(row[f.name])
         else:

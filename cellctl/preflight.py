@@ -41,6 +41,7 @@ class PlannedSweep:
     definition: dict  # DualRampSweep.to_dict() without breakpoints
     duration_s: float  # schedule time (9.3)
     est_duration_s: float  # plus settle and move time
+    ramp_search: str | None = None  # ramp_s = "auto": "search" or "held" (cellctl.ramp_search_hook)
 
 
 @dataclass
@@ -184,7 +185,8 @@ def build_plan(campaign: Campaign, engine=None) -> Plan:
     try:
         sweeps = expand_campaign(
             sw.speeds_rpm, cams, p_min_pa=p_min_of, p_max_pa=p_max_of,
-            t_ramp_s={n: sw.ramp_for(n) for n in sw.speeds_rpm}, t_low_s=sw.t_low_s,
+            t_ramp_s={n: sw.auto_ramp.start_for(n) if sw.is_auto(n) else sw.ramp_for(n)
+                      for n in sw.speeds_rpm}, t_low_s=sw.t_low_s,
             t_high_s=sw.t_high_s, smoothing=sw.smoothing, sample_time_s=1.0 / sw.sample_rate_hz,
             p_ambient_pa=sw.p_ambient_pa, dp_th_pa=sw.dp_th_pa)
     except SweepDefinitionError as exc:
@@ -197,6 +199,10 @@ def build_plan(campaign: Campaign, engine=None) -> Plan:
         t = sweep_time_s(s.t_low_s, s.t_high_s, s.t_ramp_s, s.t_ramp_down_s)
         planned.append(PlannedSweep(sweep_id_for(s.speed_rpm, s.ivo_deg, s.evc_deg), seq, d, t,
                                     t + campaign.control.settle_s + MOVE_TIME_S))
+    if any(sw.is_auto(n) for n in sw.speeds_rpm):
+        from cellctl.ramp_search_hook import plan_auto
+
+        planned = plan_auto(planned, campaign, campaign.control.settle_s + MOVE_TIME_S)
     cal = campaign.resolve(campaign.analysis.calibration)
     if cal is not None:  # a bad calibration file would fail every analysis of the night
         from sweeps.calibration import CellCalibration
@@ -292,6 +298,7 @@ def plan_json(plan: Plan, reach: list[Reachability] | None = None, pace: float |
         rows.append({"sweep_id": s.sweep_id, "seq": s.seq, **{k: s.definition.get(k) for k in (
             "speed_rpm", "ivo_deg", "evc_deg", "p_min_pa", "p_max_pa", "t_ramp_s", "dp_th_pa")},
             "duration_s": s.duration_s, "est_duration_s": s.est_duration_s, "starts_after_s": clock,
+            "ramp_search": s.ramp_search,
             "reachable": None if r is None else r.ok,
             "problem": None if r is None or r.ok else r.describe(s.definition, source)})
         clock += s.est_duration_s
@@ -337,7 +344,9 @@ def print_plan(plan: Plan, console, pace: float | None = None, start: datetime |
         r = by_id.get(s.sweep_id)
         ok = "-" if r is None else ("yes" if r.ok else ("NO: start" if not r.start_ok else "NO: p_max"))
         t.add_row(s.sweep_id, f"{d['speed_rpm']:g}", f"{d['ivo_deg']:g}/{d['evc_deg']:g}",
-                  f"{d['p_min_pa'] / 1e3:.0f}-{d['p_max_pa'] / 1e3:.0f}", f"{d['t_ramp_s']:g}",
+                  f"{d['p_min_pa'] / 1e3:.0f}-{d['p_max_pa'] / 1e3:.0f}",
+                  "auto" if s.ramp_search == "held" else f"{d['t_ramp_s']:g}"
+                  + (" (search)" if s.ramp_search == "search" else ""),
                   f"{s.duration_s:.0f}", f"+{format_duration(clock)}", ok)
         clock += s.est_duration_s
     natural = Measurement.get(console, console.options.update_width(10_000), t).maximum
@@ -349,6 +358,14 @@ def print_plan(plan: Plan, console, pace: float | None = None, start: datetime |
         console.width = width
     wall = plan.total_s / pace if pace else None
     console.print(f"estimated cell time {format_duration(plan.total_s)} (schedules, settle and moves)")
+    if any(s.ramp_search for s in plan.sweeps):
+        from cellctl.ramp_search_hook import cell_time_range_s
+
+        best, worst = cell_time_range_s(plan)
+        console.print(f"ramp search (ramp_s = \"auto\"): cell time between {format_duration(best)} "
+                      f"(each speed decided on its first pair) and {format_duration(worst)} (every search "
+                      f"doubled to max_ramp_s {plan.campaign.sweeps.auto_ramp.max_ramp_s:g} s); "
+                      "the estimate above is the first case")
     if wall is None:
         console.print("at pace max the wall time is what the simulator needs (use --pace to plan)")
     else:

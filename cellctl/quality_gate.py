@@ -44,7 +44,8 @@ def _generation(sweep_id: str) -> tuple[str, int]:
 
 
 def reruns_used(journal: Journal) -> int:
-    return sum(1 for s in journal.sweeps() if s.parent_id is not None)
+    # a ramp search's longer sweeps (ramp_s = "auto") are the search's, not the gate's re-runs
+    return sum(1 for s in journal.sweeps() if s.parent_id is not None and s.ramp_search != "search")
 
 
 def maybe_requeue(journal: Journal, row: SweepRow, passed: bool | None, reason: str | None,
@@ -58,6 +59,8 @@ def maybe_requeue(journal: Journal, row: SweepRow, passed: bool | None, reason: 
             journal.add_event("quality_gate", f"{row.sweep_id}: {reason}; {why}", row.sweep_id)
 
     if passed is not False or row.superseded_by is not None:
+        return None
+    if row.ramp_search == "search":  # its ramp search lengthens it (cellctl.ramp_search_hook)
         return None
     base, k = _generation(row.sweep_id)
     if k >= q.max_reruns_per_sweep:

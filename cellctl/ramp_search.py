@@ -1,0 +1,255 @@
+"""Ramp times found in the cell (``ramp_s = "auto"``): the decision logic, pure and testable.
+
+Without steady-state reference data, the ramp of a speed is lengthened (T0, f T0,
+f^2 T0, ...) until two successive dual-ramp averages agree. docs/ramp-search.md
+derives the criterion; in short: the DRA error falls roughly like 1/T (measured: the
+observer's DRA at 3000 rpm, 2.29 % max at 30 s, 1.21 % at 60 s, 0.49 % at 120 s), so
+with e(T) = c/T the difference of two successive curves is
+
+    D = DRA(T) - DRA(f T) = e(T) - e(f T) = (f - 1) e(f T),
+
+i.e. D / (f - 1) estimates the remaining error of the *longer* ramp, which is the ramp
+the speed keeps. White measurement noise adds to D in quadrature; it is estimated from
+D's own second differences (the systematic part is smooth in p_im) and taken out, so
+noise neither fakes agreement at a too-short ramp nor blocks it for ever.
+
+This module knows nothing of the journal or the daemon: :func:`curve_agreement`
+compares two curves, :func:`decide` turns a speed's search steps into the next action.
+:mod:`cellctl.ramp_search_hook` applies it to a campaign's journal; the quality gate
+(:mod:`cellctl.quality_gate`) uses :func:`curve_agreement` and :func:`agrees` too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: fewest common grid points for a comparison (the noise estimate needs second differences)
+MIN_COMMON_POINTS = 5
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """When two successive ramps count as converged (defaults: docs/ramp-search.md).
+
+    Attributes
+    ----------
+    rms_pct, max_pct : float
+        Largest predicted RMS and max error [%] of the longer ramp's DRA.
+    factor : float
+        Ratio of successive ramp times (the error model divides D by ``factor - 1``).
+    max_hysteresis_rms_pct : float or None
+        Largest up/down hysteresis [% RMS] of the longer sweep's estimate.
+    min_dra_coverage : float or None
+        Smallest DRA coverage [0..1] of the longer sweep.
+    """
+
+    rms_pct: float = 0.5
+    max_pct: float = 1.0
+    factor: float = 2.0
+    max_hysteresis_rms_pct: float | None = 5.0
+    min_dra_coverage: float | None = 0.8
+
+
+@dataclass(frozen=True)
+class Agreement:
+    """How far apart two DRA curves are, over their common p_im range.
+
+    ``diff_*``: of ``100 (short - long) / long`` [%] as measured; ``noise_rms_pct``: the
+    white-noise part of that difference; ``error_*``: the predicted error of the longer
+    curve, ``sqrt(sys^2 / (f - 1)^2 + noise^2 / 2)`` and ``max|smoothed D| / (f - 1)``
+    plus twice its noise.
+    """
+
+    diff_rms_pct: float
+    diff_max_pct: float
+    noise_rms_pct: float
+    error_rms_pct: float
+    error_max_pct: float
+    n_points: int
+    p_lo_pa: float
+    p_hi_pa: float
+
+    def describe(self, short_s: float, long_s: float) -> str:
+        return (f"DRA({short_s:g} s) vs DRA({long_s:g} s) differ {self.diff_rms_pct:.2f} % RMS / "
+                f"{self.diff_max_pct:.2f} % max (noise {self.noise_rms_pct:.2f} %) over "
+                f"{self.p_lo_pa / 1e3:.0f}-{self.p_hi_pa / 1e3:.0f} kPa: predicted error of "
+                f"{long_s:g} s {self.error_rms_pct:.2f} % RMS / {self.error_max_pct:.2f} % max")
+
+
+def curve_agreement(p_short_pa, eta_short, p_long_pa, eta_long, factor: float = 2.0) -> Agreement | None:
+    """Compare the DRA eta_v of a ramp with that of the next, ``factor`` times longer one.
+
+    Parameters
+    ----------
+    p_short_pa, eta_short : array_like
+        Grid [Pa] and DRA eta_v [-] of the shorter ramp (NaN where not covered).
+    p_long_pa, eta_long : array_like
+        The same for the longer ramp.
+    factor : float
+        Ratio of the ramp times (> 1).
+
+    Returns
+    -------
+    Agreement, or ``None`` when the two curves share fewer than ``MIN_COMMON_POINTS``
+    finite points (nothing to compare: not converged).
+    """
+    ps, es = np.asarray(p_short_pa, float), np.asarray(eta_short, float)
+    pl, el = np.asarray(p_long_pa, float), np.asarray(eta_long, float)
+    ok_s, ok_l = np.isfinite(ps) & np.isfinite(es), np.isfinite(pl) & np.isfinite(el) & (el > 0)
+    if ok_s.sum() < 2 or ok_l.sum() < 2:
+        return None
+    ps, es, pl, el = ps[ok_s], es[ok_s], pl[ok_l], el[ok_l]
+    lo, hi = max(ps.min(), pl.min()), min(ps.max(), pl.max())
+    at = pl[(pl >= lo) & (pl <= hi)]  # the longer curve's own points: it is the one kept
+    if at.size < MIN_COMMON_POINTS:
+        return None
+    long_v = np.interp(at, pl, el)
+    d = 100.0 * (np.interp(at, ps, es) - long_v) / long_v
+    # white noise: var(d[k-1] - 2 d[k] + d[k+1]) = 6 sigma^2; a smooth (systematic) part
+    # contributes little to second differences
+    noise = float(np.sqrt(np.mean(np.diff(d, 2) ** 2) / 6.0))
+    ms = float(np.mean(d * d))
+    sys_ms = max(ms - noise * noise, 0.0)
+    smooth = np.convolve(d, np.ones(3) / 3.0, mode="valid")
+    g = factor - 1.0
+    err_rms = math.sqrt(sys_ms / (g * g) + noise * noise / 2.0)
+    err_max = float(np.max(np.abs(smooth))) / g + 2.0 * noise / math.sqrt(2.0)
+    return Agreement(float(math.sqrt(ms)), float(np.max(np.abs(d))), noise, err_rms, err_max,
+                     int(at.size), float(lo), float(hi))
+
+
+def agrees(a: Agreement | None, c: Criterion) -> tuple[bool, str]:
+    """(converged, why not) of one comparison against the criterion."""
+    if a is None:
+        return False, f"fewer than {MIN_COMMON_POINTS} common p_im points"
+    problems = []
+    if a.error_rms_pct > c.rms_pct:
+        problems.append(f"predicted {a.error_rms_pct:.2f} % RMS > {c.rms_pct:g} %")
+    if a.error_max_pct > c.max_pct:
+        problems.append(f"predicted {a.error_max_pct:.2f} % max > {c.max_pct:g} %")
+    return not problems, "; ".join(problems)
+
+
+@dataclass(frozen=True)
+class Step:
+    """One search sweep of a speed, as the decision needs it.
+
+    ``status``: ``pending`` (not yet run or analysed), ``analysed`` or ``failed``.
+    ``estimate``: which eta_v estimate ``eta_v_dra`` is (observer_tlc, or observer where
+    the thermal-lag model was refused for this sweep).
+    """
+
+    sweep_id: str
+    ramp_s: float
+    status: str
+    p_im_pa: tuple[float, ...] = ()
+    eta_v_dra: tuple[float, ...] = ()
+    hysteresis_rms_pct: float | None = None
+    dra_coverage: float | None = None
+    estimate: str = "observer"
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What to do next at one speed.
+
+    ``action``: ``wait`` (a step is still out), ``extend`` (queue ``ramp_s``),
+    ``decided`` (``ramp_s`` from ``sweep_id`` is the speed's ramp) or ``gave_up``
+    (no agreement up to the longest ramp: ``ramp_s`` is the longest one, said so).
+    """
+
+    action: str
+    ramp_s: float | None = None
+    sweep_id: str | None = None
+    reason: str = ""
+    agreement: Agreement | None = None
+
+
+def gate_problems(step: Step, c: Criterion) -> list[str]:
+    """The quality gate's checks (hysteresis, DRA coverage) on one analysed step."""
+    out = []
+    if c.max_hysteresis_rms_pct is not None:
+        h = step.hysteresis_rms_pct
+        if h is None or not math.isfinite(h):
+            out.append("hysteresis not available")
+        elif h > c.max_hysteresis_rms_pct:
+            out.append(f"hysteresis {h:.2f} % RMS > {c.max_hysteresis_rms_pct:g} %")
+    if c.min_dra_coverage is not None:
+        cov = step.dra_coverage
+        if cov is None or not math.isfinite(cov):
+            out.append("DRA coverage not available")
+        elif cov < c.min_dra_coverage:
+            out.append(f"DRA coverage {cov:.0%} < {c.min_dra_coverage:.0%}")
+    return out
+
+
+def next_ramp_s(ramp_s: float, c: Criterion, max_ramp_s: float) -> float:
+    """The ramp after ``ramp_s``: ``factor`` times longer, at most ``max_ramp_s``."""
+    t = ramp_s * c.factor
+    t = float(round(t)) if t >= 10.0 else round(t, 1)
+    return min(t, max_ramp_s)
+
+
+def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
+    """The next action of one speed's search from its steps so far (ascending ramps).
+
+    The first pair of successive analysed steps that agrees (:func:`agrees`) and whose
+    longer step passes the gate (:func:`gate_problems`) decides: its longer ramp is
+    the speed's ramp (the error model bounds that one's error, not the shorter one's).
+    A failed step is left out of the pairs. While a step is out, wait; when every step
+    is in and none agreed, extend; at ``max_ramp_s``, give up on the longest ramp.
+    """
+    steps = sorted(steps, key=lambda s: s.ramp_s)
+    done = [s for s in steps if s.status == "analysed"]
+    last_reason = ""
+    last_agreement = None
+    for short, long in zip(done, done[1:]):
+        f = long.ramp_s / short.ramp_s
+        a = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f)
+        ok, why = agrees(a, Criterion(c.rms_pct, c.max_pct, f, c.max_hysteresis_rms_pct,
+                                      c.min_dra_coverage))
+        gate = gate_problems(long, c)
+        text = a.describe(short.ramp_s, long.ramp_s) if a is not None else \
+            f"DRA({short.ramp_s:g} s) vs DRA({long.ramp_s:g} s): {why}"
+        est = long.estimate if long.estimate == short.estimate else f"{short.estimate}/{long.estimate}"
+        hyst = "" if long.hysteresis_rms_pct is None else f"; hysteresis {long.hysteresis_rms_pct:.2f} %"
+        if ok and not gate:
+            return Decision("decided", long.ramp_s, long.sweep_id,
+                            f"{long.ramp_s:g} s: {text} (criterion {c.rms_pct:g} % RMS / {c.max_pct:g} %"
+                            f" max){hyst}; estimate {est}", a)
+        last_reason = f"{text}: " + "; ".join([w for w in [why] + gate if w])
+        last_agreement = a
+    if any(s.status == "pending" for s in steps):
+        out = [s for s in steps if s.status == "pending"]
+        ref = done[-1].ramp_s if done else None
+        vs = " vs ".join(f"{s.ramp_s:g} s" for s in ([done[-1]] if done else []) + out)
+        return Decision("wait", reason=f"searching: {vs}" + ("" if ref is not None or len(out) > 1
+                                                             else " (first sweep)"))
+    if not steps:
+        return Decision("wait", reason="no search sweep yet")
+    longest = steps[-1]
+    if longest.ramp_s >= max_ramp_s:
+        best = done[-1] if done else None
+        ramp = best.ramp_s if best is not None else max_ramp_s
+        return Decision("gave_up", ramp, best.sweep_id if best is not None else None,
+                        f"{ramp:g} s: no agreement up to max_ramp_s {max_ramp_s:g} s"
+                        + (f" ({last_reason})" if last_reason else ""), last_agreement)
+    return Decision("extend", next_ramp_s(longest.ramp_s, c, max_ramp_s),
+                    reason=last_reason or f"{longest.sweep_id} failed; next ramp", agreement=last_agreement)
+
+
+def cost_range_s(start_s: float, c: Criterion, max_ramp_s: float, sweep_overhead_s: float,
+                 n_held: int) -> tuple[float, float]:
+    """(best, worst) cell time [s] of one auto speed: decided on the first pair, or every
+    ramp up to ``max_ramp_s`` tried and the held cam points run at ``max_ramp_s``.
+    ``sweep_overhead_s``: holds, settle and move of one sweep; a sweep is 2 ramps + that."""
+    ramps = [start_s]
+    while ramps[-1] < max_ramp_s:
+        ramps.append(next_ramp_s(ramps[-1], c, max_ramp_s))
+    best_ramps = ramps[:2]
+    best = sum(2 * r + sweep_overhead_s for r in best_ramps) + n_held * (2 * best_ramps[-1] + sweep_overhead_s)
+    worst = sum(2 * r + sweep_overhead_s for r in ramps) + n_held * (2 * ramps[-1] + sweep_overhead_s)
+    return best, worst
