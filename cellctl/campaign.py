@@ -127,6 +127,11 @@ class AutoRampSection(_Strict):
     # the thermal-lag corrected observer passes with far shorter ramps; where its model is
     # refused for a sweep, that sweep's plain observer curve is used and the journal says so
     estimate: Literal["observer_tlc", "observer"] = "observer_tlc"
+    # false: a speed's search sweeps run back to back, the other speeds wait for its
+    # decision (the walls stay at that speed's temperature; measured in docs/ramp-search.md:
+    # interleaved, a sweep after another speed's carries that speed's wall heat and the
+    # successive ramps never agree at 1000 rpm); true: other speeds run while one waits
+    interleave: bool = False
 
     @model_validator(mode="after")
     def _ordered(self) -> "AutoRampSection":

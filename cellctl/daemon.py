@@ -413,6 +413,11 @@ class Daemon:
             self._advance_ramp_search()
         return waiting_reason(self.journal)
 
+    def _next_sweep(self):
+        from cellctl.ramp_search_hook import next_sweep
+
+        return next_sweep(self.journal, self.campaign)
+
     # -- the cell ------------------------------------------------------------------------
     # -- run -------------------------------------------------------------------------------
     def run(self) -> str:
@@ -486,7 +491,7 @@ class Daemon:
                 on_recorded=lambda sid: outbox.kick(), publish=self.publish, on_pause=on_pause,
                 on_resume=on_resume, paused_poll_s=c.suspenders.poll_s,
                 recording_path_for=lambda sid, n: str(sd / "recordings" / f"{sid}.a{n}.mf4"),
-                hold=self._hold)
+                hold=self._hold, next_sweep=self._next_sweep)
             self._wall0 = time.monotonic()
             self._cell_done_at_start = sum(r.est_duration_s or 0.0 for r in self.journal.sweeps()
                                            if r.status in DONE_STATUSES)

@@ -101,7 +101,8 @@ class Executor:
                  on_resume: Callable[[], None] | None = None, paused_poll_s: float = 0.05,
                  after_sweep: Callable[[SweepRow], None] | None = None,
                  recording_path_for: Callable[[str, int], str] | None = None,
-                 max_cell_reruns: int = 3, hold: Callable[[], str | None] | None = None):
+                 max_cell_reruns: int = 3, hold: Callable[[], str | None] | None = None,
+                 next_sweep: Callable[[], SweepRow | None] | None = None):
         self.journal = journal
         self.run_attempt = run_attempt
         self.probe = probe
@@ -117,6 +118,7 @@ class Executor:
         # no sweep can run but the campaign is not finished (a ramp search waits for an
         # analysis): the reason, or None
         self.hold = hold or (lambda: None)
+        self.next_sweep = next_sweep or journal.next_pending  # which pending sweep runs next
         self.holding: str | None = None
         self._probe_failing = False
         self._lock = threading.RLock()
@@ -224,7 +226,7 @@ class Executor:
                 return self._finish("aborted", State.DONE, f"aborted ({self._req.abort})")
             if not self._checkpoint():
                 continue
-            row = self.journal.next_pending()
+            row = self.next_sweep()
             if row is None:
                 why = self.hold()
                 if why is None:

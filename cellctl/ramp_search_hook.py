@@ -208,6 +208,31 @@ def advance(journal, campaign: Campaign, publish: Callable[[str, str, dict], Non
     return notes
 
 
+def next_sweep(journal, campaign: Campaign):
+    """The sweep to run next: the journal's next pending one, except that (unless
+    ``auto_ramp.interleave``) while the first searching speed waits for a search sweep's
+    analysis nothing else runs (``None``: the executor holds, see :func:`waiting_reason`)."""
+    row = journal.next_pending()
+    if row is None or campaign.sweeps.auto_ramp.interleave:
+        return row
+    searching = {float(s["speed_rpm"]) for s in journal.ramp_searches() if s["state"] == "searching"}
+    if not searching:
+        return row
+    sweeps = journal.sweeps()
+    ran = [r for r in sweeps if r.ramp_search == "search" and float(r.speed_rpm) in searching
+           and r.status != "pending"]
+    if not ran:
+        return row  # no search has started yet: the plan's order
+    current = float(min(ran, key=lambda r: r.seq).speed_rpm)
+    if float(row.speed_rpm) == current:
+        return row
+    # the current speed's search goes on as soon as its analysis is in: wait for that
+    # (while no search sweep of it is pending, its next step is the search's to decide)
+    pending_here = any(r.ramp_search == "search" and float(r.speed_rpm) == current and r.status == "pending"
+                       for r in sweeps)
+    return row if pending_here else None
+
+
 def waiting_reason(journal) -> str | None:
     """Why the campaign cannot finish yet although no sweep can run: held sweeps wait for
     a speed's decision (which waits for a search sweep's analysis); ``None``: nothing waits."""

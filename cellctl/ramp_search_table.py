@@ -1,0 +1,102 @@
+"""The ramp search's account (``cellctl ramps STATE_DIR``, and the end of ``cellctl run``).
+
+Per auto speed: the chosen ramp and why, the search sweeps it took, the cell time spent
+at that speed (search included), the thesis's fixed plan for the same speed, holds and
+cam points (300 s ramps below 2000 rpm, 120 s from 2000 rpm on, thesis Sec. 8.4.5 and
+9.4.4), and, on a simulated cell, the final curve scored against the simulator's steady
+state (the worker's reference errors: the search itself never reads them).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from cellctl.preflight import MOVE_TIME_S
+
+#: the thesis's fixed ramp plan [s]: 300 s at 1000 rpm, 120 s at 2000 rpm and above
+THESIS_LOW_SPEED_RPM = 2000.0
+THESIS_RAMP_LOW_S = 300.0
+THESIS_RAMP_HIGH_S = 120.0
+
+
+def thesis_ramp_s(speed_rpm: float) -> float:
+    return THESIS_RAMP_LOW_S if speed_rpm < THESIS_LOW_SPEED_RPM else THESIS_RAMP_HIGH_S
+
+
+def _sweep_cell_s(definition: dict, settle_s: float, ramp_s: float | None = None) -> float:
+    from sweeps.schedule import sweep_time_s
+
+    t = float(definition["t_ramp_s"] if ramp_s is None else ramp_s)
+    down = definition.get("t_ramp_down_s")
+    return sweep_time_s(definition["t_low_s"], definition["t_high_s"], t,
+                        None if down is None or ramp_s is not None else down) + settle_s + MOVE_TIME_S
+
+
+def ramp_rows(journal, settle_s: float, estimate: str = "observer_tlc") -> list[dict]:
+    """One row per auto speed (see the module docstring); cell times in s."""
+    searches = {float(s["speed_rpm"]): s for s in journal.ramp_searches()}
+    rows = []
+    sweeps = journal.sweeps()
+    for n in sorted(searches):
+        s = searches[n]
+        at = [r for r in sweeps if float(r.speed_rpm) == n and r.ramp_search is not None]
+        ran = [r for r in at if r.status in ("recorded", "analysed", "failed")]
+        search = [r for r in at if r.ramp_search == "search"]
+        map_rows = [r for r in at if r.status == "analysed" and r.superseded_by is None]
+        thesis = sum(_sweep_cell_s(r.definition, settle_s, thesis_ramp_s(n))
+                     for r in at if r.ramp_search != "search") + \
+            (_sweep_cell_s(search[0].definition, settle_s, thesis_ramp_s(n)) if search else 0.0)
+        scores = [e for e in (_errors_of(r, estimate) for r in map_rows) if e]
+        rows.append({"speed_rpm": n, "state": s["state"], "ramp_s": s["ramp_s"], "reason": s["reason"],
+                     "search_sweeps": len([r for r in search if r.status != "pending"]),
+                     "cell_s": sum(_sweep_cell_s(r.definition, settle_s) for r in ran),
+                     "thesis_cell_s": thesis,
+                     "rmse_pct": max((x[0] for x in scores), default=None),
+                     "mae_pct": max((x[1] for x in scores), default=None),
+                     "estimate": scores[0][2] if scores else None})
+    return rows
+
+
+def _errors_of(row, method: str):
+    """(RMSE, MAE, estimate) of a sweep's DRA against the reference, from its result file."""
+    try:
+        res = json.loads(Path(row.result_path).read_text()).get("result") or {}
+    except (OSError, ValueError, TypeError):
+        return None
+    tl = (res.get("quality") or {}).get("thermal_lag") or {}
+    if method == "observer_tlc" and not tl.get("applied"):
+        method = "observer"
+    e = ((res.get("errors") or {}).get(method) or {}).get("dra") or {}
+    if e.get("rmse_pct") is None:
+        return None
+    return float(e["rmse_pct"]), float(e["mae_pct"]), method
+
+
+def print_ramp_table(journal, console, settle_s: float, estimate: str = "observer_tlc") -> list[dict]:
+    """The per-speed table and the totals; returns the rows."""
+    from rich.table import Table
+
+    from cellctl.preflight import format_duration
+
+    rows = ramp_rows(journal, settle_s, estimate)
+    if not rows:
+        return rows
+    t = Table(title="ramp search (ramp_s = \"auto\"): chosen ramp per speed, cell time beside the "
+              "thesis's fixed plan")
+    for col in ("rpm", "state", "ramp s", "search sweeps", "cell time (search incl.)",
+                "thesis plan", "DRA RMSE / MAE % (vs steady state)", "estimate"):
+        t.add_column(col, justify="right" if col not in ("state", "estimate") else "left")
+    for r in rows:
+        score = "-" if r["rmse_pct"] is None else f"{r['rmse_pct']:.2f} / {r['mae_pct']:.2f}" + (
+            "" if r["rmse_pct"] < 1.0 and r["mae_pct"] < 2.0 else " FAIL")
+        t.add_row(f"{r['speed_rpm']:g}", r["state"], "-" if r["ramp_s"] is None else f"{r['ramp_s']:g}",
+                  str(r["search_sweeps"]), format_duration(r["cell_s"]), format_duration(r["thesis_cell_s"]),
+                  score, r["estimate"] or "-")
+    cell, thesis = sum(r["cell_s"] for r in rows), sum(r["thesis_cell_s"] for r in rows)
+    t.add_row("all", "", "", str(sum(r["search_sweeps"] for r in rows)), format_duration(cell),
+              format_duration(thesis), "", f"{100 * cell / thesis:.0f} % of the thesis plan" if thesis else "")
+    console.print(t)
+    for r in rows:
+        console.print(f"  {r['speed_rpm']:g} rpm: {r['reason']}", soft_wrap=True, highlight=False)
+    return rows
