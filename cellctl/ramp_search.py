@@ -59,8 +59,8 @@ class Agreement:
 
     ``diff_*``: of ``100 (short - long) / long`` [%] as measured; ``noise_rms_pct``: the
     white-noise part of that difference; ``error_*``: the predicted error of the longer
-    curve, ``sqrt(sys^2 / (f - 1)^2 + noise^2 / 2)`` and ``max|smoothed D| / (f - 1)``
-    plus twice its noise.
+    curve, ``sqrt(sys^2 / (f - 1)^2 + noise^2 / 2)`` and the systematic peak of D
+    over ``f - 1`` plus the longer curve's own noise peak.
     """
 
     diff_rms_pct: float
@@ -116,7 +116,11 @@ def curve_agreement(p_short_pa, eta_short, p_long_pa, eta_long, factor: float = 
     smooth = np.convolve(d, np.ones(3) / 3.0, mode="valid")
     g = factor - 1.0
     err_rms = math.sqrt(sys_ms / (g * g) + noise * noise / 2.0)
-    err_max = float(np.max(np.abs(smooth))) / g + 2.0 * noise / math.sqrt(2.0)
+    # the smoothed difference's largest value less what its noise (sigma / sqrt 3, about
+    # twice that at the largest of some 30 points) alone would give, plus the longer
+    # curve's own noise peak (sigma_long <= sigma / sqrt 2, twice that at the peak)
+    sys_max = max(float(np.max(np.abs(smooth))) - 2.0 * noise / math.sqrt(3.0), 0.0)
+    err_max = sys_max / g + 2.0 * noise / math.sqrt(2.0)
     return Agreement(float(math.sqrt(ms)), float(np.max(np.abs(d))), noise, err_rms, err_max,
                      int(at.size), float(lo), float(hi))
 

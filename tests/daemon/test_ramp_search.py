@@ -1,0 +1,172 @@
+"""Ramp times found in the cell (ramp_s = "auto"): decision logic, campaign file, journal, daemon.
+
+The decision logic is pure (cellctl.ramp_search); the daemon tests run on the fake cell
+with a fake analysis whose DRA error falls like 1/T (auto_ramp_fakes.py), so the search
+must decide 40 s there: 5, 10 and 20 s are too short by the criterion.
+"""
+
+import sqlite3
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cellctl.campaign import parse_campaign
+from cellctl.daemon import Daemon
+from cellctl.errors import UserError
+from cellctl.journal import Journal
+from cellctl.ramp_search import Criterion, Step, agrees, curve_agreement, decide
+from tests.daemon.auto_ramp_fakes import EXPECTED_RAMP_S, auto_campaign, converging_analyze
+from tests.daemon.fakes import FakeCell
+
+P = np.arange(30e3, 200e3 + 1, 5e3)
+ETA = 0.6 + 0.3 * np.sin((P - 30e3) / 170e3 * 2.5)
+
+
+def _curve(err_pct, noise_pct=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    shape = 0.5 + (P - P[0]) / (P[-1] - P[0])  # a systematic error that varies along p_im
+    return ETA * (1 + (err_pct * shape + noise_pct * rng.standard_normal(P.size)) / 100.0)
+
+
+def _step(ramp, err_pct, noise_pct=0.0, seed=0, status="analysed", hyst=0.5, cov=1.0):
+    return Step(f"s{ramp:g}", ramp, status, tuple(P), tuple(_curve(err_pct, noise_pct, seed)), hyst, cov,
+                "observer_tlc")
+
+
+def test_identical_curves_agree_and_a_1_over_t_error_is_predicted():
+    a = curve_agreement(P, ETA, P, ETA)
+    assert a.error_rms_pct < 1e-9 and agrees(a, Criterion())[0]
+    # e(T) = c/T: D(T, 2T) = e(2T); the prediction is the longer curve's true error
+    c = 8.0
+    for t in (5.0, 10.0, 40.0):
+        true = _curve(c / (2 * t))
+        a = curve_agreement(P, _curve(c / t), P, true)
+        rms_true = float(np.sqrt(np.mean(((true - ETA) / ETA * 100) ** 2)))
+        assert a.error_rms_pct == pytest.approx(rms_true, rel=0.05)
+
+
+@settings(max_examples=60, deadline=None)
+@given(noise=st.floats(0.0, 0.3), seed=st.integers(0, 10_000))
+def test_noise_neither_fakes_agreement_nor_blocks_it(noise, seed):
+    c = Criterion()
+    # systematic error of the longer ramp 2x the criterion: never agreed, whatever the noise
+    short, long = _curve(4 * c.rms_pct, noise, seed), _curve(2 * c.rms_pct, noise, seed + 1)
+    assert not agrees(curve_agreement(P, short, P, long), c)[0]
+    # converged (no systematic difference left) and noisy up to 0.3 %: agreed
+    short, long = _curve(0.1, noise, seed), _curve(0.05, noise, seed + 1)
+    assert agrees(curve_agreement(P, short, P, long), c)[0]
+
+
+def test_decide_waits_extends_decides_and_gives_up():
+    c = Criterion()
+    # the 2nd sweep is out: wait, and say what is compared
+    d = decide([_step(10, 4.0), _step(20, 0, status="pending")], c, 160)
+    assert d.action == "wait" and d.reason == "searching: 10 s vs 20 s"
+    # 4 % vs 2 %: too far apart -> the next ramp, twice as long
+    d = decide([_step(10, 4.0), _step(20, 2.0)], c, 160)
+    assert d.action == "extend" and d.ramp_s == 40
+    # 2 % vs 1 %... then 1 % vs 0.25 % (predicted 0.75 > 0.5) then 0.25 vs 0.1: the longer one
+    steps = [_step(10, 4.0), _step(20, 2.0), _step(40, 1.0), _step(80, 0.25), _step(160, 0.1)]
+    d = decide(steps, c, 320)
+    assert d.action == "decided" and d.ramp_s == 160 and d.sweep_id == "s160"
+    assert "DRA(80 s) vs DRA(160 s)" in d.reason and "estimate observer_tlc" in d.reason
+    # no agreement at the longest ramp: give up on it, say so
+    d = decide([_step(10, 4.0), _step(20, 2.0)], c, 20)
+    assert d.action == "gave_up" and d.ramp_s == 20 and "no agreement up to max_ramp_s 20 s" in d.reason
+
+
+def test_gate_checks_block_a_decision_and_failed_steps_are_skipped():
+    c = Criterion()
+    converged = [_step(10, 0.1), _step(20, 0.05, hyst=9.0)]
+    d = decide(converged, c, 160)
+    assert d.action == "extend" and "hysteresis 9.00 % RMS > 5 %" in d.reason
+    d = decide([_step(10, 0.1), _step(20, 0.05, cov=0.3)], c, 160)
+    assert d.action == "extend" and "DRA coverage 30% < 80%" in d.reason
+    # a failed 20 s sweep: 10 s and 40 s are compared (factor 4: D / 3)
+    d = decide([_step(10, 0.4), _step(20, 0, status="failed"), _step(40, 0.1)], c, 160)
+    assert d.action == "decided" and d.ramp_s == 40
+
+
+@pytest.mark.parametrize("line, message", [
+    ('ramp_s = "fast"', 'sweeps.ramp_s: \'fast\' is neither a ramp time in seconds nor "auto"'),
+    ("ramp_s = true", 'sweeps.ramp_s: True is neither a ramp time in seconds nor "auto"'),
+    ('ramp_per_speed = { "1000" = "slow" }', "sweeps.ramp_per_speed[1000]: 'slow' is neither"),
+    ('ramp_s = "auto"\n[sweeps.auto_ramp]\nfactor = 1.0', "sweeps.auto_ramp.factor: Input should be greater"),
+    ('ramp_s = "auto"\n[sweeps.auto_ramp]\nstart_ramp_s = 900\nmax_ramp_s = 100',
+     "sweeps.auto_ramp.start_ramp_s: 900 s is above max_ramp_s 100 s"),
+    ('[sweeps.auto_ramp]\nestimate = "maf"', "sweeps.auto_ramp.estimate: Input should be"),
+    ('[sweeps.auto_ramp]\nagree_rms_pct = -1', "sweeps.auto_ramp.agree_rms_pct: Input should be greater"),
+])
+def test_campaign_file_mistakes_name_the_field(line, message):
+    with pytest.raises(UserError) as exc:
+        parse_campaign(f'name = "x"\n[sweeps]\nspeeds_rpm = [1000, 3000]\n{line}\n', "c.toml")
+    assert str(exc.value).startswith("c.toml: " + message)
+
+
+def test_auto_speeds_plan_two_search_sweeps_and_hold_the_other_cam_points(tmp_path, free_port):
+    from cellctl.preflight import build_plan
+    from cellctl.ramp_search_hook import cell_time_range_s
+
+    plan = build_plan(auto_campaign(tmp_path, free_port, cams=((10, 10), (20, 10))))
+    rows = [(s.sweep_id, s.definition["t_ramp_s"], s.ramp_search) for s in plan.sweeps]
+    assert ("n2000_ivo10_evc10_ramp5s", 5.0, "search") in rows
+    assert ("n2000_ivo10_evc10_ramp10s", 10.0, "search") in rows
+    assert ("n2000_ivo20_evc10", 10.0, "held") in rows
+    assert ("n3000_ivo10_evc10", 3.0, None) in rows
+    best, worst = cell_time_range_s(plan)
+    assert best == pytest.approx(plan.total_s) and worst > best + 2 * (20 + 40 + 80) + 2 * 70
+
+
+def test_auto_campaign_decides_runs_held_sweeps_with_the_ramp_and_reports_why(tmp_path, free_port):
+    camp = auto_campaign(tmp_path / "st", free_port, cams=((10, 10), (20, 10)))
+    cell = FakeCell(sweep_s=0.02)
+    d = Daemon(camp, run_attempt=cell.run_attempt, probe=cell.probe, analyze=converging_analyze)
+    d.prepare()
+    assert d.run() == "completed"
+    j = d.journal
+    (s2000,) = [s for s in j.ramp_searches() if s["speed_rpm"] == 2000]
+    assert s2000["state"] == "decided" and s2000["ramp_s"] == EXPECTED_RAMP_S
+    assert "DRA(20 s) vs DRA(40 s)" in s2000["reason"]
+    rows = {s.sweep_id: s for s in j.sweeps()}
+    search = sorted((s for s in rows.values() if s.ramp_search == "search"), key=lambda s: s.t_ramp_s)
+    assert [s.t_ramp_s for s in search] == [5, 10, 20, 40]
+    # the held cam point ran with the decided ramp, after the decision; the search's shorter
+    # sweeps are superseded by the deciding one (the map keeps that curve)
+    held = rows["n2000_ivo20_evc10"]
+    assert held.ramp_search == "released" and held.t_ramp_s == EXPECTED_RAMP_S
+    assert held.definition["t_ramp_s"] == EXPECTED_RAMP_S and held.status == "analysed"
+    assert [s.superseded_by for s in search] == [search[-1].sweep_id] * 3 + [None]
+    ran = [sid for sid, _ in cell.attempts]
+    assert ran.index("n2000_ivo20_evc10") > ran.index(search[-1].sweep_id)
+    # search sweeps ran back to back (the fixed-ramp speed waited for the decision)
+    first_3000 = min(i for i, sid in enumerate(ran) if sid.startswith("n3000"))
+    assert first_3000 > ran.index(search[-1].sweep_id)
+    assert any(e.kind == "ramp_decided" for e in j.events())
+    snap = d.snapshot()
+    assert snap["ramp_search"][0]["ramp_s"] == EXPECTED_RAMP_S
+    # the campaign was never declared complete before the search ended
+    states = [e.data["state"] for e in j.events(kind="campaign_state")]
+    assert states.count("completed") == 1 and states[-1] == "completed"
+
+
+def test_an_older_journal_opens_and_migrates_to_the_ramp_search_schema(tmp_path):
+    from cellctl import journal as jm
+
+    path = tmp_path / "journal.sqlite"
+    db = sqlite3.connect(path)
+    for stmt in jm._statements(jm._SCHEMA_V1):
+        db.execute(stmt)
+    db.execute("INSERT INTO meta VALUES ('schema_version', '1')")
+    db.execute("INSERT INTO sweeps (sweep_id, seq, speed_rpm, ivo_deg, evc_deg, definition_json, status)"
+               " VALUES ('a', 0, 2000, 10, 10, '{\"t_ramp_s\": 3}', 'pending')")
+    db.commit()
+    db.close()
+    ro = Journal.open(tmp_path, readonly=True)  # read-only, not migrated: the new field defaults
+    assert ro.sweeps()[0].ramp_search is None
+    ro.close()
+    j = Journal.open(tmp_path)
+    assert j.sweeps()[0].ramp_search is None and j.next_pending().sweep_id == "a"
+    assert j.ramp_searches() == []
+    assert any("ramp" in e.message for e in j.events(kind="journal_migrated"))
