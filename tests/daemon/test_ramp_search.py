@@ -170,3 +170,48 @@ def test_an_older_journal_opens_and_migrates_to_the_ramp_search_schema(tmp_path)
     assert j.sweeps()[0].ramp_search is None and j.next_pending().sweep_id == "a"
     assert j.ramp_searches() == []
     assert any("ramp" in e.message for e in j.events(kind="journal_migrated"))
+
+
+def test_kill_9_during_the_search_resumes_it(tmp_path, free_port):
+    import subprocess
+    import sys
+
+    from tests.daemon.daemon_process import kill_leftovers, wait_journal
+    from tests.daemon.test_crash_recovery import ROOT, kill9
+
+    sd = tmp_path / "state"
+
+    def start():
+        return subprocess.Popen([sys.executable, "-m", "tests.daemon.fake_auto_daemon", str(sd), str(free_port),
+                                 "0.4"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def search_rows(j):
+        return [s for s in j.sweeps() if s.ramp_search == "search"]
+
+    procs = []
+    try:
+        # 1: the first extension (20 s) is queued: kill while the search is under way
+        p = start()
+        procs.append(p)
+        wait_journal(sd, lambda j: len(search_rows(j)) >= 3, p)
+        kill9(p)
+        # 2: the 20 s sweep ran: kill the moment it is recorded, before the search sees it
+        p = start()
+        procs.append(p)
+        wait_journal(sd, lambda j: any(s.t_ramp_s == 20 and s.status in ("recorded", "analysed")
+                                       for s in search_rows(j)), p)
+        kill9(p)
+        # 3: to the end
+        p = start()
+        procs.append(p)
+        out, _ = p.communicate(timeout=90)
+        assert p.returncode == 0 and "OUTCOME completed" in out, out
+    finally:
+        kill_leftovers(procs)
+    j = Journal.open(sd, readonly=True)
+    (s2000,) = [s for s in j.ramp_searches() if s["speed_rpm"] == 2000]
+    assert s2000["state"] == "decided" and s2000["ramp_s"] == EXPECTED_RAMP_S
+    assert sorted(s.t_ramp_s for s in search_rows(j)) == [5, 10, 20, 40]  # no step lost or doubled
+    assert all(s.status == "analysed" for s in j.sweeps())
+    assert j.sweep("n2000_ivo20_evc10").t_ramp_s == EXPECTED_RAMP_S
+    assert len([e for e in j.events(kind="ramp_decided")]) == 1
