@@ -317,6 +317,10 @@ class QualitySection(_Strict):
     max_reruns_per_sweep: int = Field(default=1, ge=0, le=100)
     ramp_factor: float = Field(default=2.0, gt=1.0, le=100.0)
     max_ramp_s: float = Field(default=600.0, gt=0, le=MAX_RAMP_S)
+    # a re-run also has to agree with the sweep it repeats, by the ramp search's criterion
+    # ([sweeps.auto_ramp] agree_rms_pct / agree_max_pct / estimate; docs/ramp-search.md);
+    # else it is re-run again, within the budget
+    converge: bool = False
 
 
 class OperatorSection(_Strict):

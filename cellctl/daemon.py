@@ -390,6 +390,13 @@ class Daemon:
         row = self.journal.sweep(sweep_id)
         if row.ramp_search == "search":
             self._advance_ramp_search()
+        elif self.campaign.quality.converge and row.parent_id is not None and row.quality_ok is not False:
+            from cellctl.quality_gate import convergence_verdict
+
+            ok, why = convergence_verdict(self.journal, row, self.campaign.sweeps.auto_ramp)
+            if ok is False:
+                self.journal.set_quality(sweep_id, False, why)
+                row = self.journal.sweep(sweep_id)
         rerun = maybe_requeue(self.journal, row, row.quality_ok, row.quality_reason, self.campaign.quality)
         if rerun:
             self.publish("quality_rerun", f"{sweep_id}: {row.quality_reason}; re-queued as {rerun}",

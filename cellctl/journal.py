@@ -566,6 +566,13 @@ class Journal:
                         sweep_id, {"reason": reason})
             return True
 
+    def set_quality(self, sweep_id: str, ok: bool, reason: str | None) -> None:
+        """Replace an analysed sweep's gate verdict (the convergence check runs after storing)."""
+        with self._tx() as db:
+            db.execute("UPDATE sweeps SET quality_ok=?, quality_reason=? WHERE sweep_id=?",
+                       (int(ok), reason, sweep_id))
+            self._event(db, "quality_gate", f"{sweep_id}: {reason or 'converged'}", sweep_id)
+
     def add_rerun(self, parent_id: str, sweep_id: str, definition: dict, est_duration_s: float,
                   reason: str) -> None:
         """Queue a quality-gate re-run right after its parent; the parent is superseded."""
@@ -584,7 +591,10 @@ class Journal:
     def ramp_searches(self) -> list[dict]:
         """Every auto speed's search state: speed_rpm, state (searching | decided | gave_up),
         ramp_s, sweep_id (the sweep that decided), reason, data, updated_utc."""
-        rows = self._query("SELECT * FROM ramp_searches ORDER BY speed_rpm")
+        try:
+            rows = self._query("SELECT * FROM ramp_searches ORDER BY speed_rpm")
+        except sqlite3.OperationalError:  # an older journal opened read-only: no search there
+            return []
         return [{**{k: r[k] for k in r.keys() if k != "data_json"},
                  "data": json.loads(r["data_json"]) if r["data_json"] else {}} for r in rows]
 

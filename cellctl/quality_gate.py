@@ -36,6 +36,25 @@ def verdict(summary: dict, q: QualitySection) -> tuple[bool | None, str | None]:
     return (not problems), ("; ".join(problems) or None)
 
 
+def convergence_verdict(journal: Journal, row: SweepRow, auto) -> tuple[bool | None, str | None]:
+    """Does a re-run's DRA agree with its parent's (``[quality] converge``)? The ramp search's
+    criterion and function (:func:`cellctl.ramp_search.curve_agreement`, :func:`agrees`);
+    ``(None, None)``: not a gate re-run, or a curve is missing."""
+    from cellctl.ramp_search import agrees, curve_agreement
+    from cellctl.ramp_search_hook import criterion_for, step_of
+
+    if row.parent_id is None or row.ramp_search is not None:
+        return None, None
+    mine, parent = step_of(row, auto.estimate), step_of(journal.sweep(row.parent_id), auto.estimate)
+    if mine.status != "analysed" or parent.status != "analysed":
+        return None, None
+    f = mine.ramp_s / parent.ramp_s
+    a = curve_agreement(parent.p_im_pa, parent.eta_v_dra, mine.p_im_pa, mine.eta_v_dra, f)
+    ok, why = agrees(a, criterion_for(auto))
+    text = a.describe(parent.ramp_s, mine.ramp_s) if a is not None else "no common p_im range"
+    return ok, None if ok else f"not converged: {text}: {why}"
+
+
 def _generation(sweep_id: str) -> tuple[str, int]:
     base, sep, k = sweep_id.rpartition("_q")
     if sep and k.isdigit():

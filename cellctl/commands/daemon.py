@@ -260,6 +260,9 @@ def _print_status(st: dict, console) -> None:
                   + f"; outbox {st.get('outbox_pending', 0)}")
     if st.get("pause_reasons"):
         console.print("  paused: " + "; ".join(st["pause_reasons"]))
+    for r in st.get("ramp_search") or []:  # ramp_s = "auto": per speed, searching or decided
+        what = r.get("reason") if r.get("state") == "searching" else f"{r.get('state')}: {r.get('reason')}"
+        console.print(f"  ramp {r.get('speed_rpm'):g} rpm: {what}", soft_wrap=True, highlight=False)
     if st.get("last_result"):
         r = st["last_result"]
         figs = ", ".join(f"{k} {v:.3g}" for k, v in r.items() if isinstance(v, float) and k.endswith(
@@ -281,6 +284,9 @@ def _offline_status(state_dir: Path, console, as_json: bool) -> None:
         return
     console.print(f"{doc['campaign']}: daemon not running (campaign {doc['campaign_state']}); sweeps: "
                   + ", ".join(f"{v} {k}" for k, v in counts.items() if v))
+    for r in j.ramp_searches():
+        console.print(f"  ramp {r['speed_rpm']:g} rpm: {r['state']}: {r['reason']}", soft_wrap=True,
+                      highlight=False)
     _print_sweeps(j, console)
 
 

@@ -272,6 +272,37 @@ def _events(state: CampaignState) -> str:
             f"<tbody>{rows}</tbody></table>")
 
 
+def _ramp_search_section(state: CampaignState) -> str:
+    """``ramp_s = "auto"``: per speed the chosen ramp and why (cellctl.ramp_search_table)."""
+    from cellctl.campaign import parse_campaign
+    from cellctl.journal import Journal
+    from cellctl.ramp_search_table import ramp_rows
+
+    j = Journal.open(state.state_dir, readonly=True)
+    try:
+        if not j.ramp_searches():
+            return ""
+        camp = parse_campaign(j.campaign().campaign_toml, source="campaign.toml")
+        rows = ramp_rows(j, camp.control.settle_s, camp.sweeps.auto_ramp.estimate)
+    finally:
+        j.close()
+    def score(r: dict) -> str:
+        return "-" if r["rmse_pct"] is None else f"{r['rmse_pct']:.2f} / {r['mae_pct']:.2f}"
+
+    body = "".join(
+        f"<tr><td>{r['speed_rpm']:g}</td><td class='l'>{_e(r['state'])}</td><td>"
+        f"{'-' if r['ramp_s'] is None else format(r['ramp_s'], 'g')}</td><td>{r['search_sweeps']}</td>"
+        f"<td>{_hms(r['cell_s'])}</td><td>{_hms(r['thesis_cell_s'])}</td><td>{score(r)}</td>"
+        f"<td class='l'>{_e(r['estimate'] or '-')}</td><td class='l'>{_e(r['reason'])}</td></tr>" for r in rows)
+    return ("<h2 id='ramps'>Ramp search (ramp_s = \"auto\")</h2><p class='meta'>Per speed the ramp the "
+            "search chose and why (docs/ramp-search.md); cell time includes the search sweeps; the thesis's "
+            "fixed plan is 300 s below 2000 rpm and 120 s above, with the same holds. The score is against "
+            "the simulator's steady state (never seen by the search), of the estimate named.</p>"
+            "<table><thead><tr><th>rpm</th><th class='l'>state</th><th>ramp s</th><th>search sweeps</th>"
+            "<th>cell time</th><th>thesis plan</th><th>DRA RMSE / MAE %</th><th class='l'>estimate</th>"
+            f"<th class='l'>why</th></tr></thead><tbody>{body}</tbody></table>")
+
+
 def _sweep_sections(state: CampaignState, figs, fig_dir: Path, embed: bool) -> str:
     out = []
     for e in state.entries:
@@ -328,6 +359,7 @@ def build_report(state_dir, out: str | Path | None = None, progress=None, embed:
 {_summary(state, acc)}
 <h2 id="map">eta_v map ({_e(method)}, dual-ramp averaged)</h2>
 {map_html}
+{_ramp_search_section(state)}
 <h2 id="sweeps-h">Sweeps</h2>
 <p class="meta">Click a column header to sort. Badges: <span class="badge b-good">good</span>
 <span class="badge b-bad">bad</span> <span class="badge b-failed">failed</span>

@@ -164,7 +164,7 @@ def test_an_older_journal_opens_and_migrates_to_the_ramp_search_schema(tmp_path)
     db.commit()
     db.close()
     ro = Journal.open(tmp_path, readonly=True)  # read-only, not migrated: the new field defaults
-    assert ro.sweeps()[0].ramp_search is None
+    assert ro.sweeps()[0].ramp_search is None and ro.ramp_searches() == []
     ro.close()
     j = Journal.open(tmp_path)
     assert j.sweeps()[0].ramp_search is None and j.next_pending().sweep_id == "a"
@@ -215,3 +215,27 @@ def test_kill_9_during_the_search_resumes_it(tmp_path, free_port):
     assert all(s.status == "analysed" for s in j.sweeps())
     assert j.sweep("n2000_ivo20_evc10").t_ramp_s == EXPECTED_RAMP_S
     assert len([e for e in j.events(kind="ramp_decided")]) == 1
+
+
+@pytest.mark.parametrize("converge, ramps", [(False, [5, 10]), (True, [5, 10, 20, 40])])
+def test_quality_gate_reruns_until_converged_by_the_search_criterion(tmp_path, free_port, converge, ramps):
+    from tests.daemon.fakes import fake_campaign
+
+    def analyze(request):
+        res = converging_analyze(request)
+        res["quality"]["hysteresis_rms_pct"] = 6.0 / request["definition"]["t_ramp_s"]  # 5 s: 1.2 %
+        return res
+
+    extra = ("[quality]\nmax_hysteresis_rms_pct = 1.0\nrerun_budget = 5\nmax_reruns_per_sweep = 5\n"
+             f"converge = {'true' if converge else 'false'}\n")
+    camp = fake_campaign(tmp_path / "st", free_port, speeds=(2000,), extra=extra)
+    camp = camp.model_copy(update={"sweeps": camp.sweeps.model_copy(update={"ramp_s": 5.0})})
+    cell = FakeCell(sweep_s=0.02)
+    d = Daemon(camp, run_attempt=cell.run_attempt, probe=cell.probe, analyze=analyze)
+    d.prepare()
+    assert d.run() == "completed"
+    rows = d.journal.sweeps()
+    assert [r.t_ramp_s for r in rows] == ramps
+    assert [r.superseded_by is None for r in rows] == [False] * (len(ramps) - 1) + [True]
+    if converge:  # 10 s agreed with nothing: DRA(5 s) vs DRA(10 s) differ 1.8 % (predicted 1.8 > 0.5)
+        assert "not converged: DRA(5 s) vs DRA(10 s)" in rows[1].quality_reason
