@@ -183,7 +183,8 @@ class Outbox:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             if self.pending() == 0:
-                return True
+                with self._store_lock:  # the last result's on_stored hook (a gate re-run) is done too
+                    return True
             if should_stop():
                 return False
             time.sleep(0.05)

@@ -239,3 +239,38 @@ def test_quality_gate_reruns_until_converged_by_the_search_criterion(tmp_path, f
     assert [r.superseded_by is None for r in rows] == [False] * (len(ramps) - 1) + [True]
     if converge:  # 10 s agreed with nothing: DRA(5 s) vs DRA(10 s) differ 1.8 % (predicted 1.8 > 0.5)
         assert "not converged: DRA(5 s) vs DRA(10 s)" in rows[1].quality_reason
+
+
+def test_a_rerun_queued_by_a_slow_on_stored_hook_is_not_lost_at_the_campaign_end(tmp_path, free_port,
+                                                                                  monkeypatch):
+    """The daemon waited for the outbox to drain, then found no pending sweep while the last
+    result's on_stored hook was still deciding its re-run: the campaign ended without it."""
+    import time
+
+    import cellctl.quality_gate as qg
+    from tests.daemon.fakes import fake_campaign
+
+    slow = qg.convergence_verdict
+
+    def slow_verdict(*a, **kw):
+        time.sleep(0.5)
+        return slow(*a, **kw)
+
+    monkeypatch.setattr(qg, "convergence_verdict", slow_verdict)
+
+    def analyze(request):
+        res = converging_analyze(request)
+        res["quality"]["hysteresis_rms_pct"] = 6.0 / request["definition"]["t_ramp_s"]
+        return res
+
+    extra = "[quality]\nmax_hysteresis_rms_pct = 1.0\nrerun_budget = 2\nmax_reruns_per_sweep = 2\nconverge = true\n"
+    camp = fake_campaign(tmp_path / "st", free_port, speeds=(2000,), extra=extra)
+    camp = camp.model_copy(update={"sweeps": camp.sweeps.model_copy(update={"ramp_s": 5.0})})
+    cell = FakeCell(sweep_s=0.02)
+    d = Daemon(camp, run_attempt=cell.run_attempt, probe=cell.probe, analyze=analyze)
+    d.prepare()
+    assert d.run() == "completed"
+    # 5 s missed the hysteresis; its re-run (10 s) did not converge (judged slowly, after
+    # the outbox drained): the second re-run (20 s) must still run
+    assert [r.t_ramp_s for r in d.journal.sweeps()] == [5, 10, 20]
+    assert all(r.status == "analysed" for r in d.journal.sweeps())
