@@ -112,7 +112,7 @@ class AutoRampSection(_Strict):
     # filling and observer lag last a number of engine cycles: the start ramp of speed n is
     # start_ramp_s * reference_speed_rpm / n (never below min_ramp_s)
     reference_speed_rpm: float = Field(default=3000.0, gt=0, le=MAX_SPEED_RPM)
-    min_ramp_s: float = Field(default=10.0, gt=0, le=MAX_RAMP_S)
+    min_ramp_s: float = Field(default=5.0, gt=0, le=MAX_RAMP_S)
     factor: float = Field(default=2.0, ge=1.5, le=10.0)
     max_ramp_s: float = Field(default=480.0, gt=0, le=MAX_RAMP_S)
     # agreement of DRA(T) and DRA(factor*T), noise removed [%]; half of the measure of
@@ -127,10 +127,10 @@ class AutoRampSection(_Strict):
     # the thermal-lag corrected observer passes with far shorter ramps; where its model is
     # refused for a sweep, that sweep's plain observer curve is used and the journal says so
     estimate: Literal["observer_tlc", "observer"] = "observer_tlc"
-    # false: a speed's search sweeps run back to back, the other speeds wait for its
-    # decision (the walls stay at that speed's temperature; measured in docs/ramp-search.md:
-    # interleaved, a sweep after another speed's carries that speed's wall heat and the
-    # successive ramps never agree at 1000 rpm); true: other speeds run while one waits
+    # false: a speed's search sweeps run back to back and the other speeds wait for its
+    # decision (the cell idles for one analysis per step; each search sweep starts from
+    # its own speed's wall temperatures); true: other speeds' sweeps run while a search
+    # sweep is analysed (docs/ramp-search.md compares both)
     interleave: bool = False
 
     @model_validator(mode="after")

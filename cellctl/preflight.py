@@ -303,7 +303,13 @@ def plan_json(plan: Plan, reach: list[Reachability] | None = None, pace: float |
             "problem": None if r is None or r.ok else r.describe(s.definition, source)})
         clock += s.est_duration_s
     wall = plan.total_s / pace if pace else None
-    return {"campaign": plan.campaign.name, "engine": plan.engine_name, "engine_sha256": plan.engine_sha256,
+    search = {}
+    if any(s.ramp_search for s in plan.sweeps):  # ramp_s = "auto": the cell time is a range
+        from cellctl.ramp_search_hook import cell_time_range_s
+
+        best, worst = cell_time_range_s(plan)
+        search = {"ramp_search_cell_time_s": {"best": best, "worst": worst}}
+    return {**search, "campaign": plan.campaign.name, "engine": plan.engine_name, "engine_sha256": plan.engine_sha256,
             "n_sweeps": len(plan.sweeps), "cell_time_s": plan.total_s, "pace": pace,
             "finish_utc": None if wall is None else (start + timedelta(seconds=wall)).isoformat(),
             "violations": list(plan.violations),

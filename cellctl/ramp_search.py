@@ -40,6 +40,11 @@ class Criterion:
         Largest predicted RMS and max error [%] of the longer ramp's DRA.
     factor : float
         Ratio of successive ramp times (the error model divides D by ``factor - 1``).
+    confirm_decay : bool
+        Trust a pair only when the error model is seen to hold: D shrank from the pair
+        before to this one at least like ``T ** -MIN_DECAY_EXPONENT``, or what is left
+        of D is no larger than its noise. A plain observer on a hard cell has a plateau of
+        error at short ramps where two curves agree and are both wrong; this stops that.
     max_hysteresis_rms_pct : float or None
         Largest up/down hysteresis [% RMS] of the longer sweep's estimate.
     min_dra_coverage : float or None
@@ -51,6 +56,12 @@ class Criterion:
     factor: float = 2.0
     max_hysteresis_rms_pct: float | None = 5.0
     min_dra_coverage: float | None = 0.8
+    confirm_decay: bool = True  # see MIN_DECAY_EXPONENT
+
+
+#: confirm_decay: the systematic difference must shrink at least like T^-0.5 from one pair
+#: to the next (1/T would halve it per doubling) for the error model to be trusted
+MIN_DECAY_EXPONENT = 0.5
 
 
 @dataclass(frozen=True)
@@ -66,6 +77,7 @@ class Agreement:
     diff_rms_pct: float
     diff_max_pct: float
     noise_rms_pct: float
+    sys_rms_pct: float  # the systematic part of D: sqrt(diff_rms^2 - noise^2)
     error_rms_pct: float
     error_max_pct: float
     n_points: int
@@ -121,7 +133,7 @@ def curve_agreement(p_short_pa, eta_short, p_long_pa, eta_long, factor: float = 
     # curve's own noise peak (sigma_long <= sigma / sqrt 2, twice that at the peak)
     sys_max = max(float(np.max(np.abs(smooth))) - 2.0 * noise / math.sqrt(3.0), 0.0)
     err_max = sys_max / g + 2.0 * noise / math.sqrt(2.0)
-    return Agreement(float(math.sqrt(ms)), float(np.max(np.abs(d))), noise, err_rms, err_max,
+    return Agreement(float(math.sqrt(ms)), float(np.max(np.abs(d))), noise, math.sqrt(sys_ms), err_rms, err_max,
                      int(at.size), float(lo), float(hi))
 
 
@@ -210,6 +222,7 @@ def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
     done = [s for s in steps if s.status == "analysed"]
     last_reason = ""
     last_agreement = None
+    prev: tuple[Agreement | None, float, float] | None = None
     for short, long in zip(done, done[1:]):
         f = long.ramp_s / short.ramp_s
         a = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f)
@@ -218,13 +231,15 @@ def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
         gate = gate_problems(long, c)
         text = a.describe(short.ramp_s, long.ramp_s) if a is not None else \
             f"DRA({short.ramp_s:g} s) vs DRA({long.ramp_s:g} s): {why}"
+        decay = _decay_problem(prev, a, f, long.ramp_s) if c.confirm_decay and ok else None
+        prev = (a, f, long.ramp_s)
         est = long.estimate if long.estimate == short.estimate else f"{short.estimate}/{long.estimate}"
         hyst = "" if long.hysteresis_rms_pct is None else f"; hysteresis {long.hysteresis_rms_pct:.2f} %"
-        if ok and not gate:
+        if ok and not gate and decay is None:
             return Decision("decided", long.ramp_s, long.sweep_id,
                             f"{long.ramp_s:g} s: {text} (criterion {c.rms_pct:g} % RMS / {c.max_pct:g} %"
                             f" max){hyst}; estimate {est}", a)
-        last_reason = f"{text}: " + "; ".join([w for w in [why] + gate if w])
+        last_reason = f"{text}: " + "; ".join([w for w in [why] + gate + [decay] if w])
         last_agreement = a
     if any(s.status == "pending" for s in steps):
         out = [s for s in steps if s.status == "pending"]
@@ -245,15 +260,38 @@ def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
                     reason=last_reason or f"{longest.sweep_id} failed; next ramp", agreement=last_agreement)
 
 
+def _decay_problem(prev, a: Agreement, factor: float, long_s: float) -> str | None:
+    """Why the error model is not confirmed for an agreeing pair (None: it is).
+
+    Compares the systematic error each pair predicts for its longer ramp, ``sys / (f - 1)``:
+    from the previous pair's longer ramp to this one's it must fall at least like
+    ``T ** -MIN_DECAY_EXPONENT`` (1/T: in proportion), unless D is down to its noise.
+    The first pair is never trusted alone."""
+    if prev is None:  # even a D at noise level: two equally wrong curves look the same
+        return "first pair: the 1/T decay is not confirmed yet (needs one more ramp)"
+    if a.sys_rms_pct <= a.noise_rms_pct:  # D is noise: no systematic difference left to shrink
+        return None
+    prev_a, prev_f, prev_long_s = prev
+    if prev_a is None:
+        return "the previous pair had no common p_im range: the 1/T decay is not confirmed"
+    before, now = prev_a.sys_rms_pct / (prev_f - 1.0), a.sys_rms_pct / (factor - 1.0)
+    limit = before * (long_s / prev_long_s) ** -MIN_DECAY_EXPONENT
+    if now <= limit:
+        return None
+    return (f"predicted systematic error did not fall ({now:.2f} % > {limit:.2f} % = {before:.2f} % x "
+            f"({long_s:g} s / {prev_long_s:g} s)^-{MIN_DECAY_EXPONENT:g}): the 1/T model is not confirmed")
+
+
 def cost_range_s(start_s: float, c: Criterion, max_ramp_s: float, sweep_overhead_s: float,
                  n_held: int) -> tuple[float, float]:
-    """(best, worst) cell time [s] of one auto speed: decided on the first pair, or every
+    """(best, worst) cell time [s] of one auto speed: decided as soon as it can be (the
+    second pair with ``confirm_decay``, else the first), or every
     ramp up to ``max_ramp_s`` tried and the held cam points run at ``max_ramp_s``.
     ``sweep_overhead_s``: holds, settle and move of one sweep; a sweep is 2 ramps + that."""
     ramps = [start_s]
     while ramps[-1] < max_ramp_s:
         ramps.append(next_ramp_s(ramps[-1], c, max_ramp_s))
-    best_ramps = ramps[:2]
+    best_ramps = ramps[:3] if c.confirm_decay else ramps[:2]
     best = sum(2 * r + sweep_overhead_s for r in best_ramps) + n_held * (2 * best_ramps[-1] + sweep_overhead_s)
     worst = sum(2 * r + sweep_overhead_s for r in ramps) + n_held * (2 * ramps[-1] + sweep_overhead_s)
     return best, worst

@@ -1,9 +1,9 @@
 """The ramp search in a campaign: plan, journal and daemon side of :mod:`cellctl.ramp_search`.
 
 Plan (:func:`plan_auto`): at each speed whose ramp is ``"auto"``, the first cam point
-becomes two search sweeps, ``<id>_ramp<T0>s`` and ``<id>_ramp<f T0>s`` (two sweeps are
-always needed, so the second is queued at once and the cell is never idle for the
-first one's analysis); the speed's other cam points are *held* (journal
+becomes three search sweeps, ``<id>_ramp<T0>s``, ``<id>_ramp<f T0>s`` and
+``<id>_ramp<f^2 T0>s`` (a decision needs two pairs, see ``Criterion.confirm_decay``, so
+they are queued at once and the cell is not idle for their analyses); the speed's other cam points are *held* (journal
 ``sweeps.ramp_search = 'held'``): they wait in the journal, and the executor runs other
 speeds' sweeps meanwhile.
 
@@ -65,10 +65,13 @@ def plan_auto(planned: list, campaign: Campaign, overhead_s: float) -> list:
             out.append(p)
             continue
         t0 = float(p.definition["t_ramp_s"])
-        t1 = next_ramp_s(t0, c, auto.max_ramp_s)
+        first = [t0]  # the sweeps any decision needs: two pairs with confirm_decay, else one
+        while len(first) < (3 if c.confirm_decay else 2) and first[-1] < auto.max_ramp_s:
+            first.append(next_ramp_s(first[-1], c, auto.max_ramp_s))
+        t1 = first[-1]
         if n not in seen:
             seen.add(n)
-            for t in (t0, t1):
+            for t in first:
                 d = {**p.definition, "t_ramp_s": t}
                 out.append(replace(p, sweep_id=search_sweep_id(p.sweep_id, t), definition=d,
                                    duration_s=p.duration_s + 2 * (t - t0),

@@ -85,8 +85,24 @@ def test_gate_checks_block_a_decision_and_failed_steps_are_skipped():
     d = decide([_step(10, 0.1), _step(20, 0.05, cov=0.3)], c, 160)
     assert d.action == "extend" and "DRA coverage 30% < 80%" in d.reason
     # a failed 20 s sweep: 10 s and 40 s are compared (factor 4: D / 3)
-    d = decide([_step(10, 0.4), _step(20, 0, status="failed"), _step(40, 0.1)], c, 160)
+    d = decide([_step(5, 0.8), _step(10, 0.4), _step(20, 0, status="failed"), _step(40, 0.1)], c, 160)
     assert d.action == "decided" and d.ramp_s == 40
+
+
+def test_a_plateau_of_error_is_not_taken_for_convergence():
+    """Two short ramps equally wrong (the plain observer's plateau on the cell profile: 2.9 %
+    at 5 s and 10 s) agree; the decay seen from pair to pair shows the 1/T model fails there."""
+    c = Criterion()
+    plateau = [_step(5, 3.0), _step(10, 2.8)]
+    d = decide(plateau, c, 160)
+    assert d.action == "extend" and "first pair" in d.reason
+    d = decide(plateau + [_step(20, 2.6)], c, 160)
+    assert d.action == "extend" and "did not fall" in d.reason
+    # the error falling like 1/T is confirmed on the second pair: decided there
+    d = decide([_step(5, 2.0), _step(10, 1.0), _step(20, 0.5), _step(40, 0.25)], c, 160)
+    assert d.action == "decided" and d.ramp_s == 40
+    # without the check, the plateau is (wrongly) accepted at 10 s
+    assert decide(plateau, Criterion(confirm_decay=False), 160).ramp_s == 10
 
 
 @pytest.mark.parametrize("line, message", [
@@ -105,7 +121,7 @@ def test_campaign_file_mistakes_name_the_field(line, message):
     assert str(exc.value).startswith("c.toml: " + message)
 
 
-def test_auto_speeds_plan_two_search_sweeps_and_hold_the_other_cam_points(tmp_path, free_port):
+def test_auto_speeds_plan_three_search_sweeps_and_hold_the_other_cam_points(tmp_path, free_port):
     from cellctl.preflight import build_plan
     from cellctl.ramp_search_hook import cell_time_range_s
 
@@ -113,10 +129,11 @@ def test_auto_speeds_plan_two_search_sweeps_and_hold_the_other_cam_points(tmp_pa
     rows = [(s.sweep_id, s.definition["t_ramp_s"], s.ramp_search) for s in plan.sweeps]
     assert ("n2000_ivo10_evc10_ramp5s", 5.0, "search") in rows
     assert ("n2000_ivo10_evc10_ramp10s", 10.0, "search") in rows
-    assert ("n2000_ivo20_evc10", 10.0, "held") in rows
+    assert ("n2000_ivo10_evc10_ramp20s", 20.0, "search") in rows  # a decision needs two pairs
+    assert ("n2000_ivo20_evc10", 20.0, "held") in rows
     assert ("n3000_ivo10_evc10", 3.0, None) in rows
     best, worst = cell_time_range_s(plan)
-    assert best == pytest.approx(plan.total_s) and worst > best + 2 * (20 + 40 + 80) + 2 * 70
+    assert best == pytest.approx(plan.total_s) and worst > best + 2 * (40 + 80) + 2 * 60
 
 
 def test_auto_campaign_decides_runs_held_sweeps_with_the_ramp_and_reports_why(tmp_path, free_port):
