@@ -41,9 +41,9 @@ class Criterion:
     factor : float
         Ratio of successive ramp times (the error model divides D by ``factor - 1``).
     confirm_decay : bool
-        Trust a pair only when the error model is seen to hold: D shrank from the pair
-        before to this one at least like ``T ** -MIN_DECAY_EXPONENT``, or what is left
-        of D is no larger than its noise. A plain observer on a hard cell has a plateau of
+        Measure the decay exponent ``a`` of ``e ~ T^-a`` from the pair before
+        (:func:`decay_exponent`) and predict with ``min(a, 1)``; trust a pair only when
+        ``a >= MIN_DECAY_EXPONENT`` (or what is left of D is noise), never the first. A plain observer on a hard cell has a plateau of
         error at short ramps where two curves agree and are both wrong; this stops that.
     max_hysteresis_rms_pct : float or None
         Largest up/down hysteresis [% RMS] of the longer sweep's estimate.
@@ -70,8 +70,8 @@ class Agreement:
 
     ``diff_*``: of ``100 (short - long) / long`` [%] as measured; ``noise_rms_pct``: the
     white-noise part of that difference; ``error_*``: the predicted error of the longer
-    curve, ``sqrt(sys^2 / (f - 1)^2 + noise^2 / 2)`` and the systematic peak of D
-    over ``f - 1`` plus the longer curve's own noise peak.
+    curve, ``sqrt(sys^2 / (f^a - 1)^2 + noise^2 / 2)`` and the systematic peak of D
+    over ``f^a - 1`` plus the longer curve's own noise peak; ``decay_exponent``: ``a``.
     """
 
     diff_rms_pct: float
@@ -83,15 +83,18 @@ class Agreement:
     n_points: int
     p_lo_pa: float
     p_hi_pa: float
+    decay_exponent: float = 1.0
 
     def describe(self, short_s: float, long_s: float) -> str:
         return (f"DRA({short_s:g} s) vs DRA({long_s:g} s) differ {self.diff_rms_pct:.2f} % RMS / "
                 f"{self.diff_max_pct:.2f} % max (noise {self.noise_rms_pct:.2f} %) over "
-                f"{self.p_lo_pa / 1e3:.0f}-{self.p_hi_pa / 1e3:.0f} kPa: predicted error of "
+                f"{self.p_lo_pa / 1e3:.0f}-{self.p_hi_pa / 1e3:.0f} kPa, error ~ T^-{self.decay_exponent:.2f}: "
+                f"predicted error of "
                 f"{long_s:g} s {self.error_rms_pct:.2f} % RMS / {self.error_max_pct:.2f} % max")
 
 
-def curve_agreement(p_short_pa, eta_short, p_long_pa, eta_long, factor: float = 2.0) -> Agreement | None:
+def curve_agreement(p_short_pa, eta_short, p_long_pa, eta_long, factor: float = 2.0,
+                    decay_exponent: float = 1.0) -> Agreement | None:
     """Compare the DRA eta_v of a ramp with that of the next, ``factor`` times longer one.
 
     Parameters
@@ -102,6 +105,9 @@ def curve_agreement(p_short_pa, eta_short, p_long_pa, eta_long, factor: float = 
         The same for the longer ramp.
     factor : float
         Ratio of the ramp times (> 1).
+    decay_exponent : float
+        ``a`` of the error model ``e(T) ~ T^-a``: ``D = (factor^a - 1) e(long)``; 1 unless
+        measured from two pairs (:func:`decay_exponent`).
 
     Returns
     -------
@@ -125,16 +131,16 @@ def curve_agreement(p_short_pa, eta_short, p_long_pa, eta_long, factor: float = 
     noise = float(np.sqrt(np.mean(np.diff(d, 2) ** 2) / 6.0))
     ms = float(np.mean(d * d))
     sys_ms = max(ms - noise * noise, 0.0)
-    smooth = np.convolve(d, np.ones(3) / 3.0, mode="valid")
-    g = factor - 1.0
+    g = factor ** decay_exponent - 1.0
     err_rms = math.sqrt(sys_ms / (g * g) + noise * noise / 2.0)
-    # the smoothed difference's largest value less what its noise (sigma / sqrt 3, about
-    # twice that at the largest of some 30 points) alone would give, plus the longer
-    # curve's own noise peak (sigma_long <= sigma / sqrt 2, twice that at the peak)
-    sys_max = max(float(np.max(np.abs(smooth))) - 2.0 * noise / math.sqrt(3.0), 0.0)
-    err_max = sys_max / g + 2.0 * noise / math.sqrt(2.0)
+    # the largest difference less what noise alone gives at the largest of n points
+    # (sigma sqrt(2 ln n)), plus the longer curve's own noise peak (sigma_long <= sigma /
+    # sqrt 2); no smoothing: the largest error is often the edge point (lag at low p_im)
+    peak = math.sqrt(2.0 * math.log(at.size))
+    sys_max = max(float(np.max(np.abs(d))) - peak * noise, 0.0)
+    err_max = sys_max / g + peak * noise / math.sqrt(2.0)
     return Agreement(float(math.sqrt(ms)), float(np.max(np.abs(d))), noise, math.sqrt(sys_ms), err_rms, err_max,
-                     int(at.size), float(lo), float(hi))
+                     int(at.size), float(lo), float(hi), float(decay_exponent))
 
 
 def agrees(a: Agreement | None, c: Criterion) -> tuple[bool, str]:
@@ -222,17 +228,23 @@ def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
     done = [s for s in steps if s.status == "analysed"]
     last_reason = ""
     last_agreement = None
-    prev: tuple[Agreement | None, float, float] | None = None
+    prev: tuple[Agreement, Step, Step] | None = None
     for short, long in zip(done, done[1:]):
         f = long.ramp_s / short.ramp_s
         a = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f)
+        decay = None
+        if c.confirm_decay and a is not None:
+            exponent, decay = _measured_decay(prev, a, short, long)
+            if exponent is not None:  # the error model with the measured (<= 1) exponent
+                a = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f,
+                                    min(exponent, 1.0))
         ok, why = agrees(a, Criterion(c.rms_pct, c.max_pct, f, c.max_hysteresis_rms_pct,
                                       c.min_dra_coverage))
         gate = gate_problems(long, c)
         text = a.describe(short.ramp_s, long.ramp_s) if a is not None else \
             f"DRA({short.ramp_s:g} s) vs DRA({long.ramp_s:g} s): {why}"
-        decay = _decay_problem(prev, a, f, long.ramp_s) if c.confirm_decay and ok else None
-        prev = (a, f, long.ramp_s)
+        if a is not None:
+            prev = (a, short, long)
         est = long.estimate if long.estimate == short.estimate else f"{short.estimate}/{long.estimate}"
         hyst = "" if long.hysteresis_rms_pct is None else f"; hysteresis {long.hysteresis_rms_pct:.2f} %"
         if ok and not gate and decay is None:
@@ -260,26 +272,51 @@ def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
                     reason=last_reason or f"{longest.sweep_id} failed; next ramp", agreement=last_agreement)
 
 
-def _decay_problem(prev, a: Agreement, factor: float, long_s: float) -> str | None:
-    """Why the error model is not confirmed for an agreeing pair (None: it is).
+def decay_exponent(d_before_pct: float, short_before_s: float, long_before_s: float,
+                   d_now_pct: float, short_now_s: float, long_now_s: float) -> float | None:
+    """``a`` of ``e(T) = c T^-a`` from two successive differences (Richardson's idea).
 
-    Compares the systematic error each pair predicts for its longer ramp, ``sys / (f - 1)``:
-    from the previous pair's longer ramp to this one's it must fall at least like
-    ``T ** -MIN_DECAY_EXPONENT`` (1/T: in proportion), unless D is down to its noise.
-    The first pair is never trusted alone."""
-    if prev is None:  # even a D at noise level: two equally wrong curves look the same
-        return "first pair: the 1/T decay is not confirmed yet (needs one more ramp)"
-    if a.sys_rms_pct <= a.noise_rms_pct:  # D is noise: no systematic difference left to shrink
+    ``D(T1, T2) = c (T1^-a - T2^-a)``; the ratio of two such differences depends on ``a``
+    alone and falls as ``a`` grows, so it is solved by bisection on [0, 3]. ``None``
+    when the differences do not fall at all (no such ``a``)."""
+    if not (d_before_pct > 0 and d_now_pct > 0):
         return None
-    prev_a, prev_f, prev_long_s = prev
-    if prev_a is None:
-        return "the previous pair had no common p_im range: the 1/T decay is not confirmed"
-    before, now = prev_a.sys_rms_pct / (prev_f - 1.0), a.sys_rms_pct / (factor - 1.0)
-    limit = before * (long_s / prev_long_s) ** -MIN_DECAY_EXPONENT
-    if now <= limit:
+    target = math.log(d_before_pct / d_now_pct)
+
+    def log_ratio(a: float) -> float:
+        before = short_before_s ** -a - long_before_s ** -a
+        now = short_now_s ** -a - long_now_s ** -a
+        return math.log(before / now)
+
+    lo, hi = 1e-3, 3.0
+    if target <= log_ratio(lo):
         return None
-    return (f"predicted systematic error did not fall ({now:.2f} % > {limit:.2f} % = {before:.2f} % x "
-            f"({long_s:g} s / {prev_long_s:g} s)^-{MIN_DECAY_EXPONENT:g}): the 1/T model is not confirmed")
+    if target >= log_ratio(hi):
+        return hi
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if log_ratio(mid) < target else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def _measured_decay(prev, a: Agreement, short: Step, long: Step) -> tuple[float | None, str | None]:
+    """(exponent, why not trusted) of a pair from the pair before it.
+
+    The first pair is never trusted alone (two equally wrong curves look converged); a
+    later one needs the measured exponent ``a >= MIN_DECAY_EXPONENT``, unless what is left
+    of D is no larger than its noise (nothing systematic to extrapolate)."""
+    if prev is None:
+        return None, "first pair: the decay of the error is not measured yet (needs one more ramp)"
+    pa, ps, pl = prev
+    exponent = decay_exponent(pa.sys_rms_pct, ps.ramp_s, pl.ramp_s, a.sys_rms_pct, short.ramp_s, long.ramp_s)
+    if a.sys_rms_pct <= a.noise_rms_pct:
+        return exponent, None
+    if exponent is None or exponent < MIN_DECAY_EXPONENT:
+        shown = "none" if exponent is None else f"T^-{exponent:.2f}"
+        return exponent, (f"the difference fell from {pa.sys_rms_pct:.2f} % to {a.sys_rms_pct:.2f} % "
+                          f"(error ~ {shown}, slower than T^-{MIN_DECAY_EXPONENT:g}): not converging like "
+                          "the error model")
+    return exponent, None
 
 
 def cost_range_s(start_s: float, c: Criterion, max_ramp_s: float, sweep_overhead_s: float,

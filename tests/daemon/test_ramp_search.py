@@ -48,13 +48,14 @@ def test_identical_curves_agree_and_a_1_over_t_error_is_predicted():
 
 
 @settings(max_examples=60, deadline=None)
-@given(noise=st.floats(0.0, 0.3), seed=st.integers(0, 10_000))
+@given(noise=st.floats(0.0, 0.2), seed=st.integers(0, 10_000))
 def test_noise_neither_fakes_agreement_nor_blocks_it(noise, seed):
     c = Criterion()
     # systematic error of the longer ramp 2x the criterion: never agreed, whatever the noise
     short, long = _curve(4 * c.rms_pct, noise, seed), _curve(2 * c.rms_pct, noise, seed + 1)
     assert not agrees(curve_agreement(P, short, P, long), c)[0]
-    # converged (no systematic difference left) and noisy up to 0.3 %: agreed
+    # converged (no systematic difference left) and noisy up to 0.2 % per curve (measured on
+    # the cell profile: 0.03-0.2 % once the ramps are 10 s or more): agreed
     short, long = _curve(0.1, noise, seed), _curve(0.05, noise, seed + 1)
     assert agrees(curve_agreement(P, short, P, long), c)[0]
 
@@ -97,7 +98,7 @@ def test_a_plateau_of_error_is_not_taken_for_convergence():
     d = decide(plateau, c, 160)
     assert d.action == "extend" and "first pair" in d.reason
     d = decide(plateau + [_step(20, 2.6)], c, 160)
-    assert d.action == "extend" and "did not fall" in d.reason
+    assert d.action == "extend" and "not converging like the error model" in d.reason
     # the error falling like 1/T is confirmed on the second pair: decided there
     d = decide([_step(5, 2.0), _step(10, 1.0), _step(20, 0.5), _step(40, 0.25)], c, 160)
     assert d.action == "decided" and d.ramp_s == 40
