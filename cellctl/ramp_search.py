@@ -62,6 +62,9 @@ class Criterion:
 #: confirm_decay: the systematic difference must shrink at least like T^-0.5 from one pair
 #: to the next (1/T would halve it per doubling) for the error model to be trusted
 MIN_DECAY_EXPONENT = 0.5
+#: confirm_decay: two successive differences must have the same shape over p_im (a T^-a
+#: error keeps its shape): their uncentred correlation at least this
+MIN_SHAPE_CORRELATION = 0.7
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,8 @@ class Agreement:
     p_lo_pa: float
     p_hi_pa: float
     decay_exponent: float = 1.0
+    p_pa: tuple[float, ...] = ()  # where d was taken [Pa]
+    d_pct: tuple[float, ...] = ()  # the difference itself [%]
 
     def describe(self, short_s: float, long_s: float) -> str:
         return (f"DRA({short_s:g} s) vs DRA({long_s:g} s) differ {self.diff_rms_pct:.2f} % RMS / "
@@ -140,7 +145,8 @@ def curve_agreement(p_short_pa, eta_short, p_long_pa, eta_long, factor: float = 
     sys_max = max(float(np.max(np.abs(d))) - peak * noise, 0.0)
     err_max = sys_max / g + peak * noise / math.sqrt(2.0)
     return Agreement(float(math.sqrt(ms)), float(np.max(np.abs(d))), noise, math.sqrt(sys_ms), err_rms, err_max,
-                     int(at.size), float(lo), float(hi), float(decay_exponent))
+                     int(at.size), float(lo), float(hi), float(decay_exponent), tuple(map(float, at)),
+                     tuple(map(float, d)))
 
 
 def agrees(a: Agreement | None, c: Criterion) -> tuple[bool, str]:
@@ -299,18 +305,44 @@ def decay_exponent(d_before_pct: float, short_before_s: float, long_before_s: fl
     return 0.5 * (lo + hi)
 
 
+def _shape_correlation(before: Agreement, now: Agreement) -> float | None:
+    """Correlation of two successive differences over p_im. If ``e(p, T) = c(p) T^-a``, each
+    difference is ``c(p)`` times a constant: the same shape, correlation 1. ``None``: too
+    few common points to tell."""
+    import numpy as np
+
+    pb, db = np.asarray(before.p_pa), np.asarray(before.d_pct)
+    pn, dn = np.asarray(now.p_pa), np.asarray(now.d_pct)
+    if pb.size < MIN_COMMON_POINTS or pn.size < MIN_COMMON_POINTS:
+        return None
+    keep = (pn >= pb.min()) & (pn <= pb.max())
+    if keep.sum() < MIN_COMMON_POINTS:
+        return None
+    x, y = np.interp(pn[keep], pb, db), dn[keep]
+    # about the origin, not the mean: a constant offset of both is the same shape too
+    den = float(np.sqrt(np.sum(x * x) * np.sum(y * y)))
+    return float(np.sum(x * y) / den) if den > 0 else None
+
+
 def _measured_decay(prev, a: Agreement, short: Step, long: Step) -> tuple[float | None, str | None]:
     """(exponent, why not trusted) of a pair from the pair before it.
 
     The first pair is never trusted alone (two equally wrong curves look converged); a
     later one needs the measured exponent ``a >= MIN_DECAY_EXPONENT``, unless what is left
-    of D is no larger than its noise (nothing systematic to extrapolate)."""
+    of D is no larger than its noise (nothing systematic to extrapolate), and the two
+    differences must have the same shape over p_im (:func:`_shape_correlation`)."""
     if prev is None:
         return None, "first pair: the decay of the error is not measured yet (needs one more ramp)"
     pa, ps, pl = prev
     exponent = decay_exponent(pa.sys_rms_pct, ps.ramp_s, pl.ramp_s, a.sys_rms_pct, short.ramp_s, long.ramp_s)
     if a.sys_rms_pct <= a.noise_rms_pct:
         return exponent, None
+    # the shape is only seen where D stands clear of its noise (else noise sets the correlation)
+    shape = _shape_correlation(pa, a) if a.sys_rms_pct > 2.0 * a.noise_rms_pct else None
+    if shape is not None and shape < MIN_SHAPE_CORRELATION:
+        return exponent, (f"the differences of the two pairs do not have the same shape (correlation "
+                          f"{shape:.2f} < {MIN_SHAPE_CORRELATION:g}): the error is not a decaying T^-a "
+                          "term here")
     if exponent is None or exponent < MIN_DECAY_EXPONENT:
         shown = "none" if exponent is None else f"T^-{exponent:.2f}"
         return exponent, (f"the difference fell from {pa.sys_rms_pct:.2f} % to {a.sys_rms_pct:.2f} % "

@@ -292,3 +292,16 @@ def test_a_rerun_queued_by_a_slow_on_stored_hook_is_not_lost_at_the_campaign_end
     # the outbox drained): the second re-run (20 s) must still run
     assert [r.t_ramp_s for r in d.journal.sweeps()] == [5, 10, 20]
     assert all(r.status == "analysed" for r in d.journal.sweeps())
+
+
+def test_differences_of_changing_shape_are_not_extrapolated():
+    """Measured at 2000 rpm in a campaign: the 15 s curve over-corrected (+1 %), 30 s and 60 s
+    share a -3 % low-p_im error; D(30, 60) is small, but it has the opposite shape of
+    D(15, 30): the error is not a T^-a term, so 60 s is not decided."""
+    tilt = 0.5 - (P - P[0]) / (P[-1] - P[0])  # + at low p_im, - at high p_im
+    curve = lambda e: tuple(ETA * (1 + e * tilt / 100.0))  # noqa: E731
+    steps = [Step("s15", 15, "analysed", tuple(P), curve(-2.0), 0.5, 1.0),
+             Step("s30", 30, "analysed", tuple(P), curve(4.0), 0.5, 1.0),
+             Step("s60", 60, "analysed", tuple(P), curve(3.4), 0.5, 1.0)]
+    d = decide(steps, Criterion(), 480)
+    assert d.action == "extend" and "do not have the same shape" in d.reason
