@@ -240,7 +240,7 @@ def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
         a = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f)
         decay = None
         if c.confirm_decay and a is not None:
-            exponent, decay = _measured_decay(prev, a, short, long)
+            exponent, decay = _measured_decay(prev, a, short, long, c)
             if exponent is not None:  # the error model with the measured (<= 1) exponent
                 a = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f,
                                     min(exponent, 1.0))
@@ -324,18 +324,25 @@ def _shape_correlation(before: Agreement, now: Agreement) -> float | None:
     return float(np.sum(x * y) / den) if den > 0 else None
 
 
-def _measured_decay(prev, a: Agreement, short: Step, long: Step) -> tuple[float | None, str | None]:
+def _measured_decay(prev, a: Agreement, short: Step, long: Step,
+                    c: Criterion) -> tuple[float | None, str | None]:
     """(exponent, why not trusted) of a pair from the pair before it.
 
     The first pair is never trusted alone (two equally wrong curves look converged); a
     later one needs the measured exponent ``a >= MIN_DECAY_EXPONENT``, unless what is left
     of D is no larger than its noise (nothing systematic to extrapolate), and the two
-    differences must have the same shape over p_im (:func:`_shape_correlation`)."""
+    differences must have the same shape over p_im (:func:`_shape_correlation`). A pair
+    that meets the criterion even with the slowest trusted decay needs neither: its
+    difference is at the floor, where exponent and shape are set by noise."""
     if prev is None:
         return None, "first pair: the decay of the error is not measured yet (needs one more ramp)"
     pa, ps, pl = prev
     exponent = decay_exponent(pa.sys_rms_pct, ps.ramp_s, pl.ramp_s, a.sys_rms_pct, short.ramp_s, long.ramp_s)
     if a.sys_rms_pct <= a.noise_rms_pct:
+        return exponent, None
+    slow = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra,
+                           long.ramp_s / short.ramp_s, MIN_DECAY_EXPONENT)
+    if agrees(slow, c)[0]:
         return exponent, None
     # the shape is only seen where D stands clear of its noise (else noise sets the correlation)
     shape = _shape_correlation(pa, a) if a.sys_rms_pct > 2.0 * a.noise_rms_pct else None

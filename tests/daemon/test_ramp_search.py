@@ -91,13 +91,14 @@ def test_gate_checks_block_a_decision_and_failed_steps_are_skipped():
 
 
 def test_a_plateau_of_error_is_not_taken_for_convergence():
-    """Two short ramps equally wrong (the plain observer's plateau on the cell profile: 2.9 %
-    at 5 s and 10 s) agree; the decay seen from pair to pair shows the 1/T model fails there."""
+    """Short ramps almost equally wrong agree: the plain observer's plateau on the cell
+    profile, 2000 rpm, measured: 3.07, 2.88, 2.41 % RMS at 5, 10, 20 s. The decay seen from
+    pair to pair shows the 1/T model fails there."""
     c = Criterion()
-    plateau = [_step(5, 3.0), _step(10, 2.8)]
+    plateau = [_step(5, 3.07), _step(10, 2.88)]
     d = decide(plateau, c, 160)
     assert d.action == "extend" and "first pair" in d.reason
-    d = decide(plateau + [_step(20, 2.6)], c, 160)
+    d = decide(plateau + [_step(20, 2.41)], c, 160)
     assert d.action == "extend" and "not converging like the error model" in d.reason
     # the error falling like 1/T is confirmed on the second pair: decided there
     d = decide([_step(5, 2.0), _step(10, 1.0), _step(20, 0.5), _step(40, 0.25)], c, 160)
@@ -296,12 +297,13 @@ def test_a_rerun_queued_by_a_slow_on_stored_hook_is_not_lost_at_the_campaign_end
 
 def test_differences_of_changing_shape_are_not_extrapolated():
     """Measured at 2000 rpm in a campaign: the 15 s curve over-corrected (+1 %), 30 s and 60 s
-    share a -3 % low-p_im error; D(30, 60) is small, but it has the opposite shape of
+    share a -3 % low-p_im error; D(30, 60) is small (0.3 % RMS, 1 % max, as measured), but
+    it has the opposite shape of
     D(15, 30): the error is not a T^-a term, so 60 s is not decided."""
     tilt = 0.5 - (P - P[0]) / (P[-1] - P[0])  # + at low p_im, - at high p_im
     curve = lambda e: tuple(ETA * (1 + e * tilt / 100.0))  # noqa: E731
     steps = [Step("s15", 15, "analysed", tuple(P), curve(-2.0), 0.5, 1.0),
-             Step("s30", 30, "analysed", tuple(P), curve(4.0), 0.5, 1.0),
-             Step("s60", 60, "analysed", tuple(P), curve(3.4), 0.5, 1.0)]
+             Step("s30", 30, "analysed", tuple(P), curve(6.8), 0.5, 1.0),   # -3.4 % at 30 kPa
+             Step("s60", 60, "analysed", tuple(P), curve(4.8), 0.5, 1.0)]   # -2.4 %
     d = decide(steps, Criterion(), 480)
     assert d.action == "extend" and "do not have the same shape" in d.reason
