@@ -369,7 +369,7 @@ def print_plan(plan: Plan, console, pace: float | None = None, start: datetime |
 
         best, worst = cell_time_range_s(plan)
         console.print(f"ramp search (ramp_s = \"auto\"): cell time between {format_duration(best)} "
-                      f"(each speed decided on its first pair) and {format_duration(worst)} (every search "
+                      f"(each speed decided as early as it can) and {format_duration(worst)} (every search "
                       f"doubled to max_ramp_s {plan.campaign.sweeps.auto_ramp.max_ramp_s:g} s); "
                       "the estimate above is the first case")
     if wall is None:

@@ -93,7 +93,7 @@ class Agreement:
     def describe(self, short_s: float, long_s: float) -> str:
         return (f"DRA({short_s:g} s) vs DRA({long_s:g} s) differ {self.diff_rms_pct:.2f} % RMS / "
                 f"{self.diff_max_pct:.2f} % max (noise {self.noise_rms_pct:.2f} %) over "
-                f"{self.p_lo_pa / 1e3:.0f}-{self.p_hi_pa / 1e3:.0f} kPa, error ~ T^-{self.decay_exponent:.2f}: "
+                f"{self.p_lo_pa / 1e3:.0f}-{self.p_hi_pa / 1e3:.0f} kPa, model e ~ T^-{self.decay_exponent:.2f}: "
                 f"predicted error of "
                 f"{long_s:g} s {self.error_rms_pct:.2f} % RMS / {self.error_max_pct:.2f} % max")
 
@@ -224,10 +224,11 @@ def next_ramp_s(ramp_s: float, c: Criterion, max_ramp_s: float) -> float:
 def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
     """The next action of one speed's search from its steps so far (ascending ramps).
 
-    The first pair of successive analysed steps that agrees (:func:`agrees`) and whose
-    longer step passes the gate (:func:`gate_problems`) decides: its longer ramp is
-    the speed's ramp (the error model bounds that one's error, not the shorter one's).
-    A failed step is left out of the pairs. While a step is out, wait; when every step
+    The first pair of successive analysed steps that agrees (:func:`agrees`), whose
+    longer step passes the gate (:func:`gate_problems`) and (``confirm_decay``) whose
+    error model the pair before confirms (:func:`_measured_decay`) decides: its longer
+    ramp is the speed's ramp (the error model bounds that one's error, not the shorter
+    one's). A failed step is left out of the pairs. While a step is out, wait; when every step
     is in and none agreed, extend; at ``max_ramp_s``, give up on the longest ramp.
     """
     steps = sorted(steps, key=lambda s: s.ramp_s)

@@ -76,7 +76,7 @@ def plan_auto(planned: list, campaign: Campaign, overhead_s: float) -> list:
                 out.append(replace(p, sweep_id=search_sweep_id(p.sweep_id, t), definition=d,
                                    duration_s=p.duration_s + 2 * (t - t0),
                                    est_duration_s=p.est_duration_s + 2 * (t - t0), ramp_search="search"))
-        else:  # held: planned at the best case (decided on the first pair), ramp set later
+        else:  # held: planned at the best case (decided as early as it can), ramp set later
             d = {**p.definition, "t_ramp_s": t1}
             out.append(replace(p, definition=d, duration_s=p.duration_s + 2 * (t1 - t0),
                                est_duration_s=p.est_duration_s + 2 * (t1 - t0), ramp_search="held"))
@@ -85,7 +85,7 @@ def plan_auto(planned: list, campaign: Campaign, overhead_s: float) -> list:
 
 def cell_time_range_s(plan) -> tuple[float, float]:
     """(best, worst) estimated cell time [s] of a plan with auto speeds: every search
-    decided on its first pair, or every one doubled up to ``max_ramp_s`` (held sweeps too)."""
+    decided as early as it can, or every one doubled up to ``max_ramp_s`` (held sweeps too)."""
     auto = plan.campaign.sweeps.auto_ramp
     c = criterion_for(auto)
     fixed = sum(s.est_duration_s for s in plan.sweeps if s.ramp_search is None)
