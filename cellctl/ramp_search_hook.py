@@ -101,16 +101,20 @@ def cell_time_range_s(plan) -> tuple[float, float]:
     return best, worst
 
 
-def _result(path: str | None) -> dict | None:
-    if not path:
-        return None
-    try:
-        return json.loads(Path(path).read_text()).get("result")
-    except (OSError, ValueError):
-        return None
+def _result(path: str | None, fallback: Path | None = None) -> dict | None:
+    """The SweepResult dict of a result file; ``fallback``: where it is when the state
+    directory was moved since the journal recorded the path."""
+    for p in (path, fallback):
+        if not p:
+            continue
+        try:
+            return json.loads(Path(p).read_text()).get("result")
+        except (OSError, ValueError, AttributeError):
+            continue
+    return None
 
 
-def step_of(row, estimate: str) -> Step:
+def step_of(row, estimate: str, results_dir: Path | None = None) -> Step:
     """A journal sweep row (and its result file) as a search :class:`Step`.
 
     ``estimate`` observer_tlc falls back to the sweep's plain observer curve when the
@@ -120,7 +124,7 @@ def step_of(row, estimate: str) -> Step:
         return Step(row.sweep_id, ramp, "failed")
     if row.status != "analysed":
         return Step(row.sweep_id, ramp, "pending")
-    res = _result(row.result_path)
+    res = _result(row.result_path, results_dir / f"{row.sweep_id}.json" if results_dir else None)
     if res is None:
         return Step(row.sweep_id, ramp, "failed")
     used = estimate
@@ -177,7 +181,8 @@ def advance(journal, campaign: Campaign, publish: Callable[[str, str, dict], Non
                         key=lambda r: float(r.definition["t_ramp_s"]))
         if not search:
             continue
-        d: Decision = decide([step_of(r, auto.estimate) for r in search], c, auto.max_ramp_s)
+        results = journal.path.parent / "results"
+        d: Decision = decide([step_of(r, auto.estimate, results) for r in search], c, auto.max_ramp_s)
         last = search[-1]
         overhead = (last.est_duration_s or 0.0) - 2 * float(last.definition["t_ramp_s"])
         est_of = est_duration_s_of or (lambda dd: overhead + 2 * float(dd["t_ramp_s"]))

@@ -165,6 +165,14 @@ def test_auto_campaign_decides_runs_held_sweeps_with_the_ramp_and_reports_why(tm
     assert any(e.kind == "ramp_decided" for e in j.events())
     snap = d.snapshot()
     assert snap["ramp_search"][0]["ramp_s"] == EXPECTED_RAMP_S
+    # `cellctl ramps`: 4 search sweeps; cell time = the 4 search sweeps + the held one at 40 s
+    from cellctl.ramp_search_table import ramp_rows
+    from sweeps.schedule import sweep_time_s
+
+    (row,) = ramp_rows(j, camp.control.settle_s)
+    per = [sweep_time_s(1, 1, t) + camp.control.settle_s + 5.0 for t in (5, 10, 20, 40, 40)]
+    assert row["search_sweeps"] == 4 and row["cell_s"] == pytest.approx(sum(per))
+    assert row["thesis_cell_s"] == pytest.approx(2 * (sweep_time_s(1, 1, 120) + camp.control.settle_s + 5.0))
     # the campaign was never declared complete before the search ended
     states = [e.data["state"] for e in j.events(kind="campaign_state")]
     assert states.count("completed") == 1 and states[-1] == "completed"
