@@ -15,7 +15,8 @@ from collections.abc import Callable
 from cellctl import __version__
 from cellctl.campaign import Campaign
 from cellctl.errors import UserError
-from cellctl.executor import AttemptOutcome, SweepTask
+from cellctl.documents import SweepStop
+from cellctl.executor import SweepTask
 from cellctl.suspenders import Observation
 
 
@@ -77,7 +78,7 @@ def engine_metadata(engine) -> dict:
 
 def make_run_attempt(adapter, campaign: Campaign, engine, limits,
                      publish: Callable[[str, str, dict], None], engine_file=None):
-    """``run_attempt(task, should_abort, on_progress) -> AttemptOutcome`` on a real cell.
+    """``run_attempt(task, should_abort, emit) -> SweepStop`` on a real cell.
 
     ``engine`` builds the feed-forward maps (simulated cells); ``engine_file`` (the
     campaign's engine definition) fills the geometry a real cell cannot send (a CAN
@@ -86,11 +87,18 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
     from cellctl.sweep_runner import run_sweep
     from sweeps.schedule import DualRampSweep
 
+    def reference_for(sweep):
+        if engine is None or not campaign.analysis.sim_reference:
+            return None  # a real cell has no steady-state truth
+        from cellctl.sim_reference import reference_curve
+
+        return reference_curve(engine, campaign.engine.profile, sweep)
+
     known = adapter.metadata()
     base = {k: v for k, v in engine_metadata(engine_file).items() if k not in known} \
         if engine_file is not None else {}
 
-    def run_attempt(task: SweepTask, should_abort, on_progress) -> AttemptOutcome:
+    def run_attempt(task: SweepTask, should_abort, emit) -> SweepStop:
         sweep = DualRampSweep.from_dict(task.definition)
         feedforward = None  # open loop / no engine: run_sweep's own rule
         if engine is not None and campaign.control.mode == "closed":
@@ -99,21 +107,19 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
             try:
                 feedforward = resolve_feedforward(campaign.control.feedforward, engine, sweep, limits)
             except RuntimeError as exc:  # the learning sweep did not record
-                return AttemptOutcome("failed", f"feed-forward: {exc}", None, False)
+                return SweepStop("failed", f"feed-forward: {exc}", sweep_id=task.sweep_id, attempt=task.attempt)
         md = {**base, "campaign": campaign.name, "campaign_sha256": campaign.sha256,
               "cell_id": campaign.cell_id, "sweep_id": task.sweep_id, "attempt": task.attempt,
               "software_version": __version__}
         out = run_sweep(adapter, sweep, controller=campaign.control.mode, limits=limits,
                         out_path=task.recording_path, metadata=md, should_abort=should_abort,
-                        on_progress=on_progress, engine=engine, feedforward=feedforward)
+                        emit=emit, engine=engine, feedforward=feedforward,
+                        est_duration_s=task.est_duration_s or None, reference=reference_for(sweep),
+                        stop_campaign_on_trip=campaign.limits.on_trip == "stop_campaign")
         for e in out.trips:
             d = e.to_dict()
             publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})
-        rec = str(out.recording_path) if out.recording_path is not None else None
-        tripped = out.status == "failed" and (out.reason or "").startswith("limit trip")
-        stop = bool(out.stop_campaign) or (campaign.limits.on_trip == "stop_campaign" and tripped)
-        return AttemptOutcome(out.status, out.reason or None, rec if out.status == "recorded" else None,
-                              stop)
+        return out.document
     return run_attempt
 
 

@@ -29,6 +29,7 @@ from cellctl import __version__
 from cellctl.bridge import Outbox
 from cellctl.worker import Worker
 from cellctl.campaign import Campaign, parse_pace
+from cellctl.documents import DocumentBus
 from cellctl.cell import make_probe, make_run_attempt, open_adapter
 from cellctl.errors import UserError
 from cellctl.executor import Executor
@@ -191,6 +192,9 @@ class Daemon:
         self._cell_done_at_start = 0.0
         self.report_path: Path | None = None
         self._figures = None  # BackgroundFigures: each sweep's report figures as it is stored
+        # the sweep documents (cellctl.documents): the executor, the zenoh publisher and any
+        # in-process display (cellctl.progress) subscribe
+        self.documents = DocumentBus()
 
     # -- preparation -----------------------------------------------------------------
     def prepare(self) -> list[str]:
@@ -389,7 +393,7 @@ class Daemon:
             self.prepare()
         sd = self.state_dir
         c = self.campaign
-        session = worker = worker_session = outbox = adapter = None
+        session = worker = worker_session = outbox = adapter = sweep_publisher = None
         os.close(os.open(sd / "daemon.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600))
         os.chmod(sd / "daemon.log", 0o600)
         handler = logging.FileHandler(sd / "daemon.log")
@@ -412,6 +416,9 @@ class Daemon:
             self.status = StatusServer(session, c.cell_id, self.snapshot, self.command, self.credential,
                                        log_event=self.publish, identity=self.identity,
                                        refusals=refusals, period_s=c.operator.status_period_s).start()
+            from cellctl.sweep_publisher import SweepPublisher
+
+            sweep_publisher = SweepPublisher(session, c.cell_id, self.identity, self.documents).start()
             outbox = Outbox(session, self.journal, c.cell_id, sd / "results",
                             request_for=self._request_for, on_result=self._on_result,
                             on_stored=self._on_stored, reoffer_s=c.bridge.reoffer_s,
@@ -450,7 +457,8 @@ class Daemon:
                 suspenders=SuspenderSet(sus, c.suspenders.settle_s, publish=self.publish),
                 on_recorded=lambda sid: outbox.kick(), publish=self.publish, on_pause=on_pause,
                 on_resume=on_resume, paused_poll_s=c.suspenders.poll_s,
-                recording_path_for=lambda sid, n: str(sd / "recordings" / f"{sid}.a{n}.mf4"))
+                recording_path_for=lambda sid, n: str(sd / "recordings" / f"{sid}.a{n}.mf4"),
+                bus=self.documents)
             self._wall0 = time.monotonic()
             self._cell_done_at_start = sum(r.est_duration_s or 0.0 for r in self.journal.sweeps()
                                            if r.status in DONE_STATUSES)
@@ -466,6 +474,8 @@ class Daemon:
                     adapter.close()  # drives the cell to the safe state first
                 except Exception as exc:
                     log.warning("adapter close failed: %s", exc)
+            if sweep_publisher is not None:
+                sweep_publisher.stop()
             if self.status is not None:
                 self.status.stop()
             if refusals is not None:

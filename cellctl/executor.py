@@ -17,9 +17,13 @@ start on resume (skip: marked skipped instead).
 
 The executor knows nothing of adapters or analysis. It is given
 
-* ``run_attempt(task, should_abort, on_progress) -> AttemptOutcome``: run one attempt
-  of one sweep (the daemon wires this to ``cellctl.sweep_runner.run_sweep``);
-  ``should_abort() -> str | None`` and ``on_progress(fraction, phase)`` as there;
+* ``run_attempt(task, should_abort, emit) -> SweepStop``: run one attempt of one sweep
+  (the daemon wires this to ``cellctl.sweep_runner.run_sweep``); ``should_abort() ->
+  str | None`` as there, ``emit`` the executor's :class:`~cellctl.documents.DocumentBus`,
+  to which the attempt's documents go (:mod:`cellctl.documents`). The executor's
+  ``progress`` subscribes to it; whatever ``run_attempt`` does, the attempt's last
+  document on the bus is its :class:`~cellctl.documents.SweepStop` (the executor emits
+  the returned one if the runner did not, e.g. a fake cell or a set-up failure);
 * ``probe() -> Observation``: one look at the cell while not sweeping (for the
   suspenders; on a simulated cell it also advances the virtual clock);
 * ``on_recorded(sweep_id)``: a sweep was recorded (the bridge offers it at once);
@@ -31,9 +35,10 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 
+from cellctl.documents import Document, DocumentBus, SweepProgress, SweepStop
 from cellctl.journal import Journal, SweepRow
 from cellctl.suspenders import Observation, SuspenderSet
 
@@ -56,17 +61,11 @@ class SweepTask:
     attempt: int
     definition: dict  # DualRampSweep fields
     recording_path: str  # where the attempt's MDF4 file must end up (complete files only)
+    est_duration_s: float = 0.0  # the plan's estimate, approach and settling included
 
 
-@dataclass(frozen=True)
-class AttemptOutcome:
-    """How an attempt ended: ``recorded`` (complete file at recording_path), ``aborted``
-    (should_abort said stop; discarded) or ``failed`` (limit trip, adapter fault)."""
-
-    status: str  # recorded | aborted | failed
-    reason: str | None = None
-    recording_path: str | None = None
-    stop_campaign: bool = False  # a limit reaction that stops the whole campaign
+#: How an attempt ended: the stop document (the name the executor's callers knew).
+AttemptOutcome = SweepStop
 
 
 @dataclass
@@ -101,7 +100,7 @@ class Executor:
                  on_resume: Callable[[], None] | None = None, paused_poll_s: float = 0.05,
                  after_sweep: Callable[[SweepRow], None] | None = None,
                  recording_path_for: Callable[[str, int], str] | None = None,
-                 max_cell_reruns: int = 3):
+                 max_cell_reruns: int = 3, bus: DocumentBus | None = None):
         self.journal = journal
         self.run_attempt = run_attempt
         self.probe = probe
@@ -122,6 +121,9 @@ class Executor:
         self.progress = Progress()
         self.pause_reasons: list[str] = []
         self.change_counter = 0
+        self.bus = bus or DocumentBus()
+        self._last_stop: tuple[str, int] | None = None  # (sweep_id, attempt) of the last stop seen
+        self.bus.subscribe(self._on_document)
 
     # -- state ---------------------------------------------------------------------
     @property
@@ -202,12 +204,13 @@ class Executor:
             return "suspended: " + "; ".join(self.suspenders.reasons)
         return None
 
-    def _on_progress(self, fraction: float | None = None, phase: str | None = None) -> None:
-        """``on_progress(fraction, phase)`` of the sweep runner."""
-        if phase is not None:
-            self.progress.phase = str(phase)
-        if fraction is not None:
-            self.progress.fraction = float(fraction)
+    def _on_document(self, doc: Document) -> None:
+        """The attempt's documents: the progress shown in the status snapshot."""
+        if isinstance(doc, SweepProgress) and doc.sweep_id in ("", self.progress.sweep_id):
+            self.progress.phase = doc.phase
+            self.progress.fraction = float(doc.fraction)
+        elif isinstance(doc, SweepStop):
+            self._last_stop = (doc.sweep_id, doc.attempt)
 
     # -- main loop -------------------------------------------------------------------
     def run(self) -> str:
@@ -285,11 +288,8 @@ class Executor:
         self._bump()
         self._publish("sweep_started", f"{row.sweep_id}: attempt {attempt} started",
                       {"sweep_id": row.sweep_id, "attempt": attempt})
-        task = SweepTask(row.sweep_id, attempt, row.definition, rec)
-        try:
-            outcome = self.run_attempt(task, self.should_abort, self._on_progress)
-        except Exception as exc:  # an unexpected error fails this sweep, not the daemon
-            outcome = AttemptOutcome("failed", f"{type(exc).__name__}: {exc}")
+        task = SweepTask(row.sweep_id, attempt, row.definition, rec, row.est_duration_s or 0.0)
+        outcome = self._attempt(task)
         self.progress = Progress()
         self._bump()
         with self._lock:
@@ -327,6 +327,19 @@ class Executor:
             self.journal.fail_sweep(row.sweep_id, attempt, reason)
             self._publish("sweep_failed", f"{row.sweep_id}: failed: {reason}",
                           {"sweep_id": row.sweep_id, "attempt": attempt, "reason": reason})
+        return outcome
+
+    def _attempt(self, task: SweepTask) -> SweepStop:
+        """Run one attempt; its stop document, named, and on the bus whatever happened."""
+        self._last_stop = None
+        try:
+            outcome = self.run_attempt(task, self.should_abort, self.bus)
+        except Exception as exc:  # an unexpected error fails this sweep, not the daemon
+            outcome = SweepStop("failed", f"{type(exc).__name__}: {exc}")
+        if (outcome.sweep_id, outcome.attempt) != (task.sweep_id, task.attempt):
+            outcome = replace(outcome, sweep_id=task.sweep_id, attempt=task.attempt)
+        if self._last_stop != (task.sweep_id, task.attempt):
+            self.bus.emit(outcome)
         return outcome
 
     def _failed_for_the_cell(self, sweep_id: str) -> bool:

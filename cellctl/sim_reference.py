@@ -97,3 +97,37 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
                f"{100 * ref.coverage_of(p):.0f} % of the sweep, no pass")
         note = f"{note}; {gap}" if note else gap
     return ref, note
+
+
+_CURVES: dict[tuple, dict | None] = {}
+
+
+def reference_curve(engine, profile: str | None, sweep, n_points: int = 41) -> dict | None:
+    """The simulator's steady-state eta_v over a sweep's p_im range, as the JSON the live
+    documents carry (``SweepStart.reference``): ``{"p_im_pa": [...], "eta_v": [...]}``
+    with None where the engine does not settle; None if it settles nowhere. Cached per
+    operating point (a re-run or a quality re-run costs nothing).
+
+    Parameters
+    ----------
+    engine : EngineDefinition of the simulated cell.
+    profile : the simulator profile the cell runs (the campaign's ``engine.profile``).
+    sweep : DualRampSweep (speed, cams, throttle reserve, p_im range).
+    n_points : points of the curve.
+    """
+    import numpy as np
+
+    key = (id(engine), profile, sweep.speed_rpm, sweep.ivo_deg, sweep.evc_deg, sweep.dp_th_pa,
+           sweep.p_min_pa, sweep.p_max_pa, n_points)
+    if key not in _CURVES:
+        p = np.linspace(sweep.p_min_pa, sweep.p_max_pa, n_points)
+        meta = {"simulator_profile": profile, "sweep": {"dp_th_pa": sweep.dp_th_pa}}
+        try:
+            ref, _ = simulator_reference(meta, sweep.speed_rpm, sweep.ivo_deg, sweep.evc_deg, p,
+                                         engine_path=engine)
+        except Exception:  # noqa: BLE001 - a missing reference must never cost the sweep
+            ref = None
+        _CURVES[key] = None if ref is None else {
+            "p_im_pa": [float(x) for x in ref.p_im_pa],
+            "eta_v": [float(x) if np.isfinite(x) else None for x in ref.eta_v]}
+    return _CURVES[key]

@@ -11,6 +11,18 @@ Keys (everything of a cell lives under ``cell/<id>/``, JSON payloads)::
                                  reply    {"ok": true, "command": ..., "message": ..., "state": ...}
                                  error    {"ok": false, "error": ...}   (via reply_err)
     cell/<id>/identity           queryable: {"cell_id", "public_key", "proof"} (below)
+    cell/<id>/sweep/<kind>       put, kind in start | progress | eta_v | stop: the sweep
+                                 documents of :mod:`cellctl.documents` (``to_dict()``) plus
+                                 "seq", a counter from 0 per attempt. progress and eta_v
+                                 are batched: at most one put per 0.25 s of wall time each
+                                 (eta_v: per ramp); progress carries the decimated trace
+                                 (t_s, p_im_target_pa, p_im_pa, throttle_deg, wastegate)
+                                 since the previous put; eta_v the online observer's new
+                                 points of one ramp, "preliminary": true
+    cell/<id>/sweep/current      queryable: the current attempt so far, for a late joiner:
+                                 {"start", "progress" (latest), "trace" (whole attempt, at
+                                 most 2000 rows), "eta_v": {"up": {p_im_pa, eta_v},
+                                 "down": {...}}, "stop"} (documents or null)
 
 The status snapshot: ``state``, ``campaign_state``, ``current`` (sweep_id, attempt,
 phase, progress_pct), ``progress_pct`` (campaign), ``eta_utc`` and ``eta_s``,
@@ -348,6 +360,11 @@ class CellClient:
             raise NotTheCell(body["error"])
         return body if ok else None
 
+    def sweep_current(self) -> dict | None:
+        """The current sweep attempt so far (``sweep/current``), or None if no signed reply."""
+        ok, body = self._get(self.key("sweep", "current"))
+        return body if ok else None
+
     def alive(self) -> bool:
         for reply in self.session.liveliness().get(self.key("alive"), timeout=self.timeout_s):
             if reply.ok is not None:
@@ -376,7 +393,8 @@ class CellClient:
         return self._get(self.key("cmd", command), raw_payload, sign=True)
 
     def subscribe(self, what: str, callback: Callable[[dict], None]):
-        """Subscribe to ``status`` or ``events``; the callback gets the decoded JSON of
+        """Subscribe to ``status``, ``events`` or ``sweep/<kind>`` (``sweep/*`` for all of a
+        sweep's documents); the callback gets the decoded JSON of
         messages the cell signed (others are counted in ``dropped`` and ignored)."""
         if self.verifier is None:
             self.identify()

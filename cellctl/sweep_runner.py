@@ -12,6 +12,13 @@
    (6.22), recording every measured channel plus the targets at the control rate;
 4. **write**: the MDF4 file (:mod:`cellctl.recorder`), tracking figures in the metadata.
 
+What happens is told in documents (:mod:`cellctl.documents`) emitted to ``emit`` (a
+:class:`~cellctl.documents.DocumentBus`): one :class:`SweepStart`, then a
+:class:`SweepProgress` about every ``PROGRESS_EVERY_S`` of cell time with the decimated
+trace since the previous one, the online observer's :class:`LiveEtaV` points while it
+runs, and one :class:`SweepStop`, last, whatever the ending (the stop document is also
+``SweepOutcome.document``, the outcome the executor acts on).
+
 Every period, in every phase, before any command is computed: the limit monitor
 checks the measurement (with the actuator demands in force, for the actuator-response
 limits, and in a closed-loop sweep phase the p_im target, for the tracking limit), and
@@ -38,6 +45,8 @@ import numpy as np
 
 from cellctl.control.limits import LimitConfig, LimitEvent, LimitMonitor, Reaction
 from cellctl.control.stability import StabilityCriteria, StabilityWindow
+from cellctl.attempt_documents import AttemptDocuments
+from cellctl.documents import Document
 from sweeps import schema
 from sweeps.schedule import DualRampSweep, boost_target, breakpoints, target_at
 
@@ -70,6 +79,7 @@ class SweepOutcome:
     trips: list[LimitEvent] = field(default_factory=list)
     stop_campaign: bool = False
     stability: dict = field(default_factory=dict)
+    document: SweepStop | None = None  # the stop document emitted for this attempt
 
     def to_dict(self) -> dict:
         return {"status": self.status, "reason": self.reason,
@@ -97,10 +107,11 @@ def _side_path(out_path: Path, status: str) -> Path:
 def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limits: LimitConfig,
               out_path, metadata: dict | None = None,
               should_abort: Callable[[], str | None] = lambda: None,
-              on_progress: Callable[[float, str], None] | None = None,
+              emit: Callable[[Document], None] | None = None,
               feedforward=None, gains=None, engine=None,
               stability: StabilityCriteria = StabilityCriteria(),
-              checkpoint_s: float | None = 5.0) -> SweepOutcome:
+              checkpoint_s: float | None = 5.0, reference: dict | None = None,
+              est_duration_s: float | None = None, stop_campaign_on_trip: bool = False) -> SweepOutcome:
     """Run one dual-ramp sweep on an open adapter and record it (see the module docstring).
 
     Parameters
@@ -114,8 +125,9 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     metadata : recording metadata from the caller (campaign, sweep_id, attempt...);
         merged over the adapter's metadata.
     should_abort : polled every period; a returned reason ends the attempt as aborted.
-    on_progress : called with (fraction of the sweep 0..1, phase) about every 0.5 s of
-        cell time; phases ``approach``, ``sweep``, ``write``.
+    emit : where the attempt's documents go (module docstring), usually a DocumentBus's
+        ``emit``; the attempt is named by ``metadata``'s ``sweep_id`` and ``attempt``.
+        Progress phases: ``approach``, ``stabilise``, ``sweep``, ``write``.
     feedforward : FeedForwardMaps, a path to a saved map (.json) or to an earlier
         recording (.mf4, maps learnt by ``maps_from_recording``), None: built from ``engine``
         (or the adapter's engine, for a simulated cell) at this sweep's speed, cams and
@@ -126,6 +138,10 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     checkpoint_s : every this many seconds of *wall* time, the data so far are written
         to ``<out_path>.part`` (MDF4), so a crash of the process loses at most that much;
         None: never. At pace max a sweep takes about a second and is never checkpointed.
+    reference : the steady-state curve for the start document (simulated cells), or None.
+    est_duration_s : the start document's estimate (default: the dual ramp's own length).
+    stop_campaign_on_trip : any limit trip that fails the attempt stops the campaign
+        (the campaign's ``limits.on_trip = "stop_campaign"``), not only stop_campaign-grade ones.
 
     Returns
     -------
@@ -157,10 +173,10 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     stab_info: dict = {}
     p_amb = sweep.p_ambient_pa
     status, reason = RECORDED, ""
-
-    def progress(frac: float, ph: str) -> None:
-        if on_progress is not None:
-            on_progress(frac, ph)
+    md_in = metadata or {}
+    ctrl = _make_controller(controller, sweep, ff, gains, p_amb)  # a bad setup raises here, cell untouched
+    docs = AttemptDocuments(emit, str(md_in.get("sweep_id", "")), int(md_in.get("attempt", 0) or 0), dt)
+    docs.start(sweep, started_utc, est_duration_s if est_duration_s is not None else t_total, reference)
 
     demand_in_force: dict[str, float] = {}  # the last command sent: what the actuators should show
     p_range_pa = sweep.p_max_pa - sweep.p_min_pa
@@ -185,18 +201,18 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
                 record(m)
             raise _Stop(ABORTED, str(why))
 
-    ctrl = _make_controller(controller, sweep, ff, gains, p_amb)  # a bad setup raises here, cell untouched
     interrupted: BaseException | None = None
     try:
         m = adapter.read()
         t_start = m.time_s
         next_progress = 0.0
         # ---------------------------------------------------------------- approach
-        progress(0.0, phase)
+        docs.progress(0.0, phase, m.time_s)
         while True:
             guard(m)
             v = m.values
             stab.add(v)
+            docs.sample(m, sweep.p_min_pa)
             t_rel = m.time_s - t_start
             if t_rel >= stability.min_time_s and stab.stable():
                 break
@@ -214,7 +230,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
                     ctrl.p_ambient_pa = p_amb
             _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt, demand=demand_in_force)
             if t_rel >= next_progress:
-                progress(0.0, phase)
+                # past the shortest approach, the loop is only waiting for the point to settle
+                docs.progress(0.0, "stabilise" if t_rel >= stability.min_time_s else phase, m.time_s)
                 next_progress += PROGRESS_EVERY_S
             adapter.wait_next()
             m = adapter.read()
@@ -255,10 +272,11 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
             row = dict(v)
             row["p_im_target_pa"], row["p_boost_target_pa"] = p_tgt, p_boost
             buf.append(t_rel, row)
+            docs.sample(m, p_tgt)
             if t_rel >= t_total - 0.5 * dt:
                 break
             if t_rel >= next_progress:
-                progress(min(t_rel / t_total, 1.0), phase)
+                docs.progress(min(t_rel / t_total, 1.0), phase, m.time_s)
                 next_progress += PROGRESS_EVERY_S
                 if checkpoint_s is not None and time.monotonic() >= next_checkpoint:
                     _checkpoint(buf, out_path, sweep, metadata)
@@ -291,10 +309,12 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
                                         buf.column("p_im_target_pa"), sweep, p_amb)
         except Exception:  # partial data: figures are a courtesy
             tracking = {}
+    tripped = status == FAILED and reason.startswith("limit trip")
     outcome = SweepOutcome(status=status, reason=reason, tracking=tracking, trips=list(monitor.events),
-                           stop_campaign=monitor.stop_campaign, stability=stab_info)
+                           stop_campaign=monitor.stop_campaign or (stop_campaign_on_trip and tripped),
+                           stability=stab_info)
     if buf is not None and len(buf) > 0:
-        progress(1.0, "write")
+        docs.progress(1.0, "write", t0 + float(buf.column("time_s")[-1]))
         md = _metadata(adapter, sweep, metadata, dt, ctrl, outcome, started_utc, wall0, p_amb)
         from cellctl.recorder import write_recording
 
@@ -306,6 +326,7 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
             outcome.reason = (reason + "; " if reason else "") + f"recording not written: {exc}"
     if status != RECORDED:  # the partial data are in <stem>.<status>.mf4 now
         Path(str(out_path) + ".part").unlink(missing_ok=True)
+    outcome.document = docs.stop(outcome)
     if interrupted is not None:
         raise interrupted
     return outcome

@@ -356,12 +356,13 @@ def sweep_command(
                             console=console, transient=True) as bar:
             task = bar.add_task("approach", total=1.0)
 
-            def on_progress(frac: float, phase: str) -> None:
-                bar.update(task, completed=frac, description=phase)
+            def on_document(doc) -> None:
+                if doc.kind == "progress":
+                    bar.update(task, completed=doc.fraction, description=doc.phase)
 
             try:
                 outcome = run_sweep(cell, sweep, controller=controller, limits=limits, out_path=out_path,
-                                    metadata={"command": "cellctl sweep"}, on_progress=on_progress,
+                                    metadata={"command": "cellctl sweep"}, emit=on_document,
                                     feedforward=feedforward, gains=gains, engine=eng)
             except ValueError as exc:
                 raise UserError(str(exc)) from None

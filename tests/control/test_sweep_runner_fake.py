@@ -144,7 +144,8 @@ def test_mismatched_sample_time_is_refused(tmp_path):
 
 def test_progress_reported_in_phases(tmp_path):
     seen = []
-    out, _ = go(tmp_path, fake_cell(), on_progress=lambda f, ph: seen.append((f, ph)))
+    out, _ = go(tmp_path, fake_cell(),
+                emit=lambda d: seen.append((d.fraction, d.phase)) if d.kind == "progress" else None)
     phases = [p for _, p in seen]
     assert phases[0] == "approach" and "sweep" in phases and phases[-1] == "write"
     fr = [f for f, p in seen if p == "sweep"]
@@ -189,11 +190,11 @@ def test_cams_are_moved_and_checked_before_the_sweep(tmp_path):
 def test_checkpoints_leave_a_partial_file_during_the_sweep_only(tmp_path):
     seen = []
 
-    def on_progress(frac, phase):
-        if phase == "sweep" and frac > 0.5:
+    def on_document(doc):
+        if doc.kind == "progress" and doc.phase == "sweep" and doc.fraction > 0.5:
             seen.append((tmp_path / "s.mf4.part").exists())
 
-    out, _ = go(tmp_path, fake_cell(), on_progress=on_progress, checkpoint_s=0.0)
+    out, _ = go(tmp_path, fake_cell(), emit=on_document, checkpoint_s=0.0)
     assert out.status == "recorded" and any(seen)
     assert (tmp_path / "s.mf4").exists() and not (tmp_path / "s.mf4.part").exists()
     limits = LimitConfig(p_boost_max_pa=Threshold(abort_sweep=1.2e5))

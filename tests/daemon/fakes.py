@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from cellctl.campaign import parse_campaign
+from cellctl.documents import SweepProgress
 from cellctl.executor import AttemptOutcome
 from cellctl.suspenders import Observation
 
@@ -73,7 +74,7 @@ class FakeCell:
             q = {"p_im_pa": "stale" if self.stale else "ok"}
             return Observation(self.t, {"p_im_pa": 50e3}, q, self.link_ok)
 
-    def run_attempt(self, task, should_abort, on_progress) -> AttemptOutcome:
+    def run_attempt(self, task, should_abort, emit) -> AttemptOutcome:
         self.attempts.append((task.sweep_id, task.attempt))
         self.started.set()
         end = time.monotonic() + self.sweep_s
@@ -81,7 +82,8 @@ class FakeCell:
             why = should_abort()
             if why:
                 return AttemptOutcome("aborted", why)
-            on_progress(1.0 - (end - time.monotonic()) / self.sweep_s, "sweep")
+            emit(SweepProgress(sweep_id=task.sweep_id, attempt=task.attempt, phase="sweep",
+                               fraction=1.0 - (end - time.monotonic()) / self.sweep_s, cell_time_s=0.0))
             time.sleep(0.01)
         if task.sweep_id in self.stop_campaign_ids:
             return AttemptOutcome("failed", "limit trip: p_im 290 kPa > stop 280 kPa", None, True)

@@ -165,11 +165,11 @@ def test_attempt_failing_because_its_sensor_went_stale_is_rerun_not_failed(tmp_p
     cell = FakeCell(sweep_s=0.05)
     real = cell.run_attempt
 
-    def stale_mid_sweep(task, should_abort, on_progress):
+    def stale_mid_sweep(task, should_abort, emit):
         if task.sweep_id == "s1" and task.attempt == 1:
             cell.stale = True  # the limit monitor trips on the frozen sensor
             return AttemptOutcome("failed", "limit trip: p_im_pa stale for 0.25 s")
-        return real(task, should_abort, on_progress)
+        return real(task, should_abort, emit)
     j, ex, events = make(tmp_path, cell, settle_s=0.2)
     ex.run_attempt = stale_mid_sweep
     t, out = run_in_thread(ex)
@@ -193,9 +193,9 @@ def test_a_fault_that_returns_with_every_attempt_fails_the_sweep_after_a_few_rer
             cell.stale = False  # clears while paused ...
         return real_probe()
 
-    def always_goes_stale(task, should_abort, on_progress):
+    def always_goes_stale(task, should_abort, emit):
         if task.sweep_id != "s0":
-            return FakeCell.run_attempt(cell, task, should_abort, on_progress)
+            return FakeCell.run_attempt(cell, task, should_abort, emit)
         cell.stale = True  # ... and comes back with every attempt of s0
         probes_since_fault["n"] = 0
         return AttemptOutcome("failed", "limit trip: p_im_pa stale")
@@ -212,12 +212,12 @@ def test_a_skip_that_comes_too_late_does_not_skip_the_next_sweep(tmp_path):
     real = cell.run_attempt
     ex_box = {}
 
-    def finishes_despite_skip(task, should_abort, on_progress):
+    def finishes_despite_skip(task, should_abort, emit):
         if task.sweep_id == "s0":
             ex_box["ex"].request_skip("late")  # arrives as s0 is being written
-            write = real(task, lambda: None, on_progress)
+            write = real(task, lambda: None, emit)
             return write
-        return real(task, should_abort, on_progress)
+        return real(task, should_abort, emit)
     j, ex, _ = make(tmp_path, cell)
     ex_box["ex"] = ex
     ex.run_attempt = finishes_despite_skip
