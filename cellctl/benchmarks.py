@@ -212,13 +212,17 @@ def _demo_sweeps(state_dir: Path) -> tuple[int, float]:
 
 
 # --------------------------------------------------------------------------- control loop
-def bench_control_loop(duration_s: float = 60.0, rate_hz: float = 100.0, speed_rpm: float = 3000.0) -> dict:
+def bench_control_loop(duration_s: float = 60.0, rate_hz: float = 100.0, speed_rpm: float = 3000.0,
+                       observer: bool = False) -> dict:
     """Period jitter of the closed-loop controller against the SimAdapter paced at real time.
 
     The loop is the sweep runner's: ``read -> controller.step -> apply -> wait_next``,
     following a smoothed dual-ramp target (20 s ramps) for ``duration_s``. ``period``
     is the wall time between successive returns of ``wait_next``; jitter is
     ``|period - 1/rate_hz|``; ``compute`` is the wall time of read + step + apply.
+    ``observer``: the online observer runs beside the loop as in a sweep
+    (:mod:`cellctl.live_observer`: every sample handed over, the chain on its thread);
+    its runs and dropped chunks are reported too.
     """
     from adapters.base import ActuatorCommand, make_adapter
     from cellctl.control.airpath import ClosedLoopController, load_gains
@@ -238,8 +242,13 @@ def bench_control_loop(duration_s: float = 60.0, rate_hz: float = 100.0, speed_r
     n = int(round(duration_s * rate_hz))
     stamps = np.empty(n + 1)
     compute = np.empty(n)
+    live = None
     with make_adapter("sim", engine=eng, pace="realtime", control_period_s=dt, speed_rpm=speed_rpm,
                       p_im_pa=sweep.p_min_pa) as cell:
+        if observer:
+            from cellctl.live_observer import LiveObserver
+
+            live = LiveObserver(sweep, cell.metadata(), dt, lambda doc: None, "bench", 1).start()
         m = cell.read()
         t0 = m.time_s
         cell.wait_next()  # starts the pacer's schedule
@@ -252,17 +261,24 @@ def bench_control_loop(duration_s: float = 60.0, rate_hz: float = 100.0, speed_r
             p_boost = float(boost_target(p_tgt, sweep.dp_th_pa, sweep.p_ambient_pa))
             th, wg = ctrl.step(p_tgt, p_boost, speed_rpm, m.values, dt)
             cell.apply(ActuatorCommand(speed_demand_rpm=speed_rpm, throttle_deg=th, wastegate=wg))
+            if live is not None:
+                live.add(m.time_s - t0, m.values)
             compute[k] = time.perf_counter() - c0
             cell.wait_next()
             stamps[k + 1] = time.perf_counter()
         overruns = int(getattr(getattr(cell, "_pacer", None), "overruns", -1))
+    extra = {}
+    if live is not None:
+        live.finish()
+        extra = {"observer_runs": live.runs, "observer_dropped_chunks": live.dropped_chunks,
+                 "observer_points": live.n_total, "observer_error": live.error}
     period = np.diff(stamps)
     jitter = np.abs(period - dt)
     return {"rate_hz": rate_hz, "duration_s": float(stamps[-1] - stamps[0]), "periods": n,
             **{f"period_ms_{k}": v for k, v in _percentiles(period).items() if k != "n"},
             **{f"jitter_ms_{k}": v for k, v in _percentiles(jitter).items() if k != "n"},
             **{f"compute_ms_{k}": v for k, v in _percentiles(compute).items() if k != "n"},
-            "late_periods": int(np.sum(period > 2 * dt)), "pacer_overruns": overruns}
+            "late_periods": int(np.sum(period > 2 * dt)), "pacer_overruns": overruns, **extra}
 
 
 def _sweep_len(sweep) -> float:
@@ -277,6 +293,7 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "analysis": bench_analysis,
     "demo_campaign": bench_demo_campaign,
     "control_loop": bench_control_loop,
+    "control_loop_observer": lambda: bench_control_loop(observer=True),
     "zenoh_status": bench_zenoh_status,
 }
 

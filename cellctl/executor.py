@@ -260,8 +260,9 @@ class Executor:
         reasons = ([f"operator: {self._req.pause}"] if self._req.pause is not None else []) + \
             self.suspenders.reasons
         self.pause_reasons = reasons
-        self._set_state(State.PAUSED, "paused: " + "; ".join(reasons), reasons=reasons)
+        # the journal first: whoever sees the state change finds it recorded
         self.journal.set_campaign_state("paused", "paused: " + "; ".join(reasons))
+        self._set_state(State.PAUSED, "paused: " + "; ".join(reasons), reasons=reasons)
         self.on_pause()
         while self._req.abort is None:
             suspended = self._observe()

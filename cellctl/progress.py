@@ -1,8 +1,11 @@
 """Progress display of a running campaign (rich): one bar, the current sweep, notable events.
 
 With ``over_zenoh`` the display is a real operator client: it reads the daemon's
-status queryable and subscribes to its events over zenoh, exactly as ``cellctl status
---watch`` on another machine would; otherwise it reads the daemon in-process.
+status queryable and subscribes to its events and sweep documents over zenoh, exactly
+as ``cellctl status --watch`` on another machine would; otherwise it reads the daemon
+in-process and subscribes to its document bus. The current sweep's line (phase, how
+far, the live eta_v points so far) comes from the sweep documents
+(:mod:`cellctl.documents`), the campaign's bar from the status snapshot.
 """
 
 from __future__ import annotations
@@ -58,6 +61,9 @@ class CampaignProgress:
         self._sub = None
         self._prev_hook = None
         self.zenoh_status_replies = 0
+        self._doc_sub = None
+        self._unsubscribe_docs = None
+        self.sweep: dict = {}  # the current attempt as its documents tell it
 
     def __enter__(self) -> "CampaignProgress":
         if not self.enabled:
@@ -72,6 +78,7 @@ class CampaignProgress:
         if not self.over_zenoh:
             self._prev_hook = self.daemon.on_update
             self.daemon.on_update = self._on_event
+            self._unsubscribe_docs = self.daemon.documents.subscribe(lambda d: self.on_document(d.to_dict()))
         self._thread = threading.Thread(target=self._loop, name="progress", daemon=True)
         self._thread.start()
         return self
@@ -86,11 +93,14 @@ class CampaignProgress:
         self._progress.stop()
         if self._prev_hook is not None:
             self.daemon.on_update = self._prev_hook
-        if self._sub is not None:
-            try:
-                self._sub.undeclare()
-            except Exception:
-                pass
+        if self._unsubscribe_docs is not None:
+            self._unsubscribe_docs()
+        for sub in (self._sub, self._doc_sub):
+            if sub is not None:
+                try:
+                    sub.undeclare()
+                except Exception:
+                    pass
         if self._session is not None:
             self._session.close()
 
@@ -98,6 +108,19 @@ class CampaignProgress:
         line = describe_event(kind, message, data or {})
         if line and self._progress is not None:
             self._progress.console.print(line)
+
+    def on_document(self, doc: dict) -> None:
+        """A sweep document (``to_dict()`` form, in-process or from zenoh)."""
+        kind = doc.get("kind")
+        if kind == "start":
+            self.sweep = {"sweep_id": doc.get("sweep_id"), "attempt": doc.get("attempt"), "phase": "starting",
+                          "fraction": 0.0, "eta_points": 0}
+        elif kind == "progress" and doc.get("sweep_id") == self.sweep.get("sweep_id"):
+            self.sweep.update(phase=doc.get("phase"), fraction=float(doc.get("fraction") or 0.0))
+        elif kind == "eta_v" and doc.get("sweep_id") == self.sweep.get("sweep_id"):
+            self.sweep["eta_points"] = int(doc.get("n_total") or 0)
+        elif kind == "stop":
+            self.sweep = {}
 
     def _connect(self) -> None:
         from adapters.zenoh_session import open_session
@@ -113,6 +136,7 @@ class CampaignProgress:
         self._sub = self._client.subscribe(
             "events", lambda ev: self._on_event(ev.get("kind", ""), ev.get("message", ""),
                                                 ev.get("data") or {}))
+        self._doc_sub = self._client.subscribe("sweep/*", self.on_document)
 
     def _status(self) -> dict | None:
         if not self.over_zenoh:
@@ -133,9 +157,7 @@ class CampaignProgress:
             return
         if not st:
             return
-        cur = st.get("current") or {}
-        desc = f"{st.get('state')}" + (f" {cur['sweep_id']} ({cur.get('phase')})" if cur else
-                                       f" ({st.get('phase')})")
+        desc = f"{st.get('state')} " + (self.sweep_line() or f"({st.get('phase')})")
         c = st.get("counts", {})
         info = f"{c.get('analysed', 0)} analysed, {c.get('recorded', 0)} waiting, " \
                f"{c.get('pending', 0) + c.get('running', 0)} to run"
@@ -145,6 +167,16 @@ class CampaignProgress:
             info += " | paused: " + "; ".join(st["pause_reasons"])
         self._progress.update(self._task, completed=float(st.get("progress_pct") or 0.0),
                               description=desc, info=info)
+
+    def sweep_line(self) -> str:
+        """The current sweep as its documents tell it, '' between sweeps."""
+        sw = self.sweep
+        if not sw.get("sweep_id"):
+            return ""
+        line = f"{sw['sweep_id']} ({sw.get('phase')} {100.0 * sw.get('fraction', 0.0):.0f} %"
+        if sw.get("eta_points"):
+            line += f", live eta_v {sw['eta_points']} pts"
+        return line + ")"
 
     def _loop(self) -> None:
         while not self._stop.wait(self.period_s):

@@ -80,7 +80,8 @@ def simulator_reference(meta: dict, speed_rpm: float, ivo_deg: float, evc_deg: f
     if sweep.get("dp_th_pa") is not None:
         kw["dp_th_pa"] = float(sweep["dp_th_pa"])
     p = np.asarray(p_im_pa, dtype=float)
-    curve = steady_curve(eng, float(speed_rpm), p, ivo_deg=float(ivo_deg), evc_deg=float(evc_deg), **kw)
+    cams = {k: None if v is None else float(v) for k, v in (("ivo_deg", ivo_deg), ("evc_deg", evc_deg))}
+    curve = steady_curve(eng, float(speed_rpm), p, **cams, **kw)  # None: the engine's own cams
     eta_v = curve["eta_v"].to_numpy(dtype=float)
     ok = np.isfinite(eta_v)
     if "reached" in curve.columns:  # a target the engine cannot hold is not a reference point

@@ -111,7 +111,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
               feedforward=None, gains=None, engine=None,
               stability: StabilityCriteria = StabilityCriteria(),
               checkpoint_s: float | None = 5.0, reference: dict | None = None,
-              est_duration_s: float | None = None, stop_campaign_on_trip: bool = False) -> SweepOutcome:
+              est_duration_s: float | None = None, stop_campaign_on_trip: bool = False,
+              live_eta_v: bool = True) -> SweepOutcome:
     """Run one dual-ramp sweep on an open adapter and record it (see the module docstring).
 
     Parameters
@@ -142,6 +143,9 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     est_duration_s : the start document's estimate (default: the dual ramp's own length).
     stop_campaign_on_trip : any limit trip that fails the attempt stops the campaign
         (the campaign's ``limits.on_trip = "stop_campaign"``), not only stop_campaign-grade ones.
+    live_eta_v : run the online observer during the dual ramp (:mod:`cellctl.live_observer`)
+        and emit its preliminary eta_v; it needs the geometry in the adapter's metadata or
+        ``metadata`` (displacement_m3, volumes_m3), else it is left out.
 
     Returns
     -------
@@ -176,6 +180,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     md_in = metadata or {}
     ctrl = _make_controller(controller, sweep, ff, gains, p_amb)  # a bad setup raises here, cell untouched
     docs = AttemptDocuments(emit, str(md_in.get("sweep_id", "")), int(md_in.get("attempt", 0) or 0), dt)
+    if live_eta_v:
+        docs.prepare_observer(sweep, {**_adapter_metadata(adapter), **md_in}, dt)
     docs.start(sweep, started_utc, est_duration_s if est_duration_s is not None else t_total, reference)
 
     demand_in_force: dict[str, float] = {}  # the last command sent: what the actuators should show
@@ -245,6 +251,7 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
 
         buf = RecordingBuffer(buf_channels, capacity=int(t_total / dt) + 8)
         t0 = m.time_s
+        docs.begin_sweep(t0)
         next_progress = 0.0
         next_checkpoint = time.monotonic() + (checkpoint_s or 0.0)
 
@@ -313,9 +320,13 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     outcome = SweepOutcome(status=status, reason=reason, tracking=tracking, trips=list(monitor.events),
                            stop_campaign=monitor.stop_campaign or (stop_campaign_on_trip and tripped),
                            stability=stab_info)
+    docs.end_sweep()  # the live observer's last points, before the file is written
     if buf is not None and len(buf) > 0:
         docs.progress(1.0, "write", t0 + float(buf.column("time_s")[-1]))
         md = _metadata(adapter, sweep, metadata, dt, ctrl, outcome, started_utc, wall0, p_amb)
+        live = docs.live_curve()
+        if live is not None:  # kept with the data, for the report; the analysis never reads it
+            md["live_eta_v"] = live
         from cellctl.recorder import write_recording
 
         path = out_path if status == RECORDED else _side_path(out_path, status)
@@ -425,14 +436,17 @@ def feedforward_for_sweep(engine, sweep, n_pressures: int = 24):
     return _FF_CACHE[key]
 
 
+def _adapter_metadata(adapter) -> dict:
+    try:
+        return dict(adapter.metadata())
+    except Exception:  # noqa: BLE001 - metadata must not lose the recording
+        return {}
+
+
 def _metadata(adapter, sweep, metadata, dt, ctrl, outcome, started_utc, wall0, p_amb) -> dict:
     import cellctl
 
-    md: dict = {}
-    try:
-        md.update(adapter.metadata())
-    except Exception:  # noqa: BLE001 - metadata must not lose the recording
-        pass
+    md: dict = _adapter_metadata(adapter)
     md.update({"schema_version": schema.SCHEMA_VERSION, "sample_rate_hz": 1.0 / dt,
                "sweep": sweep.to_dict(), "software_version": cellctl.__version__,
                "start_time_utc": started_utc, "end_time_utc": datetime.now(timezone.utc).isoformat(),

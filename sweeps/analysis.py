@@ -122,12 +122,20 @@ def _noise_variance(y: np.ndarray) -> float:
     return (1.4826 * mad) ** 2 / 2.0
 
 
-def _preprocess(raw: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float) -> dict[str, np.ndarray]:
-    """Zero-phase low pass (6.23)-(6.25), then gas temperatures by (5.21) with tau(mdot)."""
-    from sweeps.filters import zero_phase_lowpass
+def _preprocess(raw: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float,
+                causal: bool = False) -> dict[str, np.ndarray]:
+    """Zero-phase low pass (6.23)-(6.25), then gas temperatures by (5.21) with tau(mdot).
+
+    ``causal``: one forward pass of (6.23) instead (the online observer, which must not
+    see the future); (5.21) by backward differences is causal either way.
+    """
+    from sweeps.filters import first_order_lowpass, lowpass_coefficient, zero_phase_lowpass
     from sweeps.observers.thermocouple import reconstruct_gas_temperature_offline, thermocouple_time_constant
 
-    if cfg.filter_cutoff_hz:
+    if cfg.filter_cutoff_hz and causal:
+        a = lowpass_coefficient(ts, cfg.filter_cutoff_hz)
+        sig = {k: first_order_lowpass(np.ascontiguousarray(v, dtype=float), a) for k, v in raw.items()}
+    elif cfg.filter_cutoff_hz:
         sig = {k: zero_phase_lowpass(v, ts, cfg.filter_cutoff_hz) for k, v in raw.items()}
     else:
         sig = dict(raw)

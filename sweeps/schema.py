@@ -126,5 +126,8 @@ METADATA_KEYS: dict[str, str] = {
     "software_version": "cellctl version",
     "start_time_utc": "ISO 8601",
     "end_time_utc": "ISO 8601",
+    "live_eta_v": "optional: the online observer's preliminary eta_v during the sweep, "
+                  "{preliminary, up: {p_im_pa, eta_v}, down: {...}} (the report draws it; never "
+                  "an input of the analysis, which is the result of record)",
 }
 SCHEMA_VERSION = 1

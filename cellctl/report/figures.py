@@ -197,6 +197,13 @@ def fig_hysteresis(result, path: Path, methods: tuple[str, ...] = ("observer", "
             y = result.curves[method].get(ramp)
             if y is not None:
                 ax.plot(p_kpa, y, **RAMP_STYLE[ramp])
+        live = (result.metadata or {}).get("live_eta_v") if method == "observer" else None
+        for ramp in ("up", "down") if isinstance(live, dict) else ():
+            pts = live.get(ramp) or {}
+            if pts.get("p_im_pa"):
+                ax.plot(np.asarray(pts["p_im_pa"], dtype=float) / 1e3, np.asarray(pts["eta_v"], dtype=float),
+                        color="0.4", lw=0.8, ls="--" if ramp == "up" else "-.",
+                        label=f"live {ramp} (online, preliminary)")
         if "actual" in result.curves and method != "actual":
             ax.plot(p_kpa, result.curves["actual"].get("dra", np.full_like(p_kpa, np.nan)),
                     color="0.55", lw=1.0, ls=":", label="actual (DRA of truth)")

@@ -243,6 +243,13 @@ BENCH_FIGURES = {
                      ("jitter_ms_p99", "100 Hz loop: period jitter p99 [ms]", "{:.2f}"),
                      ("compute_ms_p99", "read + control step + apply p99 [ms]", "{:.2f}"),
                      ("late_periods", "periods longer than 20 ms (of 6000)", "{}")],
+    "control_loop_observer": [
+        ("period_ms_p99", "same loop, online observer running: period p99 [ms]", "{:.2f}"),
+        ("jitter_ms_p50", "with observer: period jitter p50 [ms]", "{:.3f}"),
+        ("jitter_ms_p99", "with observer: period jitter p99 [ms]", "{:.2f}"),
+        ("compute_ms_p99", "with observer: read + step + apply + hand-over p99 [ms]", "{:.2f}"),
+        ("late_periods", "with observer: periods longer than 20 ms (of 6000)", "{}"),
+        ("observer_runs", "observer: chain runs / eta_v points / dropped chunks", "{}")],
     "zenoh_status": [("latency_ms_p50", "zenoh status query, 2 processes, loopback: p50 [ms]", "{:.3f}"),
                      ("latency_ms_p99", "zenoh status query: p99 [ms]", "{:.3f}")],
 }
@@ -284,6 +291,8 @@ def bench_rows(res: Mapping) -> list[tuple[str, str]]:
             continue
         for key, label, fmt in figs:
             v = res[name].get(key)
+            if key == "observer_runs" and v is not None:
+                v = f"{v} / {res[name].get('observer_points')} / {res[name].get('observer_dropped_chunks')}"
             rows.append((label, "-" if v is None else fmt.format(v)))
     return rows
 

@@ -279,3 +279,56 @@ def test_progress_is_put_at_most_every_interval_of_wall_time(cell_network):
         assert all(g >= 0.24 for g in gaps), gaps
     finally:
         pub.stop()
+
+
+def test_the_real_daemon_publishes_a_sweep_with_its_live_eta_v_and_reference(tmp_path):
+    """End to end on the simulated cell: documents over zenoh, signed, in order, eta_v included."""
+    from cellctl.campaign import load_campaign
+    from cellctl.daemon import Daemon
+
+    port = _free_port()
+    f = tmp_path / "camp.toml"
+    f.write_text(f'''name = "docs"
+cell_id = "docs{port}"
+state_dir = "state"
+[sweeps]
+speeds_rpm = [3000]
+cam_points = [[10, 10]]
+p_min_pa = 45000
+p_max_pa = 110000
+ramp_s = 4.0
+t_low_s = 2
+t_high_s = 2
+[operator]
+endpoints = ["tcp/127.0.0.1:{port}"]
+status_period_s = 0.5
+''')
+    camp = load_campaign(f)
+    d = Daemon(camp, pace="x4")
+    d.prepare()
+    t = threading.Thread(target=d.run, daemon=True)
+    t.start()
+    wait_for(lambda: d.status is not None, 30)
+    session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    try:
+        client = CellClient(session, camp.cell_id, timeout_s=3.0, cell_key=d.identity.public_b64)
+        got, mid = [], []
+        sub = client.subscribe("sweep/*", got.append)
+        wait_for(lambda: any(g["kind"] == "eta_v" for g in got) or any(g["kind"] == "stop" for g in got), 60)
+        mid.append(client.sweep_current())  # a page opened mid-sweep
+        wait_for(lambda: got and got[-1]["kind"] == "stop", 60)
+        t.join(120)
+        sub.undeclare()
+    finally:
+        session.close()
+    assert not t.is_alive()
+    kinds = [g["kind"] for g in got]
+    assert kinds[0] == "start" and kinds[-1] == "stop" and "eta_v" in kinds and "progress" in kinds
+    assert [g["seq"] for g in got] == list(range(len(got)))
+    ref = got[0]["reference"]  # a simulated cell: its steady state rides along
+    assert ref is not None and len(ref["p_im_pa"]) == len(ref["eta_v"]) > 10
+    eta = [e for g in got if g["kind"] == "eta_v" for e in g["eta_v"]]
+    assert 0.3 < min(eta) and max(eta) < 1.5 and all(g["preliminary"] for g in got if g["kind"] == "eta_v")
+    assert got[-1]["status"] == "recorded" and client.dropped == 0
+    assert mid[0] is not None and mid[0]["start"]["sweep_id"] == got[0]["sweep_id"]
+    assert len(mid[0]["trace"]["t_s"]) > 0

@@ -62,6 +62,19 @@ def test_control_loop_benchmark_measures_every_period():
     assert r["duration_s"] >= 0.45
 
 
+def test_control_loop_benchmark_runs_the_online_observer_beside_the_loop():
+    from cellctl.benchmarks import BENCHMARKS, bench_control_loop
+    from cellctl.validation.tables import bench_rows
+
+    r = bench_control_loop(duration_s=2.5, rate_hz=100.0, observer=True)
+    assert r["periods"] == 250 and r["observer_error"] is None
+    assert r["observer_runs"] >= 1 and r["observer_dropped_chunks"] == 0
+    assert "control_loop_observer" in BENCHMARKS
+    rows = dict(bench_rows({"control_loop": r, "control_loop_observer": r}))
+    assert rows["with observer: period jitter p99 [ms]"] == f"{r['jitter_ms_p99']:.2f}"
+    assert rows["observer: chain runs / eta_v points / dropped chunks"].endswith("/ 0")
+
+
 def test_validate_on_one_real_sweep_writes_json_figures_and_a_campaign_snippet(capsys, tmp_path):
     import json
     import tomllib
