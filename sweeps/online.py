@@ -119,3 +119,35 @@ def online_eta_v(raw: dict[str, np.ndarray], geometry: ObserverGeometry, r_pa2: 
                        g.gas_constant_j_kg_k, g.sample_time_s, tuning, smooth=False,
                        t2_mass_k=t2_mass)  # (5.14)-(5.19), forward only
     return sig["p_im_pa"], chain.eta_v
+
+
+def agreement_with_offline(live: dict, p_grid_pa, observer_curves: dict) -> dict[str, tuple[float, float]]:
+    """How far the live curve of a sweep is from the offline observer's single ramps.
+
+    Parameters
+    ----------
+    live : the recording's ``live_eta_v`` metadata, ``{"up": {"p_im_pa", "eta_v"}, "down": ...}``.
+    p_grid_pa : the offline result's p_im grid [Pa].
+    observer_curves : the offline result's ``curves["observer"]`` (``"up"``, ``"down"`` on the grid).
+
+    Returns
+    -------
+    dict
+        ramp -> (RMS, max absolute) of 100 (live - offline) / offline [%], over the grid
+        points inside the live curve's range; ramps without two points are left out.
+    """
+    grid = np.asarray(p_grid_pa, dtype=float)
+    out = {}
+    for ramp in ("up", "down"):
+        pts = (live or {}).get(ramp) or {}
+        p, e = np.asarray(pts.get("p_im_pa", []), dtype=float), np.asarray(pts.get("eta_v", []), dtype=float)
+        off = np.asarray(observer_curves.get(ramp, np.full(grid.size, np.nan)), dtype=float)
+        if p.size < 2:
+            continue
+        order = np.argsort(p)
+        ok = np.isfinite(off) & (grid >= p.min()) & (grid <= p.max())
+        if not ok.any():
+            continue
+        err = 100.0 * (np.interp(grid[ok], p[order], e[order]) - off[ok]) / off[ok]
+        out[ramp] = (float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err))))
+    return out

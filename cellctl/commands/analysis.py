@@ -136,6 +136,13 @@ def print_result(result, path: Path, note: str = "") -> None:
                   "/".join(_fmt(v, "g") for v in taus))
     vols = result.config.get("volumes_m3") or []
     t.add_row("volumes V1/V2/V3 \\[l]", "/".join(_fmt(1e3 * v, ".3g") for v in vols))
+    live = (result.metadata or {}).get("live_eta_v")
+    if isinstance(live, dict) and "observer" in result.curves:
+        from sweeps.online import agreement_with_offline
+
+        for ramp, (rms, worst) in agreement_with_offline(live, result.p_im_pa, result.curves["observer"]).items():
+            t.add_row(f"live eta_v {ramp} vs observer {ramp}, RMS / max \\[%]",
+                      f"{_fmt(rms)} / {_fmt(worst)}")
     for name, s in q.innovations.items():
         t.add_row(f"AEKF {name}: innovation z mean / var / lag-1",
                   f"{_fmt(s.mean, '.3f')} / {_fmt(s.variance, '.2f')} / {_fmt(s.lag1_autocorr, '.2f')}")

@@ -179,3 +179,24 @@ def test_the_start_documents_reference_is_the_simulators_steady_state(engine):
     assert ref is not None and ref["p_im_pa"][0] == 30e3 and ref["p_im_pa"][-1] == 150e3
     eta = [e for e in ref["eta_v"] if e is not None]
     assert len(eta) > 30 and 0.5 < min(eta) and max(eta) < 1.3
+
+
+def test_cellctl_analyze_prints_how_far_the_live_curve_was_from_the_result(short_sweep_run, capsys,
+                                                                           monkeypatch):
+    from cellctl.cli import main
+    from sweeps.analysis import analyze_sweep
+    from sweeps.online import agreement_with_offline
+
+    sweep, out, docs = short_sweep_run
+    res = analyze_sweep(out.recording_path)
+    figures = agreement_with_offline(res.metadata["live_eta_v"], res.p_im_pa, res.curves["observer"])
+    assert set(figures) == {"up", "down"} and all(rms < 3.0 for rms, _ in figures.values())
+    monkeypatch.setenv("COLUMNS", "160")
+    try:
+        code = main(["analyze", str(out.recording_path)])
+    except SystemExit as exc:
+        code = exc.code
+    text = capsys.readouterr().out
+    assert code in (0, None)
+    for ramp, (rms, worst) in figures.items():
+        assert f"live eta_v {ramp} vs observer {ramp}" in text and f"{rms:.2f} / {worst:.2f}" in text
