@@ -8,11 +8,14 @@ work so that it does not:
   without blocking. A full queue (the observer fell far behind) drops the chunk and
   counts it (``dropped_chunks``); the observer then starts afresh on the samples after
   the gap, as a filter cannot step over missing samples;
-* on the observer's own thread, at most every ``MIN_RUN_INTERVAL_S`` of wall time: the
-  causal chain over the samples so far (it is causal, so old samples keep their values;
-  the numba kernels release the GIL), the new samples binned in p_im per ramp, and a
+* on the observer's own thread: the causal chain over the samples so far (it is
+  causal, so old samples keep their values; its numba kernels release the GIL, so the
+  loop's thread runs meanwhile), the new samples binned in p_im per ramp, and a
   :class:`~cellctl.documents.LiveEtaV` document per ramp with the bins completed since
-  the last one.
+  the last one. A run costs time in proportion to the samples so far (13 ms for 63 000
+  samples, a 300 s dual ramp at 100 Hz), so the next run waits ``MIN_RUN_INTERVAL_S``
+  or ``RUN_DUTY`` times the last run's duration, whichever is longer: the observer
+  takes at most about a tenth of a core however long the sweep.
 
 The ramps are the schedule's: samples up to the middle of the high hold are the up
 ramp, the rest the down ramp (the offline analysis splits at the measured peak, which
@@ -42,6 +45,7 @@ log = logging.getLogger("cellctl.live_observer")
 CHUNK_SAMPLES = 10  # samples per hand-over to the observer thread
 MAX_QUEUED_CHUNKS = 2000  # beyond this the observer is hopelessly behind: drop and count
 MIN_RUN_INTERVAL_S = 0.1  # wall time between two runs of the chain
+RUN_DUTY = 10.0  # ... and at least this many times the last run's duration
 MAX_BINS = 200
 MIN_SAMPLES_PER_BIN = 5  # bins no narrower than this many samples of the ramp
 _R_WINDOW_S = 1.0  # the measurement noise is estimated once from this much of the sweep's start
@@ -183,7 +187,7 @@ class LiveObserver:
 
         self._cols = len(ONLINE_CHANNELS) + 1
         self._reset()
-        last_run = 0.0
+        next_run = 0.0
         done = False
         while not done:
             item = self._queue.get()
@@ -201,12 +205,12 @@ class LiveObserver:
                 if gap:
                     self._flush(final=True)
                     self._reset()
-                self._rows.extend(chunk)
-            wait = MIN_RUN_INTERVAL_S - (time.monotonic() - last_run)
+                self._append(chunk)
+            wait = next_run - time.monotonic()
             if not done and wait > 0:
-                time.sleep(wait)  # a fast simulated sweep: run the chain a few times a second only
+                time.sleep(min(wait, MIN_RUN_INTERVAL_S))  # then take what came meanwhile
                 continue
-            last_run = time.monotonic()
+            started = time.monotonic()
             try:
                 self._observe()
             except Exception as exc:  # noqa: BLE001 - the live curve must never cost the sweep
@@ -214,13 +218,26 @@ class LiveObserver:
                     self.error = f"{type(exc).__name__}: {exc}"
                     log.warning("%s: live observer stopped: %s", self.sweep_id, self.error)
                 done = True
+            ran_s = time.monotonic() - started
+            next_run = started + max(MIN_RUN_INTERVAL_S, RUN_DUTY * ran_s)
         try:
             self._flush(final=True)
         except Exception:  # noqa: BLE001
             log.exception("live observer: last bins not sent")
 
+    def _append(self, chunk: list[tuple]) -> None:
+        """Chunk rows into the sample buffer (grown by doubling: appending stays cheap)."""
+        rows = np.asarray(chunk, dtype=float)
+        if self._n + len(rows) > self._buf.shape[0]:
+            bigger = np.empty((max(2 * self._buf.shape[0], self._n + len(rows)), self._buf.shape[1]))
+            bigger[: self._n] = self._buf[: self._n]
+            self._buf = bigger
+        self._buf[self._n: self._n + len(rows)] = rows
+        self._n += len(rows)
+
     def _reset(self) -> None:
-        self._rows: list[tuple] = []
+        self._buf = np.empty((4096, self._cols))
+        self._n = 0
         self._n_seen = 0  # samples already binned
         self._geometry = self._r_pa2 = None
         self._bins = {"up": _RampBins(self.edges, +1, self.min_bin_samples),
@@ -231,10 +248,10 @@ class LiveObserver:
     def _observe(self) -> None:
         from sweeps.online import ONLINE_CHANNELS, measurement_variances, observer_geometry, online_eta_v
 
-        n = len(self._rows)
+        n = self._n
         if n <= self._n_seen or n < 2:
             return
-        a = np.asarray(self._rows, dtype=float)
+        a = self._buf[:n]
         t = a[:, 0]
         raw = {c: a[:, i + 1] for i, c in enumerate(ONLINE_CHANNELS)}
         if self._geometry is None:

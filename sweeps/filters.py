@@ -25,7 +25,7 @@ def lowpass_coefficient(sample_time_s: float, cutoff_hz: float) -> float:
     return sample_time_s / (lowpass_time_constant_s(cutoff_hz) + sample_time_s)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def first_order_lowpass(y: np.ndarray, a: float) -> np.ndarray:
     """One causal pass of (6.23): ``y_f[k] = a y[k] + (1 - a) y_f[k-1]``.
 
@@ -44,7 +44,7 @@ def first_order_lowpass(y: np.ndarray, a: float) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _forward_backward(y: np.ndarray, a: float) -> np.ndarray:
     fwd = first_order_lowpass(y, a)
     return first_order_lowpass(fwd[::-1].copy(), a)[::-1].copy()

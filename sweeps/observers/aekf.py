@@ -159,7 +159,7 @@ def aekf_case_study(u, y, ts, q_x, q_theta, r, x0, theta0, p0_theta):
     return xs, th, nus, ss
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rts_smooth(ms, th, p00, p01, p11, m_pred, f00, f01, q_m, q_theta):
     """Rauch-Tung-Striebel fixed-interval smoother for the 2-state [m, theta] filters.
 
@@ -200,7 +200,7 @@ def rts_smooth(ms, th, p00, p01, p11, m_pred, f00, f01, q_m, q_theta):
     return m_s, t_s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta, smooth=False):
     """Intake-pipe AEKF (5.14)-(5.15): theta1 = compressor flow mdot_c [kg/s].
 
@@ -228,7 +228,7 @@ def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta,
     return ms, th, nus, ss
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, r, p0_theta, gamma,
                       smooth=False):
     """Boost-volume AEKF (5.16)-(5.17): theta2 = effective throttle area Cd*A_th [m^2].
@@ -274,7 +274,7 @@ def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, 
     return ms, th, flow, nus, ss
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, r, p0_theta, smooth=False):
     """Manifold AEKF (5.18)-(5.19): theta3 = volumetric efficiency eta_v [-].
 
@@ -352,6 +352,8 @@ def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_r
         Mass-mean temperature of the boost volume (two zones,
         :func:`sweeps.observers.mass_uie.boost_volume_temperature`); default ``t2_k``.
     """
+    # the filters release the GIL (nogil): the online observer runs them on a thread of its
+    # own beside a 100 Hz control loop, which must not wait for them
     f = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     maf, p1, t1, p2, t2, p3, t3, n = map(f, (mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k,
                                              p_im_pa, t_im_k, speed_rpm))
