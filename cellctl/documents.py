@@ -192,12 +192,14 @@ class SweepView:
     ``to_dict()`` is the ``cell/<id>/sweep/current`` reply: the start, the latest
     progress and the stop document, the whole trace so far (at most MAX_TRACE_ROWS rows:
     when full, every other row is dropped, so the trace stays evenly decimated) and the
-    eta_v curve of each ramp so far. A new start document resets it.
+    eta_v curve of each ramp so far. A new start document resets it, and so does any
+    document of another attempt (a stop alone, when an attempt failed before it started).
     """
 
     def __init__(self, max_rows: int = MAX_TRACE_ROWS) -> None:
         self.max_rows = max_rows
         self._lock = threading.Lock()
+        self._key: tuple[str, int] | None = None  # the attempt shown
         self._reset(None)
 
     def _reset(self, start: SweepStart | None) -> None:
@@ -213,7 +215,12 @@ class SweepView:
         with self._lock:
             if isinstance(doc, SweepStart):
                 self._reset(doc)
-            elif isinstance(doc, SweepProgress):
+                self._key = (doc.sweep_id, doc.attempt)
+                return
+            if (doc.sweep_id, doc.attempt) != self._key:
+                self._reset(None)
+                self._key = (doc.sweep_id, doc.attempt)
+            if isinstance(doc, SweepProgress):
                 self.progress = doc
                 self._add_trace(doc.trace)
             elif isinstance(doc, LiveEtaV) and doc.ramp in self.eta_v:

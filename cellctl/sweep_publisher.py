@@ -76,6 +76,7 @@ class SweepPublisher:
         self._unsubscribe = None
         self._queryable = None
         self._seq = 0
+        self._attempt: tuple[str, int] | None = None  # the attempt "seq" counts for
         self._progress: SweepProgress | None = None  # the batch waiting to be put
         self._trace: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
         self._eta: dict[str, LiveEtaV] = {}
@@ -128,9 +129,10 @@ class SweepPublisher:
         while self._queue:
             doc = self._queue.popleft()
             self.view.add(doc)
+            if (doc.sweep_id, doc.attempt) != self._attempt:  # a new attempt (a stop may come alone)
+                self._flush(force=True)  # what is left of the earlier attempt goes first
+                self._attempt, self._seq = (doc.sweep_id, doc.attempt), 0
             if isinstance(doc, SweepStart):
-                self._flush(force=True)  # what is left of an earlier attempt goes first
-                self._seq = 0
                 self._put("start", doc.to_dict())
             elif isinstance(doc, SweepProgress):
                 for c in TRACE_COLUMNS:

@@ -249,6 +249,14 @@ def test_sweep_keys_are_signed_batched_and_answer_a_late_joiner(cell_network):
         _attempt(bus, n_progress=2, attempt=2)  # a new attempt counts from 0 again
         wait_for(lambda: got[-1]["kind"] == "stop" and got[-1]["attempt"] == 2)
         assert [g["seq"] for g in got[n:]] == list(range(len(got) - n))
+
+        # an attempt that failed before it started: its stop comes alone, seq 0, and the
+        # late joiner sees that attempt, not the start of the one before
+        bus.emit(SweepStop("failed", "feed-forward: no maps", sweep_id="s8", attempt=1))
+        wait_for(lambda: got[-1]["sweep_id"] == "s8")
+        assert got[-1]["seq"] == 0 and got[-1]["kind"] == "stop"
+        cur = client.sweep_current()
+        assert cur["start"] is None and cur["stop"]["sweep_id"] == "s8" and cur["trace"]["t_s"] == []
     finally:
         sub.undeclare()
         raw_sub.undeclare()
