@@ -7,6 +7,7 @@ does, checking every signature.
 
 from __future__ import annotations
 
+import io
 import json
 import socket
 import threading
@@ -340,3 +341,26 @@ status_period_s = 0.5
     assert got[-1]["status"] == "recorded" and client.dropped == 0
     assert mid[0] is not None and mid[0]["start"]["sweep_id"] == got[0]["sweep_id"]
     assert len(mid[0]["trace"]["t_s"]) > 0
+
+
+def test_the_cli_progress_shows_the_sweep_from_its_documents():
+    """cellctl run's progress line: sweep, phase, how far, live eta_v points, from the bus."""
+    from rich.console import Console
+
+    from cellctl.progress import CampaignProgress
+
+    class Daemon:  # what CampaignProgress reads of the daemon in-process
+        documents = DocumentBus()
+        executor = None
+        on_update = staticmethod(lambda kind, message, data: None)
+
+    d = Daemon()
+    with CampaignProgress(d, Console(file=io.StringIO()), period_s=60.0) as progress:
+        d.documents.emit(SweepStart("s3", 2, 2000.0, 0.0, 0.0, 4.0, 45e3, 110e3, 20.0, "t"))
+        d.documents.emit(SweepProgress("s3", 2, "sweep", 0.42, 5.0, {c: [] for c in TRACE_COLUMNS}))
+        d.documents.emit(LiveEtaV("s3", 2, "up", [50e3, 51e3], [0.8, 0.81], 2))
+        assert progress.sweep_line() == "s3 (sweep 42 %, live eta_v 2 pts)"
+        d.documents.emit(SweepStop("recorded", sweep_id="s3", attempt=2))
+        assert progress.sweep_line() == ""
+    d.documents.emit(SweepStart("s4", 1, 2000.0, 0.0, 0.0, 4.0, 45e3, 110e3, 20.0, "t"))
+    assert progress.sweep_line() == ""  # unsubscribed on exit
