@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 from collections.abc import Callable
 
 from cellctl.documents import TRACE_COLUMNS, Document, DocumentBus, SweepProgress, SweepStart, SweepStop
@@ -60,6 +61,8 @@ class AttemptDocuments:
         self.observer = None  # LiveObserver of this attempt, if it can run
         self._t_sweep0: float | None = None
         self._live: dict[str, dict[str, list]] = {r: {"p_im_pa": [], "eta_v": []} for r in ("up", "down")}
+        self._stopped = False  # after the stop document nothing more of this attempt goes out
+        self._live_lock = threading.Lock()
 
     @staticmethod
     def _empty_trace() -> dict[str, list]:
@@ -89,10 +92,14 @@ class AttemptDocuments:
             log.exception("%s: live observer not started", self.sweep_id)
 
     def _emit_live(self, doc) -> None:
-        """The observer's documents (its thread): kept for the recording, then emitted."""
-        self._live[doc.ramp]["p_im_pa"].extend(doc.p_im_pa)
-        self._live[doc.ramp]["eta_v"].extend(doc.eta_v)
-        self.bus.emit(doc)
+        """The observer's documents (its thread): kept for the recording, then emitted; one
+        that comes after the stop (an observer that did not finish in time) is dropped."""
+        with self._live_lock:
+            if self._stopped:
+                return
+            self._live[doc.ramp]["p_im_pa"].extend(doc.p_im_pa)
+            self._live[doc.ramp]["eta_v"].extend(doc.eta_v)
+            self.bus.emit(doc)
 
     def live_curve(self) -> dict | None:
         """The live eta_v of both ramps so far (``{"up": {p_im_pa, eta_v}, "down": ...}``,
@@ -148,5 +155,7 @@ class AttemptDocuments:
         doc = SweepStop(status=outcome.status, reason=outcome.reason or None, sweep_id=self.sweep_id,
                         attempt=self.attempt, recording_path=None if path is None else str(path),
                         stop_campaign=bool(outcome.stop_campaign), tracking=dict(outcome.tracking))
-        self.bus.emit(doc)
+        with self._live_lock:
+            self._stopped = True
+            self.bus.emit(doc)
         return doc

@@ -200,3 +200,16 @@ def test_cellctl_analyze_prints_how_far_the_live_curve_was_from_the_result(short
     assert code in (0, None)
     for ramp, (rms, worst) in figures.items():
         assert f"live eta_v {ramp} vs observer {ramp}" in text and f"{rms:.2f} / {worst:.2f}" in text
+
+
+def test_no_live_point_follows_the_stop_document():
+    """An observer that did not finish in time cannot send after the attempt's stop."""
+    from cellctl.attempt_documents import AttemptDocuments
+    from cellctl.sweep_runner import SweepOutcome
+
+    docs = []
+    att = AttemptDocuments(docs.append, "s1", 1, 0.01)
+    att._emit_live(LiveEtaV("s1", 1, "up", [50e3], [0.8], 1))
+    att.stop(SweepOutcome(status="aborted", reason="operator"))
+    att._emit_live(LiveEtaV("s1", 1, "down", [60e3], [0.8], 2))  # late, from the observer's thread
+    assert [d.kind for d in docs] == ["eta_v", "stop"]
