@@ -29,6 +29,7 @@ from cellctl import __version__
 from cellctl.bridge import Outbox
 from cellctl.worker import Worker
 from cellctl.campaign import Campaign, parse_pace
+from cellctl.documents import DocumentBus
 from cellctl.cell import make_probe, make_run_attempt, open_adapter
 from cellctl.errors import UserError
 from cellctl.executor import Executor
@@ -193,6 +194,9 @@ class Daemon:
         self._figures = None  # BackgroundFigures: each sweep's report figures as it is stored
         self._search_lock = threading.Lock()  # the bridge and the executor both advance the search
         self._search_polled = 0.0
+        # the sweep documents (cellctl.documents): the executor, the zenoh publisher and any
+        # in-process display (cellctl.progress) subscribe
+        self.documents = DocumentBus()
 
     # -- preparation -----------------------------------------------------------------
     def prepare(self) -> list[str]:
@@ -436,7 +440,7 @@ class Daemon:
             self.prepare()
         sd = self.state_dir
         c = self.campaign
-        session = worker = worker_session = outbox = adapter = None
+        session = worker = worker_session = outbox = adapter = sweep_publisher = None
         os.close(os.open(sd / "daemon.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600))
         os.chmod(sd / "daemon.log", 0o600)
         handler = logging.FileHandler(sd / "daemon.log")
@@ -459,6 +463,9 @@ class Daemon:
             self.status = StatusServer(session, c.cell_id, self.snapshot, self.command, self.credential,
                                        log_event=self.publish, identity=self.identity,
                                        refusals=refusals, period_s=c.operator.status_period_s).start()
+            from cellctl.sweep_publisher import SweepPublisher
+
+            sweep_publisher = SweepPublisher(session, c.cell_id, self.identity, self.documents).start()
             outbox = Outbox(session, self.journal, c.cell_id, sd / "results",
                             request_for=self._request_for, on_result=self._on_result,
                             on_stored=self._on_stored, reoffer_s=c.bridge.reoffer_s,
@@ -498,7 +505,7 @@ class Daemon:
                 on_recorded=lambda sid: outbox.kick(), publish=self.publish, on_pause=on_pause,
                 on_resume=on_resume, paused_poll_s=c.suspenders.poll_s,
                 recording_path_for=lambda sid, n: str(sd / "recordings" / f"{sid}.a{n}.mf4"),
-                hold=self._hold, next_sweep=self._next_sweep)
+                hold=self._hold, next_sweep=self._next_sweep, bus=self.documents)
             self._wall0 = time.monotonic()
             self._cell_done_at_start = sum(r.est_duration_s or 0.0 for r in self.journal.sweeps()
                                            if r.status in DONE_STATUSES)
@@ -514,6 +521,8 @@ class Daemon:
                     adapter.close()  # drives the cell to the safe state first
                 except Exception as exc:
                     log.warning("adapter close failed: %s", exc)
+            if sweep_publisher is not None:
+                sweep_publisher.stop()
             if self.status is not None:
                 self.status.stop()
             if refusals is not None:
