@@ -412,6 +412,9 @@ class Daemon:
             self.status = StatusServer(session, c.cell_id, self.snapshot, self.command, self.credential,
                                        log_event=self.publish, identity=self.identity,
                                        refusals=refusals, period_s=c.operator.status_period_s).start()
+            from cellctl.status_data import StatusData
+
+            StatusData(self.status, sd).start()  # map, results, figures: undeclared with the server
             outbox = Outbox(session, self.journal, c.cell_id, sd / "results",
                             request_for=self._request_for, on_result=self._on_result,
                             on_stored=self._on_stored, reoffer_s=c.bridge.reoffer_s,

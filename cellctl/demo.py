@@ -107,21 +107,73 @@ def result_tables(state_dir: Path):
     return err, cur
 
 
-def run_demo(state_dir: Path | None = None, pace: str = "max", console=None) -> str:
+CONSOLE_PACE = "x20"  # `cellctl demo --console`: slow enough to watch the sweeps grow
+
+
+def run_demo(state_dir: Path | None = None, pace: str = "max", console=None, *, campaign_path=None,
+             web_bind: str | None = None, web_keep_s: float = 600.0) -> str:
+    """Run the demo campaign; with ``web_bind`` the live console is served beside it.
+
+    Parameters
+    ----------
+    state_dir : Path, optional
+        Default ``./cellctl-demo/<UTC time>``.
+    pace : str
+        max | realtime | xN.
+    console : rich.console.Console, optional
+    campaign_path : Path, optional
+        Another campaign file in the demo's place (tests use a shorter one).
+    web_bind : str, optional
+        ``HOST:PORT`` of the web console (:class:`cellctl.console.ConsoleServer`); None: none.
+    web_keep_s : float
+        Seconds the web console keeps serving after the campaign (Ctrl-C ends it sooner).
+    """
     from rich.console import Console
 
     from cellctl.campaign import demo_campaign_path, load_campaign
     from cellctl.commands.daemon import _run_daemon
 
     console = console or Console()
-    camp = load_campaign(demo_campaign_path())
+    camp = load_campaign(campaign_path or demo_campaign_path())
     sd = Path(state_dir) if state_dir else \
         Path.cwd() / "cellctl-demo" / datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
     listen = [f"tcp/127.0.0.1:{free_loopback_port()}"]
+    web = None
+    if web_bind is not None:
+        from cellctl.console import ConsoleServer
+
+        web = ConsoleServer(camp.cell_id, listen[0], web_bind, state_dir=sd).start()
+        console.print(f"console: [bold]{web.url}[/bold] (live page of this demo; pace {pace})", soft_wrap=True)
     t0 = time.monotonic()
-    outcome, daemon = _run_daemon(camp, pace=pace, state_dir=sd, listen=listen, worker=True,
-                                  report=True, console=console, over_zenoh=True, title="cellctl demo")
+    try:
+        outcome, daemon = _run_daemon(camp, pace=pace, state_dir=sd, listen=listen, worker=True,
+                                      report=True, console=console, over_zenoh=True, title="cellctl demo")
+    except BaseException:
+        if web is not None:
+            web.stop()
+        raise
     wall = time.monotonic() - t0
+    _show_tables(daemon, outcome, wall, console)
+    if web is not None:
+        _keep_serving(web, web_keep_s, console)
+    return outcome
+
+
+def _keep_serving(web, keep_s: float, console) -> None:
+    """The console stays up after the campaign so its final page can be read."""
+    if keep_s > 0:
+        console.print(f"console: still serving {web.url} for {keep_s:g} s after the campaign "
+                      "(Ctrl-C to stop now)", soft_wrap=True)
+        try:
+            end = time.monotonic() + keep_s
+            while time.monotonic() < end:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+    web.stop()
+
+
+def _show_tables(daemon, outcome: str, wall: float, console) -> None:
     err, cur = result_tables(daemon.state_dir)
     console.print(err)
     console.print(cur)
@@ -129,4 +181,3 @@ def run_demo(state_dir: Path | None = None, pace: str = "max", console=None) -> 
     if daemon.report_path is not None:
         # The last line is the report: what the user opens next.
         console.print(f"report: {daemon.report_path}", soft_wrap=True)
-    return outcome

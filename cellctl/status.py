@@ -138,6 +138,11 @@ class StatusServer:
             self.refusals.start()
         return self
 
+    def serve(self, key_expr: str, handler: Callable) -> None:
+        """Declare one more queryable that lives and dies with this server
+        (:mod:`cellctl.status_data`: map, results, figures); reply with ``_reply_signed``."""
+        self._decls.append(self.session.declare_queryable(key_expr, handler))
+
     def stop(self) -> None:
         self._stop.set()
         if self._own_refusals:
@@ -314,6 +319,13 @@ class CellClient:
         raise NotTheCell(f"the peer that answered is not cell {self.cell_id}: {reasons[0]}")
 
     def _get(self, selector: str, payload: str | bytes | None = None, sign: bool = False) -> tuple[bool, dict]:
+        ok, body = self.get_bytes(selector, payload, sign)
+        return (True, json.loads(body.decode())) if ok else (False, body)
+
+    def get_bytes(self, selector: str, payload: str | bytes | None = None,
+                  sign: bool = False) -> tuple[bool, bytes | dict]:
+        """(True, the payload the cell signed) of a query, or (False, the error as a dict);
+        for replies that are not JSON (a report figure's PNG)."""
         if self.verifier is None:
             try:
                 self.identify()
@@ -330,7 +342,7 @@ class CellClient:
                     self.dropped += 1
                     impostor = why
                     continue
-                return True, json.loads(reply.ok.payload.to_bytes().decode())
+                return True, reply.ok.payload.to_bytes()
             err = reply.err.payload.to_bytes()[:4096].decode(errors="replace")
             try:
                 return False, json.loads(err)

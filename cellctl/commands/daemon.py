@@ -478,8 +478,16 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
 
 @app.command("demo")
 def demo_cmd(state_dir: Path = typer.Option(None, "--state-dir", help="default: ./cellctl-demo/<time>"),
-             pace: str = typer.Option("max", "--pace", help="max | realtime | xN")) -> None:
+             pace: str = typer.Option(None, "--pace", help="max | realtime | xN (default max; with "
+                                      "--console x20, about two minutes to watch)"),
+             web: bool = typer.Option(False, "--console", help="serve the live web console beside the demo "
+                                      "and print its URL (`cellctl console`)"),
+             console_bind: str = typer.Option("127.0.0.1:0", "--console-bind", help="HOST:PORT of the console "
+                                              "(loopback; port 0: a free one)"),
+             console_keep: float = typer.Option(600.0, "--console-keep", help="seconds the console stays up "
+                                                "after the campaign (0: exit at once; Ctrl-C ends it sooner)")) -> None:
     """A self-contained dry-run campaign on the simulated engine: run it, see the eta_v curves."""
-    from cellctl.demo import run_demo
+    from cellctl.demo import CONSOLE_PACE, run_demo
 
-    run_demo(state_dir=state_dir, pace=pace, console=_console())
+    run_demo(state_dir=state_dir, pace=pace or (CONSOLE_PACE if web else "max"), console=_console(),
+             web_bind=console_bind if web else None, web_keep_s=console_keep)

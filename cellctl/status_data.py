@@ -1,0 +1,232 @@
+"""The cell's data for operator clients: the map so far, recent results, report figures.
+
+Queryables beside :mod:`cellctl.status` (same prefix, same signatures: every reply is
+signed with the cell's Ed25519 key over the query's nonce)::
+
+    cell/<id>/map                        the map so far (below)
+    cell/<id>/results                    the most recent finished sweeps (<= 50), newest first
+    cell/<id>/results/<sweep_id>/figure  PNG bytes of the sweep's report figure; the selector
+                                         parameter ``kind`` picks hysteresis (default),
+                                         tracking, actuators or residuals; an error reply
+                                         (JSON ``{"ok": false, "error"}``) when not drawn yet
+
+The map::
+
+    {"method": "observer", "speeds_rpm": [...planned...], "p_im_kpa": [...breakpoints...],
+     "cam_points": [[ivo_deg, evc_deg], ...],
+     "cells": [{"speed_rpm", "ivo_deg", "evc_deg", "p_im_kpa", "eta_v", "sweep_id",
+                "source", "flag"}]}
+
+Axes are the campaign's planned speeds and cam points (so a client sees what is still to
+come) and p_im breakpoints every ``MAP_STEP_KPA`` over the planned sweep range. A cell is
+the analysed (not superseded) observer dual-ramp curve of its speed, sampled at the
+breakpoint (:func:`cellctl.export.grid.resample_map` along p_im only, never across
+speeds); ``source`` names the sweep and the estimate ("s0003 observer DRA"), ``flag`` is
+``measured`` or ``interpolated`` (between two points of the sweep's own p_im grid).
+
+Everything is read from the state directory through the journal, read-only, in the
+query's thread; the map is cached until the set of analysed sweeps changes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+from pathlib import Path
+
+log = logging.getLogger("cellctl.status_data")
+
+MAP_STEP_KPA = 10.0
+MAX_RESULTS = 50
+FIGURE_KINDS = ("hysteresis", "tracking", "actuators", "residuals")
+MAP_METHOD = "observer"
+
+
+def _finite(x) -> float | None:
+    return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else None
+
+
+def _breakpoints_kpa(rows) -> list[float]:
+    """p_im breakpoints [kPa] every MAP_STEP_KPA over the planned sweeps' range."""
+    lo = [r.p_min_pa for r in rows if r.p_min_pa]
+    hi = [r.p_max_pa for r in rows if r.p_max_pa]
+    if not lo or not hi:
+        return []
+    start = math.ceil(min(lo) / 1e3 / MAP_STEP_KPA) * MAP_STEP_KPA
+    stop = math.floor(max(hi) / 1e3 / MAP_STEP_KPA) * MAP_STEP_KPA
+    n = int(round((stop - start) / MAP_STEP_KPA)) + 1
+    return [start + i * MAP_STEP_KPA for i in range(max(n, 0))]
+
+
+def map_document(state_dir: Path) -> dict:
+    """The map so far of the campaign in ``state_dir`` (module docstring)."""
+    import numpy as np
+
+    from cellctl.export.grid import EMPTY, resample_map
+    from cellctl.report.state import load_state
+
+    state = load_state(state_dir)
+    rows = [e.row for e in state.entries]
+    speeds = sorted({float(r.speed_rpm) for r in rows})
+    cams = sorted({(float(r.ivo_deg), float(r.evc_deg)) for r in rows})
+    p_kpa = _breakpoints_kpa(rows)
+    doc = {"method": MAP_METHOD, "speeds_rpm": speeds, "p_im_kpa": p_kpa,
+           "cam_points": [list(c) for c in cams], "cells": []}
+    in_map = [e for e in state.entries if e.in_map and MAP_METHOD in (e.result.curves or {})]
+    if not in_map or not p_kpa:
+        return doc
+    eta_map = state.eta_map(MAP_METHOD)
+    grid = resample_map(eta_map, speeds_rpm=None, p_im_pa=np.asarray(p_kpa) * 1e3, decimals=4)
+    for c, (ivo, evc) in enumerate(grid.cam_points):
+        for s, speed in enumerate(grid.speeds_rpm):
+            for p, p_pa in enumerate(grid.p_im_pa):
+                flag = grid.flag[c, s, p]
+                if flag == EMPTY:
+                    continue
+                sid = str(grid.sweep_id[c, s, p])
+                source = f"{sid} {MAP_METHOD} DRA" + (", interpolated" if flag != "measured" else "")
+                doc["cells"].append({"speed_rpm": float(speed), "ivo_deg": ivo, "evc_deg": evc,
+                                     "p_im_kpa": round(float(p_pa) / 1e3, 3),
+                                     "eta_v": _finite(grid.eta_v[c, s, p]), "sweep_id": sid,
+                                     "source": source, "flag": str(flag)})
+    return doc
+
+
+def results_document(state_dir: Path, limit: int = MAX_RESULTS) -> dict:
+    """The most recent finished sweeps (analysed, failed, skipped), newest first."""
+    from cellctl.journal import Journal
+    j = Journal.open(state_dir, readonly=True)
+    try:
+        rows = {r.sweep_id: r for r in j.sweeps()}
+        summaries = {r.sweep_id: (r.summary, r.received_utc) for r in j.results()}
+    finally:
+        j.close()
+    done = [r for r in rows.values() if r.status in ("analysed", "failed", "skipped")]
+    done.sort(key=lambda r: (summaries.get(r.sweep_id, (None, ""))[1] or r.finished_utc or "", r.seq),
+              reverse=True)
+    out = []
+    for r in done[:limit]:
+        summary, received = summaries.get(r.sweep_id, ({}, None))
+        verdict, reason = _verdict(r)
+        out.append({"sweep_id": r.sweep_id, "status": r.status, "verdict": verdict, "reason": reason,
+                    "speed_rpm": r.speed_rpm, "ivo_deg": r.ivo_deg, "evc_deg": r.evc_deg,
+                    "t_ramp_s": r.t_ramp_s, "quality_ok": r.quality_ok, "quality_reason": r.quality_reason,
+                    "rmse_pct": _finite(summary.get("observer_dra_rmse_pct")),
+                    "mae_pct": _finite(summary.get("observer_dra_mae_pct")),
+                    "hysteresis_rms_pct": _finite(summary.get("hysteresis_rms_pct")),
+                    "superseded_by": r.superseded_by, "finished_utc": r.finished_utc,
+                    "analysed_utc": received, "figure": r.status == "analysed"})
+    return {"results": out, "total": len(done)}
+
+
+def _verdict(row) -> tuple[str, str]:
+    """The report's verdict words (:mod:`cellctl.report.state`) from the journal row alone."""
+    if row.status != "analysed":
+        return row.status, row.reason or ""
+    if row.superseded_by:
+        return "superseded", f"re-run as {row.superseded_by}: {row.quality_reason or ''}".rstrip(": ")
+    if row.quality_ok is None:
+        return "unrated", "no quality verdict"
+    return ("good", row.quality_reason or "passed the quality gate") if row.quality_ok else \
+        ("bad", row.quality_reason or "missed the quality gate")
+
+
+def figure_path(state_dir: Path, sweep_id: str, kind: str) -> Path:
+    """Where the report's figure cache keeps the sweep's figure of ``kind``."""
+    from cellctl.report.figure_cache import file_stem
+
+    return Path(state_dir) / "report" / "figures" / f"{file_stem(sweep_id)}_{kind}.png"
+
+
+class StatusData:
+    """Serves the map, results and figure queryables of one daemon on its StatusServer.
+
+    Parameters
+    ----------
+    server : cellctl.status.StatusServer
+        Signs the replies (its cell identity) and owns the queryables' lifetime.
+    state_dir : Path
+        The campaign's state directory (journal, results, report/figures).
+    """
+
+    def __init__(self, server, state_dir: Path):
+        self.server = server
+        self.state_dir = Path(state_dir)
+        self._map_lock = threading.Lock()
+        self._map_cache: tuple[tuple, bytes] | None = None
+
+    def start(self) -> "StatusData":
+        s = self.server
+        s.serve(s.key("map"), self._on_map)
+        s.serve(s.key("results"), self._on_results)
+        s.serve(s.key("results", "*", "figure"), self._on_figure)
+        return self
+
+    def _map_key(self) -> tuple:
+        """What the map depends on: the analysed sweeps and what replaced what."""
+        from cellctl.journal import Journal
+
+        j = Journal.open(self.state_dir, readonly=True)
+        try:
+            return tuple((r.sweep_id, r.status, r.superseded_by, r.result_path) for r in j.sweeps())
+        finally:
+            j.close()
+
+    def map_bytes(self) -> bytes:
+        with self._map_lock:
+            key = self._map_key()
+            if self._map_cache is None or self._map_cache[0] != key:
+                body = json.dumps(map_document(self.state_dir), allow_nan=False).encode()
+                self._map_cache = (key, body)
+            return self._map_cache[1]
+
+    def _reply_error(self, query, message: str) -> None:
+        query.reply_err(json.dumps({"ok": False, "error": message}))
+
+    def _on_map(self, query) -> None:
+        try:
+            body = self.map_bytes()
+        except Exception as exc:  # a query must get an answer, never a silent timeout
+            log.warning("map query failed: %s", exc)
+            self._reply_error(query, f"map not available: {type(exc).__name__}: {exc}")
+            return
+        self.server._reply_signed(query, self.server.key("map"), body)
+
+    def _on_results(self, query) -> None:
+        try:
+            body = json.dumps(results_document(self.state_dir), allow_nan=False).encode()
+        except Exception as exc:
+            log.warning("results query failed: %s", exc)
+            self._reply_error(query, f"results not available: {type(exc).__name__}: {exc}")
+            return
+        self.server._reply_signed(query, self.server.key("results"), body)
+
+    def _on_figure(self, query) -> None:
+        from cellctl.journal import Journal
+
+        key = str(query.key_expr)
+        parts = key.split("/")
+        # cell/<id>/results/<sweep_id>/figure; the sweep id must be one of the journal's
+        sweep_id = parts[3] if len(parts) == 5 else ""
+        kind = query.parameters.get("kind") if query.parameters is not None else None
+        kind = kind or FIGURE_KINDS[0]
+        if kind not in FIGURE_KINDS:
+            self._reply_error(query, f"kind: {kind!r} is not one of {', '.join(FIGURE_KINDS)}")
+            return
+        j = Journal.open(self.state_dir, readonly=True)
+        try:
+            known = {r.sweep_id: r.status for r in j.sweeps()}
+        finally:
+            j.close()
+        if sweep_id not in known:
+            self._reply_error(query, f"no sweep {sweep_id!r} in this campaign")
+            return
+        path = figure_path(self.state_dir, sweep_id, kind)
+        if not path.is_file():
+            why = "not analysed" if known[sweep_id] != "analysed" else \
+                "not drawn yet (the daemon draws each sweep's figures after its analysis when it runs with --report)"
+            self._reply_error(query, f"{sweep_id}: {kind} figure {why}")
+            return
+        self.server._reply_signed(query, key, path.read_bytes())
