@@ -9,7 +9,9 @@ Five figures, each measured here and now, never assumed:
 * campaign wall time: a ``cellctl demo``-sized campaign, end to end;
 * control-loop timing: period jitter p50/p99 of a 100 Hz loop against the SimAdapter
   paced at real time, over 60 s;
-* zenoh status latency: p50/p99 of a status query between two processes on loopback.
+* zenoh status latency: p50/p99 of a status query between two processes on loopback;
+* console latency: p50/p99 from a zenoh put to its arrival in the ``cellctl console``
+  page, measured in a headless Chromium (skipped, with the reason, without one).
 
 Each benchmark is a function returning a flat dict of figures; :func:`run_all` runs
 them in turn and records a failure as ``{"error": "..."}`` instead of stopping.
@@ -66,11 +68,12 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def serve_status(endpoint: str, cell_id: str = BENCH_CELL) -> None:
+def serve_status(endpoint: str, cell_id: str = BENCH_CELL, period_s: float = 3600.0) -> None:
     """Serve the daemon's status queryable (:class:`cellctl.status.StatusServer`) on
     ``endpoint`` until stdin closes (the subprocess side). Prints ``ready`` when served.
 
-    The snapshot has the shape and size of a running daemon's status record.
+    The snapshot has the shape and size of a running daemon's status record; it is also
+    put (signed) every ``period_s``, as the daemon does.
     """
     from adapters.zenoh_session import open_session
     from cellctl.status import StatusServer
@@ -88,7 +91,7 @@ def serve_status(endpoint: str, cell_id: str = BENCH_CELL) -> None:
     server = None
     try:
         server = StatusServer(session, cell_id, snapshot, lambda cmd, reason: (False, "benchmark cell"),
-                              credential="benchmark-only", period_s=3600.0).start()
+                              credential="benchmark-only", period_s=period_s).start()
         print("ready", flush=True)
         sys.stdin.read()  # the parent closes stdin (or dies): then we exit
     finally:
@@ -139,6 +142,55 @@ def bench_zenoh_status(n_queries: int = 500, timeout_s: float = 20.0) -> dict:
         except Exception:
             proc.kill()
             proc.wait(timeout=5)
+
+
+# --------------------------------------------------------------------------- console: event to page
+def bench_console_latency(duration_s: float = 6.0, period_s: float = 0.02, warmup_s: float = 1.0) -> dict:
+    """zenoh-event-to-page latency of ``cellctl console`` (p50/p99 in ms), measured in the browser.
+
+    A StatusServer in a subprocess puts its signed status every ``period_s``; the console
+    (here) verifies each, pushes it over server-sent events to a headless Chromium, and
+    the page records ``Date.now()`` at arrival minus the message's signing time (its
+    attachment's ``ts``, taken just before the put; same machine, same clock, 1 ms
+    resolution). Skipped, with the reason, where no browser can be driven.
+    """
+    from cellctl.console import ConsoleServer
+    from cellctl.console.browser import chromium_page, unavailable
+
+    why = unavailable()
+    if why is not None:
+        return {"skipped": why}
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from cellctl.benchmarks import serve_status; "
+         "serve_status(sys.argv[1], period_s=float(sys.argv[2]))", endpoint, str(period_s)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    web = None
+    try:
+        if _readline(proc, time.monotonic() + 30).strip() != "ready":
+            raise RuntimeError(f"status server did not start: {proc.stderr.read()[-300:]!r}")
+        web = ConsoleServer(BENCH_CELL, endpoint, "127.0.0.1:0", pin=False).start()
+        if not web.link.wait_connected(20):
+            raise RuntimeError(f"console did not reach the cell: {web.link.state['link']}")
+        with chromium_page() as page:
+            page.goto(web.url)
+            page.wait_for_function("window.cellctlLatency.length > 0", timeout=20_000)
+            page.wait_for_timeout(warmup_s * 1e3)
+            n0 = page.evaluate("window.cellctlLatency.length")
+            page.wait_for_timeout(duration_s * 1e3)
+            lat_ms = np.asarray(page.evaluate(f"window.cellctlLatency.slice({n0})"), float)
+    finally:
+        if web is not None:
+            web.stop()
+        try:
+            proc.stdin.close()
+            proc.wait(timeout=5)
+        except Exception:
+            proc.kill()
+            proc.wait(timeout=5)
+    if lat_ms.size < 10:
+        raise RuntimeError(f"only {lat_ms.size} messages reached the page in {duration_s:g} s")
+    return {"rate_hz": 1.0 / period_s, **{f"latency_ms_{k}": v for k, v in _percentiles(lat_ms, 1.0).items()}}
 
 
 def _readline(proc: subprocess.Popen, deadline: float) -> str:
@@ -278,6 +330,7 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "demo_campaign": bench_demo_campaign,
     "control_loop": bench_control_loop,
     "zenoh_status": bench_zenoh_status,
+    "console_latency": bench_console_latency,
 }
 
 

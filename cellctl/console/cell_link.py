@@ -77,10 +77,14 @@ class CellLink:
         The daemon's state directory on this machine: its ``cell_key.pub`` is the pin.
     timeout_s : float
         Query timeout.
+    pin : bool
+        Record a key learnt on first use in the known-cells file (as ``cellctl status``).
     """
 
-    def __init__(self, session, cell_id: str, state_dir: Path | None = None, timeout_s: float = 5.0):
+    def __init__(self, session, cell_id: str, state_dir: Path | None = None, timeout_s: float = 5.0,
+                 pin: bool = True):
         self.session = session
+        self.pin = pin
         self.cell_id = cell_id
         self.state_dir = state_dir
         self.timeout_s = timeout_s
@@ -152,7 +156,7 @@ class CellLink:
     def _identify(self) -> bool:
         """Find the cell and prove it is the cell; then subscribe. False: try again later."""
         client = CellClient(self.session, self.cell_id, timeout_s=self.timeout_s,
-                            cell_key=pinned_key(self.cell_id, self.state_dir))
+                            cell_key=pinned_key(self.cell_id, self.state_dir), pin=self.pin)
         try:
             pub = client.identify()
         except NotTheCell as exc:

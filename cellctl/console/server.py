@@ -75,11 +75,14 @@ class ConsoleServer:
         Serve HTTPS with this certificate and key.
     timeout_s : float
         zenoh query timeout.
+    pin : bool
+        Pin a key learnt on first use in the known-cells file (as ``cellctl status``).
     """
 
     def __init__(self, cell_id: str, connect: str, bind: str = DEFAULT_BIND, *, state_dir: Path | None = None,
                  allow_remote: bool = False, allowed_hosts: list[str] | None = None, tls=None,
-                 tls_cert: Path | None = None, tls_key: Path | None = None, timeout_s: float = 5.0):
+                 tls_cert: Path | None = None, tls_key: Path | None = None, timeout_s: float = 5.0,
+                 pin: bool = True):
         self.host, port = parse_bind(bind)
         check_bind(self.host, allow_remote)
         if (tls_cert is None) != (tls_key is None):
@@ -90,6 +93,7 @@ class ConsoleServer:
         self.tls = tls
         self.tls_cert, self.tls_key = tls_cert, tls_key
         self.timeout_s = timeout_s
+        self.pin = pin
         self.allowed_names = machine_names() | {h.lower() for h in (allowed_hosts or [])}
         self.token = secrets.token_urlsafe(24)
         self._sock = self._bind(self.host, port)
@@ -130,7 +134,7 @@ class ConsoleServer:
         except Exception as exc:
             self._sock.close()
             raise UserError(f"--connect: cannot use endpoint {self.connect}: {exc}") from None
-        self.link = CellLink(self.session, self.cell_id, self.state_dir, self.timeout_s).start()
+        self.link = CellLink(self.session, self.cell_id, self.state_dir, self.timeout_s, pin=self.pin).start()
         app = create_app(self.link, self.token, self.allowed_names)
         config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off",
                                 timeout_graceful_shutdown=1,

@@ -245,6 +245,9 @@ BENCH_FIGURES = {
                      ("late_periods", "periods longer than 20 ms (of 6000)", "{}")],
     "zenoh_status": [("latency_ms_p50", "zenoh status query, 2 processes, loopback: p50 [ms]", "{:.3f}"),
                      ("latency_ms_p99", "zenoh status query: p99 [ms]", "{:.3f}")],
+    "console_latency": [("latency_ms_p50", "console: zenoh put to browser page, 2 processes: p50 [ms]", "{:.1f}"),
+                        ("latency_ms_p99", "console: zenoh put to browser page: p99 [ms]", "{:.1f}"),
+                        ("latency_ms_n", "console: messages timed in the page", "{}")],
 }
 
 
@@ -281,6 +284,9 @@ def bench_rows(res: Mapping) -> list[tuple[str, str]]:
             continue
         if "error" in res[name]:
             rows.append((name, f"error: {res[name]['error']}"))
+            continue
+        if "skipped" in res[name]:
+            rows.append((name, f"skipped: {res[name]['skipped']}"))
             continue
         for key, label, fmt in figs:
             v = res[name].get(key)
