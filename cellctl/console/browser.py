@@ -45,7 +45,10 @@ def chromium_page(viewport: dict | None = None):
         with sync_playwright() as pw:
             ctx = pw.chromium.launch_persistent_context(
                 profile, executable_path=chromium_path(), args=CHROMIUM_ARGS, headless=True,
-                viewport=viewport or {"width": 1280, "height": 900})
+                viewport=viewport or {"width": 1280, "height": 900},
+                # the page's CSP forbids eval, which Playwright's wait_for_function needs;
+                # the CSP itself is checked on the response headers (tests/console)
+                bypass_csp=True)
             try:
                 yield ctx.pages[0] if ctx.pages else ctx.new_page()
             finally:
