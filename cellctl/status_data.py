@@ -5,6 +5,9 @@ signed with the cell's Ed25519 key over the query's nonce)::
 
     cell/<id>/map                        the map so far (below)
     cell/<id>/results                    the most recent finished sweeps (<= 50), newest first
+    cell/<id>/events/recent              the journal's latest events (<= 100), oldest first, in
+                                         the shape of the ``events`` puts (for a client that
+                                         joins mid-campaign)
     cell/<id>/results/<sweep_id>/figure  PNG bytes of the sweep's report figure; the selector
                                          parameter ``kind`` picks hysteresis (default),
                                          tracking, actuators or residuals; an error reply
@@ -40,6 +43,7 @@ log = logging.getLogger("cellctl.status_data")
 
 MAP_STEP_KPA = 10.0
 MAX_RESULTS = 50
+MAX_EVENTS = 100
 FIGURE_KINDS = ("hysteresis", "tracking", "actuators", "residuals")
 MAP_METHOD = "observer"
 
@@ -121,6 +125,28 @@ def results_document(state_dir: Path, limit: int = MAX_RESULTS) -> dict:
     return {"results": out, "total": len(done)}
 
 
+def events_document(state_dir: Path, limit: int = MAX_EVENTS) -> dict:
+    """The journal's latest events as ``{"events": [{"time", "kind", "message", "data"}]}``."""
+    from datetime import datetime
+
+    from cellctl.journal import Journal
+
+    j = Journal.open(state_dir, readonly=True)
+    try:
+        rows = j.events()[-limit:]
+    finally:
+        j.close()
+    out = []
+    for e in rows:
+        try:
+            t = datetime.fromisoformat(e.time_utc).timestamp()
+        except (TypeError, ValueError):
+            t = None
+        out.append({"time": t, "kind": e.kind, "message": e.message,
+                    "data": {**(e.data or {}), **({"sweep_id": e.sweep_id} if e.sweep_id else {})}})
+    return {"events": out}
+
+
 def _verdict(row) -> tuple[str, str]:
     """The report's verdict words (:mod:`cellctl.report.state`) from the journal row alone."""
     if row.status != "analysed":
@@ -162,6 +188,7 @@ class StatusData:
         s.serve(s.key("map"), self._on_map)
         s.serve(s.key("results"), self._on_results)
         s.serve(s.key("results", "*", "figure"), self._on_figure)
+        s.serve(s.key("events", "recent"), self._on_events)
         return self
 
     def _map_key(self) -> tuple:
@@ -202,6 +229,15 @@ class StatusData:
             self._reply_error(query, f"results not available: {type(exc).__name__}: {exc}")
             return
         self.server._reply_signed(query, self.server.key("results"), body)
+
+    def _on_events(self, query) -> None:
+        try:
+            body = json.dumps(events_document(self.state_dir), default=str, allow_nan=False).encode()
+        except Exception as exc:
+            log.warning("events query failed: %s", exc)
+            self._reply_error(query, f"events not available: {type(exc).__name__}: {exc}")
+            return
+        self.server._reply_signed(query, self.server.key("events", "recent"), body)
 
     def _on_figure(self, query) -> None:
         from cellctl.journal import Journal

@@ -166,9 +166,24 @@ class CellLink:
         for note in client.notes:
             log.warning("console: %s", note)
         self._subscribe()
+        self._load_recent_events()
         self._alive.set()
         self._set_link(True, f"cell {self.cell_id}, key {fingerprint(pub)} (verified)")
         return True
+
+    def _load_recent_events(self) -> None:
+        """The events from before this link subscribed (the journal's, via the cell)."""
+        doc = self.query_json("events", "recent")
+        if not doc or not isinstance(doc.get("events"), list):
+            return
+
+        def merge():
+            seen = {(e.get("kind"), e.get("message")) for e in self._events}
+            older = [e for e in doc["events"] if isinstance(e, dict) and (e.get("kind"), e.get("message")) not in seen]
+            live = list(self._events)
+            self._events.clear()
+            self._events.extend([*older, *live])
+        self._set("events", lambda: list(self._events), mutate=merge)
 
     def _subscribe(self) -> None:
         s, key = self.session, self.client.key

@@ -35,10 +35,13 @@ class Hub:
 
     def publish(self, kind: str, data, put_ts: float | None = None, mutate: Callable[[], None] | None = None):
         """Send one message to every page; ``mutate`` updates the snapshot's state under the
-        same lock, so a page connecting meanwhile sees the change exactly once."""
+        same lock, so a page connecting meanwhile sees the change exactly once. A callable
+        ``data`` is called after ``mutate``."""
         with self._lock:
             if mutate is not None:
                 mutate()
+            if callable(data):
+                data = data()
             self._seq += 1
             text = json.dumps({"type": kind, "data": data, "put_ts": put_ts, "seq": self._seq},
                               default=str, allow_nan=False)

@@ -115,6 +115,11 @@ def test_demo_campaign_live_on_the_page_pause_resume_complete(tmp_path):
             assert page.locator("#results tbody tr").count() >= 3
             kinds = page.locator("#events li .kind").all_inner_texts()
             assert "command" in kinds
+            # the demo prints its tables and keeps the page up after the campaign
+            log = tmp_path / "demo.log"
+            wait_for(lambda: "still serving" in log.read_text(), 120, "the console kept up after the campaign")
+            page.reload()
+            page.wait_for_function("document.getElementById('state').textContent === 'done'", timeout=10_000)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)  # ends the console's keep-alive period

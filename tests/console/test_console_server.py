@@ -234,3 +234,13 @@ def test_bind_beyond_loopback_needs_the_opt_in():
     assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
     assert p.stderr.startswith("cellctl: error: --bind:") and "--allow-remote" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_a_console_joining_late_gets_the_journals_recent_events(cell_client, console):
+    ok, doc = cell_client._get(cell_client.key("events", "recent"))
+    assert ok, doc
+    kinds = [e["kind"] for e in doc["events"]]
+    assert kinds.count("sweep_analysed") == 3 and all(isinstance(e["time"], float) for e in doc["events"])
+    # the console started after the campaign: its page still lists what happened
+    page_kinds = [e["kind"] for e in console.link.snapshot()["events"]]
+    assert page_kinds.count("sweep_analysed") == 3

@@ -53,6 +53,7 @@ function handle(msg) {
       ["link", "status", "events", "sweep", "map", "results"].forEach((k) => dirty.add(k));
       break;
     case "link": S.link = d; dirty.add("link"); break;
+    case "events": S.events = d || []; dirty.add("events"); break;  // history merged on the server
     case "status": S.status = d; dirty.add("status"); break;
     case "event":
       S.events.push(d); if (S.events.length > 200) S.events.shift();
