@@ -479,7 +479,7 @@ def worker_cmd(cell: str = typer.Option(..., "--cell", help="cell id"), connect:
 @app.command("demo")
 def demo_cmd(state_dir: Path = typer.Option(None, "--state-dir", help="default: ./cellctl-demo/<time>"),
              pace: str = typer.Option(None, "--pace", help="max | realtime | xN (default max; with "
-                                      "--console x20, about two minutes to watch)"),
+                                      "--console x20: the demo takes about 80 s to watch)"),
              web: bool = typer.Option(False, "--console", help="serve the live web console beside the demo "
                                       "and print its URL (`cellctl console`)"),
              console_bind: str = typer.Option("127.0.0.1:0", "--console-bind", help="HOST:PORT of the console "

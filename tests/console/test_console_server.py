@@ -244,3 +244,13 @@ def test_a_console_joining_late_gets_the_journals_recent_events(cell_client, con
     # the console started after the campaign: its page still lists what happened
     page_kinds = [e["kind"] for e in console.link.snapshot()["events"]]
     assert page_kinds.count("sweep_analysed") == 3
+
+
+def test_latency_bench_without_a_browser_says_why(monkeypatch):
+    from cellctl.benchmarks import bench_console_latency
+    from cellctl.validation.tables import bench_rows
+
+    monkeypatch.setenv("CELLCTL_CHROMIUM", "/nonexistent/chromium")
+    res = bench_console_latency()
+    assert res == {"skipped": "no Chromium at /nonexistent/chromium (apt-get install chromium, or set CELLCTL_CHROMIUM)"}
+    assert bench_rows({"console_latency": res}) == [("console_latency", f"skipped: {res['skipped']}")]
