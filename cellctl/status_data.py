@@ -28,7 +28,8 @@ speeds); ``source`` names the sweep and the estimate ("s0003 observer DRA"), ``f
 ``measured`` or ``interpolated`` (between two points of the sweep's own p_im grid).
 
 Everything is read from the state directory through the journal, read-only, in the
-query's thread; the map is cached until the set of analysed sweeps changes.
+query's thread; the map is cached until the set of analysed sweeps changes, and each
+sweep's result file is read once (the daemon's control loop shares this process).
 """
 
 from __future__ import annotations
@@ -64,24 +65,54 @@ def _breakpoints_kpa(rows) -> list[float]:
     return [start + i * MAP_STEP_KPA for i in range(max(n, 0))]
 
 
-def map_document(state_dir: Path) -> dict:
-    """The map so far of the campaign in ``state_dir`` (module docstring)."""
+def _map_curves(state_dir: Path, rows, cache: dict) -> list:
+    """The MapCurves of the sweeps that count in the map (analysed, not superseded), in the
+    journal's order; each result file is read once (``cache``: result path -> curve or None)."""
+    from cellctl.report.state import _load_result
+    from sweeps.maps import curve_from_result
+
+    curves = []
+    for r in rows:
+        if r.status != "analysed" or r.superseded_by:
+            continue
+        key = (r.sweep_id, r.result_path)
+        if key not in cache:
+            result, _ = _load_result(state_dir, r)
+            if result is not None and MAP_METHOD in (result.curves or {}):
+                result.sweep_id = result.sweep_id or r.sweep_id
+                cache[key] = curve_from_result(result, method=MAP_METHOD, supersedes=r.parent_id)
+            else:
+                cache[key] = None
+        if cache[key] is not None:
+            curves.append(cache[key])
+    return curves
+
+
+def map_document(state_dir: Path, cache: dict | None = None) -> dict:
+    """The map so far of the campaign in ``state_dir`` (module docstring).
+
+    ``cache`` keeps the per-sweep curves between calls, so a long campaign's results are
+    read once each, not at every analysed sweep (this runs in the daemon's process)."""
     import numpy as np
 
     from cellctl.export.grid import EMPTY, resample_map
-    from cellctl.report.state import load_state
+    from cellctl.journal import Journal
+    from sweeps.maps import assemble_map
 
-    state = load_state(state_dir)
-    rows = [e.row for e in state.entries]
+    j = Journal.open(state_dir, readonly=True)
+    try:
+        rows = j.sweeps()
+    finally:
+        j.close()
     speeds = sorted({float(r.speed_rpm) for r in rows})
     cams = sorted({(float(r.ivo_deg), float(r.evc_deg)) for r in rows})
     p_kpa = _breakpoints_kpa(rows)
     doc = {"method": MAP_METHOD, "speeds_rpm": speeds, "p_im_kpa": p_kpa,
            "cam_points": [list(c) for c in cams], "cells": []}
-    in_map = [e for e in state.entries if e.in_map and MAP_METHOD in (e.result.curves or {})]
-    if not in_map or not p_kpa:
+    curves = _map_curves(Path(state_dir), rows, {} if cache is None else cache)
+    if not curves or not p_kpa:
         return doc
-    eta_map = state.eta_map(MAP_METHOD)
+    eta_map = assemble_map(curves, method=MAP_METHOD)
     grid = resample_map(eta_map, speeds_rpm=None, p_im_pa=np.asarray(p_kpa) * 1e3, decimals=4)
     for c, (ivo, evc) in enumerate(grid.cam_points):
         for s, speed in enumerate(grid.speeds_rpm):
@@ -182,6 +213,7 @@ class StatusData:
         self.state_dir = Path(state_dir)
         self._map_lock = threading.Lock()
         self._map_cache: tuple[tuple, bytes] | None = None
+        self._curves: dict = {}  # (sweep_id, result path) -> MapCurve: each result read once
 
     def start(self) -> "StatusData":
         s = self.server
@@ -205,7 +237,7 @@ class StatusData:
         with self._map_lock:
             key = self._map_key()
             if self._map_cache is None or self._map_cache[0] != key:
-                body = json.dumps(map_document(self.state_dir), allow_nan=False).encode()
+                body = json.dumps(map_document(self.state_dir, self._curves), allow_nan=False).encode()
                 self._map_cache = (key, body)
             return self._map_cache[1]
 

@@ -254,3 +254,23 @@ def test_latency_bench_without_a_browser_says_why(monkeypatch):
     res = bench_console_latency()
     assert res == {"skipped": "no Chromium at /nonexistent/chromium (apt-get install chromium, or set CELLCTL_CHROMIUM)"}
     assert bench_rows({"console_latency": res}) == [("console_latency", f"skipped: {res['skipped']}")]
+
+
+def test_console_map_has_the_reports_numbers(finished_state):
+    """The daemon's map (read sweep by sweep, cached) is the report's map at the breakpoints."""
+    import numpy as np
+
+    from cellctl.export.grid import resample_map
+    from cellctl.report.state import load_state
+    from cellctl.status_data import map_document
+
+    cache: dict = {}
+    doc = map_document(finished_state, cache)
+    assert len(cache) == 3
+    grid = resample_map(load_state(finished_state).eta_map("observer"), p_im_pa=np.asarray(doc["p_im_kpa"]) * 1e3,
+                        decimals=4)
+    for c in doc["cells"]:
+        s = list(grid.speeds_rpm).index(c["speed_rpm"])
+        p = list(grid.p_im_pa / 1e3).index(c["p_im_kpa"])
+        assert c["eta_v"] == grid.eta_v[0, s, p]
+    assert map_document(finished_state, cache) == doc  # from the cache, the same
