@@ -178,8 +178,8 @@ function renderSweep() {
   $("sweep-title").textContent = title;
   const t = s.trace.t_s, kpa = (a) => a.map((v) => v == null ? null : v / 1e3);
   plot($("plot-pim"), { xlabel: "t [s]", ylabel: "p_im [kPa]", series: [
-    { x: t, y: kpa(s.trace.p_im_target_pa), color: "#6b7280", dash: [5, 4] },
-    { x: t, y: kpa(s.trace.p_im_pa), color: "#1f6feb" }] });
+    { x: t, y: kpa(s.trace.p_im_pa), color: "#1f6feb" },
+    { x: t, y: kpa(s.trace.p_im_target_pa), color: "#1d2330", dash: [6, 4], width: 2 }] });
   plot($("plot-act"), { xlabel: "t [s]", ylabel: "throttle [deg]", y2label: "wastegate [%]", series: [
     { x: t, y: s.trace.throttle_deg, color: "#1f6feb" },
     { x: t, y: s.trace.wastegate.map((v) => v == null ? null : 100 * v), color: "#d9480f", axis: 2 }] });
