@@ -23,6 +23,11 @@ Keys (everything of a cell lives under ``cell/<id>/``, JSON payloads)::
                                  {"start", "progress" (latest), "trace" (whole attempt, at
                                  most 2000 rows), "eta_v": {"up": {p_im_pa, eta_v},
                                  "down": {...}}, "stop"} (documents or null)
+    cell/<id>/map                queryable: the map so far, every number with its source sweep
+    cell/<id>/results            queryable: the latest finished sweeps with their verdicts
+    cell/<id>/results/<sweep_id>/figure   queryable: the sweep's report figure (PNG bytes)
+    cell/<id>/events/recent      queryable: the journal's latest events
+                                 (these four: :mod:`cellctl.status_data`, for ``cellctl console``)
 
 The status snapshot: ``state``, ``campaign_state``, ``current`` (sweep_id, attempt,
 phase, progress_pct), ``progress_pct`` (campaign), ``eta_utc`` and ``eta_s``,
