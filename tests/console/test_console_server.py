@@ -274,3 +274,27 @@ def test_console_map_has_the_reports_numbers(finished_state):
         p = list(grid.p_im_pa / 1e3).index(c["p_im_kpa"])
         assert c["eta_v"] == grid.eta_v[0, s, p]
     assert map_document(finished_state, cache) == doc  # from the cache, the same
+
+
+def test_cellctl_console_command_serves_the_cell(fake_cell, tmp_path):
+    import os
+    import urllib.request
+
+    from tests.console.conftest import free_port
+
+    port = free_port()
+    env = {**os.environ, "CELLCTL_KNOWN_CELLS": str(tmp_path / "known.json")}
+    p = subprocess.Popen([sys.executable, "-m", "cellctl.cli", "console", "--cell", fake_cell.cell_id,
+                          "--connect", fake_cell.endpoint, "--bind", f"127.0.0.1:{port}", "--duration", "30"],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = p.stdout.readline()
+        assert f"http://127.0.0.1:{port}/" in line and "until Ctrl-C" in line, line + p.stderr.read()
+
+        def connected():
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/state", timeout=5) as r:
+                return json.load(r)["link"]["connected"]
+        wait_for(connected, 20, "the console's link to the cell")
+    finally:
+        p.terminate()
+        p.wait(timeout=20)
