@@ -46,7 +46,10 @@ class Hub:
             text = json.dumps({"type": kind, "data": data, "put_ts": put_ts, "seq": self._seq},
                               default=str, allow_nan=False)
             for q, loop in list(self._clients.items()):
-                loop.call_soon_threadsafe(self._offer, q, text)
+                try:
+                    loop.call_soon_threadsafe(self._offer, q, text)
+                except RuntimeError:  # that page's server loop has closed (shutdown)
+                    self._clients.pop(q, None)
 
     def _offer(self, q: asyncio.Queue, text: str | None) -> None:
         try:
@@ -83,5 +86,8 @@ class Hub:
         with self._lock:
             self.closed = True
             for q, loop in list(self._clients.items()):
-                loop.call_soon_threadsafe(self._offer, q, None)
+                try:
+                    loop.call_soon_threadsafe(self._offer, q, None)
+                except RuntimeError:
+                    pass
             self._clients.clear()
