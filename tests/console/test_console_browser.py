@@ -144,6 +144,14 @@ def test_wrong_credential_shows_the_refusal_on_the_page(tmp_path, finished_state
         with chromium_page(viewport={"width": 390, "height": 844}) as page:  # a phone
             page.goto(web.url)
             page.wait_for_function("document.querySelector('#map-table td.value') !== null", timeout=20_000)
+            # limit and suspender events appear as they happen, highlighted
+            cell.put("events", {"time": time.time(), "kind": "limit_trip", "message": "p_im 260 kPa over 250 kPa",
+                                "data": {}})
+            cell.put("events", {"time": time.time(), "kind": "suspender", "message": "oil temperature high",
+                                "data": {}})
+            page.wait_for_selector("#events li.bad.fresh", timeout=10_000)
+            assert "260 kPa" in page.inner_text("#events li.bad")
+            assert "oil temperature" in page.inner_text("#events li.warn")
             page.click("#commands button[data-cmd=abort]")
             page.fill("#cmd-credential", "wrong-credential")
             page.click("#cmd-send")
