@@ -101,6 +101,7 @@ class CellLink:
         self._alive = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_counts = None
+        self._reidentify = False
 
     # -- state --------------------------------------------------------------------------
     def snapshot(self) -> dict:
@@ -146,6 +147,11 @@ class CellLink:
             if not self._alive.is_set():
                 self._stop.wait(0.5)
                 continue
+            if self._reidentify:
+                self._reidentify = False
+                if not self._prove_again():
+                    self._stop.wait(1.0)
+                    continue
             try:
                 self._refresh_all()
             except Exception as exc:  # a query failing must not end the link
@@ -168,6 +174,17 @@ class CellLink:
         self._subscribe()
         self._load_recent_events()
         self._alive.set()
+        self._set_link(True, f"cell {self.cell_id}, key {fingerprint(pub)} (verified)")
+        return True
+
+    def _prove_again(self) -> bool:
+        """The cell (re)appeared: it must prove the pinned key again before the link says so."""
+        try:
+            pub = self.client.identify()
+        except NotTheCell as exc:
+            self._reidentify = True
+            self._set_link(False, str(exc) if exc.answered else f"waiting for cell {self.cell_id}: {exc}")
+            return False
         self._set_link(True, f"cell {self.cell_id}, key {fingerprint(pub)} (verified)")
         return True
 
@@ -207,8 +224,9 @@ class CellLink:
         import zenoh
 
         if sample.kind == zenoh.SampleKind.PUT:
+            # a liveliness token is not signed: whoever declared it must prove it is the cell
+            self._reidentify = True
             self._alive.set()
-            self._set_link(True, f"cell {self.cell_id}, key {fingerprint(self.cell_key())} (verified)")
             self._refresh.set()
         else:
             self._alive.clear()

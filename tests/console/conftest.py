@@ -84,14 +84,14 @@ def finished_state(tmp_path_factory) -> Path:
 class FakeCell:
     """StatusServer + StatusData of a finished campaign, listening on a free loopback port."""
 
-    def __init__(self, state_dir: Path, cell_id: str = "fake"):
+    def __init__(self, state_dir: Path, cell_id: str = "fake", endpoint: str | None = None):
         from adapters.zenoh_session import open_session
         from cellctl.auth import CellIdentity
         from cellctl.status import StatusServer
         from cellctl.status_data import StatusData
 
         self.cell_id = cell_id
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
         self.session = open_session(listen=[self.endpoint])
         self.identity = CellIdentity.generate()
         self.commands: list[tuple[str, str]] = []

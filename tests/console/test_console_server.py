@@ -298,3 +298,26 @@ def test_cellctl_console_command_serves_the_cell(fake_cell, tmp_path):
     finally:
         p.terminate()
         p.wait(timeout=20)
+
+
+def test_an_impostor_on_the_cells_port_is_not_shown_as_the_cell(finished_state):
+    """The liveliness token is unsigned: when something reappears on the cell's endpoint
+    it must prove the pinned key again before the page says "verified"."""
+    from cellctl.console import ConsoleServer
+    from tests.console.conftest import FakeCell
+
+    cell = FakeCell(finished_state, cell_id="squatted")
+    web = ConsoleServer(cell.cell_id, cell.endpoint, "127.0.0.1:0").start()
+    impostor = None
+    try:
+        assert web.link.wait_connected(15)
+        cell.close()
+        wait_for(lambda: not web.link.state["link"]["connected"], 15, "the cell seen gone")
+        impostor = FakeCell(finished_state, cell_id="squatted", endpoint=cell.endpoint)  # another key
+        wait_for(lambda: "not the pinned key" in web.link.state["link"]["message"], 20,
+                 "the impostor refused")
+        assert not web.link.state["link"]["connected"]
+    finally:
+        web.stop()
+        if impostor is not None:
+            impostor.close()
