@@ -125,8 +125,8 @@ class CellLink:
     def stop(self) -> None:
         self._stop.set()
         self._refresh.set()
-        if self._thread is not None:
-            self._thread.join(timeout=self.timeout_s + 2)
+        if self._thread is not None:  # a query in flight ends when the session closes
+            self._thread.join(timeout=1.0)
         for d in self._decls:
             try:
                 d.undeclare()
@@ -161,13 +161,15 @@ class CellLink:
 
     def _identify(self) -> bool:
         """Find the cell and prove it is the cell; then subscribe. False: try again later."""
-        client = CellClient(self.session, self.cell_id, timeout_s=self.timeout_s,
+        # a short timeout: a session still connecting waits it out, and this is retried anyway
+        client = CellClient(self.session, self.cell_id, timeout_s=min(self.timeout_s, 1.0),
                             cell_key=pinned_key(self.cell_id, self.state_dir), pin=self.pin)
         try:
             pub = client.identify()
         except NotTheCell as exc:
             self._set_link(False, str(exc) if exc.answered else f"waiting for cell {self.cell_id}: {exc}")
             return False
+        client.timeout_s = self.timeout_s
         self.client = client
         for note in client.notes:
             log.warning("console: %s", note)

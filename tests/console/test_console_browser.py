@@ -131,19 +131,21 @@ def test_demo_campaign_live_on_the_page_pause_resume_complete(tmp_path):
     assert "campaign completed" in (tmp_path / "demo.log").read_text()
 
 
-def test_wrong_credential_shows_the_refusal_on_the_page(tmp_path, finished_state):
-    """The page shows the daemon's refusal and the command goes nowhere."""
+def test_wrong_credential_shows_the_refusal_on_the_page(tmp_path):
+    """The page shows the daemon's refusal and the command goes nowhere (a fake cell with
+    an empty state directory: no map, no results, which the page must survive too)."""
     from cellctl.console import ConsoleServer
     from cellctl.console.browser import chromium_page
     from tests.console.conftest import FakeCell
 
-    cell = FakeCell(finished_state, cell_id="refusing")
+    cell = FakeCell(tmp_path, cell_id="refusing")
     web = ConsoleServer(cell.cell_id, cell.endpoint, "127.0.0.1:0").start()
     try:
         assert web.link.wait_connected(15)
         with chromium_page(viewport={"width": 390, "height": 844}) as page:  # a phone
             page.goto(web.url)
-            page.wait_for_function("document.querySelector('#map-table td.value') !== null", timeout=20_000)
+            page.wait_for_selector("#stream.on", timeout=20_000)
+            page.wait_for_function("document.getElementById('state').textContent === 'running'", timeout=20_000)
             # limit and suspender events appear as they happen, highlighted
             cell.put("events", {"time": time.time(), "kind": "limit_trip", "message": "p_im 260 kPa over 250 kPa",
                                 "data": {}})
