@@ -28,7 +28,7 @@ from tests.console.conftest import CREDENTIAL, ROOT, free_port, short_campaign, 
 WHY = unavailable()
 pytestmark = pytest.mark.skipif(WHY is not None, reason=f"no browser for the console tests: {WHY}")
 
-PACE = "x4"  # slow enough to click pause in the second sweep, the whole campaign ~30 s
+PACE = "x5"  # slow enough to click pause in the second or third sweep; the campaign takes ~25 s
 
 
 def start_demo(tmp_path: Path, web_port: int) -> tuple[subprocess.Popen, Path, str]:

@@ -182,7 +182,8 @@ function renderSweep() {
     { x: t, y: kpa(s.trace.p_im_target_pa), color: "#1d2330", dash: [6, 4], width: 2 }] });
   plot($("plot-act"), { xlabel: "t [s]", ylabel: "throttle [deg]", y2label: "wastegate [%]", series: [
     { x: t, y: s.trace.throttle_deg, color: "#1f6feb" },
-    { x: t, y: s.trace.wastegate.map((v) => v == null ? null : 100 * v), color: "#d9480f", axis: 2 }] });
+    { x: t, y: s.trace.wastegate.map((v) => v == null ? null : 100 * v), color: "#d9480f", axis: 2 }],
+    y2range: [0, 100] });
   const ref = st.reference;
   const series = [];
   if (ref && Array.isArray(ref.p_im_pa)) series.push({ x: kpa(ref.p_im_pa), y: ref.eta_v, color: "#9aa4b2", width: 3 });
@@ -231,7 +232,7 @@ function plot(c, o) {
   const main = o.series.filter((s) => s.axis !== 2), sec = o.series.filter((s) => s.axis === 2);
   const [x0, x1] = extent(o.series.map((s) => s.x), 0.02);
   const [y0, y1] = extent(main.map((s) => s.y));
-  const [z0, z1] = sec.length ? extent(sec.map((s) => s.y)) : [0, 1];
+  const [z0, z1] = o.y2range || (sec.length ? extent(sec.map((s) => s.y)) : [0, 1]);
   const X = (v) => L + (v - x0) / (x1 - x0) * (w - L - R);
   const Y = (v, lo = y0, hi = y1) => h - B - (v - lo) / (hi - lo) * (h - T - B);
   g.font = "11px system-ui, sans-serif"; g.strokeStyle = "#e3e7ec"; g.fillStyle = "#6b7280"; g.lineWidth = 1;
