@@ -162,7 +162,6 @@ def create_app(link, token: str, allowed_names: set[str] | None = None) -> Starl
             return refuse(400, "reason must be a string")
         reason = (reason or "").strip()[:200] or "operator console"
         ok, reply = await run_in_threadpool(link.command, name, msg["credential"], reason)
-        msg = None  # the credential goes no further than this call
         return JSONResponse({"ok": ok, "command": name, **{k: v for k, v in reply.items() if k != "ok"}},
                             headers=SECURITY_HEADERS)
 

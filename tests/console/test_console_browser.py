@@ -112,7 +112,8 @@ def test_demo_campaign_live_on_the_page_pause_resume_complete(tmp_path):
             page.wait_for_function("document.getElementById('state').textContent === 'done'", timeout=90_000)
             page.wait_for_function("document.getElementById('campaign-name').textContent.includes('completed')",
                                    timeout=30_000)
-            assert page.locator("#results tbody tr").count() >= 3
+            # the results follow the last analysis (asked for when the cell's counts change)
+            page.wait_for_function("document.querySelectorAll('#results tbody tr').length >= 3", timeout=20_000)
             kinds = page.locator("#events li .kind").all_inner_texts()
             assert "command" in kinds
             # the demo prints its tables and keeps the page up after the campaign
