@@ -463,6 +463,9 @@ class Daemon:
             self.status = StatusServer(session, c.cell_id, self.snapshot, self.command, self.credential,
                                        log_event=self.publish, identity=self.identity,
                                        refusals=refusals, period_s=c.operator.status_period_s).start()
+            from cellctl.status_data import StatusData
+
+            StatusData(self.status, sd).start()  # map, results, figures: undeclared with the server
             from cellctl.sweep_publisher import SweepPublisher
 
             sweep_publisher = SweepPublisher(session, c.cell_id, self.identity, self.documents).start()

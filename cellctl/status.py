@@ -23,6 +23,11 @@ Keys (everything of a cell lives under ``cell/<id>/``, JSON payloads)::
                                  {"start", "progress" (latest), "trace" (whole attempt, at
                                  most 2000 rows), "eta_v": {"up": {p_im_pa, eta_v},
                                  "down": {...}}, "stop"} (documents or null)
+    cell/<id>/map                queryable: the map so far, every number with its source sweep
+    cell/<id>/results            queryable: the latest finished sweeps with their verdicts
+    cell/<id>/results/<sweep_id>/figure   queryable: the sweep's report figure (PNG bytes)
+    cell/<id>/events/recent      queryable: the journal's latest events
+                                 (these four: :mod:`cellctl.status_data`, for ``cellctl console``)
 
 The status snapshot: ``state``, ``campaign_state``, ``current`` (sweep_id, attempt,
 phase, progress_pct), ``progress_pct`` (campaign), ``eta_utc`` and ``eta_s``,
@@ -149,6 +154,11 @@ class StatusServer:
         if self._own_refusals:
             self.refusals.start()
         return self
+
+    def serve(self, key_expr: str, handler: Callable) -> None:
+        """Declare one more queryable that lives and dies with this server
+        (:mod:`cellctl.status_data`: map, results, figures); reply with ``_reply_signed``."""
+        self._decls.append(self.session.declare_queryable(key_expr, handler))
 
     def stop(self) -> None:
         self._stop.set()
@@ -326,6 +336,13 @@ class CellClient:
         raise NotTheCell(f"the peer that answered is not cell {self.cell_id}: {reasons[0]}")
 
     def _get(self, selector: str, payload: str | bytes | None = None, sign: bool = False) -> tuple[bool, dict]:
+        ok, body = self.get_bytes(selector, payload, sign)
+        return (True, json.loads(body.decode())) if ok else (False, body)
+
+    def get_bytes(self, selector: str, payload: str | bytes | None = None,
+                  sign: bool = False) -> tuple[bool, bytes | dict]:
+        """(True, the payload the cell signed) of a query, or (False, the error as a dict);
+        for replies that are not JSON (a report figure's PNG)."""
         if self.verifier is None:
             try:
                 self.identify()
@@ -342,7 +359,7 @@ class CellClient:
                     self.dropped += 1
                     impostor = why
                     continue
-                return True, json.loads(reply.ok.payload.to_bytes().decode())
+                return True, reply.ok.payload.to_bytes()
             err = reply.err.payload.to_bytes()[:4096].decode(errors="replace")
             try:
                 return False, json.loads(err)
