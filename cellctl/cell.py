@@ -83,9 +83,18 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
     campaign's engine definition) fills the geometry a real cell cannot send (a CAN
     ECU knows no manifold volume), so every recording can be analysed on its own.
     """
+    from cellctl.control.stability import StabilityCriteria
     from cellctl.sweep_runner import run_sweep
     from sweeps.schedule import DualRampSweep
 
+    # `[control] settle_s`: hold at the sweep's p_min at least this long before the ramp.
+    # The walls left by the previous sweep (another speed, another load) must relax to the
+    # new point; the thermal-lag analysis assumes walls settled at the start
+    # (sweeps.thermal_lag, w(0) = p(0)). The timeout grows with it: the hold is not a failure.
+    settle_s = float(campaign.control.settle_s)
+    base_stability = StabilityCriteria()
+    stability = StabilityCriteria(min_time_s=max(settle_s, base_stability.min_time_s),
+                                  timeout_s=base_stability.timeout_s + settle_s)
     known = adapter.metadata()
     base = {k: v for k, v in engine_metadata(engine_file).items() if k not in known} \
         if engine_file is not None else {}
@@ -105,7 +114,8 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
               "software_version": __version__}
         out = run_sweep(adapter, sweep, controller=campaign.control.mode, limits=limits,
                         out_path=task.recording_path, metadata=md, should_abort=should_abort,
-                        on_progress=on_progress, engine=engine, feedforward=feedforward)
+                        on_progress=on_progress, engine=engine, feedforward=feedforward,
+                        stability=stability)
         for e in out.trips:
             d = e.to_dict()
             publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})
