@@ -45,11 +45,8 @@ extended by a fitted start offset, the initial condition of the same first-order
 found by a bounded scalar search (|x0| at most the swept p range: no wall is further
 from the load than a full swing) with (a, b) by least squares inside it. The start-state
 fit is kept only if it passes the same acceptance rules and leaves clearly less
-hysteresis than the settled-start fit (``MIN_START_STATE_GAIN``); otherwise the
-settled-start fit is used (on short ramps the extra freedom can trade a slow tau
-against a large x0, which the rules refuse).
-
-The corrected estimate is
+hysteresis than the settled-start fit (``MIN_START_STATE_GAIN``); otherwise the settled-start fit is used (on short ramps the
+extra freedom can trade a slow tau against a large x0, which the rules refuse). The corrected estimate is
 ``eta_v(t) / (1 + k(p) x(t))``. It uses p_im and the eta_v estimate only (sensor
 channels), and is applied only when it explains most of the hysteresis with a plausible
 model (see :func:`identify_thermal_lag`); otherwise the sweep is left as it is and the
