@@ -44,8 +44,8 @@ extended by a fitted start offset, the initial condition of the same first-order
 (``x_eq`` the settled-start lag above, ``alpha = Ts / (tau + Ts)``). For each tau, x0 is
 found by a bounded scalar search (|x0| at most the swept p range: no wall is further
 from the load than a full swing) with (a, b) by least squares inside it. The start-state
-fit is kept only if it passes the same acceptance rules and leaves clearly less
-hysteresis than the settled-start fit (``MIN_START_STATE_GAIN``); otherwise the settled-start fit is used (on short ramps the
+fit is kept only if it passes the same acceptance rules and leaves less hysteresis
+than the settled-start fit; otherwise the settled-start fit is used (on short ramps the
 extra freedom can trade a slow tau against a large x0, which the rules refuse). The corrected estimate is
 ``eta_v(t) / (1 + k(p) x(t))``. It uses p_im and the eta_v estimate only (sensor
 channels), and is applied only when it explains most of the hysteresis with a plausible
@@ -65,11 +65,6 @@ TAU_GRID_S: tuple[float, ...] = tuple(float(x) for x in np.geomspace(1.0, 600.0,
 MIN_HYSTERESIS_REDUCTION = 0.3
 #: ... and never changes a sample by more than this relative amount
 MAX_RELATIVE_CORRECTION = 0.25
-#: the start-state fit is kept only if it removes at least this share of the hysteresis the
-#: settled-start fit leaves: one more parameter always lowers the residual a little (on the
-#: campaign recordings of docs/ramp-search.md by 0-4 % where the start did not matter,
-#: by 37-82 % where it did)
-MIN_START_STATE_GAIN = 0.2
 
 
 @dataclass(frozen=True)
@@ -225,8 +220,7 @@ def identify_thermal_lag(p_im_pa: np.ndarray, eta_v: np.ndarray, is_up: np.ndarr
     if started is not None:
         other = _assessed(started, p_pa, p_bar, eta, is_up, is_down, ts_s, grid_pa, min_coverage, taus_s,
                           h_rms)
-        if other.applied and (not best.applied or other.hysteresis_after_rms_pct
-                              <= (1.0 - MIN_START_STATE_GAIN) * best.hysteresis_after_rms_pct):
+        if other.applied and (not best.applied or other.hysteresis_after_rms_pct < best.hysteresis_after_rms_pct):
             best = other
     return best
 
