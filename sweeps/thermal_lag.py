@@ -27,26 +27,7 @@ any steady-state reference:
            \\approx k(p_g)\\,(\\bar x_{up}(p_g) - \\bar x_{down}(p_g))
 
 For each tau of a logarithmic grid, (a, b) is a linear least-squares fit of h; the tau
-with the smallest residual is kept.
-
-**The wall's start state.** ``w(0) = p(0)`` holds for a sweep that starts from settled
-walls (``cellctl validate``: each case starts from the steady state at p_min). In a
-campaign a sweep starts from the walls the previous one left (its down-ramp ends with
-walls hotter than p_min), which the lag model above misreads as a different tau: at
-2000 rpm a 30 s sweep right after a 15 s one had 1.17 / 4.34 % RMSE / MAE against the
-steady state, the same case from settled walls 0.44 / 1.15 %. The model is therefore
-extended by a fitted start offset, the initial condition of the same first-order state:
-
-.. math::
-
-    w(0) = p(0) + x_0, \\qquad x(t) = x_{eq}(t) + x_0\\,(1 - \\alpha)^{t/T_s}
-
-(``x_eq`` the settled-start lag above, ``alpha = Ts / (tau + Ts)``). For each tau, x0 is
-found by a bounded scalar search (|x0| at most the swept p range: no wall is further
-from the load than a full swing) with (a, b) by least squares inside it. The start-state
-fit is kept only if it passes the same acceptance rules and leaves less hysteresis
-than the settled-start fit; otherwise the settled-start fit is used (on short ramps the
-extra freedom can trade a slow tau against a large x0, which the rules refuse). The corrected estimate is
+with the smallest residual is kept. The corrected estimate is
 ``eta_v(t) / (1 + k(p) x(t))``. It uses p_im and the eta_v estimate only (sensor
 channels), and is applied only when it explains most of the hysteresis with a plausible
 model (see :func:`identify_thermal_lag`); otherwise the sweep is left as it is and the
@@ -83,8 +64,6 @@ class ThermalLagFit:
         Sensitivity k(p) = a / p + b, p in bar [-].
     hysteresis_rms_pct, hysteresis_after_rms_pct : float
         RMS of the up/down difference relative to the DRA [%], before and after.
-    x0_bar : float
-        Fitted start offset of the wall state, w(0) - p(0) [bar]; 0 for settled walls.
     """
 
     applied: bool
@@ -94,19 +73,17 @@ class ThermalLagFit:
     b: float = float("nan")
     hysteresis_rms_pct: float = float("nan")
     hysteresis_after_rms_pct: float = float("nan")
-    x0_bar: float = 0.0
 
     def to_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in asdict(self).items()}
 
 
-def wall_state_lag(p_bar: np.ndarray, ts_s: float, tau_s: float, x0_bar: float = 0.0) -> np.ndarray:
-    """x = w - p of the first-order wall state ``tau dw/dt = p - w``, ``w(0) = p(0) + x0``.
+def wall_state_lag(p_bar: np.ndarray, ts_s: float, tau_s: float) -> np.ndarray:
+    """x = w - p of the first-order wall state ``tau dw/dt = p - w``, ``w(0) = p(0)``.
 
     Discretised as ``w[k] = w[k-1] + a (p[k] - w[k-1])``, ``a = Ts / (tau + Ts)``
     (backward Euler: the first-order low pass of (6.23),
-    :func:`sweeps.filters.first_order_lowpass`, which starts settled at the first sample);
-    a start offset x0 decays as ``x0 (1 - a)^k`` (module docstring, the start state).
+    :func:`sweeps.filters.first_order_lowpass`, which starts settled at the first sample).
 
     Parameters
     ----------
@@ -116,30 +93,20 @@ def wall_state_lag(p_bar: np.ndarray, ts_s: float, tau_s: float, x0_bar: float =
         Sample time [s].
     tau_s : float
         Time constant [s], > 0.
-    x0_bar : float
-        Start offset of the wall state, w(0) - p(0) [bar] (0: settled walls).
     """
     from sweeps.filters import first_order_lowpass
 
     p = np.ascontiguousarray(p_bar, dtype=float)
-    x = first_order_lowpass(p, ts_s / (tau_s + ts_s)) - p
-    if x0_bar:
-        x = x + x0_bar * _start_decay(p.size, ts_s, tau_s)
-    return x
-
-
-def _start_decay(n: int, ts_s: float, tau_s: float) -> np.ndarray:
-    """``(1 - a)^k``: how a start offset of the wall state decays, ``a = Ts / (tau + Ts)``."""
-    return (tau_s / (tau_s + ts_s)) ** np.arange(n)
+    return first_order_lowpass(p, ts_s / (tau_s + ts_s)) - p
 
 
 def correction_factor(p_bar: np.ndarray, ts_s: float, fit: ThermalLagFit) -> np.ndarray:
     """``1 + k(p) x(t)``: divide a ramp's eta_v by it to refer it to settled walls."""
-    return _factor(p_bar, ts_s, fit.tau_s, fit.a_bar, fit.b, fit.x0_bar)
+    return _factor(p_bar, ts_s, fit.tau_s, fit.a_bar, fit.b)
 
 
-def _factor(p_bar, ts_s, tau_s, a_bar, b, x0_bar=0.0):
-    return 1.0 + (a_bar / np.maximum(p_bar, 1e-3) + b) * wall_state_lag(p_bar, ts_s, tau_s, x0_bar)
+def _factor(p_bar, ts_s, tau_s, a_bar, b):
+    return 1.0 + (a_bar / np.maximum(p_bar, 1e-3) + b) * wall_state_lag(p_bar, ts_s, tau_s)
 
 
 def _binned(p_pa, y, is_up, is_down, grid_pa, min_coverage):
@@ -152,7 +119,7 @@ def _binned(p_pa, y, is_up, is_down, grid_pa, min_coverage):
 
 def identify_thermal_lag(p_im_pa: np.ndarray, eta_v: np.ndarray, is_up: np.ndarray, is_down: np.ndarray,
                          ts_s: float, grid_pa: np.ndarray, *, min_coverage: int = 5,
-                         taus_s: tuple[float, ...] = TAU_GRID_S, fit_start_state: bool = True) -> ThermalLagFit:
+                         taus_s: tuple[float, ...] = TAU_GRID_S) -> ThermalLagFit:
     """Identify the wall-lag model of one sweep from its up/down difference (module docstring).
 
     Parameters
@@ -171,9 +138,6 @@ def identify_thermal_lag(p_im_pa: np.ndarray, eta_v: np.ndarray, is_up: np.ndarr
         Fewest samples per grid bin and ramp (as the DRA).
     taus_s : tuple of float
         Time constants searched [s].
-    fit_start_state : bool
-        Also fit the wall's start offset x0 (module docstring, the start state); False:
-        walls settled at the first sample, ``w(0) = p(0)``.
 
     Returns
     -------
@@ -195,59 +159,23 @@ def identify_thermal_lag(p_im_pa: np.ndarray, eta_v: np.ndarray, is_up: np.ndarr
         return ThermalLagFit(False, "fewer than 4 grid points covered by both ramps")
     h_rms = hysteresis_pct(c)[0]
     g_bar = np.asarray(grid_pa, dtype=float)[ok] / 1e5
-    x0_bound = float(np.ptp(p_bar[is_up | is_down])) if fit_start_state else 0.0
-    settled, started = None, None  # (sse, tau, a, b, x0) of the best fit without / with x0
+    best = None
     for tau in taus_s:
         cx = _binned(p_pa, wall_state_lag(p_bar, ts_s, tau), is_up, is_down, grid_pa, min_coverage)
-        dx = (cx.up - cx.down)[ok]  # h ~ k(p) (x_up - x_down)
-        use = cx.valid[ok] & np.isfinite(dx)
-        if x0_bound > 0:
-            ce = _binned(p_pa, _start_decay(p_pa.size, ts_s, tau), is_up, is_down, grid_pa, min_coverage)
-            de = (ce.up - ce.down)[ok]
-            use &= np.isfinite(de)
+        dx = cx.up - cx.down  # h ~ k(p) (x_up - x_down)
+        use = (cx.valid & np.isfinite(dx))[ok]
         if use.sum() < 4:
             continue
-        fit0 = (*_lag_fit(h[ok][use], g_bar[use], dx[use]), 0.0)
-        if settled is None or fit0[0] < settled[0]:
-            settled = (fit0[0], float(tau), *fit0[1:])
-        if x0_bound > 0 and use.sum() >= 5:
-            fitx = _start_state_fit(h[ok][use], g_bar[use], dx[use], de[use], x0_bound)
-            if started is None or fitx[0] < started[0]:
-                started = (fitx[0], float(tau), *fitx[1:])
-    if settled is None:
+        d = dx[ok][use]
+        A = np.column_stack([d / g_bar[use], d])
+        coef, *_ = np.linalg.lstsq(A, h[ok][use], rcond=None)
+        sse = float(np.sum((h[ok][use] - A @ coef) ** 2))
+        if best is None or sse < best[0]:
+            best = (sse, float(tau), float(coef[0]), float(coef[1]))
+    if best is None:
         return ThermalLagFit(False, "no time constant gave a usable fit", hysteresis_rms_pct=h_rms)
-    best = _assessed(settled, p_pa, p_bar, eta, is_up, is_down, ts_s, grid_pa, min_coverage, taus_s, h_rms)
-    if started is not None:
-        other = _assessed(started, p_pa, p_bar, eta, is_up, is_down, ts_s, grid_pa, min_coverage, taus_s,
-                          h_rms)
-        if other.applied and (not best.applied or other.hysteresis_after_rms_pct < best.hysteresis_after_rms_pct):
-            best = other
-    return best
-
-
-def _lag_fit(h, g_bar, dx):
-    """(sse, a, b) of ``h = (a / p + b) dx`` by linear least squares."""
-    A = np.column_stack([dx / g_bar, dx])
-    coef, *_ = np.linalg.lstsq(A, h, rcond=None)
-    return float(np.sum((h - A @ coef) ** 2)), float(coef[0]), float(coef[1])
-
-
-def _start_state_fit(h, g_bar, dx, de, x0_bound):
-    """(sse, a, b, x0) of ``h = (a / p + b)(dx + x0 de)``: x0 by a bounded scalar search,
-    (a, b) by least squares inside it (the problem is linear in (a, b) for a given x0)."""
-    from scipy.optimize import minimize_scalar
-
-    r = minimize_scalar(lambda x0: _lag_fit(h, g_bar, dx + x0 * de)[0], bounds=(-x0_bound, x0_bound),
-                        method="bounded", options={"xatol": 1e-4 * x0_bound})
-    return (*_lag_fit(h, g_bar, dx + r.x * de), float(r.x))
-
-
-def _assessed(fit, p_pa, p_bar, eta, is_up, is_down, ts_s, grid_pa, min_coverage, taus_s, h_rms):
-    """The ThermalLagFit of one candidate (sse, tau, a, b, x0), with the acceptance rules."""
-    from sweeps.dra import hysteresis_pct
-
-    _, tau, a, b, x0 = fit
-    factor = _factor(p_bar, ts_s, tau, a, b, x0)
+    _, tau, a, b = best
+    factor = _factor(p_bar, ts_s, tau, a, b)
     after = hysteresis_pct(_binned(p_pa, eta / factor, is_up, is_down, grid_pa, min_coverage))[0]
     worst = float(np.nanmax(np.abs(factor[is_up | is_down] - 1.0)))
     reason = ""
@@ -257,4 +185,4 @@ def _assessed(fit, p_pa, p_bar, eta, is_up, is_down, ts_s, grid_pa, min_coverage
         reason = f"explains too little of the hysteresis ({h_rms:.2f} -> {after:.2f} % RMS)"
     elif not worst <= MAX_RELATIVE_CORRECTION:
         reason = f"would change eta_v by up to {100 * worst:.0f} %"
-    return ThermalLagFit(not reason, reason, tau, a, b, h_rms, after, x0)
+    return ThermalLagFit(not reason, reason, tau, a, b, h_rms, after)

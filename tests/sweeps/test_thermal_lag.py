@@ -86,38 +86,3 @@ def test_two_walls_of_different_time_constants_are_mostly_removed_by_one_lag():
     raw = dual_ramp_average(p[is_up], eta[is_up], p[is_down], eta[is_down], grid).dra
     fixed = dual_ramp_average(p[is_up], corrected[is_up], p[is_down], corrected[is_down], grid).dra
     assert np.nanmax(np.abs(fixed / truth - 1)) < 0.5 * np.nanmax(np.abs(raw / truth - 1))
-
-
-def _dra_max_error(p, eta, is_up, is_down, grid, fit):
-    corrected = eta / correction_factor(p / 1e5, TS, fit)
-    fixed = dual_ramp_average(p[is_up], corrected[is_up], p[is_down], corrected[is_down], grid).dra
-    return float(np.nanmax(np.abs(fixed / _eta_ss(grid) - 1)))
-
-
-def test_walls_left_hot_by_the_previous_sweep_are_fitted_as_a_start_offset():
-    # a campaign sweep starts from the walls the previous one left (hotter than p_min):
-    # w(0) = p(0) + x0. The settled-start model misreads that; the start-state fit does not.
-    p, is_up, is_down = _sweep(t_ramp_s=60.0)
-    tau, a, b, x0 = 12.0, -0.05, 0.01, 0.3
-    x = wall_state_lag(p / 1e5, TS, tau, x0)
-    assert x[0] == pytest.approx(x0)
-    eta = _eta_ss(p) * (1.0 + (a / (p / 1e5) + b) * x)
-    grid = p_im_grid(30e3, 200e3, 5e3)
-    settled = identify_thermal_lag(p, eta, is_up, is_down, TS, grid, fit_start_state=False)
-    fit = identify_thermal_lag(p, eta, is_up, is_down, TS, grid)
-    assert fit.applied, fit.reason
-    assert fit.x0_bar == pytest.approx(x0, rel=0.1)
-    assert fit.tau_s == pytest.approx(tau, rel=0.15)
-    assert _dra_max_error(p, eta, is_up, is_down, grid, fit) < 0.002
-    assert _dra_max_error(p, eta, is_up, is_down, grid, settled) > 3 * _dra_max_error(p, eta, is_up, is_down,
-                                                                                      grid, fit)
-
-
-def test_settled_walls_keep_a_start_offset_near_zero():
-    p, is_up, is_down = _sweep()
-    tau, a, b = 12.0, -0.05, 0.01
-    eta = _eta_ss(p) * (1.0 + (a / (p / 1e5) + b) * wall_state_lag(p / 1e5, TS, tau))
-    fit = identify_thermal_lag(p, eta, is_up, is_down, TS, p_im_grid(30e3, 200e3, 5e3))
-    assert fit.applied, fit.reason
-    assert abs(fit.x0_bar) < 0.02
-    assert fit.to_dict()["x0_bar"] == fit.x0_bar
