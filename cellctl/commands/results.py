@@ -20,7 +20,9 @@ def report_cmd(
     out: Optional[Path] = typer.Option(None, "--out", help="HTML file to write "
                                        "(default: STATE_DIR/report/index.html); figures go beside it."),
     embed: bool = typer.Option(False, "--embed", help="Embed every figure (one portable HTML file)."),
-    method: str = typer.Option("observer", "--method", help="eta_v estimate of the map: observer | maf."),
+    method: Optional[str] = typer.Option(None, "--method", help="eta_v estimate of the map: observer | "
+                                         "observer_tlc | maf (default: the campaign's: observer_tlc for a "
+                                         "ramp_s = \"auto\" search with it, else observer)."),
 ) -> None:
     """Build the campaign's HTML report (summary, eta_v map, sweep table, events, figures)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
@@ -46,9 +48,9 @@ def _write_error(what: str, exc: OSError) -> str:
     return f"cannot write the {what}: {exc.filename or ''}: {exc.strerror or exc}"
 
 
-def _check_method(method: str) -> None:
-    if method not in ("observer", "maf", "observer_uie", "actual"):
-        raise UserError(f"--method: {method!r} unknown; choose observer or maf "
+def _check_method(method: str | None) -> None:
+    if method is not None and method not in ("observer", "observer_tlc", "maf", "observer_uie", "actual"):
+        raise UserError(f"--method: {method!r} unknown; choose observer, observer_tlc or maf "
                         "(observer_uie and actual where the results have them)")
 
 
@@ -85,7 +87,8 @@ def export_cmd(
     p_im: Optional[str] = typer.Option(None, "--p-im", help="Manifold-pressure breakpoints, kPa absolute "
                                        "unless a unit is given: 30,50,80 or 30:230:10 or 0.3:2.3:0.1bar "
                                        "(default: the analysis grid). A grid outside the measured range is an error."),
-    method: str = typer.Option("observer", "--method", help="eta_v estimate: observer | maf."),
+    method: Optional[str] = typer.Option(None, "--method", help="eta_v estimate: observer | observer_tlc | "
+                                         "maf (default: the campaign's, as the report)."),
     fill: Optional[str] = typer.Option(None, "--fill", help="nearest-p: hold the nearest measured p_im of "
                                        "the same speed curve in empty cells (marked F in the file); none: "
                                        "refuse empty cells. Default: nearest-p for DCM/CDFX (which cannot "
@@ -105,7 +108,7 @@ def export_cmd(
     """Export the eta_v map, one table per cam point, for calibration tools."""
     from cellctl.export import FILL_POLICIES, FORMATS, export_grid, parse_axis, resample_map
     from cellctl.export.common import pressure_scale
-    from cellctl.report.state import campaign_map, load_state
+    from cellctl.report.state import campaign_map, declared_estimate, load_state
 
     if fmt not in FORMATS:
         raise UserError(f"--format: {fmt!r} unknown; choose one of {', '.join(FORMATS)}")
@@ -142,6 +145,7 @@ def export_cmd(
         raise UserError(f"--p-im: {p_axis.max() / 1e3:g} kPa is not a manifold pressure; "
                         "--p-im takes kPa (e.g. 30:230:10)")
     state = load_state(state_dir)
+    method = method or declared_estimate(state)
     eta_map = campaign_map(state, method)
     _check_axes_meet_the_data(eta_map, speed_axis, p_axis)
     grid = resample_map(eta_map, speeds_rpm=speed_axis, p_im_pa=p_axis, fill=fill_policy)

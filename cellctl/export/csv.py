@@ -34,7 +34,7 @@ def grid_to_frame(grid: ExportGrid) -> pd.DataFrame:
             for j, p in enumerate(grid.p_im_pa):
                 rows.append((ivo, evc, float(n), float(p), float(grid.eta_v[c, s, j]),
                              str(grid.flag[c, s, j]), float(grid.coverage[c, s, j]),
-                             str(grid.sweep_id[c, s, j]), grid.method))
+                             str(grid.sweep_id[c, s, j]), grid.method_of(c, s, j)))
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
@@ -53,5 +53,5 @@ def write_csv(grid: ExportGrid, path: Path, header: dict[str, str] | None = None
                 sid = str(grid.sweep_id[c, s, j]).replace(",", ";")
                 buf.write(",".join((fmt_axis(ivo), fmt_axis(evc), fmt_axis(n), fmt_axis(p), eta_txt,
                                     str(grid.flag[c, s, j]), fmt_axis(grid.coverage[c, s, j]),
-                                    sid, grid.method)) + "\n")
+                                    sid, grid.method_of(c, s, j).replace(",", ";"))) + "\n")
     return atomic_write_text(Path(path), buf.getvalue())

@@ -39,7 +39,7 @@ does, and every filled cell is named in the exported file.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -73,6 +73,9 @@ class ExportGrid:
         eta_v estimate the map was built from ("observer", "maf", ...).
     decimals : int
         Decimal places of ``eta_v``.
+    fallbacks : dict
+        sweep_id -> the estimate that sweep's cells hold instead of ``method`` and why
+        (``observer (thermal-lag correction refused: ...)``); see :meth:`method_of`.
     """
 
     speeds_rpm: np.ndarray
@@ -84,6 +87,15 @@ class ExportGrid:
     sweep_id: np.ndarray
     method: str
     decimals: int = 6
+    fallbacks: dict = field(default_factory=dict)
+
+    def method_of(self, cam: int, speed: int, p: int) -> str:
+        """The estimate behind one cell: ``method``, or its sweeps' fallback."""
+        ids = [i for i in str(self.sweep_id[cam, speed, p]).split("+") if i]
+        own = sorted({self.fallbacks[i] for i in ids if i in self.fallbacks})
+        if not own:
+            return self.method
+        return "; ".join(own + ([self.method] if len(own) < len(ids) else []))
 
     def cells(self, flag: str) -> list[tuple[int, int, int]]:
         """Indices (cam, speed, p) of every cell carrying ``flag``."""
@@ -246,7 +258,18 @@ def resample_map(
         sweep_id[ix] = "" if empty[ix] else "+".join(sorted(ids[ix]))
     return ExportGrid(s_t, p_t, [tuple(map(float, cp)) for cp in eta_map.cam_points],
                       eta, flag.astype(object), cov, sweep_id, str(getattr(eta_map, "method", "observer")),
-                      decimals)
+                      decimals, _fallbacks(eta_map))
+
+
+def _fallbacks(eta_map) -> dict:
+    """sweep_id -> cell method, for the sweeps whose cells differ from the map's method."""
+    cm, prov = getattr(eta_map, "cell_method", None), getattr(eta_map, "provenance", None)
+    if cm is None or prov is None:
+        return {}
+    method = str(getattr(eta_map, "method", "observer"))
+    cm, prov = np.asarray(cm, dtype=object), np.asarray(prov, dtype=object)
+    return {str(sid): str(m) for sid, m in zip(prov.ravel(), cm.ravel())
+            if sid and m and m != method and isinstance(sid, str)}
 
 
 def _fill_native(values: np.ndarray, coverage: np.ndarray, ids: np.ndarray, p: np.ndarray) -> np.ndarray:

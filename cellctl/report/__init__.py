@@ -7,7 +7,7 @@ the end, and what ``cellctl report STATE_DIR`` runs on demand.
 from __future__ import annotations
 
 
-def build_report(state_dir, out=None, progress=None, embed: bool = False, method: str = "observer"):
+def build_report(state_dir, out=None, progress=None, embed: bool = False, method: str | None = None):
     """Build the HTML report of a state directory; see :func:`cellctl.report.html.build_report`.
 
     Returns the path of the HTML file (``STATE_DIR/report/index.html`` by default).

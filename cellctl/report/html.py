@@ -29,7 +29,7 @@ from cellctl.errors import UserError
 from cellctl.report.accounting import SS_POINTS_PER_CURVE, SS_SECONDS_PER_POINT, accounting
 from cellctl.report.figure_cache import _sweep_figures
 from cellctl.report.state import (BAD, FAILED, GOOD, NOTABLE_EVENTS, CampaignState,
-                                  campaign_map, load_state)
+                                  campaign_map, declared_estimate, load_state)
 
 log = logging.getLogger("cellctl.report")
 
@@ -152,6 +152,9 @@ def _map_section(state: CampaignState, fig_dir: Path, method: str, embed: bool =
                      f"{_map_table(grid, c)}</div><div class='figs'>"
                      f"<img alt='eta_v curves IVO {cp[0]:g} EVC {cp[1]:g}' "
                      f"src='{_img_src(curves, fig_dir, True)}'></div>")
+    if state.fallbacks:  # the estimate asked for was refused for these sweeps (sweeps.thermal_lag)
+        parts.insert(0, "<p class='gap'>Plain observer instead of " + _e(method) + ": " + _e("; ".join(
+            f"{sid}: {why}" for sid, why in sorted(state.fallbacks.items()))) + "</p>")
     sd = _e(state.state_dir)
     parts.append(f"<p>The map as a tidy CSV, every cell flagged (measured / empty): "
                  f"{_csv_link(state, eta_map, method, fig_dir.parent, embed)}.</p>")
@@ -320,7 +323,7 @@ def _sweep_sections(state: CampaignState, figs, fig_dir: Path, embed: bool) -> s
 
 
 def build_report(state_dir, out: str | Path | None = None, progress=None, embed: bool = False,
-                 method: str = "observer") -> Path:
+                 method: str | None = None) -> Path:
     """Write the campaign report of ``state_dir``; returns the HTML path.
 
     Parameters
@@ -334,10 +337,13 @@ def build_report(state_dir, out: str | Path | None = None, progress=None, embed:
         Called while the sweep figures are drawn.
     embed : bool
         Embed every figure as base64 (one portable file) instead of linking the PNGs.
-    method : str
-        eta_v estimate of the map ("observer" or "maf").
+    method : str or None
+        eta_v estimate of the map ("observer", "observer_tlc", "maf", ...); None: the one
+        the campaign declares (``observer_tlc`` for a ramp search with it, else ``observer``;
+        a sweep whose thermal-lag correction was refused keeps its observer curve).
     """
     state = load_state(state_dir)
+    method = method or declared_estimate(state)
     html_path = Path(out).expanduser().resolve() if out is not None else state.state_dir / "report" / "index.html"
     if html_path.suffix.lower() not in (".html", ".htm"):
         html_path = html_path / "index.html" if html_path.is_dir() or not html_path.suffix else html_path

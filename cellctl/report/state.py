@@ -22,6 +22,7 @@ count: ``status == "analysed"`` and not superseded (docs/architecture.md).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -63,6 +64,8 @@ class CampaignState:
     entries: list[SweepEntry]
     events: list  # EventRow
     counts: dict[str, int]
+    #: sweep_id -> why the map took its plain observer curve instead of the estimate asked
+    fallbacks: dict[str, str] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -80,7 +83,8 @@ class CampaignState:
         if not entries:
             raise UserError(f"{self.state_dir}: no analysed sweep yet, so there is no map "
                             f"({self.describe_counts()})")
-        missing = [e.sweep_id for e in entries if method not in e.result.curves]
+        used = {e.sweep_id: _estimate_of(e.result, method) for e in entries}
+        missing = [sid for sid, (m, _) in used.items() if m not in self._entry(sid).result.curves]
         if missing:
             have = sorted({m for e in entries for m in e.result.curves})
             raise UserError(f"method {method!r}: not in the results of {', '.join(missing[:5])}; "
@@ -89,8 +93,13 @@ class CampaignState:
         for e in entries:
             if not e.result.sweep_id:
                 e.result.sweep_id = e.sweep_id
-            curves.append(curve_from_result(e.result, method=method, supersedes=e.row.parent_id))
+            curve = curve_from_result(e.result, method=used[e.sweep_id][0], supersedes=e.row.parent_id)
+            curves.append(dataclasses.replace(curve, method=method))
+        self.fallbacks = {sid: why for sid, (m, why) in used.items() if m != method}
         return assemble_map(curves, method=method, **kwargs)
+
+    def _entry(self, sweep_id: str) -> SweepEntry:
+        return next(e for e in self.entries if e.sweep_id == sweep_id)
 
     def failed_speeds(self) -> dict[tuple[float, float], dict[float, str]]:
         """(ivo, evc) -> {speed_rpm: note} for speeds without a result in the map."""
@@ -257,9 +266,55 @@ def with_planned_axes(eta_map, speeds_rpm, cam_points):
                                  method=getattr(eta_map, "method", "observer"), **fields)
 
 
-def campaign_map(state: CampaignState, method: str = "observer", **kwargs):
-    """The campaign's eta_v map on every planned speed and cam point (gaps as NaN)."""
+#: the thermal-lag corrected observer (sweeps.thermal_lag): where a sweep's correction was
+#: refused, its curve in a map of this estimate is the plain observer's
+TLC = "observer_tlc"
+
+
+def _estimate_of(result, method: str) -> tuple[str, str]:
+    """(the curve a map of ``method`` takes from ``result``, why it differs or "")."""
+    if method != TLC:
+        return method, ""
+    tl = (getattr(result, "quality", None) and result.quality.thermal_lag) or {}
+    if TLC not in result.curves:
+        return "observer", "no thermal-lag result"
+    if not tl.get("applied", False):
+        return "observer", f"thermal-lag correction refused: {tl.get('reason') or 'not run'}"
+    return TLC, ""
+
+
+def declared_estimate(state: CampaignState) -> str:
+    """The eta_v estimate the campaign declares: its ramp search's
+    (``[sweeps.auto_ramp] estimate``) when a speed's ramp is ``"auto"``, else ``observer``."""
+    from cellctl.campaign import parse_campaign
+
+    text = getattr(state.campaign, "campaign_toml", None)
+    if not text:
+        return "observer"
+    try:
+        camp = parse_campaign(text, source="campaign.toml")
+    except Exception:  # noqa: BLE001 - an older or hand-edited file: the thesis's estimate
+        return "observer"
+    if any(camp.sweeps.is_auto(n) for n in camp.sweeps.speeds_rpm):
+        return camp.sweeps.auto_ramp.estimate
+    return "observer"
+
+
+def campaign_map(state: CampaignState, method: str | None = None, **kwargs):
+    """The campaign's eta_v map on every planned speed and cam point (gaps as NaN).
+
+    ``method`` None: the estimate the campaign declares (:func:`declared_estimate`). A
+    cell whose sweep fell back to the plain observer says so in ``cell_method``."""
+    import numpy as np
+
+    method = method or declared_estimate(state)
     m = state.eta_map(method, **kwargs)
     speeds = [e.row.speed_rpm for e in state.entries]
     cams = [(e.row.ivo_deg, e.row.evc_deg) for e in state.entries]
-    return with_planned_axes(m, speeds, cams)
+    m = with_planned_axes(m, speeds, cams)
+    cell_method = getattr(m, "cell_method", None)
+    if state.fallbacks and cell_method is not None:
+        prov = np.asarray(m.provenance, dtype=object)
+        for sid, why in state.fallbacks.items():
+            cell_method[prov == sid] = f"observer ({why})"
+    return m
