@@ -1,4 +1,4 @@
-"""The live eta_v of a running sweep: :func:`sweeps.online.online_eta_v` beside the control loop.
+"""The live eta_v of a running sweep: :class:`sweeps.online.CausalObserver` beside the control loop.
 
 The control loop must never wait for the observer. :class:`LiveObserver` splits the
 work so that it does not:
@@ -8,14 +8,15 @@ work so that it does not:
   without blocking. A full queue (the observer fell far behind) drops the chunk and
   counts it (``dropped_chunks``); the observer then starts afresh on the samples after
   the gap, as a filter cannot step over missing samples;
-* on the observer's own thread: the causal chain over the samples so far (it is
-  causal, so old samples keep their values; its numba kernels release the GIL, so the
-  loop's thread runs meanwhile), the new samples binned in p_im per ramp, and a
-  :class:`~cellctl.documents.LiveEtaV` document per ramp with the bins completed since
-  the last one. A run costs time in proportion to the samples so far (13 ms for 63 000
-  samples, a 300 s dual ramp at 100 Hz), so the next run waits ``MIN_RUN_INTERVAL_S``
-  or ``RUN_DUTY`` times the last run's duration, whichever is longer: the observer
-  takes at most about a tenth of a core however long the sweep.
+* on the observer's own thread: the causal chain over the samples that came since the
+  last run, going on from the filters' states at its end (the chain is causal, so the
+  values are those of a run over all samples; the work per run does not grow with the
+  sweep, and its numba kernels release the GIL, so the loop's thread runs meanwhile),
+  the new samples binned in p_im per ramp, and a :class:`~cellctl.documents.LiveEtaV`
+  document per ramp with the bins completed since the last one. The next run waits
+  ``MIN_RUN_INTERVAL_S`` or ``RUN_DUTY`` times the last run's duration, whichever is
+  longer, so an observer that falls behind (a loaded machine) takes longer chunks and at
+  most about a tenth of a core.
 
 The ramps are the schedule's: samples up to the middle of the high hold are the up
 ramp, the rest the down ramp (the offline analysis splits at the measured peak, which
@@ -57,13 +58,15 @@ def warm_up() -> None:
     (loading them holds the GIL for a while; in a loop that would make periods late)."""
     if _WARM.is_set():
         return
-    from sweeps.online import ObserverGeometry, online_eta_v
+    from sweeps.online import CausalObserver, ObserverGeometry
 
     n = 64
     raw = {"speed_rpm": np.full(n, 2000.0), "mdot_maf_kg_s": np.full(n, 0.02), "p1_pa": np.full(n, 99e3),
            "t1_k": np.full(n, 300.0), "p2_pa": np.full(n, 98e3), "t2_k": np.full(n, 300.0),
            "p_im_pa": np.linspace(50e3, 60e3, n), "t_im_k": np.full(n, 300.0)}
-    online_eta_v(raw, ObserverGeometry(2e-3, (1e-3, 2e-3, 3e-3), 287.05, 0.01, 0.0), (1.0, 1.0, 1.0))
+    chain = CausalObserver(ObserverGeometry(2e-3, (1e-3, 2e-3, 3e-3), 287.05, 0.01, 0.0), (1.0, 1.0, 1.0))
+    for part in (slice(0, n // 2), slice(n // 2, n)):  # the first chunk and a later one: both signatures
+        chain.feed({k: v[part] for k, v in raw.items()})
     _WARM.set()
 
 
@@ -226,7 +229,8 @@ class LiveObserver:
             log.exception("live observer: last bins not sent")
 
     def _append(self, chunk: list[tuple]) -> None:
-        """Chunk rows into the sample buffer (grown by doubling: appending stays cheap)."""
+        """Chunk rows into the buffer of samples not yet observed (grown by doubling while the
+        observer waits for the first second or falls behind; emptied by each run)."""
         rows = np.asarray(chunk, dtype=float)
         if self._n + len(rows) > self._buf.shape[0]:
             bigger = np.empty((max(2 * self._buf.shape[0], self._n + len(rows)), self._buf.shape[1]))
@@ -237,19 +241,18 @@ class LiveObserver:
 
     def _reset(self) -> None:
         self._buf = np.empty((4096, self._cols))
-        self._n = 0
-        self._n_seen = 0  # samples already binned
-        self._geometry = self._r_pa2 = None
+        self._n = 0  # samples in the buffer, not yet observed
+        self._geometry = self._chain = None
         self._bins = {"up": _RampBins(self.edges, +1, self.min_bin_samples),
                       "down": _RampBins(self.edges, -1, self.min_bin_samples)}
         self._p_last: float | None = None
         self._t_last = -math.inf
 
     def _observe(self) -> None:
-        from sweeps.online import ONLINE_CHANNELS, measurement_variances, observer_geometry, online_eta_v
+        from sweeps.online import ONLINE_CHANNELS, CausalObserver, measurement_variances, observer_geometry
 
         n = self._n
-        if n <= self._n_seen or n < 2:
+        if n < (1 if self._chain is not None else 2):
             return
         a = self._buf[:n]
         t = a[:, 0]
@@ -259,16 +262,16 @@ class LiveObserver:
             self._geometry = observer_geometry(self.meta, self.dt, has_t_c_out, self.cfg)
         if self._geometry.boost_hot_fraction <= 0:
             raw.pop("t_c_out_k")
-        if self._r_pa2 is None:
+        if self._chain is None:
             if t[-1] - t[0] < _R_WINDOW_S and t[-1] < self.t_end_s - self.dt:
                 return  # not yet enough of the sweep to know the noise
             k = max(int(_R_WINDOW_S / self.dt), 16)
-            self._r_pa2 = measurement_variances({c: v[:k] for c, v in raw.items()}, self.cfg, self.dt)
-        p, eta = online_eta_v(raw, self._geometry, self._r_pa2, self.cfg)
+            r_pa2 = measurement_variances({c: v[:k] for c, v in raw.items()}, self.cfg, self.dt)
+            self._chain = CausalObserver(self._geometry, r_pa2, self.cfg)
+        p_new, eta_new = self._chain.feed(raw)  # the new samples only, from the chain's states
+        t_new = t.copy()
+        self._n = 0
         self.runs += 1
-        new = slice(self._n_seen, n)
-        self._n_seen = n
-        t_new, p_new, eta_new = t[new], p[new], eta[new]
         keep = (t_new >= self.cfg.trim_edges_s) & (t_new <= self.t_end_s - self.cfg.trim_edges_s)
         up = keep & (t_new <= self.t_split_s)
         self._bins["up"].add(p_new[up], eta_new[up])

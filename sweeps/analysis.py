@@ -130,7 +130,6 @@ def _preprocess(raw: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float,
     see the future); (5.21) by backward differences is causal either way.
     """
     from sweeps.filters import first_order_lowpass, lowpass_coefficient, zero_phase_lowpass
-    from sweeps.observers.thermocouple import reconstruct_gas_temperature_offline, thermocouple_time_constant
 
     if cfg.filter_cutoff_hz and causal:
         a = lowpass_coefficient(ts, cfg.filter_cutoff_hz)
@@ -139,6 +138,15 @@ def _preprocess(raw: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float,
         sig = {k: zero_phase_lowpass(v, ts, cfg.filter_cutoff_hz) for k, v in raw.items()}
     else:
         sig = dict(raw)
+    return _gas_temperatures(sig, cfg, ts)
+
+
+def _gas_temperatures(sig: dict[str, np.ndarray], cfg: AnalysisConfig, ts: float) -> dict[str, np.ndarray]:
+    """The filtered signals checked, their temperatures those of the gas by (5.21) with
+    tau(mdot) (sample by sample but for the backward difference: the online observer runs
+    it chunk by chunk, each chunk behind the last two filtered samples of the one before)."""
+    from sweeps.observers.thermocouple import reconstruct_gas_temperature_offline, thermocouple_time_constant
+
     if np.any(sig["speed_rpm"] <= 0):
         raise RecordingError("channel 'speed_rpm' is not positive throughout: the engine must run")
     for k in ("p1_pa", "p2_pa", "p_im_pa"):

@@ -2,7 +2,8 @@
 
 A first-order low pass (6.23)-(6.25) run forwards and then backwards over the whole
 recording: the phase shifts cancel (zero lag), the magnitude response is squared
-(-6 dB at the cut-off instead of -3 dB). Offline only: it needs the whole record.
+(-6 dB at the cut-off instead of -3 dB). Offline only: it needs the whole record; the
+online observer uses one forward pass, :func:`first_order_lowpass`.
 """
 
 from __future__ import annotations
@@ -26,17 +27,23 @@ def lowpass_coefficient(sample_time_s: float, cutoff_hz: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def first_order_lowpass(y: np.ndarray, a: float) -> np.ndarray:
+def first_order_lowpass(y: np.ndarray, a: float, y_f_prev=None) -> np.ndarray:
     """One causal pass of (6.23): ``y_f[k] = a y[k] + (1 - a) y_f[k-1]``.
 
     Initialised at ``y_f[0] = y[0]`` (the filter starts settled at the first sample),
     which is what ``scipy.signal.lfilter`` does with ``zi = lfilter_zi(b, a) * y[0]``.
+    ``y_f_prev``: the filter's output just before ``y[0]``, to go on from an earlier
+    call (the online observer feeds a record chunk by chunk; the result is that of one
+    call over the whole record).
     """
     n = y.shape[0]
     out = np.empty(n)
     if n == 0:
         return out
-    acc = y[0]
+    if y_f_prev is None:
+        acc = y[0]
+    else:
+        acc = float(y_f_prev)
     b = 1.0 - a
     for k in range(n):
         acc = a * y[k] + b * acc

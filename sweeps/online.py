@@ -14,10 +14,12 @@ made causal:
   backwards over the whole record).
 
 Every step is causal, so the estimate at sample k depends on samples 0..k only: running
-it again on a longer prefix gives the same values for the old samples, and a caller can
-feed it a growing record and read only the new samples. Its eta_v lags the smoothed
-offline one a little (the random-walk parameter trails a changing flow); the offline
-analysis stays the result of record.
+it again on a longer prefix gives the same values for the old samples. A live sweep
+therefore never re-runs it over the record so far: :class:`CausalObserver` carries the
+filters' states from one chunk of new samples to the next, so each sample is worked on
+once, and gives the values of :func:`online_eta_v` over the whole record. Its eta_v lags
+the smoothed offline one a little (the random-walk parameter trails a changing flow);
+the offline analysis stays the result of record.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sweeps.analysis import CHANNELS_USED, _boost_hot_fraction, _measurement_variances, _preprocess
+from sweeps.analysis import (CHANNELS_USED, _boost_hot_fraction, _gas_temperatures, _measurement_variances,
+                             _preprocess)
 from sweeps.errors import RecordingError
 from sweeps.sweep_result import AnalysisConfig
 
@@ -119,6 +122,81 @@ def online_eta_v(raw: dict[str, np.ndarray], geometry: ObserverGeometry, r_pa2: 
                        g.gas_constant_j_kg_k, g.sample_time_s, tuning, smooth=False,
                        t2_mass_k=t2_mass)  # (5.14)-(5.19), forward only
     return sig["p_im_pa"], chain.eta_v
+
+
+class CausalObserver:
+    """:func:`online_eta_v` fed chunk by chunk: each call works on the new samples only.
+
+    The low pass (6.23) goes on from its last output, the thermocouple reconstruction
+    (5.21) from the last two filtered samples (its backward difference), the AEKF chain
+    (5.14)-(5.19) from the filters' states (:func:`sweeps.observers.aekf.aekf_chain`,
+    ``states``). The work per sample does not grow with the record, and the values are
+    those of one call of :func:`online_eta_v` over all the chunks so far.
+
+    Parameters
+    ----------
+    geometry : ObserverGeometry.
+    r_pa2 : measurement variances of the three filters (:func:`measurement_variances`).
+    config : analysis options (cut-off, thermocouple and AEKF tuning).
+    """
+
+    def __init__(self, geometry: ObserverGeometry, r_pa2: tuple[float, float, float],
+                 config: AnalysisConfig | None = None):
+        from sweeps.filters import lowpass_coefficient
+        from sweeps.observers.aekf import P0_THETA, AekfTuning
+
+        self.cfg = config or AnalysisConfig()
+        self.geometry = geometry
+        self.tuning = tuple(AekfTuning(q_m, q_th, r, p0_theta=p0) for q_m, q_th, r, p0
+                            in zip(self.cfg.aekf_q_mass, self.cfg.aekf_q_theta, r_pa2, P0_THETA))
+        cutoff = self.cfg.filter_cutoff_hz
+        self._a = lowpass_coefficient(geometry.sample_time_s, cutoff) if cutoff else None
+        self._tail: dict[str, np.ndarray] | None = None  # last two filtered samples per channel
+        self._states = tuple(np.full(5, np.nan) for _ in range(3))  # the three AEKFs
+        self.n_samples = 0
+
+    def feed(self, raw_chunk: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """The observer over the next samples of the record.
+
+        Parameters
+        ----------
+        raw_chunk : the channels of ONLINE_CHANNELS (as :func:`online_eta_v`), equal-length
+            arrays of the samples after those of the earlier calls; the first call needs
+            at least two (the backward difference of (5.21) at the first sample uses the
+            second).
+
+        Returns
+        -------
+        p_im_pa, eta_v : ndarray
+            As :func:`online_eta_v`, for the new samples only.
+        """
+        from sweeps import filters  # looked up per call: tests count the samples it filters
+        from sweeps.observers.aekf import aekf_chain
+        from sweeps.observers.mass_uie import boost_volume_temperature
+
+        g = self.geometry
+        chunk = {k: np.ascontiguousarray(v, dtype=float) for k, v in raw_chunk.items()}
+        n_new = len(chunk["p_im_pa"])
+        if n_new == 0:
+            return np.empty(0), np.empty(0)
+        if self._tail is None and n_new < 2:
+            raise ValueError("CausalObserver.feed: the first chunk needs at least two samples")
+        if self._a is not None:
+            first = self._tail is None
+            chunk = {k: filters.first_order_lowpass(v, self._a, None if first else self._tail[k][-1])
+                     for k, v in chunk.items()}
+        ext = chunk if self._tail is None else {k: np.concatenate((self._tail[k], v)) for k, v in chunk.items()}
+        skip = 0 if self._tail is None else 1  # ext[0] only serves the backward difference
+        self._tail = {k: v[-2:].copy() for k, v in ext.items()}
+        sig = {k: v[skip:] for k, v in _gas_temperatures(dict(ext), self.cfg, g.sample_time_s).items()}
+        t2_mass = boost_volume_temperature(sig["t2_k"], sig.get("t_c_out_k"), g.boost_hot_fraction)
+        chain = aekf_chain(sig["mdot_maf_kg_s"], sig["p1_pa"], sig["t1_k"], sig["p2_pa"], sig["t2_k"],
+                           sig["p_im_pa"], sig["t_im_k"], sig["speed_rpm"], g.volumes_m3, g.displacement_m3,
+                           g.gas_constant_j_kg_k, g.sample_time_s, self.tuning, t2_mass_k=t2_mass,
+                           states=self._states)  # (5.14)-(5.19), from the last chunk's states
+        resumed = self.n_samples > 0  # the chain's first sample is then the last chunk's last one
+        self.n_samples += n_new
+        return sig["p_im_pa"][int(resumed):], chain.eta_v[int(resumed):]
 
 
 def agreement_with_offline(live: dict, p_grid_pa, observer_curves: dict) -> dict[str, tuple[float, float]]:

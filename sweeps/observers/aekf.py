@@ -201,12 +201,13 @@ def rts_smooth(ms, th, p00, p01, p11, m_pred, f00, f01, q_m, q_theta):
 
 
 @njit(cache=True, nogil=True)
-def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta, smooth=False):
+def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta, smooth=False, state=None):
     """Intake-pipe AEKF (5.14)-(5.15): theta1 = compressor flow mdot_c [kg/s].
 
     m1[k] = m1[k-1] + Ts*(mdot_MAF[k-1] - theta1[k-1]),  y = p1 = m1*R*T1/V1.
-    ``smooth``: follow with :func:`rts_smooth` (offline). Returns
-    (m1_hat, theta1_hat = mdot_c, nu, s); nu, s always from the forward pass.
+    ``smooth``: follow with :func:`rts_smooth` (offline). ``state``: see :func:`aekf_chain`
+    (forward only). Returns (m1_hat, theta1_hat = mdot_c, nu, s); nu, s always from the
+    forward pass.
     """
     n = p1.shape[0]
     ms = np.empty(n)
@@ -217,12 +218,17 @@ def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta,
     m = p1[0] * v1 / (gas_r * t1[0])
     t = mdot_maf[0]  # start from steady state: outflow = inflow
     p00, p01, p11 = 0.0, 0.0, p0_theta
+    if state is not None:
+        if not math.isnan(state[0]):
+            m, t, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
     ms[0], th[0], c00[0], c01[0], c11[0], mp[0], fa[0], fb[0] = m, t, p00, p01, p11, m, 1.0, -ts
     for k in range(1, n):
         m_pred = m + ts * (mdot_maf[k - 1] - t)
         m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
             m_pred, t, p00, p01, p11, 1.0, -ts, q_m, q_theta, p1[k], gas_r * t1[k] / v1, r)
         ms[k], th[k], c00[k], c01[k], c11[k], mp[k], fa[k], fb[k] = m, t, p00, p01, p11, m_pred, 1.0, -ts
+    if state is not None:
+        state[0], state[1], state[2], state[3], state[4] = m, t, p00, p01, p11
     if smooth:
         ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
     return ms, th, nus, ss
@@ -230,7 +236,7 @@ def aekf_intake_pipe(mdot_maf, p1, t1, v1, gas_r, ts, q_m, q_theta, r, p0_theta,
 
 @njit(cache=True, nogil=True)
 def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, r, p0_theta, gamma,
-                      smooth=False):
+                      smooth=False, state=None):
     """Boost-volume AEKF (5.16)-(5.17): theta2 = effective throttle area Cd*A_th [m^2].
 
     m2[k] = m2[k-1] + Ts*(mdot_c[k-1] - theta2[k-1] * p2[k]/sqrt(R*T2[k]) * Psi(p3[k]/p2[k])),
@@ -240,7 +246,7 @@ def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, 
     ``t2`` again for the single-zone volume of (5.17)).
     Returns (m2_hat, theta2_hat, mdot_th_hat, nu, s); mdot_th_hat = theta2[k|k] * g[k]
     (forward), or theta2[k|N] * g[k+1] with ``smooth`` (the smoothed parameter belongs to
-    the interval k -> k+1).
+    the interval k -> k+1). ``state``: see :func:`aekf_chain` (forward only).
     """
     n = p2.shape[0]
     ms = np.empty(n)
@@ -250,10 +256,13 @@ def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, 
     ss = np.zeros(n)
     c00, c01, c11, mp, fa, fb = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     inv_g, gm1_g, coef, pr_crit, psi_choked = _psi_constants(gamma)
-    m = p2[0] * v2 / (gas_r * t2_mass[0])
     g = p2[0] / math.sqrt(gas_r * t2[0]) * _psi_fast(p3[0] / p2[0], inv_g, gm1_g, coef, pr_crit, psi_choked)
+    m = p2[0] * v2 / (gas_r * t2_mass[0])
     t = mdot_c[0] / g if g > 0.0 else 0.0
     p00, p01, p11 = 0.0, 0.0, p0_theta
+    if state is not None:
+        if not math.isnan(state[0]):
+            m, t, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
     ms[0], th[0], gs[0], c00[0], c01[0], c11[0], mp[0], fa[0], fb[0] = m, t, g, p00, p01, p11, m, 1.0, -ts * g
     for k in range(1, n):
         g = p2[k] / math.sqrt(gas_r * t2[k]) * _psi_fast(p3[k] / p2[k], inv_g, gm1_g, coef, pr_crit, psi_choked)
@@ -261,6 +270,8 @@ def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, 
         m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
             m_pred, t, p00, p01, p11, 1.0, -ts * g, q_m, q_theta, p2[k], gas_r * t2_mass[k] / v2, r)
         ms[k], th[k], gs[k], c00[k], c01[k], c11[k], mp[k], fa[k], fb[k] = m, t, g, p00, p01, p11, m_pred, 1.0, -ts * g
+    if state is not None:
+        state[0], state[1], state[2], state[3], state[4] = m, t, p00, p01, p11
     if not smooth:
         return ms, th, th * gs, nus, ss
     ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
@@ -275,13 +286,15 @@ def aekf_boost_volume(mdot_c, p2, t2, t2_mass, p3, v2, gas_r, ts, q_m, q_theta, 
 
 
 @njit(cache=True, nogil=True)
-def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, r, p0_theta, smooth=False):
+def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, r, p0_theta, smooth=False,
+                  state=None):
     """Manifold AEKF (5.18)-(5.19): theta3 = volumetric efficiency eta_v [-].
 
     m3[k] = m3[k-1] + Ts*(mdot_th[k-1] - eta_v[k-1] * m3[k-1] * V_d*n[k-1]/(120*V3)),
     y = p3 = m3*R*T3/V3. ``mdot_th`` is the boost-volume filter's throttle flow.
     Returns (m3_hat, eta_v_hat, mdot_cyl_hat, nu, s); mdot_cyl_hat is (3.43) with
-    the filtered mass, eta_v * m3 * V_d * n / (120 * V3).
+    the filtered mass, eta_v * m3 * V_d * n / (120 * V3). ``state``: see :func:`aekf_chain`
+    (forward only).
     """
     n = p3.shape[0]
     ms = np.empty(n)
@@ -293,6 +306,9 @@ def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, 
     c = v_d * speed_rpm[0] / (120.0 * v3)
     t = mdot_th[0] / (m * c) if m * c > 0.0 else 0.0
     p00, p01, p11 = 0.0, 0.0, p0_theta
+    if state is not None:
+        if not math.isnan(state[0]):
+            m, t, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
     ms[0], th[0], c00[0], c01[0], c11[0], mp[0], fa[0], fb[0] = m, t, p00, p01, p11, m, 1.0, 0.0
     for k in range(1, n):
         c = v_d * speed_rpm[k - 1] / (120.0 * v3)
@@ -301,6 +317,8 @@ def aekf_manifold(mdot_th, p3, t3, speed_rpm, v3, v_d, gas_r, ts, q_m, q_theta, 
         m, t, p00, p01, p11, nus[k], ss[k] = aekf_step(
             m_pred, t, p00, p01, p11, f0, f1, q_m, q_theta, p3[k], gas_r * t3[k] / v3, r)
         ms[k], th[k], c00[k], c01[k], c11[k], mp[k], fa[k], fb[k] = m, t, p00, p01, p11, m_pred, f0, f1
+    if state is not None:
+        state[0], state[1], state[2], state[3], state[4] = m, t, p00, p01, p11
     if smooth:
         ms, th = rts_smooth(ms, th, c00, c01, c11, mp, fa, fb, q_m, q_theta)
     flow = np.empty(n)
@@ -331,7 +349,8 @@ class AekfChainResult:
 def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_rpm,
                volumes_m3, displacement_m3, gas_constant_j_kg_k, sample_time_s,
                tuning: tuple[AekfTuning, AekfTuning, AekfTuning],
-               gamma: float = GAMMA_AIR, smooth: bool = False, t2_mass_k=None) -> AekfChainResult:
+               gamma: float = GAMMA_AIR, smooth: bool = False, t2_mass_k=None,
+               states=None) -> AekfChainResult:
     """The online air-path observer (5.14)-(5.19): three AEKFs in series.
 
     Intake pipe -> boost volume -> manifold; the estimated outflow of each is the
@@ -351,6 +370,14 @@ def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_r
     t2_mass_k : array_like, optional
         Mass-mean temperature of the boost volume (two zones,
         :func:`sweeps.observers.mass_uie.boost_volume_temperature`); default ``t2_k``.
+    states : three float arrays of shape (5,), optional
+        To feed a record chunk by chunk (the online observer; forward only, not with
+        ``smooth``): each filter's [m, theta, P00, P01, P11], updated in place to those
+        at this call's last sample. All NaN (``np.full(5, np.nan)``) on the first call:
+        the filters start at the first sample as without ``states``. On a later call
+        the signals' first sample is the earlier call's last one (its inputs drive the
+        step to the next sample; its outputs repeat the earlier call's last ones). The
+        results are those of one call over the whole record.
     """
     # the filters release the GIL (nogil): the online observer runs them on a thread of its
     # own beside a 100 Hz control loop, which must not wait for them
@@ -362,11 +389,15 @@ def aekf_chain(mdot_maf_kg_s, p1_pa, t1_k, p2_pa, t2_k, p_im_pa, t_im_k, speed_r
     gr, ts = float(gas_constant_j_kg_k), float(sample_time_s)
     a, b, c = tuning
     sm = bool(smooth)
-    m1, mdot_c, nu1, s1 = aekf_intake_pipe(maf, p1, t1, v1, gr, ts, a.q_m, a.q_theta, a.r, a.p0_theta, sm)
+    if states is not None and sm:
+        raise ValueError("aekf_chain: states (chunk by chunk) is forward only, not with smooth=True")
+    s_1, s_2, s_3 = (None, None, None) if states is None else states
+    m1, mdot_c, nu1, s1 = aekf_intake_pipe(maf, p1, t1, v1, gr, ts, a.q_m, a.q_theta, a.r, a.p0_theta, sm,
+                                           s_1)
     m2, area, mdot_th, nu2, s2 = aekf_boost_volume(mdot_c, p2, t2, t2m, p3, v2, gr, ts, b.q_m, b.q_theta,
-                                                   b.r, b.p0_theta, float(gamma), sm)
+                                                   b.r, b.p0_theta, float(gamma), sm, s_2)
     m3, eta, mdot_cyl, nu3, s3 = aekf_manifold(mdot_th, p3, t3, n, v3, float(displacement_m3), gr, ts,
-                                               c.q_m, c.q_theta, c.r, c.p0_theta, sm)
+                                               c.q_m, c.q_theta, c.r, c.p0_theta, sm, s_3)
     names = ("intake_pipe", "boost_volume", "manifold")
     return AekfChainResult(mdot_c, area, mdot_th, eta, mdot_cyl, (m1, m2, m3),
                            dict(zip(names, (nu1, nu2, nu3))), dict(zip(names, (s1, s2, s3))))

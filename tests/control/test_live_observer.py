@@ -125,8 +125,17 @@ def test_samples_go_to_the_ramp_of_their_time_and_each_bin_once(monkeypatch):
     from sweeps.schedule import breakpoints, target_at
 
     dt = 0.01
-    monkeypatch.setattr(sweeps.online, "online_eta_v",
-                        lambda raw, g, r, cfg=None: (raw["p_im_pa"], np.arange(raw["p_im_pa"].size) * dt))
+
+    class TimeAsEtaV:  # the chain's interface, fed chunk by chunk
+        def __init__(self, geometry, r_pa2, config=None):
+            self.n_samples = 0
+
+        def feed(self, raw):
+            n = raw["p_im_pa"].size
+            self.n_samples += n
+            return raw["p_im_pa"], (self.n_samples - n + np.arange(n)) * dt
+
+    monkeypatch.setattr(sweeps.online, "CausalObserver", TimeAsEtaV)
     sweep = DualRampSweep(p_min_pa=40e3, p_max_pa=100e3, t_ramp_s=4.0, speed_rpm=2000.0, t_low_s=2.0,
                           t_high_s=2.0)
     docs = []
@@ -213,3 +222,45 @@ def test_no_live_point_follows_the_stop_document():
     att.stop(SweepOutcome(status="aborted", reason="operator"))
     att._emit_live(LiveEtaV("s1", 1, "down", [60e3], [0.8], 2))  # late, from the observer's thread
     assert [d.kind for d in docs] == ["eta_v", "stop"]
+
+
+def test_live_observer_work_per_new_sample_does_not_grow_with_the_sweep(monkeypatch):
+    """Security review F4 (/work/notes/attack.md): every run (each 0.1 s) re-ran the chain over
+    ALL samples so far, so a 600 s sweep at 100 Hz made one run 25-75 ms and stalled the
+    control loop's thread by up to 36 ms. The chain goes on from its states instead: each
+    sample passes the low pass once per channel, however many runs the sweep has."""
+    import sweeps.filters
+    from sweeps.online import ONLINE_CHANNELS
+    from sweeps.schedule import target_at
+
+    filtered = []
+    lowpass = sweeps.filters.first_order_lowpass
+
+    def counting_lowpass(y, a, *state):
+        filtered.append(len(y))
+        return lowpass(y, a, *state)
+
+    monkeypatch.setattr(sweeps.filters, "first_order_lowpass", counting_lowpass)
+    dt = 0.01
+    sweep = DualRampSweep(p_min_pa=40e3, p_max_pa=100e3, t_ramp_s=80.0, speed_rpm=2000.0, t_low_s=2.0,
+                          t_high_s=2.0)
+    docs = []
+    obs = LiveObserver(sweep, {"displacement_m3": 2e-3, "volumes_m3": [1e-3, 2e-3, 3e-3]}, dt, docs.append,
+                       "s1", 1)
+    obs._cols = len(ONLINE_CHANNELS) + 1
+    obs._reset()
+    n = 16400  # the whole 164 s sweep at 100 Hz
+    rng = np.random.default_rng(0)
+    for k0 in range(0, n, 100):  # a run every 100 samples (each 0.1 s would be every 10)
+        rows = []
+        for k in range(k0, k0 + 100):
+            p = float(target_at(sweep, k * dt)) + rng.normal(0, 100)
+            rows.append((k * dt, 2000.0, 0.03 * p / 1e5, 99e3, 300.0, 98e3, 300.0, p, 300.0, float("nan")))
+        obs._append(rows)
+        obs._observe()
+    obs._flush(final=True)
+    assert obs.error is None and obs.runs > 100
+    passes_per_sample_and_channel = sum(filtered) / (n * len(ONLINE_CHANNELS))
+    assert passes_per_sample_and_channel <= 1.0, f"{passes_per_sample_and_channel:.1f} low-pass passes per sample"
+    eta = [e for d in docs for e in d.eta_v]
+    assert len(eta) > 50 and np.all(np.isfinite(eta))  # and the curve is still there
