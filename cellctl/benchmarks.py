@@ -9,6 +9,7 @@ Five figures, each measured here and now, never assumed:
 * campaign wall time: a ``cellctl demo``-sized campaign, end to end;
 * control-loop timing: period jitter p50/p99 of a 100 Hz loop against the SimAdapter
   paced at real time, over 60 s;
+* live-observer work: one run of the online observer late in a long (600 s) sweep;
 * zenoh status latency: p50/p99 of a status query between two processes on loopback.
 
 Each benchmark is a function returning a flat dict of figures; :func:`run_all` runs
@@ -281,6 +282,53 @@ def bench_control_loop(duration_s: float = 60.0, rate_hz: float = 100.0, speed_r
             "late_periods": int(np.sum(period > 2 * dt)), "pacer_overruns": overruns, **extra}
 
 
+def bench_observer_runs(sweep_s: tuple[float, ...] = (30.0, 600.0), rate_hz: float = 100.0,
+                        runs: int = 20) -> dict:
+    """Wall time of one live-observer run after one hand-over of new samples, late in a long sweep.
+
+    A real engine sweeps slowly (300-600 s at 100 Hz): the observer's work per run must
+    not grow with the samples so far. Per length in ``sweep_s``, the observer first
+    takes that much of a synthetic dual-ramp sweep (the chain's work does not depend on
+    the values), then ``runs`` times ``CHUNK_SAMPLES`` new samples and one run each,
+    timed on this thread (in a sweep it is the observer's own thread).
+    """
+    import math
+
+    from cellctl.live_observer import CHUNK_SAMPLES, LiveObserver
+    from sweeps.online import ONLINE_CHANNELS
+    from sweeps.schedule import DualRampSweep, target_at
+
+    dt = 1.0 / rate_hz
+    out = {}
+    for length_s in sweep_s:
+        n_before = int(round(length_s * rate_hz))
+        n = n_before + runs * CHUNK_SAMPLES
+        sweep = DualRampSweep(p_min_pa=40e3, p_max_pa=100e3, t_ramp_s=n * dt / 2.2, speed_rpm=2000.0,
+                              t_low_s=2.0, t_high_s=2.0)
+        obs = LiveObserver(sweep, {"displacement_m3": 2e-3, "volumes_m3": [1e-3, 2e-3, 3e-3]}, dt,
+                           lambda doc: None, "bench", 1)
+        obs._cols = len(ONLINE_CHANNELS) + 1  # driven on this thread, not started
+        obs._reset()
+        rng = np.random.default_rng(0)
+        rows = []
+        for k in range(n):
+            p = float(target_at(sweep, k * dt)) + float(rng.normal(0.0, 100.0))
+            rows.append((k * dt, 2000.0, 0.03 * p / 1e5, 99e3, 300.0, 98e3, 300.0, p, 300.0, math.nan))
+        for lo in range(0, n_before, 1000):  # the sweep so far, observed as it came
+            obs._append(rows[lo:min(lo + 1000, n_before)])
+            obs._observe()
+        walls = []
+        for lo in range(n_before, n, CHUNK_SAMPLES):
+            obs._append(rows[lo:lo + CHUNK_SAMPLES])
+            t0 = time.perf_counter()
+            obs._observe()
+            walls.append(time.perf_counter() - t0)
+        pct = _percentiles(np.array(walls))
+        out[f"run_ms_p50_at_{length_s:g}s"], out[f"run_ms_max_at_{length_s:g}s"] = pct["p50"], pct["max"]
+        out["observer_error"] = obs.error
+    return out
+
+
 def _sweep_len(sweep) -> float:
     from sweeps.schedule import breakpoints
 
@@ -294,6 +342,7 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "demo_campaign": bench_demo_campaign,
     "control_loop": bench_control_loop,
     "control_loop_observer": lambda: bench_control_loop(observer=True),
+    "observer_runs": bench_observer_runs,
     "zenoh_status": bench_zenoh_status,
 }
 

@@ -303,7 +303,7 @@ def _write_outputs(report, d: dict, out: Path) -> None:
 def bench(
     ctx: typer.Context,
     json_out: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
-    only: Optional[list[str]] = typer.Option(None, "--only", help="Run only these (comma-separated): simulator, analysis, demo_campaign, control_loop, control_loop_observer, zenoh_status."),
+    only: Optional[list[str]] = typer.Option(None, "--only", help="Run only these (comma-separated): simulator, analysis, demo_campaign, control_loop, control_loop_observer, observer_runs, zenoh_status."),
 ) -> None:
     """Run every benchmark (or one: `cellctl bench sim`, `cellctl bench analysis`)."""
     if ctx.invoked_subcommand is not None:

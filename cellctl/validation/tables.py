@@ -250,6 +250,10 @@ BENCH_FIGURES = {
         ("compute_ms_p99", "with observer: read + step + apply + hand-over p99 [ms]", "{:.2f}"),
         ("late_periods", "with observer: periods longer than 20 ms (of 6000)", "{}"),
         ("observer_runs", "observer: chain runs / eta_v points / dropped chunks", "{}")],
+    "observer_runs": [
+        ("run_ms_p50_at_30s", "observer run on 10 new samples, 30 s into a sweep: p50 [ms]", "{:.2f}"),
+        ("run_ms_p50_at_600s", "observer run on 10 new samples, 600 s in: p50 [ms]", "{:.2f}"),
+        ("run_ms_max_at_600s", "observer run on 10 new samples, 600 s in: max of 20 [ms]", "{:.2f}")],
     "zenoh_status": [("latency_ms_p50", "zenoh status query, 2 processes, loopback: p50 [ms]", "{:.3f}"),
                      ("latency_ms_p99", "zenoh status query: p99 [ms]", "{:.3f}")],
 }

@@ -75,6 +75,17 @@ def test_control_loop_benchmark_runs_the_online_observer_beside_the_loop():
     assert rows["observer: chain runs / eta_v points / dropped chunks"].endswith("/ 0")
 
 
+def test_observer_runs_benchmark_times_runs_late_in_a_long_sweep():
+    from cellctl.benchmarks import BENCHMARKS, bench_observer_runs
+    from cellctl.validation.tables import bench_rows
+
+    r = bench_observer_runs(sweep_s=(30.0, 600.0), runs=2)
+    assert r["observer_error"] is None and "observer_runs" in BENCHMARKS
+    assert 0 < r["run_ms_p50_at_600s"] <= r["run_ms_max_at_600s"]
+    rows = dict(bench_rows({"observer_runs": r}))
+    assert rows["observer run on 10 new samples, 600 s in: p50 [ms]"] == f"{r['run_ms_p50_at_600s']:.2f}"
+
+
 def test_validate_on_one_real_sweep_writes_json_figures_and_a_campaign_snippet(capsys, tmp_path):
     import json
     import tomllib
