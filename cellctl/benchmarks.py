@@ -1,6 +1,6 @@
 """The aggregate benchmark behind the bare ``cellctl bench``: how fast the software is.
 
-Five figures, each measured here and now, never assumed:
+Each figure measured here and now, never assumed:
 
 * simulator speed: simulated seconds per wall second of a full dual-ramp sweep with a
   100 Hz Python control loop (the function behind ``cellctl bench sim``);
