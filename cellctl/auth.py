@@ -41,7 +41,8 @@ from pathlib import Path
 
 from cellctl.errors import UserError
 
-AUTH_VERSION = 1
+AUTH_VERSION = 1  # the cell's signatures (Ed25519) and the attachment format
+REQUEST_VERSION = 2  # request MACs: 2 = scrypt-derived key (1: a fast HMAC, refused since)
 MAX_SKEW_S = 30.0  # request timestamps older or newer than this are refused (replay window)
 PUBLICATION_MAX_AGE_S = 120.0  # a signed publication older than this is dropped (offers repeat)
 CELL_KEY_FILE = "cell_key"
@@ -49,9 +50,33 @@ CELL_PUB_FILE = "cell_key.pub"
 _MAX_ATTACHMENT = 1024
 
 
-def _derive(credential: str, purpose: bytes) -> bytes:
+# scrypt cost: ~0.1-0.2 s and 32 MiB per guess, paid once per process and cell (cached).
+# A captured MAC or identity proof then costs an offline guesser that much per guess
+# instead of two SHA-256 HMACs (a human-chosen credential no longer falls in seconds).
+KDF_N, KDF_R, KDF_P = 2 ** 15, 8, 1
+MIN_CREDENTIAL_CHARS = 20  # shorter configured credentials get a warning (a generated one has 32)
+_base_keys: dict[tuple[str, str], bytes] = {}
+_base_lock = threading.Lock()
+
+
+def _base_key(credential: str, cell_id: str) -> bytes:
+    """The slow, salted (by cell id) key behind every MAC; derived once per process."""
+    k = (credential, cell_id)
+    with _base_lock:
+        if k not in _base_keys:
+            _base_keys[k] = hashlib.scrypt(credential.encode(), salt=b"cellctl/2 " + cell_id.encode(),
+                                           n=KDF_N, r=KDF_R, p=KDF_P, maxmem=64 << 20, dklen=32)
+        return _base_keys[k]
+
+
+def _cell_of(key_expr: str) -> str:
+    parts = str(key_expr).split("/")
+    return parts[1] if len(parts) >= 2 and parts[0] == "cell" else ""
+
+
+def _derive(credential: str, purpose: bytes, cell_id: str = "") -> bytes:
     """A key per purpose, so a MAC made for one use never verifies for another."""
-    return hmac.new(credential.encode(), b"cellctl/1 " + purpose, hashlib.sha256).digest()
+    return hmac.new(_base_key(credential, cell_id), b"cellctl/2 " + purpose, hashlib.sha256).digest()
 
 
 def _signed_bytes(kind: str, key_expr: str, ts: str, nonce: str, payload: bytes) -> bytes:
@@ -59,7 +84,7 @@ def _signed_bytes(kind: str, key_expr: str, ts: str, nonce: str, payload: bytes)
                        nonce.encode(), payload])
 
 
-def _attachment_dict(attachment) -> dict | None:
+def _attachment_dict(attachment, versions=(AUTH_VERSION,)) -> dict | None:
     if attachment is None:
         return None
     raw = attachment if isinstance(attachment, bytes) else attachment.to_bytes()
@@ -69,7 +94,7 @@ def _attachment_dict(attachment) -> dict | None:
         att = json.loads(raw.decode())
     except (ValueError, UnicodeDecodeError):
         return None
-    return att if isinstance(att, dict) and att.get("v") == AUTH_VERSION else None
+    return att if isinstance(att, dict) and att.get("v") in versions else None
 
 
 def _payload_bytes(payload) -> bytes:
@@ -87,24 +112,31 @@ def new_nonce() -> str:
 
 
 class RequestSigner:
-    """The client side: MACs requests with the credential (which stays here)."""
+    """The client side: MACs requests with the credential (which stays here). The key is
+    salted with the cell id of the key expression (``cell/<id>/...``)."""
 
-    def __init__(self, credential: str):
-        self._key = _derive(credential, b"request")
+    def __init__(self, credential: str, cell_id: str | None = None):
+        self._credential = credential
+        if cell_id is not None:  # pay the slow derivation now, not on the first request
+            _base_key(credential, cell_id)
 
     def attachment(self, key_expr: str, payload: bytes | str, nonce: str | None = None) -> bytes:
         ts = f"{time.time():.3f}"
         nonce = nonce or new_nonce()
-        mac = hmac.new(self._key, _signed_bytes("request", key_expr, ts, nonce, _payload_bytes(payload)),
+        key = _derive(self._credential, b"request", _cell_of(key_expr))
+        mac = hmac.new(key, _signed_bytes("request", key_expr, ts, nonce, _payload_bytes(payload)),
                        hashlib.sha256).hexdigest()
-        return json.dumps({"v": AUTH_VERSION, "ts": ts, "nonce": nonce, "mac": mac}).encode()
+        return json.dumps({"v": REQUEST_VERSION, "ts": ts, "nonce": nonce, "mac": mac}).encode()
 
 
 class RequestVerifier:
     """The daemon side: checks a request's MAC, timestamp and nonce (each nonce counts once)."""
 
-    def __init__(self, credential: str, window_s: float = MAX_SKEW_S, max_nonces: int = 200_000):
-        self._key = _derive(credential, b"request")
+    def __init__(self, credential: str, window_s: float = MAX_SKEW_S, max_nonces: int = 200_000,
+                 cell_id: str | None = None):
+        self._credential = credential
+        if cell_id is not None:  # pay the slow derivation at start, not on a zenoh thread
+            _base_key(credential, cell_id)
         self.window_s = window_s
         self._seen: OrderedDict[str, float] = OrderedDict()  # nonce -> time it expires
         self._max_nonces = max_nonces
@@ -112,13 +144,17 @@ class RequestVerifier:
 
     def check(self, key_expr, payload, attachment) -> str | None:
         """None if the request is authentic and fresh, else the reason it is not."""
-        att = _attachment_dict(attachment)
+        att = _attachment_dict(attachment, (AUTH_VERSION, REQUEST_VERSION))
         if att is None or "mac" not in att:
             return "not signed"
+        if att.get("v") != REQUEST_VERSION:
+            return (f"signed by an older cellctl (request protocol {att.get('v')}, this cell needs "
+                    f"{REQUEST_VERSION}): upgrade that client")
         ts, nonce, mac = att.get("ts"), att.get("nonce"), att.get("mac")
         if not all(isinstance(x, str) and 0 < len(x) <= 128 for x in (ts, nonce, mac)):
             return "malformed signature"
-        want = hmac.new(self._key, _signed_bytes("request", str(key_expr), ts, nonce, _payload_bytes(payload)),
+        key = _derive(self._credential, b"request", _cell_of(key_expr))
+        want = hmac.new(key, _signed_bytes("request", str(key_expr), ts, nonce, _payload_bytes(payload)),
                         hashlib.sha256).hexdigest()
         if not hmac.compare_digest(want, mac):
             return "bad signature (not the cell's credential)"
@@ -140,12 +176,12 @@ class RequestVerifier:
 
 def identity_proof(credential: str, cell_id: str, public_b64: str, nonce: str) -> str:
     """HMAC showing that whoever offers ``public_b64`` for ``cell_id`` knows the credential."""
-    return hmac.new(_derive(credential, b"identity"), f"{cell_id}\n{public_b64}\n{nonce}".encode(),
+    return hmac.new(_derive(credential, b"identity", cell_id), f"{cell_id}\n{public_b64}\n{nonce}".encode(),
                     hashlib.sha256).hexdigest()
 
 
 def _write_private(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".part")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.part")  # two writers at once
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "wb") as fh:
         fh.write(data)
@@ -232,6 +268,56 @@ class CellVerifier:
                     return "an old message replayed"
             except ValueError:
                 return "malformed cell signature"
+        return None
+
+
+class PublicationGuard:
+    """Drops the cell's own signed publications replayed by another peer (within the age
+    window a signature alone still verifies).
+
+    A publication counts once: its signature is remembered while its age is inside the
+    window (older ones fail :meth:`CellVerifier.check` anyway). On an *ordered* stream
+    (status puts of one key, the sweep documents, offers and acks of one sweep) a
+    publication signed before the newest one accepted on that stream is dropped too, so
+    an older status or an earlier sweep's ``start`` cannot be played back. Events come from
+    several threads of the daemon, not in signing order: pass ``stream=None`` for them.
+    Call :meth:`admit` only after the signature verified (a forger must not fill it).
+
+    Parameters
+    ----------
+    max_age_s : float
+        The age window of :meth:`CellVerifier.check` (signatures older are forgotten).
+    """
+
+    def __init__(self, max_age_s: float = PUBLICATION_MAX_AGE_S, max_entries: int = 100_000):
+        self.max_age_s = max_age_s
+        self._max_entries = max_entries
+        self._seen: OrderedDict[str, float] = OrderedDict()  # signature -> its signed ts
+        self._newest: dict[str, float] = {}  # stream -> newest signed ts accepted
+        self._lock = threading.Lock()
+        self.replayed = 0
+
+    def admit(self, attachment, stream: str | None) -> str | None:
+        """None if this (verified) publication is new, else why it is dropped."""
+        att = _attachment_dict(attachment)
+        try:
+            ts, sig = float(att["ts"]), str(att["sig"])
+        except (TypeError, KeyError, ValueError):
+            return "malformed cell signature"
+        horizon = time.time() - 2 * self.max_age_s
+        with self._lock:
+            while self._seen and (next(iter(self._seen.values())) < horizon
+                                  or len(self._seen) >= self._max_entries):
+                self._seen.popitem(last=False)
+            if sig in self._seen:
+                self.replayed += 1
+                return "a replayed message (seen before)"
+            if stream is not None and ts < self._newest.get(stream, float("-inf")):
+                self.replayed += 1
+                return "a replayed message (older than the last one on this key)"
+            self._seen[sig] = ts
+            if stream is not None:
+                self._newest[stream] = ts
         return None
 
 

@@ -54,7 +54,7 @@ from pathlib import Path
 from cellctl.auth import CellIdentity, RequestVerifier
 from cellctl.journal import Journal, SweepRow, utc_now
 from cellctl.refusals import RefusalCounter
-from cellctl.safe_json import PayloadError, loads_limited
+from cellctl.safe_json import PayloadError, dumps_strict, loads_limited
 
 log = logging.getLogger("cellctl.bridge")
 
@@ -127,7 +127,7 @@ class Outbox:
         self.claim_lease_s = claim_lease_s
         self.max_analysis_tries = max_analysis_tries
         self.credential = credential
-        self._verifier = RequestVerifier(credential) if credential is not None else None
+        self._verifier = RequestVerifier(credential, cell_id=cell_id) if credential is not None else None
         self.identity = identity or CellIdentity.generate()
         self._publish = publish or (lambda kind, msg, data: None)
         self._own_refusals = refusals is None
@@ -220,7 +220,7 @@ class Outbox:
                 try:
                     row = self.journal.sweep(e.sweep_id)
                     self._put_signed(key(self.cell_id, "sweeps", e.sweep_id, "recorded"),
-                                     json.dumps(self._message(row, e)).encode())
+                                     dumps_strict(self._message(row, e)))
                     self.journal.mark_offered(e.sweep_id)
                 except Exception as exc:
                     log.warning("offering %s failed: %s", e.sweep_id, exc)
@@ -245,8 +245,13 @@ class Outbox:
         who = req.get("worker") if isinstance(req, dict) and isinstance(req.get("worker"), str) else None
         self.refusals.refuse("worker_refused", why, f"{what} refused: {why} (worker {who and who[:64]})",
                              {"what": what, "worker": who and who[:64]})
-        query.reply_err(json.dumps({"error": f"refused: {why}"}))
+        self._reply_refusal(query, f"refused: {why}")
         return True
+
+    def _reply_refusal(self, query, error: str) -> None:
+        """A signed ``{"ok": false, "error"}`` reply: an unsigned reply_err could come from
+        anyone, so a worker takes those as no answer from the cell."""
+        self._reply_signed(query, str(query.key_expr), dumps_strict({"ok": False, "error": error}))
 
     def _on_outbox_query(self, query) -> None:
         if self._refuse(query, "outbox query"):
@@ -254,7 +259,7 @@ class Outbox:
         msgs = []
         for e in self.journal.outbox(pending_only=True):
             msgs.append(self._message(self.journal.sweep(e.sweep_id), e))
-        self._reply_signed(query, key(self.cell_id, "outbox"), json.dumps(msgs).encode())
+        self._reply_signed(query, key(self.cell_id, "outbox"), dumps_strict(msgs))
 
     def _on_recording_query(self, query) -> None:
         if self._refuse(query, "recording query"):
@@ -265,7 +270,7 @@ class Outbox:
         except KeyError:
             row = None
         if row is None or not row.recording_path or not Path(row.recording_path).is_file():
-            query.reply_err(json.dumps({"error": f"no recording for sweep {sid}"}))
+            self._reply_refusal(query, f"no recording for sweep {sid}")
             return
         self._reply_signed(query, str(query.key_expr), Path(row.recording_path).read_bytes())
 
@@ -297,7 +302,7 @@ class Outbox:
             granted = sid in pending and (held is None or held[1] <= now or held[0] == worker)
             if granted:
                 self._claims[sid] = (worker, now + self.claim_lease_s)
-        self._reply_signed(query, str(query.key_expr), json.dumps({"granted": granted}).encode())
+        self._reply_signed(query, str(query.key_expr), dumps_strict({"granted": granted}))
 
     # -- results -------------------------------------------------------------------
     def _on_analysed(self, sample) -> None:

@@ -2,12 +2,14 @@
 
 ``json.loads`` recurses once per nesting level: a 4 kB payload of ``[[[[...`` raises
 RecursionError deep inside the parser (and the caller's error handling may never see
-it). :func:`loads_limited` counts the depth in one linear scan first.
+it). :func:`loads_limited` counts the depth in one linear scan first. The other way,
+:func:`dumps_strict` encodes what the cell sends without NaN (strict JSON).
 """
 
 from __future__ import annotations
 
 import json
+import math
 
 MAX_DEPTH = 32
 
@@ -52,3 +54,20 @@ def loads_limited(raw: bytes, max_bytes: int, max_depth: int = MAX_DEPTH):
         return json.loads(text)
     except (ValueError, RecursionError) as exc:
         raise PayloadError(f"payload is not JSON: {exc}") from None
+
+
+def finite_only(x):
+    """``x`` with every non-finite float (NaN, inf) replaced by None, for strict JSON."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {str(k): finite_only(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_only(v) for v in x]
+    return x
+
+
+def dumps_strict(doc) -> bytes:
+    """JSON for the network (RFC 8259: no NaN): non-finite floats become null; other
+    objects their str()."""
+    return json.dumps(finite_only(doc), allow_nan=False, default=str).encode()

@@ -9,7 +9,10 @@ Keys (everything of a cell lives under ``cell/<id>/``, JSON payloads)::
     cell/<id>/cmd/<command>      queryable, command in pause | resume | abort | skip
                                  request  {"reason": "...", "client": "..."}  (both optional)
                                  reply    {"ok": true, "command": ..., "message": ..., "state": ...}
-                                 error    {"ok": false, "error": ...}   (via reply_err)
+                                 refusal  {"ok": false, "command", "error", "message", "state"},
+                                          a signed reply like any other (never reply_err: an
+                                          error reply cannot be signed, so a client takes
+                                          one as "no answer from the cell")
     cell/<id>/identity           queryable: {"cell_id", "public_key", "proof"} (below)
     cell/<id>/sweep/<kind>       put, kind in start | progress | eta_v | stop: the sweep
                                  documents of :mod:`cellctl.documents` (``to_dict()``) plus
@@ -38,9 +41,13 @@ checked for size and nesting depth before they are parsed.
 
 Everything the cell says (status, events, replies) is signed with its Ed25519 key; a
 reply signs the nonce of the query it answers (the query's attachment ``nonce``).
-``identity`` answers a query's nonce with the cell's public key, signed, and
-``proof``: an HMAC with the credential over cell id, key and nonce, so a client that
-holds the credential can pin the key on first use without trusting the network.
+``identity`` answers a query's nonce with the cell's public key, signed, and, if the
+query itself carries a valid MAC of the credential, ``proof``: an HMAC with the
+credential over cell id, key and nonce, so a client that holds the credential can pin
+the key on first use without trusting the network (and a stranger gets no proof to
+guess the credential against offline).
+
+Everything the daemon encodes is strict JSON: non-finite floats become null.
 """
 
 from __future__ import annotations
@@ -52,10 +59,11 @@ import threading
 import time
 from collections.abc import Callable
 
-from cellctl.auth import (CellIdentity, CellVerifier, RequestSigner, RequestVerifier, _attachment_dict,
-                          fingerprint, identity_proof, new_nonce, pin_key)
+from cellctl.auth import (AUTH_VERSION, REQUEST_VERSION, CellIdentity, CellVerifier, PublicationGuard,
+                          RequestSigner, RequestVerifier, _attachment_dict, fingerprint, identity_proof,
+                          known_cells_path, new_nonce, pin_key)
 from cellctl.refusals import RefusalCounter
-from cellctl.safe_json import PayloadError, loads_limited
+from cellctl.safe_json import PayloadError, dumps_strict, loads_limited
 
 log = logging.getLogger("cellctl.status")
 
@@ -83,9 +91,35 @@ def _decode(payload) -> dict:
     return msg
 
 
+def cell_refusal(raw: bytes) -> dict | None:
+    """The refusal in a (verified) reply of the cell: its JSON object with ``"ok": false``,
+    else None (a status, a map, a recording's or a figure's bytes)."""
+    if not raw[:1] == b"{" or len(raw) > 65536:
+        return None
+    try:
+        body = json.loads(raw.decode())
+    except (ValueError, UnicodeDecodeError):
+        return None
+    return body if isinstance(body, dict) and body.get("ok") is False else None
+
+
+def publication_stream(key_expr) -> str | None:
+    """The ordering scope of a cell publication for :class:`PublicationGuard`: events come
+    from several daemon threads (unordered: None); the sweep documents from one publisher
+    thread (one stream for all kinds, so an earlier sweep's stop cannot follow a new start);
+    everything else per key."""
+    k = str(key_expr)
+    parts = k.split("/")
+    if len(parts) >= 3 and parts[0] == "cell" and parts[2] == "events":
+        return None
+    if len(parts) >= 4 and parts[0] == "cell" and parts[2] == "sweep":
+        return "/".join(parts[:3])
+    return k
+
+
 def request_nonce(query) -> str:
     """The nonce a query asks the cell to sign in its reply ('' if none or malformed)."""
-    att = _attachment_dict(query.attachment)
+    att = _attachment_dict(query.attachment, (AUTH_VERSION, REQUEST_VERSION))
     nonce = att.get("nonce") if att else None
     return nonce if isinstance(nonce, str) and 0 < len(nonce) <= 64 else ""
 
@@ -121,7 +155,7 @@ class StatusServer:
         self.snapshot = snapshot
         self.handle_command = handle_command
         self._credential = credential
-        self._verifier = RequestVerifier(credential)
+        self._verifier = RequestVerifier(credential, cell_id=cell_id)
         self.identity = identity or CellIdentity.generate()
         self.log_event = log_event or (lambda kind, msg, data: None)
         self._own_refusals = refusals is None
@@ -167,13 +201,13 @@ class StatusServer:
     def publish_event(self, kind: str, message: str, data: dict | None = None) -> None:
         ev = {"time": time.time(), "kind": kind, "message": message, "data": data or {}}
         try:
-            self._put_signed(self.key("events"), json.dumps(ev, default=str).encode())
+            self._put_signed(self.key("events"), dumps_strict(ev))
         except Exception as exc:  # a closed session at shutdown must not break the caller
             log.debug("event not published: %s", exc)
 
     def put_status(self) -> None:
         try:
-            self._put_signed(self.key("status"), json.dumps(self.snapshot(), default=str).encode())
+            self._put_signed(self.key("status"), dumps_strict(self.snapshot()))
         except Exception as exc:
             log.debug("status not published: %s", exc)
 
@@ -188,19 +222,31 @@ class StatusServer:
             self.put_status()
 
     def _on_status(self, query) -> None:
-        self._reply_signed(query, self.key("status"), json.dumps(self.snapshot(), default=str).encode())
+        self._reply_signed(query, self.key("status"), dumps_strict(self.snapshot()))
 
     def _on_identity(self, query) -> None:
         nonce = request_nonce(query)
         pub = self.identity.public_b64
-        body = {"cell_id": self.cell_id, "public_key": pub,
-                "proof": identity_proof(self._credential, self.cell_id, pub, nonce) if nonce else None}
-        self._reply_signed(query, self.key("identity"), json.dumps(body).encode())
+        proof = None
+        if nonce and query.attachment is not None:  # only a client that has the credential gets it
+            why = self._verifier.check(query.key_expr, query.payload, query.attachment)
+            if why is None:
+                proof = identity_proof(self._credential, self.cell_id, pub, nonce)
+            elif why != "not signed":
+                self.refusals.refuse("identity_refused", why, f"identity proof refused: {why}", {})
+        body = {"cell_id": self.cell_id, "public_key": pub, "proof": proof}
+        self._reply_signed(query, self.key("identity"), dumps_strict(body))
+
+    def _refusal_reply(self, query, command: str, error: str, extra: dict | None = None) -> None:
+        """A refusal as a signed reply with ``"ok": false`` (an error reply cannot be signed)."""
+        body = {"ok": False, "command": command, "message": error, "state": self.snapshot().get("state"),
+                **(extra or {}), "error": error}
+        self._reply_signed(query, self.key("cmd", command), dumps_strict(body))
 
     def _refuse(self, query, command: str, why: str, detail: str, client=None) -> None:
         self.refusals.refuse("command_refused", why, f"{command} refused: {detail}",
                              {"command": command, "client": client if isinstance(client, str) else None})
-        query.reply_err(json.dumps({"ok": False, "command": command, "error": f"refused: {detail}"}))
+        self._refusal_reply(query, command, f"refused: {detail}")
 
     def _on_command(self, query, command: str) -> None:
         try:
@@ -223,10 +269,13 @@ class StatusServer:
         body = {"ok": ok, "command": command, "message": message,
                 "state": self.snapshot().get("state")}
         if ok:
-            self._reply_signed(query, self.key("cmd", command), json.dumps(body).encode())
+            self._reply_signed(query, self.key("cmd", command), dumps_strict(body))
         else:
-            query.reply_err(json.dumps({**body, "error": message}))
+            self._refusal_reply(query, command, message)
         self.put_status()
+
+
+_WRONG_CREDENTIAL = "its pinned key"
 
 
 class NotTheCell(Exception):
@@ -248,8 +297,9 @@ class CellClient:
     timeout_s : float
     cell_key : str, optional
         The cell's public key (base64), pinned or configured. Without it, :meth:`identify`
-        asks the cell and pins the key it offers (only if the cell proves it knows the
-        credential, when this client holds it).
+        asks the cell and pins the key it offers if the cell proves it knows the credential
+        (a client without the credential trusts it for this client only). A client that
+        holds the credential demands that proof even with a pinned key.
     credential : str, optional
         Signs commands (it is never sent).
     pin : bool
@@ -263,10 +313,11 @@ class CellClient:
         self.timeout_s = timeout_s
         self.verifier = CellVerifier(cell_key) if cell_key else None
         self.credential = credential
-        self._signer = RequestSigner(credential) if credential else None
+        self._signer = RequestSigner(credential, cell_id) if credential else None
         self.pin = pin
         self.notes: list[str] = []  # first-use pinning, shown by the CLI
-        self.dropped = 0  # messages not signed by the cell
+        self.dropped = 0  # messages not signed by the cell, or replayed
+        self.guard = PublicationGuard()  # one per client: its subscriptions see each publication once
 
     def key(self, *parts: str) -> str:
         return "/".join(["cell", self.cell_id, *parts])
@@ -285,47 +336,89 @@ class CellClient:
         return nonce, list(self.session.get(selector, **kw))
 
     def identify(self) -> str:
-        """Make sure the peer is the cell: the key it proves it holds is the pinned one (or,
-        with nothing pinned, one it proves with the credential). Returns the public key;
-        NotTheCell (with the reason) otherwise."""
-        nonce, replies = self._ask(self.key("identity"), None, sign=False)
-        reasons = []
+        """Make sure the peer is the cell; returns its public key, NotTheCell (with the
+        reason) otherwise.
+
+        Every reply to one identity query is weighed: a key counts if the reply is signed
+        with it over this query's nonce, names this cell, is the pinned key (if one is
+        pinned) and, whenever this client holds the credential, carries the credential
+        proof (the query is MAC-signed so the cell gives one). Two different keys that both
+        count are refused, naming both: nobody can tell which is the cell without a pin.
+        Only a key proven with the credential is written to the known-cells file; a key
+        trusted on first use (no credential, nothing pinned) is used for this client only."""
+        nonce, replies = self._ask(self.key("identity"), None, sign=self._signer is not None)
+        reasons, keys = [], {}
         for reply in replies:
             if reply.ok is None:
-                reasons.append("an error reply to the identity query")
+                reasons.append("an (unsigned) error reply to the identity query")
                 continue
-            try:
-                info = json.loads(reply.ok.payload.to_bytes()[:4096].decode())
-                pub = info["public_key"]
-                why = CellVerifier(pub).check(reply.ok.key_expr, reply.ok.payload, reply.ok.attachment, nonce)
-            except Exception:
-                why = "a malformed identity reply"
-                pub = None
-            if why is None and info.get("cell_id") != self.cell_id:
-                why = f"it says it is cell {info.get('cell_id')!r}"
-            if why is None and self.verifier is not None and pub != self.verifier.public_b64:
-                why = (f"its key {fingerprint(pub)} is not the pinned key "
-                       f"{fingerprint(self.verifier.public_b64)} of cell {self.cell_id}")
-            if why is None and self.verifier is None and self.credential is not None:
-                want = identity_proof(self.credential, self.cell_id, pub, nonce)
-                if not isinstance(info.get("proof"), str) or not hmac.compare_digest(want, info["proof"]):
-                    why = "it cannot prove it knows the cell's credential"
+            pub, why = self._weigh_identity(reply.ok, nonce)
             if why is not None:
                 reasons.append(why)
-                continue
+            else:
+                keys.setdefault(pub, True)
+        if len(keys) > 1:
+            fps = " and ".join(fingerprint(k) for k in keys)
+            raise NotTheCell(f"two different keys answer as cell {self.cell_id} ({fps}): one is not the "
+                             "cell; pin the right one (the daemon's STATE_DIR/cell_key.pub, in "
+                             f"{known_cells_path()} or with --state-dir), or give the credential")
+        if keys:
+            pub = next(iter(keys))
             if self.verifier is None:
                 self.verifier = CellVerifier(pub)
-                how = "proven with the credential" if self.credential else "trusted on first use"
-                if self.pin:
+                if self.credential is not None and self.pin:
                     where = pin_key(self.cell_id, pub)
-                    self.notes.append(f"cell {self.cell_id}: key {fingerprint(pub)} pinned in {where} ({how})")
+                    self.notes.append(f"cell {self.cell_id}: key {fingerprint(pub)} pinned in {where} "
+                                      "(proven with the credential)")
+                elif self.credential is None:
+                    self.notes.append(f"cell {self.cell_id}: key {fingerprint(pub)} trusted on first use, "
+                                      "unverified and not pinned (pin STATE_DIR/cell_key.pub, or run a "
+                                      "command with the credential)")
             return pub
         if not replies:
             raise NotTheCell(f"no reply from cell {self.cell_id} within {self.timeout_s:g} s "
                              "(daemon not running?)", answered=False)
+        wrong_credential = [r for r in reasons if r.startswith(_WRONG_CREDENTIAL)]
+        if wrong_credential:
+            raise NotTheCell(f"cell {self.cell_id}: {wrong_credential[0]}")
         raise NotTheCell(f"the peer that answered is not cell {self.cell_id}: {reasons[0]}")
 
+    def _weigh_identity(self, ok, nonce: str) -> tuple[str | None, str | None]:
+        """(key, None) if this identity reply counts, else (key or None, why not)."""
+        try:
+            info = json.loads(ok.payload.to_bytes()[:4096].decode())
+            pub = info["public_key"]
+            why = CellVerifier(pub).check(ok.key_expr, ok.payload, ok.attachment, nonce)
+        except Exception:
+            return None, "a malformed identity reply"
+        if why is None and info.get("cell_id") != self.cell_id:
+            why = f"it says it is cell {info.get('cell_id')!r}"
+        if why is None and self.verifier is not None and pub != self.verifier.public_b64:
+            why = (f"its key {fingerprint(pub)} is not the pinned key {fingerprint(self.verifier.public_b64)} "
+                   f"of cell {self.cell_id} (a re-created cell has a new key: then remove the old one "
+                   f"from {known_cells_path()})")
+        if why is None and self.credential is not None:
+            want = identity_proof(self.credential, self.cell_id, pub, nonce)
+            if not isinstance(info.get("proof"), str) or not hmac.compare_digest(want, info["proof"]):
+                why = "it cannot prove it knows the cell's credential"
+                if self.verifier is not None:  # the pinned key signed: most likely our credential is wrong
+                    why = (f"{_WRONG_CREDENTIAL} {fingerprint(pub)} answers but does not confirm this credential: "
+                           "the credential is wrong (or the pinned key is not the cell's: compare it with "
+                           "the daemon's STATE_DIR/cell_key.pub)")
+        return pub, why
+
     def _get(self, selector: str, payload: str | bytes | None = None, sign: bool = False) -> tuple[bool, dict]:
+        ok, body = self.get_bytes(selector, payload, sign)
+        return (True, json.loads(body.decode())) if ok else (False, body)
+
+    def get_bytes(self, selector: str, payload: str | bytes | None = None,
+                  sign: bool = False) -> tuple[bool, bytes | dict]:
+        """(True, the payload the cell signed) of a query, or (False, why as a dict).
+
+        The cell's signed reply wins over anything else that answered: a signed refusal
+        (``"ok": false``) is returned as (False, it); unsigned error replies (which anyone
+        who reaches the network can send, and older daemons sent) count as no answer from
+        the cell and are only quoted, marked ``unverified``, if the cell said nothing."""
         if self.verifier is None:
             try:
                 self.identify()
@@ -334,20 +427,28 @@ class CellClient:
         if isinstance(payload, str):
             payload = payload.encode()
         nonce, replies = self._ask(selector, payload, sign)
-        impostor = None
+        impostor = unsigned_error = None
         for reply in replies:
-            if reply.ok is not None:
-                why = self.verifier.check(reply.ok.key_expr, reply.ok.payload, reply.ok.attachment, nonce)
-                if why is not None:
-                    self.dropped += 1
-                    impostor = why
-                    continue
-                return True, json.loads(reply.ok.payload.to_bytes().decode())
-            err = reply.err.payload.to_bytes()[:4096].decode(errors="replace")
+            if reply.ok is None:
+                unsigned_error = reply.err.payload.to_bytes()[:4096].decode(errors="replace")
+                continue
+            why = self.verifier.check(reply.ok.key_expr, reply.ok.payload, reply.ok.attachment, nonce)
+            if why is not None:
+                self.dropped += 1
+                impostor = why
+                continue
+            raw = reply.ok.payload.to_bytes()
+            refusal = cell_refusal(raw)
+            return (False, refusal) if refusal is not None else (True, raw)
+        if unsigned_error is not None:
             try:
-                return False, json.loads(err)
-            except ValueError:
-                return False, {"ok": False, "error": err}
+                said = json.loads(unsigned_error).get("error") or unsigned_error
+            except (ValueError, AttributeError):
+                said = unsigned_error
+            return False, {"ok": False, "unverified": True,
+                           "error": f"no signed answer from cell {self.cell_id} within {self.timeout_s:g} s; "
+                                    f"an unsigned error reply (from another peer, or a daemon older than this "
+                                    f"client) said: {str(said)[:300]}"}
         if impostor is not None:
             return False, {"ok": False, "not_the_cell": True,
                            "error": f"the peer that answered is not cell {self.cell_id}: {impostor}"}
@@ -379,14 +480,14 @@ class CellClient:
         if command not in COMMANDS:
             raise ValueError(f"unknown command {command!r}; one of {', '.join(COMMANDS)}")
         if credential is not None and credential != self.credential:
-            self.credential, self._signer = credential, RequestSigner(credential)
+            self.credential, self._signer = credential, RequestSigner(credential, self.cell_id)
         if raw_payload is None:
             body: dict = {"client": "cellctl"}
             if reason:
                 body["reason"] = reason
             raw_payload = json.dumps(body)
         if self.verifier is None or self.credential is not None:
-            try:  # a fresh proof that the peer is the cell, before anything signed is sent
+            try:  # a fresh credential proof that the peer is the cell, before anything signed is sent
                 self.identify()
             except NotTheCell as exc:
                 return False, {"ok": False, "error": str(exc), "not_the_cell": exc.answered}
@@ -394,13 +495,15 @@ class CellClient:
 
     def subscribe(self, what: str, callback: Callable[[dict], None]):
         """Subscribe to ``status``, ``events`` or ``sweep/<kind>`` (``sweep/*`` for all of a
-        sweep's documents); the callback gets the decoded JSON of
-        messages the cell signed (others are counted in ``dropped`` and ignored)."""
+        sweep's documents); the callback gets the decoded JSON of messages the cell signed,
+        each once (:class:`PublicationGuard`: a replayed one is dropped); others are counted
+        in ``dropped`` and ignored."""
         if self.verifier is None:
             self.identify()
 
         def on_sample(sample):
-            if self.verifier.check(sample.key_expr, sample.payload, sample.attachment) is not None:
+            if (self.verifier.check(sample.key_expr, sample.payload, sample.attachment) is not None
+                    or self.guard.admit(sample.attachment, publication_stream(sample.key_expr)) is not None):
                 self.dropped += 1
                 return
             try:

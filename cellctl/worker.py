@@ -23,7 +23,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
-from cellctl.auth import CellVerifier, RequestSigner, new_nonce
+from cellctl.auth import CellVerifier, PublicationGuard, RequestSigner, new_nonce
 from cellctl.bridge import _json, key
 
 log = logging.getLogger("cellctl.worker")
@@ -105,11 +105,11 @@ def cell_calibration(path, ref: dict | None):
     return _REFERENCE_CACHE[k]
 
 
-def _json_bytes(raw: bytes):
+def _json_bytes(raw: bytes, max_bytes: int = 1 << 20):
     from cellctl.safe_json import PayloadError, loads_limited
 
     try:
-        return loads_limited(raw, 1 << 20)
+        return loads_limited(raw, max_bytes)
     except PayloadError:
         return None
 
@@ -168,10 +168,11 @@ class Worker:
             raise ValueError(f"fetch must be 'auto' or 'always', not {fetch!r}")
         self.fetch = fetch  # auto: fetch the recording over zenoh only if its path is not readable
         self.credential = credential
-        self._signer = RequestSigner(credential) if credential is not None else None
+        self._signer = RequestSigner(credential, cell_id) if credential is not None else None
         self._verifier = CellVerifier(cell_key) if cell_key else None
         self.refused_count = 0
-        self.dropped_count = 0  # offers, acks and replies not signed by the cell
+        self.dropped_count = 0  # offers, acks and replies not signed by the cell (or replayed)
+        self._guard = PublicationGuard()
         self.fetched_count = 0
         self._queue: queue.Queue = queue.Queue()
         self._queued: set[str] = set()
@@ -213,20 +214,44 @@ class Worker:
         return True
 
     def _signed_by_cell(self, key_expr, payload, attachment, nonce: str = "") -> bool:
-        if self._verifier is None or self._verifier.check(key_expr, payload, attachment, nonce) is not None:
+        """The cell signed it (a reply: over this nonce); a publication also only once."""
+        from cellctl.status import publication_stream
+
+        if (self._verifier is None or self._verifier.check(key_expr, payload, attachment, nonce) is not None
+                or (not nonce and self._guard.admit(attachment, publication_stream(key_expr)) is not None)):
             self.dropped_count += 1
             return False
         return True
 
-    def _get(self, selector: str, timeout_s: float):
-        """Replies to a signed request that the cell signed (others are dropped and counted)."""
+    def _get(self, selector: str, timeout_s: float) -> tuple[bytes | None, str | None]:
+        """(payload, None) of the cell's signed answer to a signed request, or (None, why not).
+        The cell refuses with a signed ``{"ok": false}``; unsigned error replies (anyone can
+        send one) and replies the cell did not sign are dropped and counted."""
+        from cellctl.status import cell_refusal
+
         body = self._auth().encode()
         nonce = new_nonce()
-        att = self._signer.attachment(selector, body, nonce) if self._signer is not None else None
+        att = (self._signer.attachment(selector, body, nonce) if self._signer is not None
+               else json.dumps({"v": 1, "nonce": nonce}).encode())  # a signed refusal, even so
+        unsigned = None
         for reply in self.session.get(selector, payload=body, attachment=att, timeout=timeout_s):
-            if reply.ok is None or self._signed_by_cell(reply.ok.key_expr, reply.ok.payload,
-                                                        reply.ok.attachment, nonce):
-                yield reply
+            if reply.ok is None:
+                self.dropped_count += 1
+                unsigned = reply.err.payload.to_bytes()[:300].decode(errors="replace")
+            elif self._signed_by_cell(reply.ok.key_expr, reply.ok.payload, reply.ok.attachment, nonce):
+                raw = reply.ok.payload.to_bytes()
+                refusal = cell_refusal(raw)
+                if refusal is None:
+                    return raw, None
+                self.refused_count += 1
+                why = f"refused by the cell: {refusal.get('error')}"
+                log.warning("worker %s: %s: %s (does this worker have the cell's credential?)",
+                            self.name, selector, why)
+                return None, why
+        if unsigned is not None:
+            return None, (f"no signed answer from the cell; an unsigned error reply (another peer, or a "
+                          f"daemon older than this worker) said: {unsigned}")
+        return None, "no reply from the cell"
 
     def fetch_backlog(self) -> int:
         """Ask the daemon for everything still waiting (a worker that was down catches up)."""
@@ -234,13 +259,11 @@ class Worker:
         try:
             if not self.identify():
                 return 0
-            for reply in self._get(key(self.cell_id, "outbox"), self.claim_timeout_s):
-                if reply.ok is not None:
-                    for msg in _json(reply.ok.payload) or []:
-                        n += self._enqueue(msg)
-                else:
-                    self._refused(reply, "outbox query")
-                break
+            raw, why = self._get(key(self.cell_id, "outbox"), self.claim_timeout_s)
+            if raw is None:
+                log.info("worker %s: outbox query: %s", self.name, why)
+            for msg in (_json_bytes(raw, 64 << 20) if raw is not None else None) or []:
+                n += self._enqueue(msg)
         except Exception as exc:
             log.info("outbox query failed (daemon not reachable yet?): %s", exc)
         return n
@@ -287,12 +310,6 @@ class Worker:
     def _auth(self) -> str:
         return json.dumps({"worker": self.name})
 
-    def _refused(self, reply, what: str) -> None:
-        self.refused_count += 1
-        err = reply.err.payload.to_bytes().decode(errors="replace") if reply.err is not None else "?"
-        log.warning("worker %s: %s: %s (does this worker have the cell's credential?)",
-                    self.name, what, err)
-
     def _put_result(self, out_key: str, reply: dict) -> None:
         body = json.dumps(reply).encode()
         att = self._signer.attachment(out_key, body) if self._signer is not None else None
@@ -300,21 +317,20 @@ class Worker:
 
     def _claim(self, sid: str) -> bool:
         try:
-            for reply in self._get(key(self.cell_id, "sweeps", sid, "claim"), self.claim_timeout_s):
-                if reply.ok is not None:
-                    return bool((_json(reply.ok.payload) or {}).get("granted"))
-                self._refused(reply, f"claim of {sid}")
+            raw, why = self._get(key(self.cell_id, "sweeps", sid, "claim"), self.claim_timeout_s)
+            if raw is None:
+                log.info("worker %s: claim of %s: %s", self.name, sid, why)
                 return False
+            return bool((_json_bytes(raw) or {}).get("granted"))
         except Exception as exc:
             log.info("claim of %s failed: %s", sid, exc)
         return False
 
     def _fetch_recording(self, sid: str) -> bytes:
-        for reply in self._get(key(self.cell_id, "sweeps", sid, "recording"), 60.0):
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-            raise RuntimeError(reply.err.payload.to_bytes().decode(errors="replace"))
-        raise RuntimeError(f"recording of {sid}: no reply from the daemon")
+        raw, why = self._get(key(self.cell_id, "sweeps", sid, "recording"), 60.0)
+        if raw is None:
+            raise RuntimeError(f"recording of {sid}: {why}")
+        return raw
 
     def _loop(self) -> None:
         while not self._stop.is_set():

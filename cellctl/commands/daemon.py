@@ -392,6 +392,8 @@ def _command(name: str, state_dir, cell, connect, credential, credential_file, r
         err = body.get("error") or body
         if body.get("not_the_cell"):
             raise UserError(f"{name}: {endpoint}: {err}; nothing was sent to it")
+        if body.get("unverified"):  # only an unsigned error: the cell may have got it all the same
+            raise UserError(f"{name}: {err}; the cell may have acted on it: check `cellctl status`")
         if "command" not in body:  # nobody answered
             raise UserError(f"{name}: {err}")
         raise UserError(f"{name} refused by cell {cell_id}: {err}")

@@ -80,8 +80,9 @@ def test_status_commands_credential_and_malformed(tmp_path, free_port):
         # refused unsigned / signed with a wrong credential; nothing changes
         ok, body = c.command("pause", None)
         assert not ok and body["error"] == "refused: not signed"
-        ok, body = c.command("pause", "guess-guess")
-        assert not ok and body["error"] == "refused: bad signature (not the cell's credential)"
+        ok, body = c.command("pause", "guess-guess")  # the cell does not confirm it: nothing is sent
+        assert not ok and "does not confirm this credential: the credential is wrong" in body["error"], body
+        c.credential = c._signer = None  # the garbage below goes out unsigned
         for garbage in (b"\xff\xfe not json", "[1, 2]", json.dumps({"credential": 5}),
                         json.dumps({"reason": "x", "sudo": True})):
             ok, body = c.command("abort", None, raw_payload=garbage)
@@ -89,7 +90,8 @@ def test_status_commands_credential_and_malformed(tmp_path, free_port):
         assert r.d.executor._req.pause is None and r.d.executor._req.abort is None
         assert c.status()["state"] == "running"
         # counted, but only the first is journaled at once (the rest in a periodic summary)
-        assert r.d.status.refusals.totals["command_refused"] == 6
+        assert r.d.status.refusals.totals["command_refused"] == 5
+        assert r.d.status.refusals.totals["identity_refused"] == 1  # the wrong credential's identity query
         refused = r.d.journal.events(kind="command_refused")
         assert [e.data["why"] for e in refused] == ["not signed"]
         c.credential = c._signer = None  # the valid commands below bring their own credential
@@ -219,6 +221,6 @@ def test_forged_results_and_workers_without_credential_are_refused(tmp_path, fre
         assert w.analysed_count == 0
         j = r.d.journal
         assert j.result(sid) is None and j.sweep(sid).status == "recorded"
-        assert r.d.status.refusals.totals["result_refused"] == 2
+        wait_for(lambda: r.d.status.refusals.totals["result_refused"] == 2, what="both forged results refused")
         assert [e.data["why"] for e in j.events(kind="result_refused")] == ["not signed"]
         assert j.events(kind="worker_refused")

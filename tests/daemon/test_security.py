@@ -139,7 +139,7 @@ def test_captured_signed_request_cannot_be_replayed(tmp_path, free_port):
         replies = []
         for _ in range(2):  # the same signed bytes twice: an eavesdropper's replay
             for reply in r.session.get(topic, payload=body, attachment=att, timeout=3):
-                replies.append(reply.ok is not None)
+                replies.append(json.loads(reply.ok.payload.to_bytes())["ok"])  # refusals are signed too
         assert replies == [True, False]
         assert r.d.status.refusals.totals["command_refused"] == 1
 
@@ -270,14 +270,15 @@ def test_nested_json_gets_a_refusal_reply_and_is_counted(tmp_path, free_port, ca
         c = r.camp.cell_id
         nested = b"[" * 2048 + b"]" * 2048  # 4 kB
         replies = list(r.session.get(f"cell/{c}/cmd/pause", payload=nested, timeout=3))
-        assert len(replies) == 1 and replies[0].err is not None
-        assert "nested deeper than" in replies[0].err.payload.to_bytes().decode()
+        assert len(replies) == 1 and replies[0].ok is not None  # a signed refusal: {"ok": false}
+        refusal = json.loads(replies[0].ok.payload.to_bytes())
+        assert refusal["ok"] is False and "nested deeper than" in refusal["error"]
         obj = b'{"a":' * 3000 + b"1" + b"}" * 3000
         sid = r.d.journal.outbox()[0].sweep_id
         topic = f"cell/{c}/sweeps/{sid}/analysed"
         r.session.put(topic, obj, attachment=RequestSigner(CRED).attachment(topic, obj))  # signed, still refused
         replies = list(r.session.get(f"cell/{c}/sweeps/{sid}/claim", payload=obj, timeout=3))
-        assert len(replies) == 1 and replies[0].err is not None
+        assert len(replies) == 1 and json.loads(replies[0].ok.payload.to_bytes())["ok"] is False
         wait_for(lambda: r.d.status.refusals.totals["result_refused"] == 1, what="nested result counted")
         assert r.d.status.refusals.totals["command_refused"] == 1
         assert r.d.status.refusals.totals["worker_refused"] == 1
