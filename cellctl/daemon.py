@@ -55,6 +55,7 @@ def ensure_credential(campaign: Campaign, state_dir: Path) -> str:
     cred = campaign.configured_credential()
     path = Path(state_dir) / "credential"
     if cred:
+        warn_short_credential(campaign, cred)
         if campaign.operator.credential is not None and \
                 (not path.exists() or path.read_text().strip() != cred):
             _write_private(path, cred + "\n")
@@ -64,6 +65,24 @@ def ensure_credential(campaign: Campaign, state_dir: Path) -> str:
         return path.read_text().strip()
     _write_private(path, secrets.token_urlsafe(24) + "\n")
     return path.read_text().strip()
+
+
+def warn_short_credential(campaign: Campaign, cred: str) -> str | None:
+    """Warn (one line, naming the field) about a configured credential short enough to
+    guess: anyone who captures one signed request can test guesses offline (each costs a
+    slow scrypt, but a word-like secret falls all the same). Returns the warning."""
+    from cellctl.auth import MIN_CREDENTIAL_CHARS
+
+    if len(cred) >= MIN_CREDENTIAL_CHARS:
+        return None
+    op = campaign.operator
+    field = ("operator.credential" if op.credential is not None else
+             "operator.credential_file" if op.credential_file is not None else "operator.credential_env")
+    msg = (f"{field}: the credential has {len(cred)} characters; use at least {MIN_CREDENTIAL_CHARS} random "
+           "ones (remove the field and the daemon makes one, or `python -c \"import secrets; "
+           "print(secrets.token_urlsafe(24))\"`)")
+    log.warning(msg)
+    return msg
 
 
 def _write_private(path: Path, text: str) -> None:

@@ -117,6 +117,15 @@ def publication_stream(key_expr) -> str | None:
     return k
 
 
+def every_reply() -> dict:
+    """``Session.get`` options that deliver every queryable's every reply: zenoh's default
+    consolidation keeps one reply per key expression and its default target the best
+    matching queryable, so a peer squatting a key could hide the cell's own answer."""
+    import zenoh
+
+    return {"target": zenoh.QueryTarget.ALL, "consolidation": zenoh.ConsolidationMode.NONE}
+
+
 def request_nonce(query) -> str:
     """The nonce a query asks the cell to sign in its reply ('' if none or malformed)."""
     att = _attachment_dict(query.attachment, (AUTH_VERSION, REQUEST_VERSION))
@@ -330,7 +339,7 @@ class CellClient:
             att = self._signer.attachment(selector, body, nonce)
         else:
             att = json.dumps({"v": 1, "nonce": nonce}).encode()
-        kw = {"timeout": self.timeout_s, "attachment": att}
+        kw = {"timeout": self.timeout_s, "attachment": att, **every_reply()}
         if payload is not None:
             kw["payload"] = payload
         return nonce, list(self.session.get(selector, **kw))

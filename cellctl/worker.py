@@ -227,14 +227,14 @@ class Worker:
         """(payload, None) of the cell's signed answer to a signed request, or (None, why not).
         The cell refuses with a signed ``{"ok": false}``; unsigned error replies (anyone can
         send one) and replies the cell did not sign are dropped and counted."""
-        from cellctl.status import cell_refusal
+        from cellctl.status import cell_refusal, every_reply
 
         body = self._auth().encode()
         nonce = new_nonce()
         att = (self._signer.attachment(selector, body, nonce) if self._signer is not None
                else json.dumps({"v": 1, "nonce": nonce}).encode())  # a signed refusal, even so
         unsigned = None
-        for reply in self.session.get(selector, payload=body, attachment=att, timeout=timeout_s):
+        for reply in self.session.get(selector, payload=body, attachment=att, timeout=timeout_s, **every_reply()):
             if reply.ok is None:
                 self.dropped_count += 1
                 unsigned = reply.err.payload.to_bytes()[:300].decode(errors="replace")
