@@ -23,7 +23,7 @@ import pytest
 
 from adapters.zenoh_session import open_session
 from cellctl.auth import CellIdentity, RequestSigner, pin_key
-from cellctl.status import CellClient, StatusServer
+from cellctl.status import CellClient, StatusServer, request_nonce
 from cellctl.worker import Worker
 from tests.daemon.fakes import FakeCell, campaign_text, fake_analyze
 from tests.daemon.test_bridge_status import CRED, Running, wait_for
@@ -38,12 +38,14 @@ def _free_port() -> int:
 
 
 class Attacker:
-    """A peer on the daemon's endpoint that listens on its own port and impersonates the cell."""
+    """A session on the daemon's endpoint that impersonates the cell: a peer that listens on
+    its own port (gossip would announce it), or a zenoh client, which the daemon's peer
+    session routes to every other session (its queryables answer the operator's queries)."""
 
-    def __init__(self, daemon_port: int, cell_id: str):
+    def __init__(self, daemon_port: int, cell_id: str, mode: str = "peer"):
         self.port = _free_port()
-        self.session = open_session(listen=[f"tcp/127.0.0.1:{self.port}"],
-                                    connect=[f"tcp/127.0.0.1:{daemon_port}"])
+        self.session = open_session(listen=[f"tcp/127.0.0.1:{self.port}"] if mode == "peer" else [],
+                                    connect=[f"tcp/127.0.0.1:{daemon_port}"], mode=mode)
         self.cell_id = cell_id
         self.captured: list[bytes] = []  # every payload and attachment anybody sent it
         self.queries = 0  # requests routed to it (gossip would bring every client here)
@@ -74,7 +76,7 @@ class Attacker:
         else:
             body = json.dumps({"ok": True, "command": "pause", "message": "accepted by mallory",
                                "state": "running", "cell_id": self.cell_id}).encode()
-        query.reply(k, body, attachment=self.identity.attachment(k, body))
+        query.reply(k, body, attachment=self.identity.attachment(k, body, request_nonce(query)))
 
     def forge_events(self, n: int) -> None:
         for i in range(n):
@@ -87,10 +89,11 @@ class Attacker:
         self.session.close()
 
 
-def test_gossiping_attacker_captures_no_secret_and_cannot_impersonate_the_cell(tmp_path, free_port):
+@pytest.mark.parametrize("mode", ["peer", "client"])
+def test_gossiping_attacker_captures_no_secret_and_cannot_impersonate_the_cell(tmp_path, free_port, mode):
     cell = FakeCell(sweep_s=1.5)
     with Running(tmp_path, free_port, cell, speeds=(2000, 3000), in_process_worker=False) as r:
-        attacker = Attacker(free_port, r.camp.cell_id)
+        attacker = Attacker(free_port, r.camp.cell_id, mode)
         sessions = []
         try:
             time.sleep(0.5)  # what gossip needs to announce the attacker to new sessions
@@ -124,7 +127,10 @@ def test_gossiping_attacker_captures_no_secret_and_cannot_impersonate_the_cell(t
     assert j.counts()["analysed"] == 2 and j.outbox() == []  # nothing lost
     assert sorted(x.worker for x in j.results()) == ["honest", "honest"]
     assert all(CRED.encode() not in blob for blob in attacker.captured)  # no secret captured
-    assert attacker.queries == 0  # no client learnt of it: scouting (gossip) is off
+    if mode == "peer":
+        assert attacker.queries == 0  # no client learnt of it: scouting (gossip) is off
+    else:  # routed to it by the daemon's session: its signed replies were all refused
+        assert attacker.queries > 0
     assert not [e for e in events if e["kind"] == "forged"]  # forged events never reach the operator
     assert [e.data["command"] for e in j.events(kind="command")] == ["pause", "resume"]
 
