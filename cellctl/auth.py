@@ -16,9 +16,13 @@ Two proofs, both carried in a message's zenoh *attachment* (the payload stays as
   credential pins a key only if the cell also proves it knows the credential
   (``identity`` query), so a squatter on the port cannot get itself pinned.
 
+The MAC key is derived from the credential with scrypt, salted by the cell id, once per
+process (an offline guesser pays that per guess). :class:`PublicationGuard` drops the
+cell's own publications replayed by another peer within their age window.
+
 Attachment formats (JSON, UTF-8)::
 
-    request  {"v": 1, "ts": "1734000000.123", "nonce": "<32 hex>", "mac": "<64 hex>"}
+    request  {"v": 2, "ts": "1734000000.123", "nonce": "<32 hex>", "mac": "<64 hex>"}
     cell     {"v": 1, "ts": "1734000000.123", "sig": "<base64 Ed25519 signature>"}
 
 The signed bytes are ``b"cellctl-<kind>/1\\n" + key_expr + "\\n" + ts + "\\n" + nonce +
