@@ -34,6 +34,7 @@ from cellctl.cell import make_probe, make_run_attempt, open_adapter
 from cellctl.errors import UserError
 from cellctl.executor import Executor
 from cellctl.journal import Journal
+from cellctl.peer_paths import relative_to_state
 from cellctl.preflight import Plan, build_plan, limit_config_for
 from cellctl.quality_gate import maybe_requeue, requeue_missed, verdict
 from cellctl.suspenders import Observation, SensorStale, SuspenderSet, suspenders_for
@@ -285,8 +286,9 @@ class Daemon:
                 log.debug("event not journaled: %s", exc)
         with self._lock:
             self._changes += 1
-        if self.status is not None:
-            self.status.publish_event(kind, message, data)
+        if self.status is not None:  # peers get paths relative to the state directory
+            self.status.publish_event(kind, relative_to_state(message, getattr(self, "state_dir", None)),
+                                      relative_to_state(data, getattr(self, "state_dir", None)))
         log.info("%s: %s", kind, message)
         self.on_update(kind, message, data)
 
@@ -440,7 +442,7 @@ class Daemon:
             self.prepare()
         sd = self.state_dir
         c = self.campaign
-        session = worker = worker_session = outbox = adapter = sweep_publisher = None
+        session = worker = worker_session = outbox = adapter = sweep_publisher = status_data = None
         os.close(os.open(sd / "daemon.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600))
         os.chmod(sd / "daemon.log", 0o600)
         handler = logging.FileHandler(sd / "daemon.log")
@@ -465,10 +467,11 @@ class Daemon:
                                        refusals=refusals, period_s=c.operator.status_period_s).start()
             from cellctl.status_data import StatusData
 
-            StatusData(self.status, sd).start()  # map, results, figures: undeclared with the server
+            status_data = StatusData(self.status, sd).start()  # map, results, figures: undeclared with the server
             from cellctl.sweep_publisher import SweepPublisher
 
-            sweep_publisher = SweepPublisher(session, c.cell_id, self.identity, self.documents).start()
+            sweep_publisher = SweepPublisher(session, c.cell_id, self.identity, self.documents,
+                                             state_dir=sd).start()
             outbox = Outbox(session, self.journal, c.cell_id, sd / "results",
                             request_for=self._request_for, on_result=self._on_result,
                             on_stored=self._on_stored, reoffer_s=c.bridge.reoffer_s,
@@ -528,6 +531,8 @@ class Daemon:
                 sweep_publisher.stop()
             if self.status is not None:
                 self.status.stop()
+            if status_data is not None:
+                status_data.close()
             if refusals is not None:
                 refusals.stop()
             for s in (worker_session, session):

@@ -8,6 +8,7 @@ it). :func:`loads_limited` counts the depth in one linear scan first.
 from __future__ import annotations
 
 import json
+import math
 
 MAX_DEPTH = 32
 
@@ -52,3 +53,17 @@ def loads_limited(raw: bytes, max_bytes: int, max_depth: int = MAX_DEPTH):
         return json.loads(text)
     except (ValueError, RecursionError) as exc:
         raise PayloadError(f"payload is not JSON: {exc}") from None
+
+
+def _finite_float(text: str) -> float | None:
+    value = float(text)
+    return value if math.isfinite(value) else None
+
+
+def loads_finite(text: str | bytes):
+    """``json.loads`` that reads no non-finite number: ``NaN``, ``Infinity`` and numbers
+    beyond the float range (``1e999``) become None. What is parsed this way can always be
+    encoded again as strict JSON (``allow_nan=False``), e.g. for a browser."""
+    if isinstance(text, bytes):
+        text = text.decode()
+    return json.loads(text, parse_constant=lambda _name: None, parse_float=_finite_float)

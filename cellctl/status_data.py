@@ -27,9 +27,21 @@ breakpoint (:func:`cellctl.export.grid.resample_map` along p_im only, never acro
 speeds); ``source`` names the sweep and the estimate ("s0003 observer DRA"), ``flag`` is
 ``measured`` or ``interpolated`` (between two points of the sweep's own p_im grid).
 
-Everything is read from the state directory through the journal, read-only, in the
-query's thread; the map is cached until the set of analysed sweeps changes, and each
-sweep's result file is read once (the daemon's control loop shares this process).
+Everything is read from the state directory through one kept read-only journal
+connection, in the query's thread. These queryables answer anyone who reaches the port
+(no credential, like ``status``), and the daemon's control loop shares this process, so
+a flood of queries must cost next to nothing:
+
+* each document is built once per journal change and its bytes are kept: the key is
+  SQLite's ``PRAGMA data_version`` on the kept connection (it changes whenever another
+  connection, the daemon's, commits), so an unchanged journal is never read again;
+* each sweep's result file is read once (the map's curves);
+* a token bucket (:class:`TokenBucket`, ``QUERY_RATE_PER_S``, burst ``QUERY_BURST``) sits
+  in front of all four: beyond it a query gets the error reply "busy, retry" without
+  touching the journal or the figures.
+
+Absolute paths of the state directory are not sent: events/recent says them relative to
+it (:func:`cellctl.peer_paths.relative_to_state`).
 """
 
 from __future__ import annotations
@@ -38,7 +50,11 @@ import json
 import logging
 import math
 import threading
+import time
+from contextlib import contextmanager
 from pathlib import Path
+
+from cellctl.peer_paths import relative_to_state
 
 log = logging.getLogger("cellctl.status_data")
 
@@ -47,6 +63,8 @@ MAX_RESULTS = 50
 MAX_EVENTS = 100
 FIGURE_KINDS = ("hysteresis", "tracking", "actuators", "residuals")
 MAP_METHOD = "observer"
+QUERY_RATE_PER_S = 20.0  # sustained answers per second, all four queryables together
+QUERY_BURST = 60  # a few consoles refreshing at once are well inside it
 
 
 def _finite(x) -> float | None:
@@ -88,22 +106,34 @@ def _map_curves(state_dir: Path, rows, cache: dict) -> list:
     return curves
 
 
-def map_document(state_dir: Path, cache: dict | None = None) -> dict:
+@contextmanager
+def _reading(state_dir: Path, journal=None):
+    """``journal`` if given (kept open by the caller), else the state directory's, read-only."""
+    from cellctl.journal import Journal
+
+    if journal is not None:
+        yield journal
+        return
+    j = Journal.open(state_dir, readonly=True)
+    try:
+        yield j
+    finally:
+        j.close()
+
+
+def map_document(state_dir: Path, cache: dict | None = None, journal=None) -> dict:
     """The map so far of the campaign in ``state_dir`` (module docstring).
 
     ``cache`` keeps the per-sweep curves between calls, so a long campaign's results are
-    read once each, not at every analysed sweep (this runs in the daemon's process)."""
+    read once each, not at every analysed sweep (this runs in the daemon's process);
+    ``journal``: an open read-only Journal to read from (else one is opened)."""
     import numpy as np
 
     from cellctl.export.grid import EMPTY, resample_map
-    from cellctl.journal import Journal
     from sweeps.maps import assemble_map
 
-    j = Journal.open(state_dir, readonly=True)
-    try:
+    with _reading(state_dir, journal) as j:
         rows = j.sweeps()
-    finally:
-        j.close()
     speeds = sorted({float(r.speed_rpm) for r in rows})
     cams = sorted({(float(r.ivo_deg), float(r.evc_deg)) for r in rows})
     p_kpa = _breakpoints_kpa(rows)
@@ -129,15 +159,11 @@ def map_document(state_dir: Path, cache: dict | None = None) -> dict:
     return doc
 
 
-def results_document(state_dir: Path, limit: int = MAX_RESULTS) -> dict:
+def results_document(state_dir: Path, limit: int = MAX_RESULTS, journal=None) -> dict:
     """The most recent finished sweeps (analysed, failed, skipped), newest first."""
-    from cellctl.journal import Journal
-    j = Journal.open(state_dir, readonly=True)
-    try:
+    with _reading(state_dir, journal) as j:
         rows = {r.sweep_id: r for r in j.sweeps()}
         summaries = {r.sweep_id: (r.summary, r.received_utc) for r in j.results()}
-    finally:
-        j.close()
     done = [r for r in rows.values() if r.status in ("analysed", "failed", "skipped")]
     done.sort(key=lambda r: (summaries.get(r.sweep_id, (None, ""))[1] or r.finished_utc or "", r.seq),
               reverse=True)
@@ -156,25 +182,22 @@ def results_document(state_dir: Path, limit: int = MAX_RESULTS) -> dict:
     return {"results": out, "total": len(done)}
 
 
-def events_document(state_dir: Path, limit: int = MAX_EVENTS) -> dict:
-    """The journal's latest events as ``{"events": [{"time", "kind", "message", "data"}]}``."""
+def events_document(state_dir: Path, limit: int = MAX_EVENTS, journal=None) -> dict:
+    """The journal's latest events as ``{"events": [{"time", "kind", "message", "data"}]}``,
+    paths in them relative to the state directory (a peer learns no absolute path)."""
     from datetime import datetime
 
-    from cellctl.journal import Journal
-
-    j = Journal.open(state_dir, readonly=True)
-    try:
+    with _reading(state_dir, journal) as j:
         rows = j.events()[-limit:]
-    finally:
-        j.close()
     out = []
     for e in rows:
         try:
             t = datetime.fromisoformat(e.time_utc).timestamp()
         except (TypeError, ValueError):
             t = None
-        out.append({"time": t, "kind": e.kind, "message": e.message,
-                    "data": {**(e.data or {}), **({"sweep_id": e.sweep_id} if e.sweep_id else {})}})
+        out.append(relative_to_state(
+            {"time": t, "kind": e.kind, "message": e.message,
+             "data": {**(e.data or {}), **({"sweep_id": e.sweep_id} if e.sweep_id else {})}}, state_dir))
     return {"events": out}
 
 
@@ -197,6 +220,39 @@ def figure_path(state_dir: Path, sweep_id: str, kind: str) -> Path:
     return Path(state_dir) / "report" / "figures" / f"{file_stem(sweep_id)}_{kind}.png"
 
 
+class TokenBucket:
+    """At most ``burst`` at once, refilled at ``rate_per_s``; thread-safe.
+
+    Parameters
+    ----------
+    rate_per_s : float
+        Tokens added per second.
+    burst : int
+        The bucket's size (and its content at the start).
+    """
+
+    def __init__(self, rate_per_s: float, burst: int, clock=time.monotonic):
+        self.rate_per_s = float(rate_per_s)
+        self.burst = float(burst)
+        self._clock = clock
+        self._tokens = float(burst)
+        self._t = clock()
+        self._lock = threading.Lock()
+        self.refused = 0
+
+    def take(self) -> bool:
+        """One token if there is one (True), else False (counted in ``refused``)."""
+        with self._lock:
+            now = self._clock()
+            self._tokens = min(self.burst, self._tokens + (now - self._t) * self.rate_per_s)
+            self._t = now
+            if self._tokens >= 1.0:
+                self._tokens -= 1.0
+                return True
+            self.refused += 1
+            return False
+
+
 class StatusData:
     """Serves the map, results and figure queryables of one daemon on its StatusServer.
 
@@ -206,14 +262,19 @@ class StatusData:
         Signs the replies (its cell identity) and owns the queryables' lifetime.
     state_dir : Path
         The campaign's state directory (journal, results, report/figures).
+    rate_per_s, burst : float, int
+        The token bucket in front of the queryables (module docstring).
     """
 
-    def __init__(self, server, state_dir: Path):
+    def __init__(self, server, state_dir: Path, rate_per_s: float = QUERY_RATE_PER_S, burst: int = QUERY_BURST):
         self.server = server
         self.state_dir = Path(state_dir)
-        self._map_lock = threading.Lock()
-        self._map_cache: tuple[tuple, bytes] | None = None
+        self.bucket = TokenBucket(rate_per_s, burst)
+        self._lock = threading.Lock()  # one document built at a time; the others wait for its bytes
+        self._journal = None  # kept open: its data_version says whether anything changed
+        self._docs: dict[str, tuple[int, object]] = {}  # name -> (data_version, value)
         self._curves: dict = {}  # (sweep_id, result path) -> MapCurve: each result read once
+        self.builds = 0  # documents built from the journal (the rest came from the cache)
 
     def start(self) -> "StatusData":
         s = self.server
@@ -223,57 +284,76 @@ class StatusData:
         s.serve(s.key("events", "recent"), self._on_events)
         return self
 
-    def _map_key(self) -> tuple:
-        """What the map depends on: the analysed sweeps and what replaced what."""
+    def _cached(self, name: str, build):
+        """``build(journal)``'s value, rebuilt only when the journal changed since it was built."""
         from cellctl.journal import Journal
 
-        j = Journal.open(self.state_dir, readonly=True)
-        try:
-            return tuple((r.sweep_id, r.status, r.superseded_by, r.result_path) for r in j.sweeps())
-        finally:
-            j.close()
+        with self._lock:
+            if self._journal is None:
+                self._journal = Journal.open(self.state_dir, readonly=True)
+            version = self._journal._query("PRAGMA data_version")[0][0]
+            hit = self._docs.get(name)
+            if hit is not None and hit[0] == version:
+                return hit[1]
+            value = build(self._journal)
+            self.builds += 1
+            self._docs[name] = (version, value)
+            return value
 
     def map_bytes(self) -> bytes:
-        with self._map_lock:
-            key = self._map_key()
-            if self._map_cache is None or self._map_cache[0] != key:
-                body = json.dumps(map_document(self.state_dir, self._curves), allow_nan=False).encode()
-                self._map_cache = (key, body)
-            return self._map_cache[1]
+        return self._cached("map", lambda j: json.dumps(map_document(self.state_dir, self._curves, j),
+                                                        allow_nan=False).encode())
+
+    def results_bytes(self) -> bytes:
+        return self._cached("results", lambda j: json.dumps(results_document(self.state_dir, journal=j),
+                                                            allow_nan=False).encode())
+
+    def events_bytes(self) -> bytes:
+        return self._cached("events", lambda j: json.dumps(events_document(self.state_dir, journal=j),
+                                                           default=str, allow_nan=False).encode())
+
+    def sweep_statuses(self) -> dict[str, str]:
+        return self._cached("statuses", lambda j: {r.sweep_id: r.status for r in j.sweeps()})
+
+    def close(self) -> None:
+        with self._lock:
+            if self._journal is not None:
+                self._journal.close()
+                self._journal = None
 
     def _reply_error(self, query, message: str) -> None:
         query.reply_err(json.dumps({"ok": False, "error": message}))
 
-    def _on_map(self, query) -> None:
-        try:
-            body = self.map_bytes()
-        except Exception as exc:  # a query must get an answer, never a silent timeout
-            log.warning("map query failed: %s", exc)
-            self._reply_error(query, f"map not available: {type(exc).__name__}: {exc}")
+    def _admitted(self, query) -> bool:
+        """The token bucket: False (and the query answered "busy") beyond the rate."""
+        if self.bucket.take():
+            return True
+        self._reply_error(query, "busy, retry: too many queries for the cell's data right now")
+        return False
+
+    def _serve_document(self, query, name: str, key: str, build) -> None:
+        if not self._admitted(query):
             return
-        self.server._reply_signed(query, self.server.key("map"), body)
+        try:
+            body = build()
+        except Exception as exc:  # a query must get an answer, never a silent timeout
+            log.warning("%s query failed: %s", name, exc)
+            self._reply_error(query, f"{name} not available: {type(exc).__name__}: {exc}")
+            return
+        self.server._reply_signed(query, key, body)
+
+    def _on_map(self, query) -> None:
+        self._serve_document(query, "map", self.server.key("map"), self.map_bytes)
 
     def _on_results(self, query) -> None:
-        try:
-            body = json.dumps(results_document(self.state_dir), allow_nan=False).encode()
-        except Exception as exc:
-            log.warning("results query failed: %s", exc)
-            self._reply_error(query, f"results not available: {type(exc).__name__}: {exc}")
-            return
-        self.server._reply_signed(query, self.server.key("results"), body)
+        self._serve_document(query, "results", self.server.key("results"), self.results_bytes)
 
     def _on_events(self, query) -> None:
-        try:
-            body = json.dumps(events_document(self.state_dir), default=str, allow_nan=False).encode()
-        except Exception as exc:
-            log.warning("events query failed: %s", exc)
-            self._reply_error(query, f"events not available: {type(exc).__name__}: {exc}")
-            return
-        self.server._reply_signed(query, self.server.key("events", "recent"), body)
+        self._serve_document(query, "events", self.server.key("events", "recent"), self.events_bytes)
 
     def _on_figure(self, query) -> None:
-        from cellctl.journal import Journal
-
+        if not self._admitted(query):
+            return
         key = str(query.key_expr)
         parts = key.split("/")
         # cell/<id>/results/<sweep_id>/figure; the sweep id must be one of the journal's
@@ -283,11 +363,12 @@ class StatusData:
         if kind not in FIGURE_KINDS:
             self._reply_error(query, f"kind: {kind!r} is not one of {', '.join(FIGURE_KINDS)}")
             return
-        j = Journal.open(self.state_dir, readonly=True)
         try:
-            known = {r.sweep_id: r.status for r in j.sweeps()}
-        finally:
-            j.close()
+            known = self.sweep_statuses()
+        except Exception as exc:
+            log.warning("figure query failed: %s", exc)
+            self._reply_error(query, f"figure not available: {type(exc).__name__}: {exc}")
+            return
         if sweep_id not in known:
             self._reply_error(query, f"no sweep {sweep_id!r} in this campaign")
             return

@@ -13,7 +13,9 @@ and puts each document as JSON, signed with the cell's key like status and event
 ``cell/<id>/sweep/current`` answers a late joiner with the attempt so far
 (:class:`~cellctl.documents.SweepView`). The bus's subscriber only appends to a deque:
 encoding, signing and putting happen on the publisher's own thread, never in the
-control loop.
+control loop. A stop document's ``recording_path`` goes out relative to the state
+directory (``recordings/s0001.a1.mf4``): any peer may read these documents, and the
+workers get the file from the bridge's offer, not from here.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from collections import deque
 
 from cellctl.documents import (TRACE_COLUMNS, Document, DocumentBus, LiveEtaV, SweepProgress, SweepStart,
                                SweepStop, SweepView)
+from cellctl.peer_paths import peer_path
 from cellctl.status import request_nonce
 
 log = logging.getLogger("cellctl.sweep_publisher")
@@ -59,15 +62,17 @@ class SweepPublisher:
     identity : CellIdentity that signs every put and reply
     bus : DocumentBus the documents come from
     min_interval_s : wall time between two batched puts of one kind
+    state_dir : the daemon's state directory: paths under it go out relative to it
     """
 
     def __init__(self, session, cell_id: str, identity, bus: DocumentBus,
-                 min_interval_s: float = MIN_INTERVAL_S):
+                 min_interval_s: float = MIN_INTERVAL_S, state_dir=None):
         self.session = session
         self.cell_id = cell_id
         self.identity = identity
         self.bus = bus
         self.min_interval_s = min_interval_s
+        self.state_dir = state_dir
         self.view = SweepView()
         self._queue: deque[Document] = deque()
         self._wake = threading.Event()
@@ -146,7 +151,7 @@ class SweepPublisher:
                     n_total=doc.n_total, preliminary=doc.preliminary)
             elif isinstance(doc, SweepStop):
                 self._flush(force=True)
-                self._put("stop", doc.to_dict())
+                self._put("stop", self._for_peers(doc.to_dict()))
 
     def _flush(self, force: bool) -> None:
         now = time.monotonic()
@@ -168,8 +173,16 @@ class SweepPublisher:
         self.session.put(key, payload, attachment=self.identity.attachment(key, payload))
         self.puts += 1
 
+    def _for_peers(self, stop: dict) -> dict:
+        """A stop document as peers see it: its recording path relative to the state directory."""
+        path = stop.get("recording_path")
+        return {**stop, "recording_path": peer_path(path, self.state_dir)} if path else stop
+
     # -- the late joiner ------------------------------------------------------------------------
     def _on_current(self, query) -> None:
         key = self.key("current")
-        payload = encode(self.view.to_dict())
+        view = self.view.to_dict()
+        if isinstance(view.get("stop"), dict):
+            view["stop"] = self._for_peers(view["stop"])
+        payload = encode(view)
         query.reply(key, payload, attachment=self.identity.attachment(key, payload, request_nonce(query)))

@@ -4,9 +4,11 @@ Routes::
 
     GET  /                       the page (static/index.html with this server's CSRF token)
     GET  /static/...             its JS and CSS (shipped in the package; no CDN)
-    GET  /events                 server-sent events: a snapshot, then every change
+    GET  /events                 server-sent events: a snapshot, then every change (at most
+                                 hub.MAX_STREAMS at once; 503 with Retry-After beyond)
     GET  /api/state              the same snapshot as JSON (tests, scripts)
-    POST /api/command/<name>     pause | resume | skip | abort; JSON {"credential", "reason"}
+    POST /api/command/<name>     pause | resume | skip | abort; JSON {"credential", "reason"},
+                                 Content-Length at most 4096 bytes (413 before reading otherwise)
     GET  /figure/<sweep_id>      a sweep's report figure (PNG), from the cell's figure queryable
 
 Why a cross-origin page cannot make the console send a command (CSRF), all checked
@@ -39,10 +41,12 @@ from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingR
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
+from cellctl.console.hub import MAX_STREAMS
 from cellctl.status import COMMANDS
 
 MAX_BODY_BYTES = 4096
 KEEPALIVE_S = 15.0
+RETRY_AFTER_S = 5
 SWEEP_ID_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 FIGURE_KINDS = ("hysteresis", "tracking", "actuators", "residuals")
 SECURITY_HEADERS = {
@@ -78,6 +82,21 @@ def host_allowed(host_header: str | None, allowed_names: set[str]) -> bool:
 
 def refuse(status: int, message: str) -> JSONResponse:
     return JSONResponse({"ok": False, "error": message}, status_code=status, headers=SECURITY_HEADERS)
+
+
+async def read_small_body(request: Request, limit: int = MAX_BODY_BYTES) -> bytes | None:
+    """The request's body, or None without reading it when it is not announced as at most
+    ``limit`` bytes (no Content-Length, a larger one, chunked): nothing big is ever buffered.
+    Reads at most ``limit`` bytes even from a client that sends more than it announced."""
+    length = request.headers.get("content-length", "")
+    if "transfer-encoding" in request.headers or not length.isdigit() or int(length) > limit:
+        return None
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > limit:
+            return None
+    return bytes(body)
 
 
 def same_origin(request: Request) -> str | None:
@@ -116,6 +135,9 @@ def create_app(link, token: str, allowed_names: set[str] | None = None) -> Starl
 
     async def events(request: Request) -> Response:
         q = link.hub.subscribe()
+        if q is None:  # each stream costs a queue and a task: a cap, not one per local process
+            return Response(f"busy: {MAX_STREAMS} event streams are open; retry later\n", status_code=503,
+                            media_type="text/plain", headers={"Retry-After": str(RETRY_AFTER_S)})
 
         async def stream():
             try:
@@ -148,9 +170,9 @@ def create_app(link, token: str, allowed_names: set[str] | None = None) -> Starl
             return refuse(415, "a command is a JSON body (Content-Type: application/json)")
         if not hmac.compare_digest(request.headers.get("x-cellctl-token", ""), token):
             return refuse(403, "missing or wrong console token (reload the page)")
-        body = await request.body()
-        if len(body) > MAX_BODY_BYTES:
-            return refuse(413, "request too large")
+        body = await read_small_body(request)
+        if body is None:
+            return refuse(413, f"a command needs a Content-Length of at most {MAX_BODY_BYTES} bytes")
         try:
             msg = json.loads(body)
         except ValueError:

@@ -13,7 +13,6 @@ identity and follows the cell's liveliness token.
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -22,6 +21,7 @@ from pathlib import Path
 
 from cellctl.auth import _attachment_dict, fingerprint, pinned_key
 from cellctl.console.hub import Hub
+from cellctl.safe_json import loads_finite
 from cellctl.status import CellClient, NotTheCell
 
 log = logging.getLogger("cellctl.console")
@@ -215,9 +215,9 @@ class CellLink:
         if self.client.verifier.check(sample.key_expr, sample.payload, sample.attachment) is not None:
             self.dropped += 1
             return None
-        try:
-            doc = json.loads(sample.payload.to_bytes().decode())
-        except ValueError:
+        try:  # NaN / Infinity read as None: a page's JSON has no such numbers
+            doc = loads_finite(sample.payload.to_bytes())
+        except (ValueError, RecursionError):
             return None
         return doc if isinstance(doc, dict) else None
 
@@ -275,8 +275,15 @@ class CellLink:
 
     # -- queries ---------------------------------------------------------------------------------
     def query_json(self, *parts: str) -> dict | None:
-        ok, body = self.client._get(self.client.key(*parts))
-        return body if ok else None
+        """The cell's verified JSON reply (non-finite numbers read as None), or None."""
+        ok, body = self.client.get_bytes(self.client.key(*parts))
+        if not ok or not isinstance(body, bytes):
+            return None
+        try:
+            doc = loads_finite(body)
+        except (ValueError, RecursionError):
+            return None
+        return doc if isinstance(doc, dict) else None
 
     def _refresh_all(self) -> None:
         st = self.query_json("status")

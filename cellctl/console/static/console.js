@@ -8,6 +8,9 @@ const S = { link: {}, status: null, events: [], sweep: emptySweep(), map: null, 
 window.cellctlLatency = [];
 window.cellctlState = S;
 let dirty = new Set();
+// the page's own arrays are capped like the console server's (cell_link.py): a long sweep
+// must not grow them, nor the redraw, without bound
+const MAX_TRACE_ROWS = 4000, MAX_ETA_POINTS = 4000, MAX_EVENTS = 200;
 
 function emptySweep() {
   return { start: null, progress: null, stop: null,
@@ -30,7 +33,11 @@ const num = (x, d = 1) => (typeof x === "number" && isFinite(x)) ? x.toFixed(d) 
 function connect() {
   const es = new EventSource("/events");
   es.onopen = () => setPill($("stream"), true, "page stream: live");
-  es.onerror = () => setPill($("stream"), false, "page stream: reconnecting");
+  es.onerror = () => {
+    setPill($("stream"), false, "page stream: reconnecting");
+    // a refused stream (503: the console's cap) is not retried by the browser: retry later
+    if (es.readyState === EventSource.CLOSED) setTimeout(connect, 5000);
+  };
   es.onmessage = (ev) => {
     const now = Date.now();
     let msg;
@@ -48,15 +55,15 @@ function handle(msg) {
   const d = msg.data;
   switch (msg.type) {
     case "snapshot":
-      S.link = d.link || {}; S.status = d.status; S.events = d.events || [];
+      S.link = d.link || {}; S.status = d.status; S.events = (d.events || []).slice(-MAX_EVENTS);
       S.sweep = normaliseSweep(d.sweep); S.map = d.map; S.results = d.results;
       ["link", "status", "events", "sweep", "map", "results"].forEach((k) => dirty.add(k));
       break;
     case "link": S.link = d; dirty.add("link"); break;
-    case "events": S.events = d || []; dirty.add("events"); break;  // history merged on the server
+    case "events": S.events = (d || []).slice(-MAX_EVENTS); dirty.add("events"); break;  // history merged on the server
     case "status": S.status = d; dirty.add("status"); break;
     case "event":
-      S.events.push(d); if (S.events.length > 200) S.events.shift();
+      S.events.push(d); if (S.events.length > MAX_EVENTS) S.events.splice(0, S.events.length - MAX_EVENTS);
       addEvent(d, true); break;
     case "sweep": applySweep(d); dirty.add("sweep"); break;
     case "sweep_current": S.sweep = normaliseSweep(d); dirty.add("sweep"); break;
@@ -70,13 +77,24 @@ function normaliseSweep(cur) {
   const s = emptySweep();
   if (!cur) return s;
   s.start = cur.start || null; s.progress = cur.progress || null; s.stop = cur.stop || null;
-  extend(s.trace, cur.trace || {});
-  for (const r of ["up", "down"]) extend(s.eta_v[r], (cur.eta_v || {})[r] || {});
+  extend(s.trace, cur.trace || {}, MAX_TRACE_ROWS);
+  for (const r of ["up", "down"]) extend(s.eta_v[r], (cur.eta_v || {})[r] || {}, MAX_ETA_POINTS);
   return s;
 }
 
-function extend(into, cols) {
-  for (const k of Object.keys(into)) if (Array.isArray(cols[k])) into[k].push(...cols[k]);
+// Append equal-length columns; beyond `cap` rows keep every other (old) row, as the server
+// does. A loop, not push(...): spreading a very long array overflows the call stack.
+function extend(into, cols, cap) {
+  const keys = Object.keys(into);
+  const lengths = new Set(keys.map((k) => (Array.isArray(cols[k]) ? cols[k].length : 0)));
+  if (lengths.size !== 1) return;  // a malformed document: columns of unequal length are not drawn
+  for (const k of keys) {
+    const a = into[k], add = Array.isArray(cols[k]) ? cols[k] : [];
+    for (let i = 0; i < add.length; i++) a.push(add[i]);
+  }
+  while (into[keys[0]].length > cap) {
+    for (const k of keys) into[k] = into[k].filter((_, i) => i % 2 === 0);
+  }
 }
 
 function applySweep(doc) {
@@ -88,8 +106,8 @@ function applySweep(doc) {
     if (doc.kind === "start") return;
   }
   const s = S.sweep;
-  if (doc.kind === "progress") { s.progress = doc; extend(s.trace, doc.trace || {}); }
-  else if (doc.kind === "eta_v" && s.eta_v[doc.ramp]) extend(s.eta_v[doc.ramp], doc.points || doc);
+  if (doc.kind === "progress") { s.progress = doc; extend(s.trace, doc.trace || {}, MAX_TRACE_ROWS); }
+  else if (doc.kind === "eta_v" && s.eta_v[doc.ramp]) extend(s.eta_v[doc.ramp], doc.points || doc, MAX_ETA_POINTS);
   else if (doc.kind === "stop") s.stop = doc;
 }
 
