@@ -168,3 +168,55 @@ def test_wrong_credential_shows_the_refusal_on_the_page(tmp_path):
     finally:
         web.stop()
         cell.close()
+
+
+def test_the_pages_own_arrays_stay_capped_on_a_long_sweep(tmp_path):
+    """A long sweep's trace and live eta_v: the page keeps at most the server's caps
+    (thinning old rows, as the console server does), and one very long document does not
+    overflow the page's call stack (no push(...spread))."""
+    from cellctl.console import ConsoleServer
+    from cellctl.console.browser import chromium_page
+    from cellctl.console.cell_link import MAX_ETA_POINTS, MAX_TRACE_ROWS
+    from tests.console.conftest import FakeCell, sweep_documents
+
+    cell = FakeCell(tmp_path, cell_id="longsweep")
+    web = ConsoleServer(cell.cell_id, cell.endpoint, "127.0.0.1:0").start()
+    errors: list[str] = []
+    try:
+        assert web.link.wait_connected(15)
+        with chromium_page() as page:
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(web.url)
+            page.wait_for_selector("#stream.on", timeout=20_000)
+            start = sweep_documents("s0009")[0]
+            cell.put_sweep(start)
+            n = 1000
+            for k in range(12):  # 12 000 rows of trace, 12 000 eta_v points
+                t = [k * n + i * 0.01 for i in range(n)]
+                cell.put_sweep({"sweep_id": "s0009", "attempt": 1, "kind": "progress", "phase": "sweep",
+                                "fraction": k / 12, "cell_time_s": t[-1],
+                                "trace": {"t_s": t, "p_im_target_pa": [5e4] * n, "p_im_pa": [5e4] * n,
+                                          "throttle_deg": [10.0] * n, "wastegate": [0.2] * n}})
+                cell.put_sweep({"sweep_id": "s0009", "attempt": 1, "kind": "eta_v", "ramp": "up",
+                                "preliminary": True, "p_im_pa": [4e4 + i for i in range(n)],
+                                "eta_v": [0.85] * n, "n_total": (k + 1) * n})
+                time.sleep(0.1)
+            page.wait_for_function("window.cellctlState.sweep.progress && "
+                                   "window.cellctlState.sweep.progress.fraction > 0.9", timeout=20_000)
+            page.wait_for_timeout(500)
+            lengths = page.evaluate("() => { const s = window.cellctlState.sweep; return "
+                                    "[s.trace.t_s.length, s.trace.p_im_pa.length, s.eta_v.up.p_im_pa.length]; }")
+            assert 0 < lengths[0] <= MAX_TRACE_ROWS and lengths[1] == lengths[0], lengths
+            assert 0 < lengths[2] <= MAX_ETA_POINTS, lengths
+            # one document far longer than a call's argument list may be
+            big = page.evaluate("""() => {
+                const n = 300000, col = (v) => new Array(n).fill(v);
+                handle({type: "sweep", data: {sweep_id: "s0009", attempt: 1, kind: "progress", fraction: 0.95,
+                        trace: {t_s: col(1), p_im_target_pa: col(5e4), p_im_pa: col(5e4), throttle_deg: col(10),
+                                wastegate: col(0.2)}}});
+                return window.cellctlState.sweep.trace.t_s.length; }""")
+            assert 0 < big <= MAX_TRACE_ROWS, big
+    finally:
+        web.stop()
+        cell.close()
+    assert not errors, errors

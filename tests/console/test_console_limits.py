@@ -103,14 +103,15 @@ def test_an_unauthenticated_query_flood_does_not_read_the_journal_per_query(cell
 def test_a_query_burst_beyond_the_bucket_is_told_busy_without_reading(cell, attacker, monkeypatch):
     """Beyond the token bucket a query gets "busy, retry" (an error reply), not an answer
     built from the journal; the bucket refills, so the cell answers again afterwards."""
-    from cellctl.status_data import QUERY_BURST
+    from cellctl import status_data
 
+    burst = getattr(status_data, "QUERY_BURST", 60)  # (getattr: the test also runs against the bug)
     reads = _count_journal_reads(monkeypatch)
     keys = _data_keys(cell)
     time.sleep(0.5)
     reads["n"] = 0
     ok = busy = 0
-    for i in range(3 * QUERY_BURST):  # 4 threads of replies per call: far faster than the rate
+    for i in range(3 * burst):  # 4 threads of replies per call: far faster than the rate
         for r in attacker.get(keys[i % 3], timeout=5):
             if r.ok is not None:
                 ok += 1
@@ -231,12 +232,13 @@ def test_a_command_body_of_unannounced_length_is_refused(console, cell, length_h
 def test_event_streams_are_capped(console):
     """Hundreds of /events streams from one local process: the ones beyond the cap get 503 with
     Retry-After; closing streams makes room again."""
-    from cellctl.console.hub import MAX_STREAMS
+    from cellctl.console import hub
 
+    cap = getattr(hub, "MAX_STREAMS", 32)  # (getattr: the test also runs against the bug)
     u = urlparse(console.url)
     socks, heads = [], []
     try:
-        for _ in range(MAX_STREAMS + 20):
+        for _ in range(cap + 20):
             s = socket.create_connection((u.hostname, u.port), timeout=5)
             s.sendall(f"GET /events HTTP/1.1\r\nHost: {u.netloc}\r\n\r\n".encode())
             socks.append(s)
@@ -244,7 +246,7 @@ def test_event_streams_are_capped(console):
             heads.append(s.recv(4096))
         served = sum(1 for h in heads if h.startswith(b"HTTP/1.1 200"))
         refused = [h for h in heads if h.startswith(b"HTTP/1.1 503")]
-        expect(served == MAX_STREAMS and len(refused) == 20,
+        expect(served == cap and len(refused) == 20,
                f"{served} streams served, {len(refused)} refused ({console.link.hub.n_clients} clients)")
         expect(all(b"retry-after: " in h.lower() for h in refused), f"{refused[0][:200]!r}")
     finally:

@@ -12,10 +12,11 @@ import threading
 from types import SimpleNamespace
 
 from cellctl.documents import DocumentBus, SweepStart, SweepStop
-from cellctl.peer_paths import peer_path, relative_to_state
 
 
 def test_paths_relative_to_the_state_directory(tmp_path):
+    from cellctl.peer_paths import peer_path, relative_to_state
+
     sd = tmp_path / "state"
     assert peer_path(sd / "recordings" / "s1.a1.mf4", sd) == "recordings/s1.a1.mf4"
     assert peer_path("/elsewhere/s1.a1.mf4", sd) == "s1.a1.mf4"  # outside: the file name only
