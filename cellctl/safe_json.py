@@ -71,3 +71,17 @@ def dumps_strict(doc) -> bytes:
     """JSON for the network (RFC 8259: no NaN): non-finite floats become null; other
     objects their str()."""
     return json.dumps(finite_only(doc), allow_nan=False, default=str).encode()
+
+
+def _finite_float(text: str) -> float | None:
+    value = float(text)
+    return value if math.isfinite(value) else None
+
+
+def loads_finite(text: str | bytes):
+    """``json.loads`` that reads no non-finite number: ``NaN``, ``Infinity`` and numbers
+    beyond the float range (``1e999``) become None. What is parsed this way can always be
+    encoded again as strict JSON (``allow_nan=False``), e.g. for a browser."""
+    if isinstance(text, bytes):
+        text = text.decode()
+    return json.loads(text, parse_constant=lambda _name: None, parse_float=_finite_float)
