@@ -55,6 +55,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from cellctl.peer_paths import relative_to_state
+from cellctl.safe_json import dumps_strict
 
 log = logging.getLogger("cellctl.status_data")
 
@@ -301,16 +302,13 @@ class StatusData:
             return value
 
     def map_bytes(self) -> bytes:
-        return self._cached("map", lambda j: json.dumps(map_document(self.state_dir, self._curves, j),
-                                                        allow_nan=False).encode())
+        return self._cached("map", lambda j: dumps_strict(map_document(self.state_dir, self._curves, j)))
 
     def results_bytes(self) -> bytes:
-        return self._cached("results", lambda j: json.dumps(results_document(self.state_dir, journal=j),
-                                                            allow_nan=False).encode())
+        return self._cached("results", lambda j: dumps_strict(results_document(self.state_dir, journal=j)))
 
     def events_bytes(self) -> bytes:
-        return self._cached("events", lambda j: json.dumps(events_document(self.state_dir, journal=j),
-                                                           default=str, allow_nan=False).encode())
+        return self._cached("events", lambda j: dumps_strict(events_document(self.state_dir, journal=j)))
 
     def sweep_statuses(self) -> dict[str, str]:
         return self._cached("statuses", lambda j: {r.sweep_id: r.status for r in j.sweeps()})
@@ -322,7 +320,9 @@ class StatusData:
                 self._journal = None
 
     def _reply_error(self, query, message: str) -> None:
-        query.reply_err(json.dumps({"ok": False, "error": message}))
+        # signed like every other reply: an unsigned error is what any peer can send, so
+        # clients treat one as "no answer from the cell" (docs/security.md, finding F2)
+        self.server._reply_signed(query, str(query.key_expr), dumps_strict({"ok": False, "error": message}))
 
     def _admitted(self, query) -> bool:
         """The token bucket: False (and the query answered "busy") beyond the rate."""

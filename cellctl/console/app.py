@@ -56,6 +56,7 @@ SECURITY_HEADERS = {
     "X-Frame-Options": "DENY",
     "X-Content-Type-Options": "nosniff",
     "Referrer-Policy": "no-referrer",
+    "Cross-Origin-Resource-Policy": "same-origin",  # no other site embeds a figure (F10)
 }
 
 
@@ -114,6 +115,22 @@ def same_origin(request: Request) -> str | None:
     return None
 
 
+def not_cross_site(request: Request) -> str | None:
+    """None unless another site's page made the browser send this read (finding F10).
+
+    A page elsewhere cannot read the answers, but each ``<img>`` of a figure or
+    ``EventSource`` would still make the console query the cell or hold a stream open.
+    Browsers say where a request comes from in ``Sec-Fetch-Site`` (``none``: typed or
+    bookmarked) and, for cross-origin fetches, ``Origin``."""
+    site = request.headers.get("sec-fetch-site")
+    if site is not None and site not in ("same-origin", "none"):
+        return f"cross-site request refused (Sec-Fetch-Site: {site[:20]})"
+    origin = request.headers.get("origin")
+    if origin is not None and origin != f"{request.url.scheme}://{request.headers.get('host', '')}":
+        return f"cross-origin request from {origin[:80]} refused"
+    return None
+
+
 def create_app(link, token: str, allowed_names: set[str] | None = None) -> Starlette:
     """The console application.
 
@@ -134,6 +151,9 @@ def create_app(link, token: str, allowed_names: set[str] | None = None) -> Starl
         return HTMLResponse(page, headers={**SECURITY_HEADERS, "Cache-Control": "no-store"})
 
     async def events(request: Request) -> Response:
+        why = not_cross_site(request)
+        if why is not None:
+            return refuse(403, why)
         q = link.hub.subscribe()
         if q is None:  # each stream costs a queue and a task: a cap, not one per local process
             return Response(f"busy: {MAX_STREAMS} event streams are open; retry later\n", status_code=503,
@@ -154,10 +174,13 @@ def create_app(link, token: str, allowed_names: set[str] | None = None) -> Starl
             finally:
                 link.hub.unsubscribe(q)
         return StreamingResponse(stream(), media_type="text/event-stream",
-                                 headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
+                                 headers={**SECURITY_HEADERS, "Cache-Control": "no-store", "X-Accel-Buffering": "no"})
 
     async def state(request: Request) -> Response:
-        return JSONResponse(link.snapshot(), headers={"Cache-Control": "no-store"})
+        why = not_cross_site(request)
+        if why is not None:
+            return refuse(403, why)
+        return JSONResponse(link.snapshot(), headers={**SECURITY_HEADERS, "Cache-Control": "no-store"})
 
     async def command(request: Request) -> Response:
         name = request.path_params["name"]
@@ -188,6 +211,9 @@ def create_app(link, token: str, allowed_names: set[str] | None = None) -> Starl
                             headers=SECURITY_HEADERS)
 
     async def figure(request: Request) -> Response:
+        why = not_cross_site(request)
+        if why is not None:
+            return refuse(403, why)
         sweep_id = request.path_params["sweep_id"]
         kind = request.query_params.get("kind", FIGURE_KINDS[0])
         if not SWEEP_ID_RE.match(sweep_id):
@@ -196,7 +222,7 @@ def create_app(link, token: str, allowed_names: set[str] | None = None) -> Starl
             return Response(f"kind: one of {', '.join(FIGURE_KINDS)}\n", status_code=400, media_type="text/plain")
         ok, body = await run_in_threadpool(link.figure, sweep_id, kind)
         if ok and isinstance(body, bytes) and body.startswith(b"\x89PNG"):
-            return Response(body, media_type="image/png", headers={"Cache-Control": "no-store"})
+            return Response(body, media_type="image/png", headers={**SECURITY_HEADERS, "Cache-Control": "no-store"})
         err = body.get("error") if isinstance(body, dict) else "not a PNG"
         return Response(f"{sweep_id}: {err}\n", status_code=404, media_type="text/plain")
 

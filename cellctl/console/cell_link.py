@@ -22,7 +22,7 @@ from pathlib import Path
 from cellctl.auth import _attachment_dict, fingerprint, pinned_key
 from cellctl.console.hub import Hub
 from cellctl.safe_json import loads_finite
-from cellctl.status import CellClient, NotTheCell
+from cellctl.status import CellClient, NotTheCell, publication_stream
 
 log = logging.getLogger("cellctl.console")
 
@@ -176,8 +176,16 @@ class CellLink:
         self._subscribe()
         self._load_recent_events()
         self._alive.set()
-        self._set_link(True, f"cell {self.cell_id}, key {fingerprint(pub)} (verified)")
+        self._set_link(True, self._trust_label(pub))
         return True
+
+    def _trust_label(self, pub: str) -> str:
+        """What the link can say of the key: pinned or proven, or only trusted on first use
+        (nothing pinned, no credential here: a squatter could have answered first)."""
+        if self.client is not None and any("trusted on first use" in n for n in self.client.notes):
+            return (f"cell {self.cell_id}, key {fingerprint(pub)} UNVERIFIED (first use: nothing pinned; "
+                    f"start the console with --state-dir, or pin the key with a command)")
+        return f"cell {self.cell_id}, key {fingerprint(pub)} (verified)"
 
     def _prove_again(self) -> bool:
         """The cell (re)appeared: it must prove the pinned key again before the link says so."""
@@ -187,7 +195,7 @@ class CellLink:
             self._reidentify = True
             self._set_link(False, str(exc) if exc.answered else f"waiting for cell {self.cell_id}: {exc}")
             return False
-        self._set_link(True, f"cell {self.cell_id}, key {fingerprint(pub)} (verified)")
+        self._set_link(True, self._trust_label(pub))
         return True
 
     def _load_recent_events(self) -> None:
@@ -212,7 +220,9 @@ class CellLink:
         self._decls.append(s.liveliness().declare_subscriber(key("alive"), self._on_alive, history=True))
 
     def _verified(self, sample) -> dict | None:
-        if self.client.verifier.check(sample.key_expr, sample.payload, sample.attachment) is not None:
+        # signed by the cell, and not a replay of something it said before (finding F3)
+        if (self.client.verifier.check(sample.key_expr, sample.payload, sample.attachment) is not None
+                or self.client.guard.admit(sample.attachment, publication_stream(sample.key_expr)) is not None):
             self.dropped += 1
             return None
         try:  # NaN / Infinity read as None: a page's JSON has no such numbers

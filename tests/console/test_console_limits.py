@@ -1,5 +1,5 @@
 """The console's and the daemon's data queryables' limits against a hostile local client or
-zenoh peer (security review F5-F8, /work/notes/attack.md; ported from branch ``attack``).
+zenoh peer (security review F5-F8, docs/security-review.md; ported from branch ``attack``).
 
 The attacker holds neither the credential nor the cell's key: a client-mode zenoh session
 on the cell's endpoint (routed by the cell to every other session), or an HTTP client of
@@ -113,15 +113,18 @@ def test_a_query_burst_beyond_the_bucket_is_told_busy_without_reading(cell, atta
     ok = busy = 0
     for i in range(3 * burst):  # 4 threads of replies per call: far faster than the rate
         for r in attacker.get(keys[i % 3], timeout=5):
-            if r.ok is not None:
-                ok += 1
-            elif "busy" in r.err.payload.to_bytes().decode():
+            # "busy" is the cell's refusal, signed like its answers: {"ok": false, "error": ...}
+            body = (r.ok if r.ok is not None else r.err).payload.to_bytes()
+            if b'"ok": false' in body[:20] and b"busy" in body:
                 busy += 1
+            elif r.ok is not None:
+                ok += 1
     expect(busy > 0, f"{ok} answers, none refused as busy")
     expect(reads["n"] <= 10, f"{ok} answers and {busy} busy replies cost {reads['n']} journal reads")
     time.sleep(1.0)
     again = list(attacker.get(keys[0], timeout=5))
-    expect(any(r.ok is not None for r in again), "the cell does not answer after the burst")
+    expect(any(r.ok is not None and b"busy" not in r.ok.payload.to_bytes()[:200] for r in again),
+           "the cell does not answer after the burst")
 
 
 def test_the_cached_documents_follow_every_journal_change(finished_state, tmp_path):

@@ -1,4 +1,4 @@
-"""Attacks on the shared client/daemon code (security review, /work/notes/attack.md F1-F3,
+"""Attacks on the shared client/daemon code (security review, docs/security-review.md F1-F3,
 F6, F9), ported from the ``attack`` branch without their xfail markers: each FAILS while
 its hole is open.
 
