@@ -22,7 +22,9 @@ The map::
 
 Axes are the campaign's planned speeds and cam points (so a client sees what is still to
 come) and p_im breakpoints every ``MAP_STEP_KPA`` over the planned sweep range. A cell is
-the analysed (not superseded) observer dual-ramp curve of its speed, sampled at the
+the analysed (not superseded) dual-ramp curve of its speed in the estimate the campaign
+declares (``method``: ``observer``, or its ramp search's ``observer_tlc``, falling back per
+sweep to the observer where the correction was refused, as the report does), sampled at the
 breakpoint (:func:`cellctl.export.grid.resample_map` along p_im only, never across
 speeds); ``source`` names the sweep and the estimate ("s0003 observer DRA"), ``flag`` is
 ``measured`` or ``interpolated`` (between two points of the sweep's own p_im grid).
@@ -63,7 +65,6 @@ MAP_STEP_KPA = 10.0
 MAX_RESULTS = 50
 MAX_EVENTS = 100
 FIGURE_KINDS = ("hysteresis", "tracking", "actuators", "residuals")
-MAP_METHOD = "observer"
 QUERY_RATE_PER_S = 20.0  # sustained answers per second, all four queryables together
 QUERY_BURST = 60  # a few consoles refreshing at once are well inside it
 
@@ -84,27 +85,34 @@ def _breakpoints_kpa(rows) -> list[float]:
     return [start + i * MAP_STEP_KPA for i in range(max(n, 0))]
 
 
-def _map_curves(state_dir: Path, rows, cache: dict) -> list:
+def _map_curves(state_dir: Path, rows, cache: dict, method: str) -> tuple[list, dict]:
     """The MapCurves of the sweeps that count in the map (analysed, not superseded), in the
-    journal's order; each result file is read once (``cache``: result path -> curve or None)."""
-    from cellctl.report.state import _load_result
+    journal's order, and per sweep the estimate its curve is (``method``, or the plain
+    observer where the thermal-lag correction was refused: the report's rule); each result
+    file is read once (``cache``: (sweep, result path, method) -> (curve, estimate) or None)."""
+    import dataclasses
+
+    from cellctl.report.state import _estimate_of, _load_result
     from sweeps.maps import curve_from_result
 
-    curves = []
+    curves, estimates = [], {}
     for r in rows:
         if r.status != "analysed" or r.superseded_by:
             continue
-        key = (r.sweep_id, r.result_path)
+        key = (r.sweep_id, r.result_path, method)
         if key not in cache:
             result, _ = _load_result(state_dir, r)
-            if result is not None and MAP_METHOD in (result.curves or {}):
-                result.sweep_id = result.sweep_id or r.sweep_id
-                cache[key] = curve_from_result(result, method=MAP_METHOD, supersedes=r.parent_id)
-            else:
-                cache[key] = None
+            cache[key] = None
+            if result is not None:
+                est, _why = _estimate_of(result, method)
+                if est in (result.curves or {}):
+                    result.sweep_id = result.sweep_id or r.sweep_id
+                    curve = curve_from_result(result, method=est, supersedes=r.parent_id)
+                    cache[key] = (dataclasses.replace(curve, method=method), est)
         if cache[key] is not None:
-            curves.append(cache[key])
-    return curves
+            curves.append(cache[key][0])
+            estimates[r.sweep_id] = cache[key][1]
+    return curves, estimates
 
 
 @contextmanager
@@ -133,17 +141,21 @@ def map_document(state_dir: Path, cache: dict | None = None, journal=None) -> di
     from cellctl.export.grid import EMPTY, resample_map
     from sweeps.maps import assemble_map
 
+    from cellctl.report.state import estimate_declared_by
+
     with _reading(state_dir, journal) as j:
         rows = j.sweeps()
+        camp = j.campaign()
+    method = estimate_declared_by(getattr(camp, "campaign_toml", None))
     speeds = sorted({float(r.speed_rpm) for r in rows})
     cams = sorted({(float(r.ivo_deg), float(r.evc_deg)) for r in rows})
     p_kpa = _breakpoints_kpa(rows)
-    doc = {"method": MAP_METHOD, "speeds_rpm": speeds, "p_im_kpa": p_kpa,
+    doc = {"method": method, "speeds_rpm": speeds, "p_im_kpa": p_kpa,
            "cam_points": [list(c) for c in cams], "cells": []}
-    curves = _map_curves(Path(state_dir), rows, {} if cache is None else cache)
+    curves, estimates = _map_curves(Path(state_dir), rows, {} if cache is None else cache, method)
     if not curves or not p_kpa:
         return doc
-    eta_map = assemble_map(curves, method=MAP_METHOD)
+    eta_map = assemble_map(curves, method=method)
     grid = resample_map(eta_map, speeds_rpm=None, p_im_pa=np.asarray(p_kpa) * 1e3, decimals=4)
     for c, (ivo, evc) in enumerate(grid.cam_points):
         for s, speed in enumerate(grid.speeds_rpm):
@@ -152,7 +164,9 @@ def map_document(state_dir: Path, cache: dict | None = None, journal=None) -> di
                 if flag == EMPTY:
                     continue
                 sid = str(grid.sweep_id[c, s, p])
-                source = f"{sid} {MAP_METHOD} DRA" + (", interpolated" if flag != "measured" else "")
+                est = estimates.get(sid, method)
+                source = (f"{sid} {est} DRA" + (f" (the {method} correction was refused)" if est != method else "")
+                          + (", interpolated" if flag != "measured" else ""))
                 doc["cells"].append({"speed_rpm": float(speed), "ivo_deg": ivo, "evc_deg": evc,
                                      "p_im_kpa": round(float(p_pa) / 1e3, 3),
                                      "eta_v": _finite(grid.eta_v[c, s, p]), "sweep_id": sid,

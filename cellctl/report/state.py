@@ -286,9 +286,13 @@ def _estimate_of(result, method: str) -> tuple[str, str]:
 def declared_estimate(state: CampaignState) -> str:
     """The eta_v estimate the campaign declares: its ramp search's
     (``[sweeps.auto_ramp] estimate``) when a speed's ramp is ``"auto"``, else ``observer``."""
+    return estimate_declared_by(getattr(state.campaign, "campaign_toml", None))
+
+
+def estimate_declared_by(text: str | None) -> str:
+    """:func:`declared_estimate` of a campaign file's text (the journal keeps it)."""
     from cellctl.campaign import parse_campaign
 
-    text = getattr(state.campaign, "campaign_toml", None)
     if not text:
         return "observer"
     try:

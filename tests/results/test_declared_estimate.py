@@ -55,3 +55,24 @@ def test_results_without_the_correction_map_their_observer_curve_and_say_so(stat
     rows = [r for r in csv.splitlines() if r and not r.startswith("#")][1:]
     with_data = [r for r in rows if r.split(",")[4]]
     assert with_data and all(r.endswith("observer (no thermal-lag result)") for r in with_data)
+
+
+def test_the_consoles_map_is_the_estimate_the_campaign_declares(state_dir, tmp_path):
+    """cell/<id>/map (cellctl.status_data) follows the report's rule: an auto campaign's map
+    is its search estimate, and a sweep without the correction says it is the observer's."""
+    import shutil
+    import sqlite3
+
+    from cellctl.status_data import map_document
+
+    plain = map_document(state_dir)
+    assert plain["method"] == "observer" and plain["cells"]
+    assert all(c["source"].split()[1] == "observer" for c in plain["cells"])
+    auto_dir = tmp_path / "auto"
+    shutil.copytree(state_dir, auto_dir)
+    with sqlite3.connect(auto_dir / "journal.sqlite") as db:
+        db.execute("UPDATE campaign SET campaign_toml=?", ((CAMPAIGNS / "auto_ramp.toml").read_text(),))
+    auto = map_document(auto_dir)
+    assert auto["method"] == "observer_tlc"
+    assert [c["eta_v"] for c in auto["cells"]] == [c["eta_v"] for c in plain["cells"]]
+    assert all("observer DRA (the observer_tlc correction was refused)" in c["source"] for c in auto["cells"])
