@@ -340,6 +340,11 @@ class OperatorSection(_Strict):
             if not m:
                 raise ValueError(f"endpoints[{i}]: {ep!r} is not like tcp/127.0.0.1:7447")
             host = m.group(2).strip("[]")
+            if not 0 < int(m.group(3)) < 65536:
+                # port 0 would bind a port no one knows: the daemon's own worker, workers
+                # elsewhere and operators all connect to the endpoint as written
+                raise ValueError(f"endpoints[{i}]: {ep!r}: the port must be 1-65535 (clients and "
+                                 "workers connect to the port written here)")
             if not self.allow_remote and not _is_loopback(host):
                 raise ValueError(f"endpoints[{i}]: {ep!r} is not loopback; set allow_remote = true "
                                  "to let other machines connect")

@@ -36,6 +36,18 @@ def test_bad_speed_and_cam_and_endpoint_are_named():
     assert err('name = "c"\n') == "c.toml: sweeps: required setting is missing"
 
 
+def test_port_0_is_refused_not_left_waiting_for_a_worker_that_cannot_connect(tmp_path):
+    """`--listen tcp/127.0.0.1:0` bound some port, and the daemon's worker, connecting to
+    port 0, never analysed: the run waited for ever. A one-line error instead."""
+    assert "the port must be 1-65535" in err(BASE + '[operator]\nendpoints = ["tcp/127.0.0.1:0"]\n')
+    camp = tmp_path / "c.toml"
+    camp.write_text(BASE)
+    out = subprocess.run([sys.executable, "-m", "cellctl.cli", "run", str(camp), "--listen", "tcp/127.0.0.1:0",
+                          "--state-dir", str(tmp_path / "s")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "the port must be 1-65535" in out.stderr + out.stdout
+    assert "Traceback" not in out.stderr
+
+
 def test_remote_endpoint_allowed_only_when_asked():
     c = parse_campaign(BASE + '[operator]\nendpoints = ["tcp/0.0.0.0:7447"]\nallow_remote = true\n', "c")
     assert c.operator.endpoints == ["tcp/0.0.0.0:7447"]
