@@ -137,12 +137,17 @@ def bench_zenoh_status(n_queries: int = 500, timeout_s: float = 20.0) -> dict:
     finally:
         if session is not None:
             session.close()
-        try:
-            proc.stdin.close()
-            proc.wait(timeout=5)
-        except Exception:
-            proc.kill()
-            proc.wait(timeout=5)
+        _stop_server(proc)
+
+
+def _stop_server(proc: subprocess.Popen) -> None:
+    """End a ``serve_status`` subprocess: closing its stdin asks it to stop; else kill."""
+    try:
+        proc.stdin.close()
+        proc.wait(timeout=5)
+    except Exception:
+        proc.kill()
+        proc.wait(timeout=5)
 
 
 # --------------------------------------------------------------------------- console: event to page
@@ -183,12 +188,7 @@ def bench_console_latency(duration_s: float = 6.0, period_s: float = 0.02, warmu
     finally:
         if web is not None:
             web.stop()
-        try:
-            proc.stdin.close()
-            proc.wait(timeout=5)
-        except Exception:
-            proc.kill()
-            proc.wait(timeout=5)
+        _stop_server(proc)
     if lat_ms.size < 10:
         raise RuntimeError(f"only {lat_ms.size} messages reached the page in {duration_s:g} s")
     return {"rate_hz": 1.0 / period_s, **{f"latency_ms_{k}": v for k, v in _percentiles(lat_ms, 1.0).items()}}

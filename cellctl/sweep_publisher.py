@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import threading
 import time
 from collections import deque
@@ -30,6 +29,7 @@ from collections import deque
 from cellctl.documents import (TRACE_COLUMNS, Document, DocumentBus, LiveEtaV, SweepProgress, SweepStart,
                                SweepStop, SweepView)
 from cellctl.peer_paths import peer_path
+from cellctl.safe_json import finite_only
 from cellctl.status import request_nonce
 
 log = logging.getLogger("cellctl.sweep_publisher")
@@ -37,19 +37,8 @@ log = logging.getLogger("cellctl.sweep_publisher")
 MIN_INTERVAL_S = 0.25
 
 
-def _json_safe(x):
-    """Strict JSON: non-finite floats become None (RFC 8259 has no NaN)."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
-
-
 def encode(doc: dict) -> bytes:
-    return json.dumps(_json_safe(doc), allow_nan=False, default=str, separators=(",", ":")).encode()
+    return json.dumps(finite_only(doc), allow_nan=False, default=str, separators=(",", ":")).encode()
 
 
 class SweepPublisher:

@@ -170,3 +170,36 @@ def wait_for(cond, timeout_s: float = 10.0, what: str = "condition"):
             return v
         time.sleep(0.05)
     raise AssertionError(f"{what} not reached within {timeout_s:g} s")
+
+
+# -- a fresh victim cell, its console and an attacker per test (the security tests: attacks
+#    leave traces, so nothing is shared between tests)
+@pytest.fixture
+def victim(finished_state):
+    c = FakeCell(finished_state, cell_id="victim")
+    c.state_dir = c._state_dir = finished_state
+    yield c
+    c.close()
+
+
+@pytest.fixture
+def victim_console(victim):
+    from cellctl.console import ConsoleServer
+
+    server = ConsoleServer(victim.cell_id, victim.endpoint, "127.0.0.1:0", pin=False).start()
+    assert server.link.wait_connected(15), server.link.state["link"]
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def attacker(victim):
+    """A zenoh session on the cell's endpoint: no credential, no key, scouting off. In client
+    mode, so the cell's peer session routes its puts, queryables and tokens to the console
+    (the console and the other clients are peers too; a peer-mode attacker reaches only the
+    cell)."""
+    from adapters.zenoh_session import open_session
+
+    s = open_session(connect=[victim.endpoint], mode="client")
+    yield s
+    s.close()

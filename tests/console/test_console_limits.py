@@ -17,8 +17,6 @@ from urllib.parse import urlparse
 
 import pytest
 
-from tests.console.conftest import FakeCell
-
 
 def expect(condition, message: str) -> None:
     """Fail with the message only: no traceback to format (pytest parsing source while the
@@ -35,30 +33,13 @@ def _let_closed_sessions_wind_down():
 
 
 @pytest.fixture
-def cell(finished_state):
-    c = FakeCell(finished_state, cell_id="victim")
-    c.state_dir = finished_state
-    yield c
-    c.close()
+def cell(victim):
+    return victim
 
 
 @pytest.fixture
-def console(cell):
-    from cellctl.console import ConsoleServer
-
-    server = ConsoleServer(cell.cell_id, cell.endpoint, "127.0.0.1:0", pin=False).start()
-    assert server.link.wait_connected(15), server.link.state["link"]
-    yield server
-    server.stop()
-
-
-@pytest.fixture
-def attacker(cell):
-    from adapters.zenoh_session import open_session
-
-    s = open_session(connect=[cell.endpoint], mode="client")
-    yield s
-    s.close()
+def console(victim_console):
+    return victim_console
 
 
 def _count_journal_reads(monkeypatch) -> dict:

@@ -17,7 +17,7 @@ from urllib.parse import urlparse
 
 import pytest
 
-from tests.console.conftest import CREDENTIAL, FakeCell, sweep_documents, wait_for
+from tests.console.conftest import CREDENTIAL, sweep_documents, wait_for
 
 def expect(condition, message: str) -> None:
     """Fail with the message only: no traceback to format (pytest parsing source while the
@@ -28,34 +28,13 @@ def expect(condition, message: str) -> None:
 
 # -- fixtures: a fresh cell and console per test (attacks leave traces) -------------------------
 @pytest.fixture
-def cell(finished_state):
-    c = FakeCell(finished_state, cell_id="victim")
-    c._state_dir = finished_state
-    yield c
-    c.close()
+def cell(victim):
+    return victim
 
 
 @pytest.fixture
-def console(cell):
-    from cellctl.console import ConsoleServer
-
-    server = ConsoleServer(cell.cell_id, cell.endpoint, "127.0.0.1:0", pin=False).start()
-    assert server.link.wait_connected(15), server.link.state["link"]
-    yield server
-    server.stop()
-
-
-@pytest.fixture
-def attacker(cell):
-    """A zenoh session on the cell's endpoint: no credential, no key, scouting off. In client
-    mode, so the cell's peer session routes its puts, queryables and tokens to the console
-    (the console and the other clients are peers too; a peer-mode attacker reaches only the
-    cell)."""
-    from adapters.zenoh_session import open_session
-
-    s = open_session(connect=[cell.endpoint], mode="client")
-    yield s
-    s.close()
+def console(victim_console):
+    return victim_console
 
 
 def _post_command(console, name: str, body: dict) -> tuple[int, dict]:
