@@ -14,24 +14,15 @@ observer (:mod:`cellctl.live_observer`) works on its own thread and emits the
 from __future__ import annotations
 
 import logging
-import math
 import threading
 from collections.abc import Callable
 
 from cellctl.documents import TRACE_COLUMNS, Document, DocumentBus, SweepProgress, SweepStart, SweepStop
+from cellctl.safe_json import finite_or_none
 
 log = logging.getLogger("cellctl.attempt_documents")
 
 TRACE_PERIOD_S = 0.05  # the progress documents' trace: one sample per this much cell time
-
-
-def _finite(x) -> float | None:
-    """A JSON-able sample: None for a missing or non-finite value."""
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
 
 
 class AttemptDocuments:
@@ -134,9 +125,9 @@ class AttemptDocuments:
             return
         v, tr = m.values, self._trace
         tr["t_s"].append(round(m.time_s - self._t0, 4))
-        tr["p_im_target_pa"].append(_finite(p_target_pa))
+        tr["p_im_target_pa"].append(finite_or_none(p_target_pa))
         for c in ("p_im_pa", "throttle_deg", "wastegate"):
-            tr[c].append(_finite(v.get(c)))
+            tr[c].append(finite_or_none(v.get(c)))
 
     def progress(self, fraction: float, phase: str, time_s: float) -> None:
         """A progress document with the trace gathered since the previous one."""

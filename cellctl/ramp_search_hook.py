@@ -28,6 +28,7 @@ from pathlib import Path
 
 from cellctl.campaign import AutoRampSection, Campaign
 from cellctl.ramp_search import Criterion, Decision, Step, cost_range_s, decide, next_ramp_s
+from cellctl.report.state import estimate_used
 
 log = logging.getLogger("cellctl.ramp_search")
 
@@ -127,10 +128,7 @@ def step_of(row, estimate: str, results_dir: Path | None = None) -> Step:
     res = _result(row.result_path, results_dir / f"{row.sweep_id}.json" if results_dir else None)
     if res is None:
         return Step(row.sweep_id, ramp, "failed")
-    used = estimate
-    tl = (res.get("quality") or {}).get("thermal_lag") or {}
-    if estimate == "observer_tlc" and (not tl.get("applied") or "observer_tlc" not in (res.get("curves") or {})):
-        used = "observer"
+    used, _ = estimate_used(estimate, res.get("curves") or {}, (res.get("quality") or {}).get("thermal_lag"))
     curves = (res.get("curves") or {}).get(used) or {}
     up, down, dra = (curves.get(k) or [] for k in ("up", "down", "dra"))
     hyst = _hysteresis_rms_pct(up, down, dra)

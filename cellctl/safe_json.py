@@ -56,6 +56,15 @@ def loads_limited(raw: bytes, max_bytes: int, max_depth: int = MAX_DEPTH):
         raise PayloadError(f"payload is not JSON: {exc}") from None
 
 
+def finite_or_none(x) -> float | None:
+    """A number as a JSON-able float: None for a missing, non-numeric or non-finite value."""
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
 def finite_only(x):
     """``x`` with every non-finite float (NaN, inf) replaced by None, for strict JSON."""
     if isinstance(x, float):

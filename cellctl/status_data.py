@@ -57,7 +57,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from cellctl.peer_paths import relative_to_state
-from cellctl.safe_json import dumps_strict
+from cellctl.safe_json import dumps_strict, finite_or_none
 
 log = logging.getLogger("cellctl.status_data")
 
@@ -67,10 +67,6 @@ MAX_EVENTS = 100
 FIGURE_KINDS = ("hysteresis", "tracking", "actuators", "residuals")
 QUERY_RATE_PER_S = 20.0  # sustained answers per second, all four queryables together
 QUERY_BURST = 60  # a few consoles refreshing at once are well inside it
-
-
-def _finite(x) -> float | None:
-    return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else None
 
 
 def _breakpoints_kpa(rows) -> list[float]:
@@ -169,7 +165,7 @@ def map_document(state_dir: Path, cache: dict | None = None, journal=None) -> di
                           + (", interpolated" if flag != "measured" else ""))
                 doc["cells"].append({"speed_rpm": float(speed), "ivo_deg": ivo, "evc_deg": evc,
                                      "p_im_kpa": round(float(p_pa) / 1e3, 3),
-                                     "eta_v": _finite(grid.eta_v[c, s, p]), "sweep_id": sid,
+                                     "eta_v": finite_or_none(grid.eta_v[c, s, p]), "sweep_id": sid,
                                      "source": source, "flag": str(flag)})
     return doc
 
@@ -189,9 +185,9 @@ def results_document(state_dir: Path, limit: int = MAX_RESULTS, journal=None) ->
         out.append({"sweep_id": r.sweep_id, "status": r.status, "verdict": verdict, "reason": reason,
                     "speed_rpm": r.speed_rpm, "ivo_deg": r.ivo_deg, "evc_deg": r.evc_deg,
                     "t_ramp_s": r.t_ramp_s, "quality_ok": r.quality_ok, "quality_reason": r.quality_reason,
-                    "rmse_pct": _finite(summary.get("observer_dra_rmse_pct")),
-                    "mae_pct": _finite(summary.get("observer_dra_mae_pct")),
-                    "hysteresis_rms_pct": _finite(summary.get("hysteresis_rms_pct")),
+                    "rmse_pct": finite_or_none(summary.get("observer_dra_rmse_pct")),
+                    "mae_pct": finite_or_none(summary.get("observer_dra_mae_pct")),
+                    "hysteresis_rms_pct": finite_or_none(summary.get("hysteresis_rms_pct")),
                     "superseded_by": r.superseded_by, "finished_utc": r.finished_utc,
                     "analysed_utc": received, "figure": r.status == "analysed"})
     return {"results": out, "total": len(done)}

@@ -271,16 +271,25 @@ def with_planned_axes(eta_map, speeds_rpm, cam_points):
 TLC = "observer_tlc"
 
 
-def _estimate_of(result, method: str) -> tuple[str, str]:
-    """(the curve a map of ``method`` takes from ``result``, why it differs or "")."""
+def estimate_used(method: str, curves, thermal_lag: dict | None) -> tuple[str, str]:
+    """(the curve a map or a ramp search of ``method`` takes from a sweep's result, why it
+    differs or ""): ``observer_tlc`` only where the thermal-lag correction was applied, else
+    the sweep's plain observer. ``curves``: the result's curve names; ``thermal_lag``: its
+    ``quality.thermal_lag``."""
     if method != TLC:
         return method, ""
-    tl = (getattr(result, "quality", None) and result.quality.thermal_lag) or {}
-    if TLC not in result.curves:
+    tl = thermal_lag or {}
+    if TLC not in curves:
         return "observer", "no thermal-lag result"
     if not tl.get("applied", False):
         return "observer", f"thermal-lag correction refused: {tl.get('reason') or 'not run'}"
     return TLC, ""
+
+
+def _estimate_of(result, method: str) -> tuple[str, str]:
+    """:func:`estimate_used` of a loaded SweepResult."""
+    tl = (getattr(result, "quality", None) and result.quality.thermal_lag) or {}
+    return estimate_used(method, result.curves, tl)
 
 
 def declared_estimate(state: CampaignState) -> str:

@@ -244,22 +244,29 @@ def test_kill_9_during_the_search_resumes_it(tmp_path, free_port):
     assert len([e for e in j.events(kind="ramp_decided")]) == 1
 
 
-@pytest.mark.parametrize("converge, ramps", [(False, [5, 10]), (True, [5, 10, 20, 40])])
-def test_quality_gate_reruns_until_converged_by_the_search_criterion(tmp_path, free_port, converge, ramps):
+def _gated_daemon(tmp_path, free_port, quality_toml: str):
+    """A prepared daemon of one 2000 rpm sweep at 5 s on the fake cell, whose hysteresis
+    falls as 6 / ramp [%] (5 s: 1.2 %), under the ``[quality]`` table given."""
     from tests.daemon.fakes import fake_campaign
 
     def analyze(request):
         res = converging_analyze(request)
-        res["quality"]["hysteresis_rms_pct"] = 6.0 / request["definition"]["t_ramp_s"]  # 5 s: 1.2 %
+        res["quality"]["hysteresis_rms_pct"] = 6.0 / request["definition"]["t_ramp_s"]
         return res
 
-    extra = ("[quality]\nmax_hysteresis_rms_pct = 1.0\nrerun_budget = 5\nmax_reruns_per_sweep = 5\n"
-             f"converge = {'true' if converge else 'false'}\n")
-    camp = fake_campaign(tmp_path / "st", free_port, speeds=(2000,), extra=extra)
+    camp = fake_campaign(tmp_path / "st", free_port, speeds=(2000,), extra=quality_toml)
     camp = camp.model_copy(update={"sweeps": camp.sweeps.model_copy(update={"ramp_s": 5.0})})
     cell = FakeCell(sweep_s=0.02)
     d = Daemon(camp, run_attempt=cell.run_attempt, probe=cell.probe, analyze=analyze)
     d.prepare()
+    return d
+
+
+@pytest.mark.parametrize("converge, ramps", [(False, [5, 10]), (True, [5, 10, 20, 40])])
+def test_quality_gate_reruns_until_converged_by_the_search_criterion(tmp_path, free_port, converge, ramps):
+    extra = ("[quality]\nmax_hysteresis_rms_pct = 1.0\nrerun_budget = 5\nmax_reruns_per_sweep = 5\n"
+             f"converge = {'true' if converge else 'false'}\n")
+    d = _gated_daemon(tmp_path, free_port, extra)
     assert d.run() == "completed"
     rows = d.journal.sweeps()
     assert [r.t_ramp_s for r in rows] == ramps
@@ -275,7 +282,6 @@ def test_a_rerun_queued_by_a_slow_on_stored_hook_is_not_lost_at_the_campaign_end
     import time
 
     import cellctl.quality_gate as qg
-    from tests.daemon.fakes import fake_campaign
 
     slow = qg.convergence_verdict
 
@@ -285,17 +291,8 @@ def test_a_rerun_queued_by_a_slow_on_stored_hook_is_not_lost_at_the_campaign_end
 
     monkeypatch.setattr(qg, "convergence_verdict", slow_verdict)
 
-    def analyze(request):
-        res = converging_analyze(request)
-        res["quality"]["hysteresis_rms_pct"] = 6.0 / request["definition"]["t_ramp_s"]
-        return res
-
     extra = "[quality]\nmax_hysteresis_rms_pct = 1.0\nrerun_budget = 2\nmax_reruns_per_sweep = 2\nconverge = true\n"
-    camp = fake_campaign(tmp_path / "st", free_port, speeds=(2000,), extra=extra)
-    camp = camp.model_copy(update={"sweeps": camp.sweeps.model_copy(update={"ramp_s": 5.0})})
-    cell = FakeCell(sweep_s=0.02)
-    d = Daemon(camp, run_attempt=cell.run_attempt, probe=cell.probe, analyze=analyze)
-    d.prepare()
+    d = _gated_daemon(tmp_path, free_port, extra)
     assert d.run() == "completed"
     # 5 s missed the hysteresis; its re-run (10 s) did not converge (judged slowly, after
     # the outbox drained): the second re-run (20 s) must still run
