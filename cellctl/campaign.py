@@ -278,6 +278,12 @@ class SweepsSection(_Strict):
 class ControlSection(_Strict):
     mode: Literal["closed", "open"] = "closed"
     settle_s: float = Field(default=2.0, ge=0, le=MAX_HOLD_S)  # stabilise at the operating point before a ramp
+    # "steady": after settle_s, hold on until the thermal drifts end (the air charge at p_min
+    # stops creeping as the walls the last sweep heated cool; cellctl.control.steady_state),
+    # at most settle_max_s more; "fixed": settle_s and no more
+    settle: Literal["fixed", "steady"] = "fixed"
+    settle_max_s: float = Field(default=180.0, gt=0, le=MAX_HOLD_S)
+    settle_drift_pct_per_min: float = Field(default=0.6, gt=0, le=100.0)
     # simulated cell, closed loop: feed-forward learnt from a first slow sweep on the PIDs
     # alone (a real cell's), the simulator's exact steady state, or none (cellctl.calibration)
     feedforward: Literal["learned", "exact", "none"] = "learned"

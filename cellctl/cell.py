@@ -103,6 +103,12 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
     base_stability = StabilityCriteria()
     stability = StabilityCriteria(min_time_s=max(settle_s, base_stability.min_time_s),
                                   timeout_s=base_stability.timeout_s + settle_s)
+    steady = None
+    if campaign.control.settle == "steady":
+        from cellctl.control.steady_state import SteadyStateCriteria
+
+        steady = SteadyStateCriteria(max_charge_drift_pct_per_min=campaign.control.settle_drift_pct_per_min,
+                                     max_s=campaign.control.settle_max_s)
     known = adapter.metadata()
     base = {k: v for k, v in engine_metadata(engine_file).items() if k not in known} \
         if engine_file is not None else {}
@@ -125,7 +131,7 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
                         emit=emit, engine=engine, feedforward=feedforward,
                         est_duration_s=task.est_duration_s or None, reference=reference_for(sweep),
                         stop_campaign_on_trip=campaign.limits.on_trip == "stop_campaign",
-                        stability=stability)
+                        stability=stability, steady=steady)
         for e in out.trips:
             d = e.to_dict()
             publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})

@@ -45,6 +45,7 @@ import numpy as np
 
 from cellctl.control.limits import LimitConfig, LimitEvent, LimitMonitor, Reaction
 from cellctl.control.stability import StabilityCriteria, StabilityWindow
+from cellctl.control.steady_state import SteadyStateCriteria, SteadyStateWindow
 from cellctl.attempt_documents import AttemptDocuments
 from cellctl.documents import Document
 from sweeps import schema
@@ -110,6 +111,7 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
               emit: Callable[[Document], None] | None = None,
               feedforward=None, gains=None, engine=None,
               stability: StabilityCriteria = StabilityCriteria(),
+              steady: SteadyStateCriteria | None = None,
               checkpoint_s: float | None = 5.0, reference: dict | None = None,
               est_duration_s: float | None = None, stop_campaign_on_trip: bool = False,
               live_eta_v: bool = True) -> SweepOutcome:
@@ -136,6 +138,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     gains : AirPathGains, a gains-file path, or None for the tuned defaults.
     engine : engine definition or path used to build the feed-forward maps.
     stability : the stability criteria of the operating point.
+    steady : with it, also hold at p_min until the thermal drifts have ended
+        (:class:`cellctl.control.steady_state.SteadyStateCriteria`), at most its ``max_s``.
     checkpoint_s : every this many seconds of *wall* time, the data so far are written
         to ``<out_path>.part`` (MDF4), so a crash of the process loses at most that much;
         None: never. At pace max a sweep takes about a second and is never checkpointed.
@@ -210,38 +214,9 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     interrupted: BaseException | None = None
     try:
         m = adapter.read()
-        t_start = m.time_s
-        next_progress = 0.0
         # ---------------------------------------------------------------- approach
-        docs.progress(0.0, phase, m.time_s)
-        while True:
-            guard(m)
-            v = m.values
-            stab.add(v)
-            docs.sample(m, sweep.p_min_pa)
-            t_rel = m.time_s - t_start
-            if t_rel >= stability.min_time_s and stab.stable():
-                break
-            if t_rel > stability.timeout_s:
-                adapter.safe_state()
-                stab_info = {"stable": False, "after_s": t_rel, **stab.last}
-                raise _Stop(FAILED, f"operating point not stable within {stability.timeout_s:.0f} s "
-                                    f"({_describe(stab.last)})")
-            amb = v.get("p_amb_pa", math.nan)
-            if math.isfinite(amb):
-                # (6.22) is about the real ambient, not a nominal one; smoothed, since the
-                # sensor is noisy and the target must not inherit the noise
-                p_amb = amb if t_rel == 0.0 else p_amb + 0.02 * (amb - p_amb)
-                if hasattr(ctrl, "p_ambient_pa"):
-                    ctrl.p_ambient_pa = p_amb
-            _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt, demand=demand_in_force)
-            if t_rel >= next_progress:
-                # past the shortest approach, the loop is only waiting for the point to settle
-                docs.progress(0.0, "stabilise" if t_rel >= stability.min_time_s else phase, m.time_s)
-                next_progress += PROGRESS_EVERY_S
-            adapter.wait_next()
-            m = adapter.read()
-        stab_info = {"stable": True, "after_s": m.time_s - t_start, **stab.last}
+        m, p_amb = _approach(adapter, m, sweep, ctrl, stab, stability, steady, guard, docs,
+                             demand_in_force, dt, p_amb, stab_info)
         if controller == "open":  # the law's ambient is the measured one
             ctrl = _make_controller(controller, sweep, ff, gains, p_amb)
         # ---------------------------------------------------------------- sweep
@@ -341,6 +316,65 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     if interrupted is not None:
         raise interrupted
     return outcome
+
+
+def _approach(adapter, m, sweep, ctrl, stab: StabilityWindow, stability: StabilityCriteria,
+              steady: SteadyStateCriteria | None, guard, docs, demand_in_force: dict, dt: float,
+              p_amb: float, info: dict):
+    """Hold the cell at the sweep's p_min until the operating point is stable and, with
+    ``steady``, until the thermal drifts have ended (:mod:`cellctl.control.steady_state`).
+
+    Returns ``(last measurement, smoothed ambient pressure)`` and fills ``info`` (the
+    recording's ``stability`` metadata) either way. Raises
+    ``_Stop`` when the point is not stable within ``stability.timeout_s``; a thermal state
+    still drifting after ``steady.max_s`` starts the ramp anyway and says so
+    (``stability["steady"] = False``): a slow wall is not a failed cell.
+    """
+    t_start = m.time_s
+    next_progress = 0.0
+    docs.progress(0.0, "approach", m.time_s)
+    thermal = SteadyStateWindow(steady, dt) if steady is not None else None
+    t_stable = None  # when the operating point was first stable
+    while True:
+        guard(m)
+        v = m.values
+        stab.add(v)
+        docs.sample(m, sweep.p_min_pa)
+        t_rel = m.time_s - t_start
+        if t_stable is None:
+            if t_rel >= stability.min_time_s and stab.stable():
+                t_stable = t_rel
+                if thermal is None:
+                    break
+            elif t_rel > stability.timeout_s:
+                adapter.safe_state()
+                info.update({"stable": False, "after_s": t_rel, **stab.last})
+                raise _Stop(FAILED, f"operating point not stable within {stability.timeout_s:.0f} s "
+                                    f"({_describe(stab.last)})")
+        if thermal is not None:
+            thermal.add(m.time_s, v)
+            if t_stable is not None and t_rel - t_stable >= steady.min_s:
+                if thermal.steady() or t_rel - t_stable >= steady.max_s:
+                    break
+        amb = v.get("p_amb_pa", math.nan)
+        if math.isfinite(amb):
+            # (6.22) is about the real ambient, not a nominal one; smoothed, since the
+            # sensor is noisy and the target must not inherit the noise
+            p_amb = amb if t_rel == 0.0 else p_amb + 0.02 * (amb - p_amb)
+            if hasattr(ctrl, "p_ambient_pa"):
+                ctrl.p_ambient_pa = p_amb
+        _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt, demand=demand_in_force)
+        if t_rel >= next_progress:
+            # past the shortest approach, the loop is only waiting for the point to settle
+            docs.progress(0.0, "stabilise" if t_rel >= stability.min_time_s else "approach", m.time_s)
+            next_progress += PROGRESS_EVERY_S
+        adapter.wait_next()
+        m = adapter.read()
+    info.update({"stable": True, "after_s": m.time_s - t_start, **stab.last})
+    if thermal is not None:
+        info.update({"steady": bool(thermal.steady()), "settle_s": m.time_s - t_start - t_stable,
+                     **{f"steady_{k}": val for k, val in thermal.last.items()}})
+    return m, p_amb
 
 
 def _checkpoint(buf, out_path: Path, sweep, metadata) -> None:

@@ -65,3 +65,41 @@ def test_settle_s_holds_the_cell_at_p_min_before_the_ramp(tmp_path):
 def test_default_and_zero_settle_keep_the_stability_rule(tmp_path, settle_line):
     after = _sweep_started_after_s(tmp_path, settle_line)
     assert 2.0 - 0.02 <= after < 12.0
+
+
+def test_steady_settle_holds_until_the_air_charge_stops_drifting(tmp_path):
+    """After a sweep the walls are hot; `settle = "steady"` waits them out, `fixed` does not."""
+    from sweeps.recording_io import read_recording
+    from sweeps.schedule import DualRampSweep
+
+    steady = parse_campaign(CAMPAIGN.format(settle='settle = "steady"\nsettle_s = 0.0'), "s.toml")
+    fixed = parse_campaign(CAMPAIGN.format(settle="settle_s = 0.0"), "f.toml")
+    engine = load_engine_for(fixed)
+    limits = limit_config_for(fixed, engine)
+    sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=150e3, t_ramp_s=5.0, speed_rpm=3000.0, t_low_s=1.0,
+                          t_high_s=5.0, sample_time_s=0.01)
+    adapter = open_adapter(fixed, "sim", "max", False, 3000.0)
+    meta = {}
+    try:
+        for name, camp in (("heat", fixed), ("fixed", fixed), ("heat2", fixed), ("steady", steady)):
+            run = make_run_attempt(adapter, camp, engine, limits, lambda *a: None, engine_file=engine)
+            out = run(SweepTask(name, 1, sweep.to_dict(), str(tmp_path / f"{name}.mf4")), lambda: None,
+                      lambda *a: None)
+            assert out.status == "recorded", out.reason
+            meta[name] = read_recording(tmp_path / f"{name}.mf4", validate=False)[1]["stability"]
+    finally:
+        adapter.close()
+    assert "steady" not in meta["fixed"] and meta["fixed"]["after_s"] < 10.0
+    st = meta["steady"]
+    assert st["steady"] is True
+    assert st["settle_s"] >= 20.0 - 0.02  # one full window of drift at least
+    assert abs(st["steady_charge_drift_pct_per_min"]) <= 0.6
+    assert st["after_s"] > meta["fixed"]["after_s"] + 15.0
+
+
+def test_an_unknown_settle_rule_is_one_line_naming_the_key():
+    from cellctl.errors import UserError
+
+    with pytest.raises((UserError, ValueError)) as e:
+        parse_campaign(CAMPAIGN.format(settle='settle = "sometimes"'), "bad.toml")
+    assert "control.settle" in str(e.value)
