@@ -181,6 +181,78 @@ class Step:
 
 
 @dataclass(frozen=True)
+class CheckPoint:
+    """One steady-state check point of a speed, measured in the cell (``check_points = N``).
+
+    ``eta_v`` is (5.13) of the held point's mean MAF flow (at steady state the cylinder
+    flow, :func:`sweeps.check_points.check_point_eta_v`), ``eta_v_se`` its standard error;
+    ``steady``: the thermal steady-state test passed before the hold ended (a point that
+    never settled is not used).
+    """
+
+    p_im_pa: float
+    eta_v: float
+    eta_v_se: float = 0.0
+    steady: bool = True
+
+
+#: a check point's own noise allowed for: |e_k| less this many of its relative standard errors
+CHECK_POINT_SE_ALLOWANCE = 2.0
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """How far a DRA curve is from the steady check points inside its p_im range.
+
+    ``worst_pct``/``worst_p_pa``: the largest deviation (less the point's noise allowance)
+    and where; ``rms_pct``: RMS of the same over the ``n_points`` compared.
+    """
+
+    worst_pct: float
+    worst_p_pa: float
+    rms_pct: float
+    n_points: int
+
+    def describe(self) -> str:
+        return f"worst {self.worst_pct:.2f} % at {self.worst_p_pa / 1e3:.0f} kPa, RMS {self.rms_pct:.2f} %"
+
+
+def check_point_anchor(p_im_pa, eta_v_dra, points) -> Anchor | None:
+    """Deviation of a DRA curve from steady check points, ``e_k = 100 (DRA(p_k) - ss_k) / ss_k``.
+
+    Parameters
+    ----------
+    p_im_pa, eta_v_dra : array_like
+        The curve's grid [Pa] and DRA eta_v [-] (NaN where not covered).
+    points : iterable of CheckPoint
+        Only steady points with a finite eta_v inside the curve's finite p_im range count.
+
+    Returns
+    -------
+    Anchor, or ``None`` when no point can be compared. Each ``|e_k|`` is reduced by
+    ``CHECK_POINT_SE_ALLOWANCE`` times the point's relative standard error (floored at 0):
+    a point's own noise is not the curve's error.
+    """
+    p, e = np.asarray(p_im_pa, float), np.asarray(eta_v_dra, float)
+    ok = np.isfinite(p) & np.isfinite(e)
+    if ok.sum() < 2:
+        return None
+    p, e = p[ok], e[ok]
+    devs = []
+    for cp in points:
+        if not (cp.steady and math.isfinite(cp.eta_v) and cp.eta_v > 0 and p.min() <= cp.p_im_pa <= p.max()):
+            continue
+        e_k = 100.0 * (float(np.interp(cp.p_im_pa, p, e)) - cp.eta_v) / cp.eta_v
+        se_pct = 100.0 * cp.eta_v_se / cp.eta_v if math.isfinite(cp.eta_v_se) else 0.0
+        devs.append((max(abs(e_k) - CHECK_POINT_SE_ALLOWANCE * se_pct, 0.0), cp.p_im_pa))
+    if not devs:
+        return None
+    worst, at = max(devs)
+    rms = math.sqrt(sum(d * d for d, _ in devs) / len(devs))
+    return Anchor(worst, at, rms, len(devs))
+
+
+@dataclass(frozen=True)
 class Decision:
     """What to do next at one speed.
 
@@ -221,7 +293,7 @@ def next_ramp_s(ramp_s: float, c: Criterion, max_ramp_s: float) -> float:
     return min(t, max_ramp_s)
 
 
-def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
+def decide(steps: list[Step], c: Criterion, max_ramp_s: float, check_points=()) -> Decision:
     """The next action of one speed's search from its steps so far (ascending ramps).
 
     The first pair of successive analysed steps that agrees (:func:`agrees`), whose
@@ -230,23 +302,33 @@ def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
     ramp is the speed's ramp (the error model bounds that one's error, not the shorter
     one's). A failed step is left out of the pairs. While a step is out, wait; when every step
     is in and none agreed, extend; at ``max_ramp_s``, give up on the longest ramp.
+
+    ``check_points`` (:class:`CheckPoint`, steady-state points measured at this speed)
+    anchor an agreeing pair: a floor and a plateau look alike to any comparison of ramps,
+    not to a steady point. If the longer curve meets the criterion at the steady points
+    (:func:`check_point_anchor`: max ``<= max_pct``, RMS ``<= rms_pct``) the pair decides,
+    even the first pair or one the decay/shape check refused; if it misses them, the pair
+    does not decide (a plateau). Without steady points inside the curve: as without them.
     """
     steps = sorted(steps, key=lambda s: s.ramp_s)
     done = [s for s in steps if s.status == "analysed"]
+    points = tuple(check_points)
+    n_unsteady = sum(1 for cp in points if not cp.steady)
+    unsteady = f" ({n_unsteady} check point(s) never steady, not used)" if n_unsteady else ""
     last_reason = ""
     last_agreement = None
     prev: tuple[Agreement, Step, Step] | None = None
     for short, long in zip(done, done[1:]):
         f = long.ramp_s / short.ramp_s
-        a = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f)
+        pair_c = Criterion(c.rms_pct, c.max_pct, f, c.max_hysteresis_rms_pct, c.min_dra_coverage)
+        a = a_plain = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f)
         decay = None
         if c.confirm_decay and a is not None:
             exponent, decay = _measured_decay(prev, a, short, long, c)
             if exponent is not None:  # the error model with the measured (<= 1) exponent
                 a = curve_agreement(short.p_im_pa, short.eta_v_dra, long.p_im_pa, long.eta_v_dra, f,
                                     min(exponent, 1.0))
-        ok, why = agrees(a, Criterion(c.rms_pct, c.max_pct, f, c.max_hysteresis_rms_pct,
-                                      c.min_dra_coverage))
+        ok, why = agrees(a, pair_c)
         gate = gate_problems(long, c)
         text = a.describe(short.ramp_s, long.ramp_s) if a is not None else \
             f"DRA({short.ramp_s:g} s) vs DRA({long.ramp_s:g} s): {why}"
@@ -254,10 +336,23 @@ def decide(steps: list[Step], c: Criterion, max_ramp_s: float) -> Decision:
             prev = (a, short, long)
         est = long.estimate if long.estimate == short.estimate else f"{short.estimate}/{long.estimate}"
         hyst = "" if long.hysteresis_rms_pct is None else f"; hysteresis {long.hysteresis_rms_pct:.2f} %"
+        crit = f"(criterion {c.rms_pct:g} % RMS / {c.max_pct:g} % max)"
+        # steady check points replace the decay model's extrapolation: the pair needs only
+        # to agree by the plain 1/T model (the weakest reading of D), the points say the rest
+        anchor = check_point_anchor(long.p_im_pa, long.eta_v_dra, points) \
+            if not gate and agrees(a_plain, pair_c)[0] else None
+        if anchor is not None and anchor.worst_pct <= c.max_pct and anchor.rms_pct <= c.rms_pct:
+            return Decision("decided", long.ramp_s, long.sweep_id,
+                            f"{long.ramp_s:g} s: {a_plain.describe(short.ramp_s, long.ramp_s)} {crit}{hyst}; "
+                            f"anchored by {anchor.n_points} check point(s): {anchor.describe()}{unsteady}; "
+                            f"estimate {est}", a_plain)
+        if anchor is not None:  # they agree, the steady points say both are wrong: a plateau
+            ok, why, decay = False, "", (f"the two curves agree but miss the steady check points by "
+                                         f"{anchor.worst_pct:.2f} % at {anchor.worst_p_pa / 1e3:.0f} kPa "
+                                         f"(RMS {anchor.rms_pct:.2f} %): a plateau{unsteady}")
         if ok and not gate and decay is None:
             return Decision("decided", long.ramp_s, long.sweep_id,
-                            f"{long.ramp_s:g} s: {text} (criterion {c.rms_pct:g} % RMS / {c.max_pct:g} %"
-                            f" max){hyst}; estimate {est}", a)
+                            f"{long.ramp_s:g} s: {text} {crit}{hyst}; estimate {est}{unsteady}", a)
         last_reason = f"{text}: " + "; ".join([w for w in [why] + gate + [decay] if w])
         last_agreement = a
     if any(s.status == "pending" for s in steps):

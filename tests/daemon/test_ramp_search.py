@@ -312,3 +312,58 @@ def test_differences_of_changing_shape_are_not_extrapolated():
              Step("s60", 60, "analysed", tuple(P), curve(4.8), 0.5, 1.0)]   # -2.4 %
     d = decide(steps, Criterion(), 480)
     assert d.action == "extend" and "do not have the same shape" in d.reason
+
+
+# --- steady-state check points (check_points = N) anchor the decision ----------------------
+def _check_points(n=2, steady=True, se_pct=0.05):
+    """N steady points on the true curve ETA at the interior levels the plan uses."""
+    from cellctl.ramp_search import CheckPoint
+
+    levels = [P[0] + (P[-1] - P[0]) * (k + 1) / (n + 1) for k in range(n)]
+    return [CheckPoint(p, float(np.interp(p, P, ETA)), float(np.interp(p, P, ETA)) * se_pct / 100, steady)
+            for p in levels]
+
+
+def test_check_points_refuse_a_plateau_the_ramps_alone_would_accept():
+    """Two curves that agree and are both ~2 % wrong: without the decay check the pair is
+    (wrongly) decided; the steady check points see both miss them by 2 %."""
+    plateau = [_step(10, 2.0), _step(20, 1.95)]
+    no_decay = Criterion(confirm_decay=False)
+    assert decide(plateau, no_decay, 160).action == "decided"
+    for c in (no_decay, Criterion()):
+        d = decide(plateau, c, 160, _check_points())
+        assert d.action == "extend" and d.ramp_s == 40
+        assert "the two curves agree but miss the steady check points by" in d.reason and "a plateau" in d.reason
+
+
+def test_check_points_accept_a_floor_the_decay_check_refuses():
+    """Errors 0.85, 0.55, 0.3 % at 10, 20, 40 s: the differences hardly fall (e ~ T^-0.26),
+    so the decay check refuses every pair and the search goes on; the check points show
+    the 20 s curve is already right (0.64 % at the worst point, less its noise), so the
+    first pair, never trusted alone, decides. A 2x larger error there is still refused."""
+    floor = [_step(10, 0.85), _step(20, 0.55), _step(40, 0.3)]
+    d = decide(floor, Criterion(), 480)
+    assert d.action == "extend" and "slower than T^-0.5" in d.reason
+    d = decide(floor, Criterion(), 480, _check_points())
+    assert d.action == "decided" and d.ramp_s == 20 and d.sweep_id == "s20"
+    assert "anchored by 2 check point(s): worst 0.54 % at 143 kPa" in d.reason
+    d = decide([_step(10, 1.4), _step(20, 1.1)], Criterion(), 480, _check_points())
+    assert d.action == "extend" and "miss the steady check points by 1.18 % at 143 kPa" in d.reason
+
+
+def test_a_noisy_check_point_is_allowed_its_own_noise():
+    """A point 1.2 % off a right curve but with 0.5 % standard error is not evidence against it."""
+    from cellctl.ramp_search import CheckPoint, check_point_anchor
+
+    eta = float(np.interp(100e3, P, ETA))
+    a = check_point_anchor(P, ETA, [CheckPoint(100e3, eta * 1.012, eta * 0.005)])
+    assert a.n_points == 1 and a.worst_pct == pytest.approx(0.2, abs=0.02)
+    assert check_point_anchor(P, ETA, [CheckPoint(300e3, eta, 0.0)]) is None  # outside the curve
+
+
+def test_unsteady_check_points_are_not_used():
+    plateau = [_step(10, 2.0), _step(20, 1.95)]
+    d = decide(plateau, Criterion(confirm_decay=False), 160, _check_points(steady=False))
+    assert d.action == "decided" and d.ramp_s == 20 and "2 check point(s) never steady, not used" in d.reason
+    floor = [_step(10, 0.85), _step(20, 0.55), _step(40, 0.3)]
+    assert decide(floor, Criterion(), 480, _check_points(steady=False)).action == "extend"
