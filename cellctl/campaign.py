@@ -132,6 +132,14 @@ class AutoRampSection(_Strict):
     # its own speed's wall temperatures); true: other speeds' sweeps run while a search
     # sweep is analysed (docs/ramp-search.md compares both)
     interleave: bool = False
+    # steady-state check points per auto speed, held before its first search sweep at the
+    # interior levels p_min + (p_max - p_min) (k + 1) / (N + 1): they tell a floor of error
+    # (curve right) from a plateau (curve wrong), which no comparison of ramps can
+    # (docs/ramp-search.md, "Steady-state check points"); 0: none
+    check_points: int = Field(default=0, ge=0, le=5)
+    # longest hold of one check point until the thermal state is steady ([control]
+    # settle_drift_pct_per_min); a point still drifting then is kept, marked, and not used
+    check_hold_max_s: float = Field(default=180.0, gt=0, le=MAX_HOLD_S)
 
     @model_validator(mode="after")
     def _ordered(self) -> "AutoRampSection":
@@ -141,6 +149,13 @@ class AutoRampSection(_Strict):
             raise ValueError(f"start_ramp_s: {self.start_ramp_s:g} s is above max_ramp_s "
                              f"{self.max_ramp_s:g} s")
         return self
+
+    def check_levels_pa(self, p_min_pa: float, p_max_pa: float) -> list[float]:
+        """The p_im levels [Pa] of the check points of a sweep from ``p_min_pa`` to ``p_max_pa``:
+        ``check_points`` interior points, evenly spaced (the ends are the ramps' own turning
+        points, where the DRA is least certain and the approach already holds p_min)."""
+        n = self.check_points
+        return [float(p_min_pa + (p_max_pa - p_min_pa) * (k + 1) / (n + 1)) for k in range(n)]
 
     def start_for(self, speed_rpm: float) -> float:
         """First ramp time of the search at a speed [s] (whole seconds above 10 s)."""

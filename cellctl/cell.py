@@ -113,8 +113,17 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
     base = {k: v for k, v in engine_metadata(engine_file).items() if k not in known} \
         if engine_file is not None else {}
 
+    # `[sweeps.auto_ramp] check_points`: the steady holds before a speed's first search sweep
+    from cellctl.control.steady_state import SteadyStateCriteria
+    from cellctl.ramp_search_hook import sweep_definition
+
+    auto = campaign.sweeps.auto_ramp
+    check_steady = SteadyStateCriteria(max_charge_drift_pct_per_min=campaign.control.settle_drift_pct_per_min,
+                                       max_s=auto.check_hold_max_s)
+
     def run_attempt(task: SweepTask, should_abort, emit) -> SweepStop:
-        sweep = DualRampSweep.from_dict(task.definition)
+        definition, check_points_pa = sweep_definition(task.definition)
+        sweep = DualRampSweep.from_dict(definition)
         feedforward = None  # open loop / no engine: run_sweep's own rule
         if engine is not None and campaign.control.mode == "closed":
             from cellctl.calibration import resolve_feedforward
@@ -131,7 +140,8 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
                         emit=emit, engine=engine, feedforward=feedforward,
                         est_duration_s=task.est_duration_s or None, reference=reference_for(sweep),
                         stop_campaign_on_trip=campaign.limits.on_trip == "stop_campaign",
-                        stability=stability, steady=steady)
+                        stability=stability, steady=steady, check_points_pa=check_points_pa,
+                        check_steady=check_steady)
         for e in out.trips:
             d = e.to_dict()
             publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})

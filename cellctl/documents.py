@@ -30,7 +30,7 @@ log = logging.getLogger("cellctl.documents")
 
 #: Columns of a progress document's ``trace`` (actuators named as in :mod:`sweeps.schema`).
 TRACE_COLUMNS = ("t_s", "p_im_target_pa", "p_im_pa", "throttle_deg", "wastegate")
-PHASES = ("approach", "stabilise", "sweep", "write")
+PHASES = ("check_point", "approach", "stabilise", "sweep", "write")
 STATUSES = ("recorded", "aborted", "failed")
 RAMPS = ("up", "down")
 

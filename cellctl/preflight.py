@@ -352,7 +352,8 @@ def print_plan(plan: Plan, console, pace: float | None = None, start: datetime |
         t.add_row(s.sweep_id, f"{d['speed_rpm']:g}", f"{d['ivo_deg']:g}/{d['evc_deg']:g}",
                   f"{d['p_min_pa'] / 1e3:.0f}-{d['p_max_pa'] / 1e3:.0f}",
                   "auto" if s.ramp_search == "held" else f"{d['t_ramp_s']:g}"
-                  + (" (search)" if s.ramp_search == "search" else ""),
+                  + (" (search)" if s.ramp_search == "search" else "")
+                  + (f" +{len(d['check_points_pa'])} check points" if d.get("check_points_pa") else ""),
                   f"{s.duration_s:.0f}", f"+{format_duration(clock)}", ok)
         clock += s.est_duration_s
     natural = Measurement.get(console, console.options.update_width(10_000), t).maximum
@@ -372,6 +373,14 @@ def print_plan(plan: Plan, console, pace: float | None = None, start: datetime |
                       f"(each speed decided as early as it can) and {format_duration(worst)} (every search "
                       f"doubled to max_ramp_s {plan.campaign.sweeps.auto_ramp.max_ramp_s:g} s); "
                       "the estimate above is the first case")
+        n_cp = plan.campaign.sweeps.auto_ramp.check_points
+        if n_cp:
+            from cellctl.ramp_search_hook import CHECK_POINT_ALLOWANCE_S
+
+            console.print(f"steady-state check points: {n_cp} per auto speed, before its first search sweep, "
+                          f"counted {CHECK_POINT_ALLOWANCE_S:g} s each (a hold ends when the air charge is "
+                          f"steady, at most check_hold_max_s "
+                          f"{plan.campaign.sweeps.auto_ramp.check_hold_max_s:g} s)")
     if wall is None:
         console.print("at pace max the wall time is what the simulator needs (use --pace to plan)")
     else:

@@ -27,7 +27,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from cellctl.campaign import AutoRampSection, Campaign
-from cellctl.ramp_search import Criterion, Decision, Step, cost_range_s, decide, next_ramp_s
+from cellctl.ramp_search import CheckPoint, Criterion, Decision, Step, cost_range_s, decide, next_ramp_s
 from cellctl.report.state import estimate_used
 
 log = logging.getLogger("cellctl.ramp_search")
@@ -37,6 +37,26 @@ def criterion_for(auto: AutoRampSection) -> Criterion:
     """The campaign's ``[sweeps.auto_ramp]`` as a :class:`Criterion`."""
     return Criterion(auto.agree_rms_pct, auto.agree_max_pct, auto.factor,
                      auto.max_hysteresis_rms_pct, auto.min_dra_coverage)
+
+
+#: the plan's cell-time allowance for one steady-state check point [s]: reaching the level
+#: and the stability window (a few s) plus the thermal hold, which on the cell profile ends
+#: within 20-60 s of a settled start (hot walls after a sweep: up to ``check_hold_max_s``)
+CHECK_POINT_ALLOWANCE_S = 60.0
+#: the key of a search sweep's definition that lists its check-point levels [Pa]; the
+#: sweep runner holds them (``run_sweep(check_points_pa=...)``), never DualRampSweep
+CHECK_POINTS_KEY = "check_points_pa"
+
+
+def check_point_allowance_s(definition: dict) -> float:
+    """The plan's allowance [s] for the check points a sweep definition carries."""
+    return CHECK_POINT_ALLOWANCE_S * len(definition.get(CHECK_POINTS_KEY) or ())
+
+
+def sweep_definition(definition: dict) -> tuple[dict, tuple[float, ...]]:
+    """(the DualRampSweep part of a journal definition, its check-point levels [Pa])."""
+    d = dict(definition)
+    return d, tuple(float(p) for p in d.pop(CHECK_POINTS_KEY, None) or ())
 
 
 def _ramp_tag(ramp_s: float) -> str:
@@ -74,9 +94,12 @@ def plan_auto(planned: list, campaign: Campaign, overhead_s: float) -> list:
             seen.add(n)
             for t in first:
                 d = {**p.definition, "t_ramp_s": t}
+                if t == t0 and auto.check_points:  # held once per speed, before its first ramp
+                    d[CHECK_POINTS_KEY] = auto.check_levels_pa(float(d["p_min_pa"]), float(d["p_max_pa"]))
+                extra = 2 * (t - t0) + check_point_allowance_s(d)
                 out.append(replace(p, sweep_id=search_sweep_id(p.sweep_id, t), definition=d,
-                                   duration_s=p.duration_s + 2 * (t - t0),
-                                   est_duration_s=p.est_duration_s + 2 * (t - t0), ramp_search="search"))
+                                   duration_s=p.duration_s + extra,
+                                   est_duration_s=p.est_duration_s + extra, ramp_search="search"))
         else:  # held: planned at the best case (decided as early as it can), ramp set later
             d = {**p.definition, "t_ramp_s": t1}
             out.append(replace(p, definition=d, duration_s=p.duration_s + 2 * (t1 - t0),
@@ -94,11 +117,12 @@ def cell_time_range_s(plan) -> tuple[float, float]:
     for n in sorted({float(s.definition["speed_rpm"]) for s in plan.sweeps if s.ramp_search}):
         rows = [s for s in plan.sweeps if s.ramp_search and float(s.definition["speed_rpm"]) == n]
         first = min((s for s in rows if s.ramp_search == "search"), key=lambda s: s.definition["t_ramp_s"])
-        overhead = first.est_duration_s - 2 * float(first.definition["t_ramp_s"])
+        checks = check_point_allowance_s(first.definition)  # once per speed, not per sweep
+        overhead = first.est_duration_s - 2 * float(first.definition["t_ramp_s"]) - checks
         b, w = cost_range_s(float(first.definition["t_ramp_s"]), c, auto.max_ramp_s, overhead,
                             sum(1 for s in rows if s.ramp_search == "held"))
-        best += b
-        worst += w
+        best += b + checks
+        worst += w + checks
     return best, worst
 
 
@@ -137,6 +161,24 @@ def step_of(row, estimate: str, results_dir: Path | None = None) -> Step:
     return Step(row.sweep_id, ramp, "analysed", tuple(nan if v is None else float(v) for v in res.get("p_im_pa") or []),
                 tuple(nan if v is None else float(v) for v in dra), hyst,
                 None if cov is None else float(cov), used)
+
+
+def check_points_of(row, results_dir: Path | None = None) -> list[CheckPoint]:
+    """The steady-state check points of a speed: those the worker computed for its first
+    search sweep (result ``check_points``, :mod:`sweeps.check_points`); none while that
+    sweep is not analysed or held none."""
+    if row.status != "analysed":
+        return []
+    res = _result(row.result_path, results_dir / f"{row.sweep_id}.json" if results_dir else None) or {}
+    out = []
+    for cp in res.get("check_points") or []:
+        try:
+            eta = cp.get("eta_v")
+            out.append(CheckPoint(float(cp["p_im_pa"]), math.nan if eta is None else float(eta),
+                                  float(cp.get("eta_v_se") or 0.0), bool(cp.get("steady"))))
+        except (KeyError, TypeError, ValueError):
+            continue  # a malformed point is no evidence either way
+    return out
 
 
 def _hysteresis_rms_pct(up, down, dra) -> float | None:
@@ -180,9 +222,11 @@ def advance(journal, campaign: Campaign, publish: Callable[[str, str, dict], Non
         if not search:
             continue
         results = journal.path.parent / "results"
-        d: Decision = decide([step_of(r, auto.estimate, results) for r in search], c, auto.max_ramp_s)
+        d: Decision = decide([step_of(r, auto.estimate, results) for r in search], c, auto.max_ramp_s,
+                             check_points_of(search[0], results))
         last = search[-1]
-        overhead = (last.est_duration_s or 0.0) - 2 * float(last.definition["t_ramp_s"])
+        overhead = ((last.est_duration_s or 0.0) - 2 * float(last.definition["t_ramp_s"])
+                    - check_point_allowance_s(last.definition))
         est_of = est_duration_s_of or (lambda dd: overhead + 2 * float(dd["t_ramp_s"]))
         if d.action == "wait":
             if states.get(n, {}).get("reason") != d.reason:
@@ -191,7 +235,7 @@ def advance(journal, campaign: Campaign, publish: Callable[[str, str, dict], Non
         elif d.action == "extend":
             base = last.sweep_id.rsplit("_ramp", 1)[0]
             new_id = search_sweep_id(base, d.ramp_s)
-            definition = {**last.definition, "t_ramp_s": d.ramp_s}
+            definition = {**sweep_definition(last.definition)[0], "t_ramp_s": d.ramp_s}
             if journal.add_search_sweep(last.sweep_id, new_id, definition, est_of(definition), d.reason):
                 why = f"searching: {float(last.definition['t_ramp_s']):g} s vs {d.ramp_s:g} s ({d.reason})"
                 journal.set_ramp_search(n, "searching", why)

@@ -114,7 +114,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
               steady: SteadyStateCriteria | None = None,
               checkpoint_s: float | None = 5.0, reference: dict | None = None,
               est_duration_s: float | None = None, stop_campaign_on_trip: bool = False,
-              live_eta_v: bool = True) -> SweepOutcome:
+              live_eta_v: bool = True, check_points_pa=(),
+              check_steady: SteadyStateCriteria = SteadyStateCriteria()) -> SweepOutcome:
     """Run one dual-ramp sweep on an open adapter and record it (see the module docstring).
 
     Parameters
@@ -150,6 +151,10 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     live_eta_v : run the online observer during the dual ramp (:mod:`cellctl.live_observer`)
         and emit its preliminary eta_v; it needs the geometry in the adapter's metadata or
         ``metadata`` (displacement_m3, volumes_m3), else it is left out.
+    check_points_pa : p_im levels [Pa] of steady-state check points held *before* the
+        approach, in turn (:func:`_hold_check_points`); their window means go into the
+        recording's metadata as ``check_points`` (``[sweeps.auto_ramp] check_points``).
+    check_steady : when a check point's thermal state is steady; its ``max_s`` ends the hold.
 
     Returns
     -------
@@ -179,6 +184,7 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     buf = None
     stab = StabilityWindow(stability, sweep, dt)
     stab_info: dict = {}
+    check_info: list[dict] = []  # the steady check points held before the approach
     p_amb = sweep.p_ambient_pa
     status, reason = RECORDED, ""
     md_in = metadata or {}
@@ -214,6 +220,10 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     interrupted: BaseException | None = None
     try:
         m = adapter.read()
+        # ---------------------------------------------------------------- check points
+        if check_points_pa:
+            m, p_amb = _hold_check_points(adapter, m, sweep, check_points_pa, ctrl, stability, check_steady,
+                                          guard, docs, demand_in_force, dt, p_amb, check_info)
         # ---------------------------------------------------------------- approach
         m, p_amb = _approach(adapter, m, sweep, ctrl, stab, stability, steady, guard, docs,
                              demand_in_force, dt, p_amb, stab_info)
@@ -299,6 +309,8 @@ def run_sweep(adapter, sweep: DualRampSweep, *, controller: str = "closed", limi
     if buf is not None and len(buf) > 0:
         docs.progress(1.0, "write", t0 + float(buf.column("time_s")[-1]))
         md = _metadata(adapter, sweep, metadata, dt, ctrl, outcome, started_utc, wall0, p_amb)
+        if check_info:
+            md["check_points"] = check_info
         live = docs.live_curve()
         if live is not None:  # kept with the data, for the report; the analysis never reads it
             md["live_eta_v"] = live
@@ -356,13 +368,7 @@ def _approach(adapter, m, sweep, ctrl, stab: StabilityWindow, stability: Stabili
             if t_stable is not None and t_rel - t_stable >= steady.min_s:
                 if thermal.steady() or t_rel - t_stable >= steady.max_s:
                     break
-        amb = v.get("p_amb_pa", math.nan)
-        if math.isfinite(amb):
-            # (6.22) is about the real ambient, not a nominal one; smoothed, since the
-            # sensor is noisy and the target must not inherit the noise
-            p_amb = amb if t_rel == 0.0 else p_amb + 0.02 * (amb - p_amb)
-            if hasattr(ctrl, "p_ambient_pa"):
-                ctrl.p_ambient_pa = p_amb
+        p_amb = _smoothed_ambient(v, p_amb, t_rel == 0.0, ctrl)
         _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt, demand=demand_in_force)
         if t_rel >= next_progress:
             # past the shortest approach, the loop is only waiting for the point to settle
@@ -375,6 +381,72 @@ def _approach(adapter, m, sweep, ctrl, stab: StabilityWindow, stability: Stabili
         info.update({"steady": bool(thermal.steady()), "settle_s": m.time_s - t_start - t_stable,
                      **{f"steady_{k}": val for k, val in thermal.last.items()}})
     return m, p_amb
+
+
+def _hold_check_points(adapter, m, sweep, levels_pa, ctrl, stability: StabilityCriteria,
+                       steady: SteadyStateCriteria, guard, docs, demand_in_force: dict, dt: float,
+                       p_amb: float, points: list):
+    """Hold the cell at each steady-state check point level in turn, before the approach.
+
+    At each level the closed-loop p_im target is the level (the approach's own command);
+    once the operating point is stable (a :class:`StabilityWindow` of the sweep moved to
+    that level, with the stability window's tolerances but no settle time), a
+    :class:`SteadyStateWindow` runs until the air charge stops drifting or ``steady.max_s``
+    has passed. Each point appended to ``points`` is the window's means of the sensor
+    channels (:meth:`SteadyStateWindow.means`) plus ``level_pa``, ``stable``, ``steady`` and
+    ``hold_s`` (cell time at the level, for the accounting of cell time). A point that is
+    not stable within ``stability.timeout_s`` or never steady is kept, marked, and the
+    sweep goes on: the decision does not use it (``cellctl.ramp_search.decide``). Limits
+    and the operator stay armed (``guard``). Returns ``(last measurement, ambient)``.
+    """
+    base = StabilityCriteria()
+    crit = replace(stability, min_time_s=base.min_time_s, timeout_s=base.timeout_s)  # no settle here
+    for level in levels_pa:
+        level = float(level)
+        stab = StabilityWindow(crit, replace(sweep, p_min_pa=level), dt)
+        thermal = SteadyStateWindow(steady, dt)
+        t_start, t_stable, is_steady = m.time_s, None, False
+        docs.progress(0.0, "check_point", m.time_s)
+        while True:
+            guard(m)
+            v = m.values
+            stab.add(v)
+            docs.sample(m, level)
+            t_rel = m.time_s - t_start
+            if t_stable is None and t_rel >= crit.min_time_s and stab.stable():
+                t_stable = t_rel
+            if t_stable is not None:
+                thermal.add(m.time_s, v)
+                held = t_rel - t_stable
+                if held >= steady.min_s and thermal.steady():
+                    is_steady = True
+                    break
+                if held >= steady.max_s:
+                    break
+            elif t_rel > crit.timeout_s:
+                break
+            p_amb = _smoothed_ambient(v, p_amb, t_rel == 0.0, ctrl)
+            _apply(adapter, ctrl, sweep, level, p_amb, v, dt, demand=demand_in_force)
+            adapter.wait_next()
+            m = adapter.read()
+        means = thermal.means() if t_stable is not None else {}
+        points.append({"level_pa": level, "stable": t_stable is not None, "steady": is_steady,
+                       "hold_s": float(m.time_s - t_start),
+                       **{k: (float(x) if math.isfinite(x) else None) for k, x in means.items()},
+                       **{f"steady_{k}": (float(x) if math.isfinite(x) else None)
+                          for k, x in thermal.last.items()}})
+    return m, p_amb
+
+
+def _smoothed_ambient(values, p_amb: float, first: bool, ctrl) -> float:
+    """The ambient pressure for (6.22), smoothed: the real ambient, not a nominal one, and
+    not the sensor's noise. The controller gets it too."""
+    amb = values.get("p_amb_pa", math.nan)
+    if math.isfinite(amb):
+        p_amb = amb if first else p_amb + 0.02 * (amb - p_amb)
+        if hasattr(ctrl, "p_ambient_pa"):
+            ctrl.p_ambient_pa = p_amb
+    return p_amb
 
 
 def _checkpoint(buf, out_path: Path, sweep, metadata) -> None:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from sweeps.check_points import check_points_from_metadata
 from sweeps.errors import RecordingError
 from sweeps.sweep_result import (FILTERS, METHODS, RAMPS, AnalysisConfig, InnovationStats, ReferenceCurve,
                                  SweepQuality, SweepResult, _float)
@@ -369,4 +370,5 @@ def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResul
         ivo_deg=float(np.mean(arrays["ivo_deg"])) if "ivo_deg" in arrays else _float(sweep.get("ivo_deg")),
         evc_deg=float(np.mean(arrays["evc_deg"])) if "evc_deg" in arrays else _float(sweep.get("evc_deg")),
         p_im_pa=grid, curves=curves, coverage=coverage, quality=quality, errors=errors,
-        reference=ref_on_grid, metadata=meta, config=used, traces=traces)
+        reference=ref_on_grid, metadata=meta, config=used, traces=traces,
+        check_points=check_points_from_metadata(meta.get("check_points") or [], vd, gas_r))

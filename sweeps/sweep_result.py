@@ -382,6 +382,10 @@ class SweepResult:
     traces : pandas.DataFrame or None
         Time-domain traces (``time_s``, ``p_im_pa``, ``ramp`` (+1 up, -1 down),
         ``eta_v_<method>``) for plots; not part of ``to_dict`` unless asked.
+    check_points : list of dict
+        Steady-state check points held before the sweep (:mod:`sweeps.check_points`):
+        ``p_im_pa``, ``level_pa``, ``eta_v``, ``eta_v_se``, ``steady``, ``hold_s``; empty
+        when none were held.
     """
 
     sweep_id: str | None
@@ -397,6 +401,7 @@ class SweepResult:
     metadata: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
     traces: Any = None
+    check_points: list = field(default_factory=list)
 
     @property
     def reference_coverage(self) -> float:
@@ -442,6 +447,7 @@ class SweepResult:
             "reference": None if self.reference is None else self.reference.to_dict(),
             "metadata": self.metadata,
             "config": self.config,
+            "check_points": self.check_points,
         }
         if include_traces and self.traces is not None:
             d["traces"] = {c: self.traces[c].to_numpy() for c in self.traces.columns}
@@ -469,4 +475,5 @@ class SweepResult:
             metadata=d.get("metadata") or {},
             config=d.get("config") or {},
             traces=traces,
+            check_points=list(d.get("check_points") or []),
         )

@@ -1,0 +1,102 @@
+"""Steady-state check points (`[sweeps.auto_ramp] check_points = N`): plan, runner, analysis.
+
+The decision itself is tested in test_ramp_search.py (pure); here: the first search sweep
+of each auto speed carries the levels, the sweep runner holds them before its approach and
+records their window means, and the analysis turns them into eta_v by (5.13) from sensor
+channels only, close to the simulator's steady state (which only this test reads).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cellctl.campaign import parse_campaign
+from cellctl.errors import UserError
+from tests.daemon.auto_ramp_fakes import auto_campaign_text
+from tests.daemon.test_settle import CAMPAIGN
+
+
+def test_the_first_search_sweep_of_each_auto_speed_carries_the_levels(tmp_path, free_port):
+    from cellctl.preflight import build_plan
+    from cellctl.ramp_search_hook import CHECK_POINT_ALLOWANCE_S, cell_time_range_s
+
+    text = auto_campaign_text(tmp_path, free_port, cams=((10, 10), (20, 10)))
+    plain = build_plan(parse_campaign(text, "auto.toml"))
+    plan = build_plan(parse_campaign(text + "check_points = 2\n", "auto.toml"))
+    rows = {s.sweep_id: s for s in plan.sweeps}
+    first = rows["n2000_ivo10_evc10_ramp5s"]
+    p_min, p_max = first.definition["p_min_pa"], first.definition["p_max_pa"]
+    assert first.definition["check_points_pa"] == pytest.approx(
+        [p_min + (p_max - p_min) / 3, p_min + 2 * (p_max - p_min) / 3])
+    others = [s for s in plan.sweeps if s.sweep_id != first.sweep_id]
+    assert not any("check_points_pa" in s.definition for s in others)  # search, held and fixed
+    # the plan counts a stated allowance per point, once per speed, in both ends of the range
+    assert plan.total_s == pytest.approx(plain.total_s + 2 * CHECK_POINT_ALLOWANCE_S)
+    best, worst = cell_time_range_s(plan)
+    b0, w0 = cell_time_range_s(plain)
+    assert (best - b0, worst - w0) == pytest.approx((120.0, 120.0))
+
+
+@pytest.mark.parametrize("line, message", [
+    ("check_points = 9", "sweeps.auto_ramp.check_points: Input should be less than or equal to 5"),
+    ("check_points = -1", "sweeps.auto_ramp.check_points: Input should be greater than or equal to 0"),
+    ('check_points = "two"', "sweeps.auto_ramp.check_points: Input should be a valid integer"),
+    ("check_hold_max_s = 0", "sweeps.auto_ramp.check_hold_max_s: Input should be greater than 0"),
+])
+def test_a_bad_check_points_value_is_one_line_naming_the_field(line, message):
+    with pytest.raises(UserError) as exc:
+        parse_campaign(f'name = "x"\n[sweeps]\nspeeds_rpm = [1000]\nramp_s = "auto"\n[sweeps.auto_ramp]\n{line}\n',
+                       "c.toml")
+    assert str(exc.value).startswith("c.toml: " + message) and "\n" not in str(exc.value)
+
+
+def test_the_runner_holds_two_check_points_whose_eta_v_is_the_steady_state(tmp_path):
+    from cellctl.cell import make_run_attempt, open_adapter
+    from cellctl.executor import SweepTask
+    from cellctl.preflight import limit_config_for, load_engine_for
+    from cellctl.sim_reference import reference_curve
+    from sweeps.analysis import analyze_sweep
+    from sweeps.check_points import check_point_eta_v
+    from sweeps.recording_io import read_recording
+    from sweeps.schedule import DualRampSweep
+
+    camp = parse_campaign(CAMPAIGN.format(settle=""), "c.toml")
+    engine = load_engine_for(camp)
+    limits = limit_config_for(camp, engine)
+    sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=80e3, t_ramp_s=2.0, speed_rpm=3000.0, t_low_s=1.0,
+                          t_high_s=1.0, sample_time_s=0.01)
+    adapter = open_adapter(camp, "sim", "max", False, 3000.0)
+    try:
+        run = make_run_attempt(adapter, camp, engine, limits, lambda *a: None, engine_file=engine)
+        task = SweepTask("s", 1, {**sweep.to_dict(), "check_points_pa": [45e3, 65e3]}, str(tmp_path / "s.mf4"))
+        out = run(task, lambda: None, lambda *a: None)
+    finally:
+        adapter.close()
+    assert out.status == "recorded", out.reason
+    _, meta = read_recording(tmp_path / "s.mf4", validate=False)
+    points = meta["check_points"]
+    assert [p["level_pa"] for p in points] == [45e3, 65e3]
+    assert all(p["steady"] and p["stable"] and p["hold_s"] >= 20.0 for p in points)  # a full drift window
+    ref = reference_curve(engine, camp.engine.profile, sweep)  # the test may read truth, the code not
+    ref_p = np.array(ref["p_im_pa"], float)
+    ref_eta = np.array([np.nan if v is None else v for v in ref["eta_v"]], float)
+    for p in points:
+        assert p["p_im_pa"] == pytest.approx(p["level_pa"], abs=500.0)
+        eta, se = check_point_eta_v(p["mdot_maf_kg_s"], p["mdot_maf_se_kg_s"], p["p_im_pa"], p["t_im_k"],
+                                    p["speed_rpm"], meta["displacement_m3"], meta["gas_constant_j_kg_k"])
+        assert 0 < se < 0.01 * eta
+        assert eta == pytest.approx(float(np.interp(p["p_im_pa"], ref_p, ref_eta)), rel=0.01)
+    # the analysis gives the same points in the result, and the ramp still starts at p_min
+    res = analyze_sweep(tmp_path / "s.mf4")
+    assert [c["level_pa"] for c in res.to_dict()["check_points"]] == [45e3, 65e3]
+    assert all(c["steady"] and c["eta_v"] > 0 for c in res.check_points)
+    assert res.quality.p_im_min_pa < 35e3
+
+
+def test_check_point_metadata_from_a_hostile_recording_gives_no_points_not_a_crash():
+    from sweeps.check_points import check_points_from_metadata
+
+    assert check_points_from_metadata("x", 1e-3, 287.0) == []
+    pts = check_points_from_metadata([1, {"mdot_maf_kg_s": "a", "steady": True}, {"steady": "yes"}], 1e-3, 287.0)
+    assert len(pts) == 2 and not any(p["steady"] for p in pts)
