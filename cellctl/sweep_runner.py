@@ -390,7 +390,8 @@ def _hold_check_points(adapter, m, sweep, levels_pa, ctrl, stability: StabilityC
 
     At each level the closed-loop p_im target is the level (the approach's own command);
     once the operating point is stable (a :class:`StabilityWindow` of the sweep moved to
-    that level, with the stability window's tolerances but no settle time), a
+    that level, with the stability window's tolerances but no settle time, its p_im
+    ripple floor scaled with the level), a
     :class:`SteadyStateWindow` runs until the air charge stops drifting or ``steady.max_s``
     has passed. Each point appended to ``points`` is the window's means of the sensor
     channels (:meth:`SteadyStateWindow.means`) plus ``level_pa``, ``stable``, ``steady`` and
@@ -400,9 +401,13 @@ def _hold_check_points(adapter, m, sweep, levels_pa, ctrl, stability: StabilityC
     and the operator stay armed (``guard``). Returns ``(last measurement, ambient)``.
     """
     base = StabilityCriteria()
-    crit = replace(stability, min_time_s=base.min_time_s, timeout_s=base.timeout_s)  # no settle here
     for level in levels_pa:
         level = float(level)
+        # no settle here (that is the approach's); the p_im ripple (firing pulsation) grows
+        # with p_im, so its floor is scaled from p_min to the level (1000 rpm, cell profile:
+        # 620 Pa std at 52 kPa, where the approach's 500 Pa floor would never pass)
+        crit = replace(stability, min_time_s=base.min_time_s, timeout_s=base.timeout_s,
+                       p_im_std_min_pa=stability.p_im_std_min_pa * max(level / sweep.p_min_pa, 1.0))
         stab = StabilityWindow(crit, replace(sweep, p_min_pa=level), dt)
         thermal = SteadyStateWindow(steady, dt)
         t_start, t_stable, is_steady = m.time_s, None, False
@@ -432,6 +437,7 @@ def _hold_check_points(adapter, m, sweep, levels_pa, ctrl, stability: StabilityC
         means = thermal.means() if t_stable is not None else {}
         points.append({"level_pa": level, "stable": t_stable is not None, "steady": is_steady,
                        "hold_s": float(m.time_s - t_start),
+                       **({} if t_stable is not None else {f"stability_{k}": x for k, x in stab.last.items()}),
                        **{k: (float(x) if math.isfinite(x) else None) for k, x in means.items()},
                        **{f"steady_{k}": (float(x) if math.isfinite(x) else None)
                           for k, x in thermal.last.items()}})
