@@ -454,16 +454,23 @@ def _measured_decay(prev, a: Agreement, short: Step, long: Step,
     return exponent, None
 
 
+def first_sweeps_needed(c: Criterion, anchored: bool = False) -> int:
+    """Search sweeps the earliest possible decision needs: two pairs (three sweeps) with
+    ``confirm_decay``, unless steady check points can anchor the first pair, else one pair."""
+    return 3 if c.confirm_decay and not anchored else 2
+
+
 def cost_range_s(start_s: float, c: Criterion, max_ramp_s: float, sweep_overhead_s: float,
-                 n_held: int) -> tuple[float, float]:
+                 n_held: int, anchored: bool = False) -> tuple[float, float]:
     """(best, worst) cell time [s] of one auto speed: decided as soon as it can be (the
     second pair with ``confirm_decay``, else the first), or every
     ramp up to ``max_ramp_s`` tried and the held cam points run at ``max_ramp_s``.
-    ``sweep_overhead_s``: holds, settle and move of one sweep; a sweep is 2 ramps + that."""
+    ``sweep_overhead_s``: holds, settle and move of one sweep; a sweep is 2 ramps + that.
+    ``anchored``: the speed has steady check points (:func:`first_sweeps_needed`)."""
     ramps = [start_s]
     while ramps[-1] < max_ramp_s:
         ramps.append(next_ramp_s(ramps[-1], c, max_ramp_s))
-    best_ramps = ramps[:3] if c.confirm_decay else ramps[:2]
+    best_ramps = ramps[:first_sweeps_needed(c, anchored)]
     best = sum(2 * r + sweep_overhead_s for r in best_ramps) + n_held * (2 * best_ramps[-1] + sweep_overhead_s)
     worst = sum(2 * r + sweep_overhead_s for r in ramps) + n_held * (2 * ramps[-1] + sweep_overhead_s)
     return best, worst

@@ -3,7 +3,9 @@
 Plan (:func:`plan_auto`): at each speed whose ramp is ``"auto"``, the first cam point
 becomes three search sweeps, ``<id>_ramp<T0>s``, ``<id>_ramp<f T0>s`` and
 ``<id>_ramp<f^2 T0>s`` (a decision needs two pairs, see ``Criterion.confirm_decay``, so
-they are queued at once and the cell is not idle for their analyses); the speed's other cam points are *held* (journal
+they are queued at once and the cell is not idle for their analyses; with steady check
+points, ``check_points = N``, the first pair can decide, so two are queued and the first
+of them carries the check-point levels); the speed's other cam points are *held* (journal
 ``sweeps.ramp_search = 'held'``): they wait in the journal, and the executor runs other
 speeds' sweeps meanwhile.
 
@@ -27,7 +29,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from cellctl.campaign import AutoRampSection, Campaign
-from cellctl.ramp_search import CheckPoint, Criterion, Decision, Step, cost_range_s, decide, next_ramp_s
+from cellctl.ramp_search import (CheckPoint, Criterion, Decision, Step, cost_range_s, decide,
+                                 first_sweeps_needed, next_ramp_s)
 from cellctl.report.state import estimate_used
 
 log = logging.getLogger("cellctl.ramp_search")
@@ -87,7 +90,8 @@ def plan_auto(planned: list, campaign: Campaign, overhead_s: float) -> list:
             continue
         t0 = float(p.definition["t_ramp_s"])
         first = [t0]  # the sweeps any decision needs: two pairs with confirm_decay, else one
-        while len(first) < (3 if c.confirm_decay else 2) and first[-1] < auto.max_ramp_s:
+        # (steady check points can anchor the first pair: then a third is queued only if needed)
+        while len(first) < first_sweeps_needed(c, auto.check_points > 0) and first[-1] < auto.max_ramp_s:
             first.append(next_ramp_s(first[-1], c, auto.max_ramp_s))
         t1 = first[-1]
         if n not in seen:
@@ -120,7 +124,7 @@ def cell_time_range_s(plan) -> tuple[float, float]:
         checks = check_point_allowance_s(first.definition)  # once per speed, not per sweep
         overhead = first.est_duration_s - 2 * float(first.definition["t_ramp_s"]) - checks
         b, w = cost_range_s(float(first.definition["t_ramp_s"]), c, auto.max_ramp_s, overhead,
-                            sum(1 for s in rows if s.ramp_search == "held"))
+                            sum(1 for s in rows if s.ramp_search == "held"), checks > 0)
         best += b + checks
         worst += w + checks
     return best, worst

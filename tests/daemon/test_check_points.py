@@ -31,11 +31,15 @@ def test_the_first_search_sweep_of_each_auto_speed_carries_the_levels(tmp_path, 
         [p_min + (p_max - p_min) / 3, p_min + 2 * (p_max - p_min) / 3])
     others = [s for s in plan.sweeps if s.sweep_id != first.sweep_id]
     assert not any("check_points_pa" in s.definition for s in others)  # search, held and fixed
+    # the points can anchor the first pair: two search sweeps queued, not three
+    search = [s.definition["t_ramp_s"] for s in plan.sweeps if s.ramp_search == "search"]
+    assert search == [5.0, 10.0] and rows["n2000_ivo20_evc10"].definition["t_ramp_s"] == 10.0
     # the plan counts a stated allowance per point, once per speed, in both ends of the range
-    assert plan.total_s == pytest.approx(plain.total_s + 2 * CHECK_POINT_ALLOWANCE_S)
+    same = {s.sweep_id: s for s in plain.sweeps}[first.sweep_id]
+    assert first.est_duration_s == pytest.approx(same.est_duration_s + 2 * CHECK_POINT_ALLOWANCE_S)
     best, worst = cell_time_range_s(plan)
-    b0, w0 = cell_time_range_s(plain)
-    assert (best - b0, worst - w0) == pytest.approx((120.0, 120.0))
+    assert best == pytest.approx(plan.total_s)
+    assert worst - cell_time_range_s(plain)[1] == pytest.approx(2 * CHECK_POINT_ALLOWANCE_S)
 
 
 @pytest.mark.parametrize("line, message", [
