@@ -44,3 +44,17 @@ def converging_analyze(request: dict) -> dict:
                                     "dra": dra.tolist()}})
     res["quality"]["thermal_lag"] = {"applied": True, "reason": ""}
     return res
+
+
+def anchored_analyze(offset_pct: float):
+    """converging_analyze plus, for a sweep whose definition holds check-point levels, the
+    steady points the worker would compute: ``eta_ss`` off by ``offset_pct`` (0: the truth
+    the curves converge to; a few %: the curves sit on a plateau the points expose)."""
+    def analyze(request: dict) -> dict:
+        res = converging_analyze(request)
+        for p in request["definition"].get("check_points_pa") or []:
+            eta = (0.7 + 0.2 * (p - 30e3) / 70e3) * (1 + offset_pct / 100.0)
+            res.setdefault("check_points", []).append(
+                {"p_im_pa": p, "level_pa": p, "eta_v": eta, "eta_v_se": 1e-4 * eta, "steady": True, "hold_s": 30.0})
+        return res
+    return analyze

@@ -104,3 +104,27 @@ def test_check_point_metadata_from_a_hostile_recording_gives_no_points_not_a_cra
     assert check_points_from_metadata("x", 1e-3, 287.0) == []
     pts = check_points_from_metadata([1, {"mdot_maf_kg_s": "a", "steady": True}, {"steady": "yes"}], 1e-3, 287.0)
     assert len(pts) == 2 and not any(p["steady"] for p in pts)
+
+
+@pytest.mark.parametrize("offset_pct, state, ramp_s, why", [
+    # the curves converge onto the points; the fake curves end at 100 kPa, so the upper
+    # level (143 kPa) is outside them and not compared
+    (0.0, "decided", 40.0, "anchored by 1 check point(s): worst 0.43 % at 86 kPa"),
+    (-1.5, "gave_up", 80.0, "miss the steady check points by"),  # they converge, but not onto them
+])
+def test_the_search_reads_the_first_sweeps_check_points_and_says_so(tmp_path, free_port, offset_pct, state,
+                                                                     ramp_s, why):
+    from cellctl.daemon import Daemon
+    from tests.daemon.auto_ramp_fakes import anchored_analyze
+    from tests.daemon.fakes import FakeCell
+
+    camp = parse_campaign(auto_campaign_text(tmp_path / "st", free_port) + "check_points = 2\n", "auto.toml")
+    cell = FakeCell(sweep_s=0.02)
+    d = Daemon(camp, run_attempt=cell.run_attempt, probe=cell.probe, analyze=anchored_analyze(offset_pct))
+    d.prepare()
+    assert d.run() == "completed"
+    (s2000,) = [s for s in d.journal.ramp_searches() if s["speed_rpm"] == 2000]
+    assert (s2000["state"], s2000["ramp_s"]) == (state, ramp_s) and why in s2000["reason"], s2000["reason"]
+    search = sorted((s for s in d.journal.sweeps() if s.ramp_search == "search"), key=lambda s: s.t_ramp_s)
+    assert [s.t_ramp_s for s in search] == [5, 10, 20, 40, 80][:len(search)]
+    assert [("check_points_pa" in s.definition) for s in search] == [True] + [False] * (len(search) - 1)
