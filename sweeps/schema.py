@@ -129,5 +129,9 @@ METADATA_KEYS: dict[str, str] = {
     "live_eta_v": "optional: the online observer's preliminary eta_v during the sweep, "
                   "{preliminary, up: {p_im_pa, eta_v}, down: {...}} (the report draws it; never "
                   "an input of the analysis, which is the result of record)",
+    "check_points": "optional: steady-state check points held before the sweep, one dict per level: "
+                    "level_pa, stable, steady, hold_s [s of cell time], the steady window's means "
+                    "(speed_rpm, p_im_pa, t_im_k, mdot_maf_kg_s, p_em_pa, t_em_k), n_samples, "
+                    "mdot_maf_se_kg_s and its steady_* drift figures (sweeps.check_points)",
 }
 SCHEMA_VERSION = 1
