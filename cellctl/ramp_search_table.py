@@ -24,17 +24,46 @@ def thesis_ramp_s(speed_rpm: float) -> float:
     return THESIS_RAMP_LOW_S if speed_rpm < THESIS_LOW_SPEED_RPM else THESIS_RAMP_HIGH_S
 
 
-def _sweep_cell_s(definition: dict, settle_s: float, ramp_s: float | None = None) -> float:
+def _schedule_s(definition: dict, ramp_s: float | None = None) -> float:
+    """The recorded dual ramp's length [s] (holds and ramps), at ``ramp_s`` if given."""
     from sweeps.schedule import sweep_time_s
 
     t = float(definition["t_ramp_s"] if ramp_s is None else ramp_s)
     down = definition.get("t_ramp_down_s")
     return sweep_time_s(definition["t_low_s"], definition["t_high_s"], t,
-                        None if down is None or ramp_s is not None else down) + settle_s + MOVE_TIME_S
+                        None if down is None or ramp_s is not None else down)
+
+
+def _sweep_cell_s(definition: dict, settle_s: float, ramp_s: float | None = None) -> float:
+    """Planned cell time of one sweep: its schedule, the configured settle and a move."""
+    return _schedule_s(definition, ramp_s) + settle_s + MOVE_TIME_S
+
+
+def _lead_in_s(row) -> float | None:
+    """Measured cell time before a sweep's ramp: the move to p_min, the operating point's
+    stability and the settle (``metadata.stability.after_s``), plus any steady-state check
+    points held first (``metadata.check_points[*].hold_s``). None when the result does not
+    say (an older result, a failed sweep)."""
+    try:
+        res = json.loads(Path(row.result_path).read_text()).get("result") or {}
+    except (OSError, ValueError, TypeError):
+        return None
+    md = res.get("metadata") or {}
+    after = (md.get("stability") or {}).get("after_s")
+    if not isinstance(after, (int, float)):
+        return None
+    holds = sum(float(c.get("hold_s") or 0.0) for c in md.get("check_points") or [] if isinstance(c, dict))
+    return float(after) + holds
 
 
 def ramp_rows(journal, settle_s: float, estimate: str = "observer_tlc") -> list[dict]:
-    """One row per auto speed (see the module docstring); cell times in s."""
+    """One row per auto speed (see the module docstring); cell times in s.
+
+    A sweep's cell time is measured where its result says (the lead-in before the ramp,
+    :func:`_lead_in_s`, plus the ramp's schedule), else planned (``settle_s`` and a move).
+    The thesis's plan at that speed gets the lead-in of the speed's first sweep: its one
+    sweep also comes right after a change of speed, and waits for the same settle rule.
+    """
     searches = {float(s["speed_rpm"]): s for s in journal.ramp_searches()}
     rows = []
     sweeps = journal.sweeps()
@@ -44,14 +73,24 @@ def ramp_rows(journal, settle_s: float, estimate: str = "observer_tlc") -> list[
         ran = [r for r in at if r.status in ("recorded", "analysed", "failed")]
         search = [r for r in at if r.ramp_search == "search"]
         map_rows = [r for r in at if r.status == "analysed" and r.superseded_by is None]
-        thesis = sum(_sweep_cell_s(r.definition, settle_s, thesis_ramp_s(n))
-                     for r in at if r.ramp_search != "search") + \
-            (_sweep_cell_s(search[0].definition, settle_s, thesis_ramp_s(n)) if search else 0.0)
+        lead = {r.sweep_id: _lead_in_s(r) for r in ran}
+        measured = [lead[r.sweep_id] is not None for r in ran]
+
+        def cell_s(r, ramp_s=None, lead_in=None):
+            li = lead_in if lead_in is not None else lead.get(r.sweep_id)
+            return _schedule_s(r.definition, ramp_s) + (li if li is not None else settle_s + MOVE_TIME_S)
+
+        first_lead = next((lead[r.sweep_id] for r in sorted(ran, key=lambda r: r.seq)
+                           if lead.get(r.sweep_id) is not None), None)
+        thesis = sum(cell_s(r, thesis_ramp_s(n), first_lead) for r in at if r.ramp_search != "search") + \
+            (cell_s(search[0], thesis_ramp_s(n), first_lead) if search else 0.0)
         scores = [e for e in (_errors_of(r, estimate) for r in map_rows) if e]
         rows.append({"speed_rpm": n, "state": s["state"], "ramp_s": s["ramp_s"], "reason": s["reason"],
                      "search_sweeps": len([r for r in search if r.status != "pending"]),
-                     "cell_s": sum(_sweep_cell_s(r.definition, settle_s) for r in ran),
+                     "cell_s": sum(cell_s(r) for r in ran),
                      "thesis_cell_s": thesis,
+                     "cell_time": "measured" if measured and all(measured) else
+                     ("planned" if not any(measured) else "partly measured"),
                      "rmse_pct": max((x[0] for x in scores), default=None),
                      "mae_pct": max((x[1] for x in scores), default=None),
                      "estimate": scores[0][2] if scores else None})
@@ -97,6 +136,12 @@ def print_ramp_table(journal, console, settle_s: float, estimate: str = "observe
     t.add_row("all", "", "", str(sum(r["search_sweeps"] for r in rows)), format_duration(cell),
               format_duration(thesis), "", f"{100 * cell / thesis:.0f} % of the thesis plan" if thesis else "")
     console.print(t)
+    kinds = {r["cell_time"] for r in rows}
+    console.print("  cell time: " + ("measured (each sweep's move, settle and check points as recorded, "
+                                      "plus its schedule); the thesis plan gets each speed's first lead-in"
+                                      if kinds == {"measured"} else
+                                      "planned (settle_s and a move per sweep) where a result did not record "
+                                      "its lead-in"), soft_wrap=True, highlight=False)
     for r in rows:
         console.print(f"  {r['speed_rpm']:g} rpm: {r['reason']}", soft_wrap=True, highlight=False)
     return rows

@@ -312,3 +312,33 @@ def test_differences_of_changing_shape_are_not_extrapolated():
              Step("s60", 60, "analysed", tuple(P), curve(4.8), 0.5, 1.0)]   # -2.4 %
     d = decide(steps, Criterion(), 480)
     assert d.action == "extend" and "do not have the same shape" in d.reason
+
+
+def test_ramps_table_counts_the_measured_lead_in_of_each_sweep(tmp_path):
+    """`cellctl ramps` counts each sweep's recorded move + settle + check points, not the
+    configured settle_s (a steady settle has no fixed length); the thesis plan gets the
+    speed's first lead-in; a result without it falls back to the plan."""
+    import json as _json
+    from types import SimpleNamespace
+
+    from cellctl.ramp_search_table import ramp_rows
+    from sweeps.schedule import sweep_time_s
+
+    def row(sid, seq, ramp, after_s, holds=()):
+        path = tmp_path / f"{sid}.json"
+        md = {} if after_s is None else {"stability": {"after_s": after_s},
+                                         "check_points": [{"hold_s": h} for h in holds]}
+        path.write_text(_json.dumps({"result": {"metadata": md}}))
+        return SimpleNamespace(sweep_id=sid, seq=seq, speed_rpm=2000.0, ramp_search="search", status="analysed",
+                               superseded_by=None, result_path=str(path),
+                               definition={"t_ramp_s": ramp, "t_low_s": 1.0, "t_high_s": 1.0})
+
+    sweeps = [row("a", 0, 5.0, 80.0, holds=(30.0, 40.0)), row("b", 1, 10.0, 25.0), row("c", 2, 20.0, None)]
+    journal = SimpleNamespace(
+        ramp_searches=lambda: [{"speed_rpm": 2000.0, "state": "decided", "ramp_s": 20.0, "reason": "x"}],
+        sweeps=lambda: sweeps)
+    (r,) = ramp_rows(journal, settle_s=60.0)
+    want = (sweep_time_s(1, 1, 5) + 80 + 70) + (sweep_time_s(1, 1, 10) + 25) + (sweep_time_s(1, 1, 20) + 60 + 5)
+    assert r["cell_s"] == pytest.approx(want)
+    assert r["cell_time"] == "partly measured"
+    assert r["thesis_cell_s"] == pytest.approx(sweep_time_s(1, 1, 120) + 150.0)
