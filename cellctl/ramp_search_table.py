@@ -84,11 +84,20 @@ def ramp_rows(journal, settle_s: float, estimate: str = "observer_tlc") -> list[
                            if lead.get(r.sweep_id) is not None), None)
         thesis = sum(cell_s(r, thesis_ramp_s(n), first_lead) for r in at if r.ramp_search != "search") + \
             (cell_s(search[0], thesis_ramp_s(n), first_lead) if search else 0.0)
+        # what the same speed would cost if the search were cheaper than it can be: the
+        # deciding pair alone (T/2, T), or the decided ramp known beforehand (one sweep)
+        ramp, proto = s["ramp_s"], (search[0] if search else None)
+        known = pair = None
+        if ramp is not None and proto is not None:
+            held = [r for r in at if r.ramp_search != "search"]
+            known = cell_s(proto, ramp, first_lead) + sum(cell_s(r, ramp, first_lead) for r in held)
+            pair = known + cell_s(proto, ramp / 2.0, first_lead)
         scores = [e for e in (_errors_of(r, estimate) for r in map_rows) if e]
         rows.append({"speed_rpm": n, "state": s["state"], "ramp_s": s["ramp_s"], "reason": s["reason"],
                      "search_sweeps": len([r for r in search if r.status != "pending"]),
                      "cell_s": sum(cell_s(r) for r in ran),
                      "thesis_cell_s": thesis,
+                     "pair_only_cell_s": pair, "known_ramp_cell_s": known,
                      "cell_time": "measured" if measured and all(measured) else
                      ("planned" if not any(measured) else "partly measured"),
                      "rmse_pct": max((x[0] for x in scores), default=None),
@@ -136,6 +145,13 @@ def print_ramp_table(journal, console, settle_s: float, estimate: str = "observe
     t.add_row("all", "", "", str(sum(r["search_sweeps"] for r in rows)), format_duration(cell),
               format_duration(thesis), "", f"{100 * cell / thesis:.0f} % of the thesis plan" if thesis else "")
     console.print(t)
+    if thesis and all(r["known_ramp_cell_s"] is not None for r in rows):
+        pair = sum(r["pair_only_cell_s"] for r in rows)
+        known = sum(r["known_ramp_cell_s"] for r in rows)
+        console.print(f"  bounds at these ramps: {format_duration(pair)} ({100 * pair / thesis:.0f} %) if every "
+                      f"speed had needed only its deciding pair (T/2 and T); {format_duration(known)} "
+                      f"({100 * known / thesis:.0f} %) with the ramps known beforehand (one sweep per cam point)",
+                      soft_wrap=True, highlight=False)
     kinds = {r["cell_time"] for r in rows}
     console.print("  cell time: " + ("measured (each sweep's move, settle and check points as recorded, "
                                       "plus its schedule); the thesis plan gets each speed's first lead-in"
