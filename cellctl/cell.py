@@ -10,6 +10,7 @@ times pass in cell time).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from cellctl import __version__
@@ -132,6 +133,14 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
                         est_duration_s=task.est_duration_s or None, reference=reference_for(sweep),
                         stop_campaign_on_trip=campaign.limits.on_trip == "stop_campaign",
                         stability=stability, steady=steady)
+        if out.stability.get("steady") is False:  # the ramp started on a still-drifting cell
+            drift = out.stability.get("steady_charge_drift_pct_per_min")
+            what = f"air charge still drifting {drift:+.2f} %/min" if isinstance(drift, float) and \
+                math.isfinite(drift) else "air charge not judged (no finite MAF, T_im or p_im)"
+            publish("settle_not_steady",
+                    f"{task.sweep_id}: {what} after "
+                    f"{out.stability.get('settle_s', 0.0):.0f} s at p_min (settle_max_s); ramp started anyway",
+                    {"sweep_id": task.sweep_id, **{k: v for k, v in out.stability.items() if k.startswith("steady")}})
         for e in out.trips:
             d = e.to_dict()
             publish("limit_trip", f"{task.sweep_id}: {d.get('reason', e)}", {"sweep_id": task.sweep_id, **d})

@@ -125,6 +125,16 @@ def limit_config_for(campaign: Campaign, engine):
     return LimitConfig.for_engine(engine, **over)
 
 
+def planned_settle_s(campaign: Campaign) -> float:
+    """The settle a plan counts per sweep: ``settle_s``, and with ``settle = "steady"`` one
+    drift window more (the shortest the steady test can take; it may take up to
+    ``settle_max_s``, which :func:`print_plan` says)."""
+    from cellctl.control.steady_state import SteadyStateCriteria
+
+    c = campaign.control
+    return float(c.settle_s) + (SteadyStateCriteria().window_s if c.settle == "steady" else 0.0)
+
+
 def build_plan(campaign: Campaign, engine=None) -> Plan:
     """Expand the campaign (``sweeps.schedule.expand_campaign``) and check it against the limits."""
     from sweeps.errors import SweepDefinitionError
@@ -193,16 +203,17 @@ def build_plan(campaign: Campaign, engine=None) -> Plan:
         bad.append(f"sweeps: {exc}")
         sweeps = []
     planned = []
+    lead_in_s = planned_settle_s(campaign) + MOVE_TIME_S
     for seq, s in enumerate(sweeps):
         d = s.to_dict()
         d.pop("breakpoints_s", None)
         t = sweep_time_s(s.t_low_s, s.t_high_s, s.t_ramp_s, s.t_ramp_down_s)
         planned.append(PlannedSweep(sweep_id_for(s.speed_rpm, s.ivo_deg, s.evc_deg), seq, d, t,
-                                    t + campaign.control.settle_s + MOVE_TIME_S))
+                                    t + lead_in_s))
     if any(sw.is_auto(n) for n in sw.speeds_rpm):
         from cellctl.ramp_search_hook import plan_auto
 
-        planned = plan_auto(planned, campaign, campaign.control.settle_s + MOVE_TIME_S)
+        planned = plan_auto(planned, campaign, lead_in_s)
     cal = campaign.resolve(campaign.analysis.calibration)
     if cal is not None:  # a bad calibration file would fail every analysis of the night
         from sweeps.calibration import CellCalibration
@@ -364,6 +375,11 @@ def print_plan(plan: Plan, console, pace: float | None = None, start: datetime |
         console.width = width
     wall = plan.total_s / pace if pace else None
     console.print(f"estimated cell time {format_duration(plan.total_s)} (schedules, settle and moves)")
+    ctl = plan.campaign.control
+    if ctl.settle == "steady":
+        console.print(f"settle = \"steady\": each sweep holds at p_min until the air charge stops drifting "
+                      f"(<= {ctl.settle_drift_pct_per_min:g} %/min); counted as {planned_settle_s(plan.campaign):g} s, "
+                      f"it may take up to {ctl.settle_s + ctl.settle_max_s:g} s per sweep")
     if any(s.ramp_search for s in plan.sweeps):
         from cellctl.ramp_search_hook import cell_time_range_s
 

@@ -155,9 +155,10 @@ def _run_daemon(camp, *, adapter=None, pace=None, state_dir=None, listen=None, w
         outcome = daemon.run()
     counts = daemon.journal.counts()
     console.print(f"campaign {outcome}: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v))
+    from cellctl.preflight import planned_settle_s
     from cellctl.ramp_search_table import print_ramp_table  # ramp_s = "auto" speeds only
 
-    print_ramp_table(daemon.journal, console, camp.control.settle_s, camp.sweeps.auto_ramp.estimate)
+    print_ramp_table(daemon.journal, console, planned_settle_s(camp), camp.sweeps.auto_ramp.estimate)
     if daemon.report_path is not None:
         console.print(f"report: {daemon.report_path}")
     return outcome, daemon

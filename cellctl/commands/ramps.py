@@ -21,6 +21,7 @@ def ramps_cmd(state_dir: Path = typer.Argument(..., help="state directory of a c
     from cellctl.campaign import parse_campaign
     from cellctl.errors import UserError
     from cellctl.journal import Journal
+    from cellctl.preflight import planned_settle_s
     from cellctl.ramp_search_table import print_ramp_table, ramp_rows
 
     j = Journal.open(state_dir, readonly=True)
@@ -28,7 +29,7 @@ def ramps_cmd(state_dir: Path = typer.Argument(..., help="state directory of a c
     if c is None:
         raise UserError(f"{state_dir}: no campaign in this journal yet")
     camp = parse_campaign(c.campaign_toml, source="campaign.toml")
-    settle, est = camp.control.settle_s, camp.sweeps.auto_ramp.estimate
+    settle, est = planned_settle_s(camp), camp.sweeps.auto_ramp.estimate
     if as_json:
         print(json.dumps(ramp_rows(j, settle, est)))
         return

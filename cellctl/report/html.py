@@ -279,6 +279,7 @@ def _ramp_search_section(state: CampaignState) -> str:
     """``ramp_s = "auto"``: per speed the chosen ramp and why (cellctl.ramp_search_table)."""
     from cellctl.campaign import parse_campaign
     from cellctl.journal import Journal
+    from cellctl.preflight import planned_settle_s
     from cellctl.ramp_search_table import ramp_rows
 
     j = Journal.open(state.state_dir, readonly=True)
@@ -286,7 +287,7 @@ def _ramp_search_section(state: CampaignState) -> str:
         if not j.ramp_searches():
             return ""
         camp = parse_campaign(j.campaign().campaign_toml, source="campaign.toml")
-        rows = ramp_rows(j, camp.control.settle_s, camp.sweeps.auto_ramp.estimate)
+        rows = ramp_rows(j, planned_settle_s(camp), camp.sweeps.auto_ramp.estimate)
     finally:
         j.close()
     def score(r: dict) -> str:

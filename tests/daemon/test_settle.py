@@ -103,3 +103,38 @@ def test_an_unknown_settle_rule_is_one_line_naming_the_key():
     with pytest.raises((UserError, ValueError)) as e:
         parse_campaign(CAMPAIGN.format(settle='settle = "sometimes"'), "bad.toml")
     assert "control.settle" in str(e.value)
+
+
+def test_a_cell_that_never_settles_starts_the_ramp_at_settle_max_s_and_says_so(tmp_path):
+    from sweeps.recording_io import read_recording
+    from sweeps.schedule import DualRampSweep
+
+    # a drift limit no real sensor meets: the hold must end at settle_max_s, not hang
+    camp = parse_campaign(CAMPAIGN.format(
+        settle='settle = "steady"\nsettle_s = 0.0\nsettle_max_s = 25.0\nsettle_drift_pct_per_min = 1e-6'), "s.toml")
+    engine = load_engine_for(camp)
+    limits = limit_config_for(camp, engine)
+    sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=80e3, t_ramp_s=2.0, speed_rpm=3000.0, t_low_s=1.0,
+                          t_high_s=1.0, sample_time_s=0.01)
+    events = []
+    adapter = open_adapter(camp, "sim", "max", False, 3000.0)
+    try:
+        run = make_run_attempt(adapter, camp, engine, limits, lambda *a: events.append(a), engine_file=engine)
+        out = run(SweepTask("s", 1, sweep.to_dict(), str(tmp_path / "s.mf4")), lambda: None, lambda *a: None)
+    finally:
+        adapter.close()
+    assert out.status == "recorded", out.reason
+    st = read_recording(tmp_path / "s.mf4", validate=False)[1]["stability"]
+    assert st["steady"] is False and 25.0 - 0.02 <= st["settle_s"] < 26.0
+    (ev,) = [e for e in events if e[0] == "settle_not_steady"]
+    assert "still drifting" in ev[1] and "ramp started anyway" in ev[1]
+
+
+def test_plan_counts_one_drift_window_for_a_steady_settle_and_says_how_long_it_may_take():
+    from cellctl.preflight import build_plan, planned_settle_s
+
+    fixed = parse_campaign(CAMPAIGN.format(settle="settle_s = 5.0"), "f.toml")
+    steady = parse_campaign(CAMPAIGN.format(settle='settle_s = 5.0\nsettle = "steady"'), "s.toml")
+    assert planned_settle_s(fixed) == 5.0 and planned_settle_s(steady) == 25.0
+    f, s = build_plan(fixed), build_plan(steady)
+    assert s.total_s == pytest.approx(f.total_s + 20.0 * len(f.sweeps))
