@@ -17,8 +17,8 @@ from sweeps.observers.mass_uie import eta_v_from_cylinder_flow
 
 
 def check_point_eta_v(mdot_maf_kg_s: float, mdot_maf_se_kg_s: float, p_im_pa: float, t_im_k: float,
-                      speed_rpm: float, displacement_m3: float,
-                      gas_constant_j_kg_k: float) -> tuple[float, float]:
+                      speed_rpm: float, displacement_m3: float, gas_constant_j_kg_k: float,
+                      drift_pct_per_min: float = 0.0, window_s: float = 0.0) -> tuple[float, float]:
     """eta_v of one steady-state point and its standard error, eq. (5.13) with the MAF flow.
 
     At steady state the manifold's mass does not change, so the cylinder flow equals the
@@ -33,12 +33,18 @@ def check_point_eta_v(mdot_maf_kg_s: float, mdot_maf_se_kg_s: float, p_im_pa: fl
         Means of manifold pressure [Pa], manifold temperature [K] and speed [rpm].
     displacement_m3, gas_constant_j_kg_k : float
         Engine displacement [m^3] and the gas constant of air [J/(kg K)].
+    drift_pct_per_min, window_s : float
+        The air charge's drift over the steady window [%/min] and the window's length [s]
+        (``SteadyStateWindow.last``): a point accepted while still drifting is not known
+        better than the change over one window.
 
     Returns
     -------
-    (eta_v, eta_v_se) [-]: eta_v is proportional to the flow, so its standard error is
-    ``eta_v * se / mdot`` (the means of p_im, T_im and speed are far more precise). NaN
-    where an input is missing or not finite.
+    (eta_v, eta_v_se) [-]: eta_v is proportional to the flow, so the noise part of its
+    standard error is ``eta_v * se / mdot`` (the means of p_im, T_im and speed are far more
+    precise); the drift adds ``eta_v * |drift| * window_s / 60 / 100`` in quadrature (on the
+    cell profile most points end at the 0.6 %/min limit: 0.2 %, against 0.01-0.1 % of noise).
+    NaN where an input is missing or not finite.
     """
     vals = (mdot_maf_kg_s, p_im_pa, t_im_k, speed_rpm)
     if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in vals):
@@ -46,7 +52,10 @@ def check_point_eta_v(mdot_maf_kg_s: float, mdot_maf_se_kg_s: float, p_im_pa: fl
     eta = float(eta_v_from_cylinder_flow(mdot_maf_kg_s, p_im_pa, t_im_k, speed_rpm, displacement_m3,
                                          gas_constant_j_kg_k))
     se = mdot_maf_se_kg_s if isinstance(mdot_maf_se_kg_s, (int, float)) else math.nan
-    return eta, (eta * float(se) / mdot_maf_kg_s if math.isfinite(se) else math.nan)
+    if not math.isfinite(se):
+        return eta, math.nan
+    moved = abs(drift_pct_per_min) * window_s / 60.0 / 100.0 if math.isfinite(drift_pct_per_min * window_s) else 0.0
+    return eta, eta * math.hypot(float(se) / mdot_maf_kg_s, moved)
 
 
 def check_points_from_metadata(points, displacement_m3: float, gas_constant_j_kg_k: float) -> list[dict]:
@@ -57,7 +66,8 @@ def check_points_from_metadata(points, displacement_m3: float, gas_constant_j_kg
     points : list of dict
         ``metadata["check_points"]``: per level the window means of the sensor channels
         (``mdot_maf_kg_s``, ``mdot_maf_se_kg_s``, ``p_im_pa``, ``t_im_k``, ``speed_rpm``),
-        ``level_pa``, ``steady`` and ``hold_s``. Anything else is ignored; an entry that is
+        ``level_pa``, ``steady``, ``hold_s`` and the drift figures ``steady_window_s``,
+        ``steady_charge_drift_pct_per_min``. Anything else is ignored; an entry that is
         not a mapping is skipped (a recording is input, not trusted).
     displacement_m3, gas_constant_j_kg_k : float
         As the analysis uses them.
@@ -72,9 +82,11 @@ def check_points_from_metadata(points, displacement_m3: float, gas_constant_j_kg
         if not isinstance(cp, dict):
             continue
         num = {k: _number(cp.get(k)) for k in ("mdot_maf_kg_s", "mdot_maf_se_kg_s", "p_im_pa", "t_im_k",
-                                               "speed_rpm", "level_pa", "hold_s")}
+                                               "speed_rpm", "level_pa", "hold_s", "steady_window_s",
+                                               "steady_charge_drift_pct_per_min")}
         eta, se = check_point_eta_v(num["mdot_maf_kg_s"], num["mdot_maf_se_kg_s"], num["p_im_pa"], num["t_im_k"],
-                                    num["speed_rpm"], displacement_m3, gas_constant_j_kg_k)
+                                    num["speed_rpm"], displacement_m3, gas_constant_j_kg_k,
+                                    num["steady_charge_drift_pct_per_min"], num["steady_window_s"])
         out.append({"p_im_pa": num["p_im_pa"], "level_pa": num["level_pa"], "eta_v": eta, "eta_v_se": se,
                     "steady": cp.get("steady") is True and math.isfinite(eta), "hold_s": num["hold_s"]})
     return out

@@ -128,3 +128,12 @@ def test_the_search_reads_the_first_sweeps_check_points_and_says_so(tmp_path, fr
     search = sorted((s for s in d.journal.sweeps() if s.ramp_search == "search"), key=lambda s: s.t_ramp_s)
     assert [s.t_ramp_s for s in search] == [5, 10, 20, 40, 80][:len(search)]
     assert [("check_points_pa" in s.definition) for s in search] == [True] + [False] * (len(search) - 1)
+
+
+def test_a_point_accepted_while_drifting_is_no_better_known_than_its_drift_over_the_window():
+    from sweeps.check_points import check_point_eta_v
+
+    eta, se_noise = check_point_eta_v(0.01, 1e-6, 50e3, 300.0, 2000.0, 1e-3, 287.0)
+    assert se_noise / eta == pytest.approx(1e-4)
+    eta2, se = check_point_eta_v(0.01, 1e-6, 50e3, 300.0, 2000.0, 1e-3, 287.0, drift_pct_per_min=-0.6, window_s=20.0)
+    assert eta2 == eta and se / eta == pytest.approx(float(np.hypot(1e-4, 0.002)))
