@@ -310,6 +310,7 @@ def plan_json(plan: Plan, reach: list[Reachability] | None = None, pace: float |
             "speed_rpm", "ivo_deg", "evc_deg", "p_min_pa", "p_max_pa", "t_ramp_s", "dp_th_pa")},
             "duration_s": s.duration_s, "est_duration_s": s.est_duration_s, "starts_after_s": clock,
             "ramp_search": s.ramp_search,
+            **({"check_points_pa": s.definition["check_points_pa"]} if s.definition.get("check_points_pa") else {}),
             "reachable": None if r is None else r.ok,
             "problem": None if r is None or r.ok else r.describe(s.definition, source)})
         clock += s.est_duration_s

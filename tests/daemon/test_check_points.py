@@ -29,6 +29,10 @@ def test_the_first_search_sweep_of_each_auto_speed_carries_the_levels(tmp_path, 
     p_min, p_max = first.definition["p_min_pa"], first.definition["p_max_pa"]
     assert first.definition["check_points_pa"] == pytest.approx(
         [p_min + (p_max - p_min) / 3, p_min + 2 * (p_max - p_min) / 3])
+    from cellctl.preflight import plan_json
+
+    shown = {r["sweep_id"]: r.get("check_points_pa") for r in plan_json(plan)["sweeps"]}
+    assert shown[first.sweep_id] == first.definition["check_points_pa"] and shown["n2000_ivo10_evc10_ramp10s"] is None
     others = [s for s in plan.sweeps if s.sweep_id != first.sweep_id]
     assert not any("check_points_pa" in s.definition for s in others)  # search, held and fixed
     # the points can anchor the first pair: two search sweeps queued, not three
