@@ -141,3 +141,30 @@ def test_a_point_accepted_while_drifting_is_no_better_known_than_its_drift_over_
     assert se_noise / eta == pytest.approx(1e-4)
     eta2, se = check_point_eta_v(0.01, 1e-6, 50e3, 300.0, 2000.0, 1e-3, 287.0, drift_pct_per_min=-0.6, window_s=20.0)
     assert eta2 == eta and se / eta == pytest.approx(float(np.hypot(1e-4, 0.002)))
+
+
+def test_a_check_point_at_1000_rpm_becomes_stable_despite_the_firing_ripple(tmp_path):
+    """At 1000 rpm on the cell profile p_im carries ~620 Pa std of firing ripple at 52 kPa;
+    the approach's 500 Pa floor (set for p_min) would never call the point stable."""
+    from cellctl.cell import open_adapter
+    from cellctl.control.steady_state import SteadyStateCriteria
+    from cellctl.preflight import limit_config_for, load_engine_for
+    from cellctl.sweep_runner import run_sweep
+    from sweeps.recording_io import read_recording
+    from sweeps.schedule import DualRampSweep
+
+    camp = parse_campaign(CAMPAIGN.format(settle="").replace("speeds_rpm = [3000]", "speeds_rpm = [1000]"), "c.toml")
+    engine = load_engine_for(camp)
+    sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=95e3, t_ramp_s=1.0, speed_rpm=1000.0, t_low_s=0.5,
+                          t_high_s=0.5, sample_time_s=0.01)
+    adapter = open_adapter(camp, "sim", "max", False, 1000.0)
+    try:
+        out = run_sweep(adapter, sweep, limits=limit_config_for(camp, engine), out_path=tmp_path / "s.mf4",
+                        engine=engine, check_points_pa=(51.7e3,), check_steady=SteadyStateCriteria(max_s=3.0),
+                        live_eta_v=False)
+    finally:
+        adapter.close()
+    assert out.status == "recorded", out.reason
+    (point,) = read_recording(tmp_path / "s.mf4", validate=False)[1]["check_points"]
+    assert point["stable"] is True, point
+    assert point["hold_s"] < 30.0
