@@ -396,7 +396,7 @@ def test_ramps_table_counts_the_measured_lead_in_of_each_sweep(tmp_path):
     want = (sweep_time_s(1, 1, 5) + 80 + 70) + (sweep_time_s(1, 1, 10) + 25) + (sweep_time_s(1, 1, 20) + 60 + 5)
     assert r["cell_s"] == pytest.approx(want)
     assert r["cell_time"] == "partly measured"
-    assert r["thesis_cell_s"] == pytest.approx(sweep_time_s(1, 1, 120) + 150.0)
+    assert r["thesis_cell_s"] == pytest.approx(sweep_time_s(1, 1, 120) + 80.0)  # no check points there
     # the bounds: the decided 20 s ramp alone, and with its half (10 s) before it
-    assert r["known_ramp_cell_s"] == pytest.approx(sweep_time_s(1, 1, 20) + 150.0)
-    assert r["pair_only_cell_s"] == pytest.approx(r["known_ramp_cell_s"] + sweep_time_s(1, 1, 10) + 150.0)
+    assert r["known_ramp_cell_s"] == pytest.approx(sweep_time_s(1, 1, 20) + 80.0)
+    assert r["pair_only_cell_s"] == pytest.approx(r["known_ramp_cell_s"] + sweep_time_s(1, 1, 10) + 80.0)
