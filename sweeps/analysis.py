@@ -86,28 +86,36 @@ def _boost_hot_fraction(config: AnalysisConfig, meta: dict, v2_m3: float, has_t_
 
 
 def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[float, tuple, float, float]:
-    """(V_d, (V1, V2, V3), R, Ts) from the config, else the recording metadata."""
+    """(V_d, (V1, V2, V3), R, Ts) from the config, else the recording metadata, each
+    checked for type and plausibility (:func:`sweeps.recording_io.geometry_number`)."""
+    from sweeps.recording_io import geometry_number
+
     def pick(name):
         v = getattr(config, name)
-        return meta.get(name) if v is None else v
+        return (meta.get(name), "recording metadata ") if v is None else (v, "")
 
-    vd, vols, gas_r, fs = (pick(k) for k in ("displacement_m3", "volumes_m3", "gas_constant_j_kg_k",
-                                             "sample_rate_hz"))
+    (vd, vd_src), (vols, vols_src), (gas_r, r_src), (fs, fs_src) = (
+        pick(k) for k in ("displacement_m3", "volumes_m3", "gas_constant_j_kg_k", "sample_rate_hz"))
     for name, v in (("displacement_m3", vd), ("volumes_m3", vols)):
         if v is None:
             raise RecordingError(f"recording metadata has no {name!r}; set it in AnalysisConfig "
                                  f"(cellctl analyze: --{name.replace('_', '-')})")
-    gas_r = 287.05 if gas_r is None else gas_r
-    vols = tuple(float(v) for v in vols)
-    if len(vols) != 3 or not all(v > 0 for v in vols) or not float(vd) > 0:
-        raise RecordingError(f"recording geometry invalid: displacement_m3={vd!r}, volumes_m3={vols!r}")
+    vd = geometry_number("displacement_m3", vd, vd_src)
+    if isinstance(vols, (str, bytes, dict)) or not hasattr(vols, "__len__") or len(vols) != 3:
+        raise RecordingError(f"{vols_src}volumes_m3={vols!r} must be a list of three volumes "
+                             "[V1, V2, V3] in m^3")
+    vols = tuple(geometry_number(f"volumes_m3[{i}]", v, vols_src, displacement_m3=vd)
+                 for i, v in enumerate(vols))
+    gas_r = 287.05 if gas_r is None else geometry_number("gas_constant_j_kg_k", gas_r, r_src)
     # the mean step, not the median: a producer whose clock is quantised finer than the
     # sample period (a simulator's internal step) alternates short and long steps
     ts_data = float((t_s[-1] - t_s[0]) / (t_s.size - 1))
-    ts = 1.0 / float(fs) if fs else ts_data
+    fs = None if fs in (None, 0) else geometry_number("sample_rate_hz", fs, fs_src)
+    ts = 1.0 / fs if fs else ts_data
     if abs(ts - ts_data) > 0.01 * ts:
-        raise RecordingError(f"sample_rate_hz={fs!r} does not match the time base (mean step {ts_data:g} s)")
-    return float(vd), vols, float(gas_r), ts
+        raise RecordingError(f"{fs_src}sample_rate_hz={fs!r} does not match the time base (mean step "
+                             f"{ts_data:g} s; time_s must be in seconds)")
+    return vd, vols, gas_r, ts
 
 
 def _noise_variance(y: np.ndarray) -> float:
@@ -213,11 +221,20 @@ def _observe(sig, raw, arrays, cfg: AnalysisConfig, vd, vols, gas_r, ts, hot_fra
     return _Observed(eta, chain, r_pa2)
 
 
+#: more DRA grid points than this is a mistake (a 1 Pa step, a corrupt p_im), not a map
+MAX_GRID_POINTS = 5000
+
+
 def _grid(p_an: np.ndarray, cfg: AnalysisConfig) -> np.ndarray:
     from sweeps import dra
 
     if cfg.p_grid_pa is not None:
         return np.asarray(cfg.p_grid_pa, dtype=float)
+    n_points = (float(p_an.max()) - float(p_an.min())) / cfg.p_grid_step_pa
+    if n_points > MAX_GRID_POINTS:  # a corrupt p_im or a tiny step: no usable grid, only a hang
+        raise RecordingError(f"p_im range {p_an.min():.0f}-{p_an.max():.0f} Pa in steps of "
+                             f"{cfg.p_grid_step_pa:g} Pa is {n_points:.3g} grid points, more than "
+                             f"{MAX_GRID_POINTS}: a larger grid step, or a p_im channel in Pa")
     grid = dra.p_im_grid(float(p_an.min()), float(p_an.max()), cfg.p_grid_step_pa)
     if grid.size < 2:
         raise RecordingError(f"p_im range {p_an.min():.0f}-{p_an.max():.0f} Pa is narrower than "
@@ -244,6 +261,8 @@ def _thermal_lag_curves(p_pa, eta, k_split, ts, grid, cfg: AnalysisConfig):
 # --------------------------------------------------------------------------- entry point
 #: the plausible range of a volumetric efficiency referred to manifold conditions [-]
 ETA_V_PLAUSIBLE = (0.05, 2.0)
+#: fewer dual-ramp points than this is no curve to report
+MIN_DRA_POINTS = 3
 
 
 def _check_result(c) -> None:
@@ -254,12 +273,23 @@ def _check_result(c) -> None:
     if not valid.any():
         raise RecordingError("analysis gave no finite eta_v on the dual-ramp average: the up and "
                              "down ramps share no pressure range with enough samples")
+    if int(valid.sum()) < MIN_DRA_POINTS:
+        raise RecordingError(f"analysis gave eta_v on only {int(valid.sum())} of {valid.size} p_im grid "
+                             f"point(s) (fewer than {MIN_DRA_POINTS}): the up and down ramps hardly "
+                             "overlap (a recording that stops before the down ramp or starts after the up ramp?)")
     med = float(np.median(c.dra[valid]))
     lo, hi = ETA_V_PLAUSIBLE
+    why = ("check the units of mdot_maf_kg_s and speed_rpm, the displacement and the volumes in the "
+           "recording's metadata, and for a frozen sensor")
     if not lo <= med <= hi:
         raise RecordingError(f"analysis gave eta_v {med:.3g} (median of the dual-ramp average), outside "
-                             f"the plausible {lo:g} .. {hi:g}: check the MAF unit, the displacement and "
-                             "the volumes in the recording's metadata")
+                             f"the plausible {lo:g} .. {hi:g}: {why}")
+    outside = valid & ((c.dra < lo) | (c.dra > hi))
+    if outside.any():  # e.g. a MAF offset: the median looks fine, the low-load end is negative
+        k = int(np.argmax(np.where(outside, np.abs(c.dra - med), -1.0)))
+        raise RecordingError(f"analysis gave eta_v {c.dra[k]:.3g} at p_im = {c.p_im_pa[k] / 1e3:.0f} kPa "
+                             f"({int(outside.sum())} of {int(valid.sum())} grid points outside the plausible "
+                             f"{lo:g} .. {hi:g}): {why}")
 
 
 def analyze_sweep(recording, config: AnalysisConfig | None = None) -> SweepResult:

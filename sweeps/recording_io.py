@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gc
 import json
+import logging
 import os
 import sys
 import xml.etree.ElementTree as ET
@@ -46,6 +47,73 @@ def parse_metadata_comment(comment: str | None) -> dict:
     return meta if isinstance(meta, dict) else {"comment": meta}
 
 
+#: units a cell may record a schema channel in, per schema unit: normalised spelling ->
+#: (scale, offset) so that value_in_schema_unit = value * scale + offset. Only
+#: conversions that are certain; anything else is refused with the accepted list.
+_UNIT_CONVERSIONS: dict[str, dict[str, tuple[float, float]]] = {
+    "Pa": {"pa": (1.0, 0.0), "hpa": (1e2, 0.0), "mbar": (1e2, 0.0), "kpa": (1e3, 0.0),
+           "bar": (1e5, 0.0), "mpa": (1e6, 0.0), "psi": (6894.757293168, 0.0)},
+    "K": {"k": (1.0, 0.0), "degc": (1.0, 273.15), "°c": (1.0, 273.15), "c": (1.0, 273.15),
+          "celsius": (1.0, 273.15), "degreec": (1.0, 273.15)},
+    "kg/s": {"kg/s": (1.0, 0.0), "g/s": (1e-3, 0.0), "kg/min": (1.0 / 60.0, 0.0),
+             "kg/h": (1.0 / 3600.0, 0.0), "g/min": (1e-3 / 60.0, 0.0)},
+    "rpm": {"rpm": (1.0, 0.0), "1/min": (1.0, 0.0), "min-1": (1.0, 0.0), "min^-1": (1.0, 0.0),
+            "r/min": (1.0, 0.0), "rev/min": (1.0, 0.0), "u/min": (1.0, 0.0),
+            "rev/s": (60.0, 0.0), "rps": (60.0, 0.0), "rad/s": (30.0 / np.pi, 0.0)},
+    "degCA": {"degca": (1.0, 0.0), "deg": (1.0, 0.0), "°": (1.0, 0.0), "°ca": (1.0, 0.0),
+              "degcrk": (1.0, 0.0), "°crk": (1.0, 0.0), "°kw": (1.0, 0.0)},
+    "deg": {"deg": (1.0, 0.0), "°": (1.0, 0.0)},
+    "1": {"1": (1.0, 0.0), "-": (1.0, 0.0), "%": (1e-2, 0.0)},
+    "s": {"s": (1.0, 0.0), "ms": (1e-3, 0.0), "us": (1e-6, 0.0), "µs": (1e-6, 0.0)},
+    "kg": {"kg": (1.0, 0.0), "g": (1e-3, 0.0)},
+}
+
+
+def _normalised_unit(unit: str) -> str:
+    return "".join(str(unit).split()).lower().replace("deg.", "deg")
+
+
+def to_schema_unit(name: str, values: np.ndarray, unit: str | None, source: str) -> tuple[np.ndarray, str]:
+    """``values`` of schema channel ``name`` recorded in ``unit``, in the schema's unit.
+
+    Parameters
+    ----------
+    name : str
+        A schema channel or ``time_s``; other channels are returned unchanged.
+    values : numpy.ndarray
+        The samples as recorded.
+    unit : str or None
+        The unit the file states for the channel; empty or None: the schema's unit.
+    source : str
+        Named in the error.
+
+    Returns
+    -------
+    (numpy.ndarray, str)
+        The samples in the schema unit, and the unit converted from ("" when none was).
+
+    Raises
+    ------
+    RecordingError
+        A unit that is not the schema's and has no certain conversion to it.
+    """
+    if name != schema.TIME and name not in schema.CHANNELS:
+        return values, ""
+    want = schema.unit_of(name)
+    key = _normalised_unit(unit or "")
+    if not key or key == _normalised_unit(want):
+        return values, ""
+    table = _UNIT_CONVERSIONS.get(want, {})
+    if key not in table:
+        accepted = ", ".join(dict.fromkeys([want, *(u for u in table if u != _normalised_unit(want))]))
+        raise RecordingError(f"{source}: channel {name!r} is recorded in {unit!r}; expected {want} "
+                             f"(accepted: {accepted})")
+    scale, offset = table[key]
+    if scale == 1.0 and offset == 0.0:
+        return values, ""
+    return values * scale + offset, str(unit)
+
+
 def _open_mdf(mdf_class, path: Path):
     """``(MDF, None)`` or ``(None, exception type name)`` for a file asammdf cannot open.
 
@@ -73,16 +141,29 @@ def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
         raise RecordingError(f"recording is a directory, not an MDF4 file: {path}")
     from asammdf import MDF  # heavy import, only for files
 
-    mdf, failure = _open_mdf(MDF, path)
+    log = logging.getLogger("asammdf")  # it logs an unparsable header comment; we say it ourselves
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        return _read_open_mdf(MDF, path)
+    finally:
+        log.setLevel(level)
+
+
+def _read_open_mdf(mdf_class, path: Path) -> tuple[pd.DataFrame, dict]:
+    mdf, failure = _open_mdf(mdf_class, path)
     if mdf is None:
         raise RecordingError(f"not a readable MDF4 recording: {path} ({failure})")
     try:
         meta = parse_metadata_comment(mdf.header.comment)
         wanted: list[tuple[str, int, int]] = []
         seen: set[str] = set()
+        time_unit = ""
         for gi, group in enumerate(mdf.groups):
             master = mdf.masters_db.get(gi)
             for ci, ch in enumerate(group.channels):
+                if ci == master and not time_unit:
+                    time_unit = getattr(ch, "unit", "") or ""
                 if ci != master and ch.name not in seen and ch.name != schema.TIME:
                     seen.add(ch.name)
                     wanted.append((ch.name, gi, ci))
@@ -90,15 +171,27 @@ def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
             raise RecordingError(f"recording {path} has no channels")
         signals = mdf.select([(None, gi, ci) for _, gi, ci in wanted])  # one pass: much faster than get()
         time = np.asarray(signals[0].timestamps, dtype=float)
+        converted: dict[str, str] = {}
+        time, converted[schema.TIME] = to_schema_unit(schema.TIME, time, time_unit, str(path))
         columns: dict[str, np.ndarray] = {}
         for (name, _, _), sig in zip(wanted, signals):
             if len(sig.timestamps) != len(time):
                 raise RecordingError(f"recording {path}: channel {name!r} has {len(sig.timestamps)} "
                                      f"samples, expected {len(time)} (one raster per recording)")
-            columns[name] = np.asarray(sig.samples, dtype=float)
+            try:
+                values = np.asarray(sig.samples, dtype=float)
+            except (TypeError, ValueError):
+                if name in schema.CHANNELS:
+                    raise RecordingError(f"recording {path}: channel {name!r} is not numeric "
+                                         f"({sig.samples.dtype}); expected {schema.unit_of(name)}") from None
+                continue  # a foreign text / byte channel the analysis never reads
+            columns[name], converted[name] = to_schema_unit(name, values, sig.unit, str(path))
     finally:
         mdf.close()
     df = pd.DataFrame({schema.TIME: time, **columns})
+    converted = {k: v for k, v in converted.items() if v}
+    if converted:  # said to the user (cellctl analyze's note), never silent
+        meta = {**meta, "units_converted": {k: f"{v} -> {schema.unit_of(k)}" for k, v in converted.items()}}
     df.attrs["metadata"] = meta
     return df, meta
 
@@ -132,42 +225,232 @@ def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQU
         if not np.isfinite(values.sum()):  # one pass; locate the culprit only if needed
             bad = ~np.isfinite(values)
             k = int(np.argmax(bad))
+            where = (f"first at t = {float(arrays[schema.TIME][k]):.3f} s" if name != schema.TIME
+                     else f"first at sample {k}")
             raise RecordingError(f"{source}: channel {name!r} has {int(bad.sum())} non-finite "
-                                 f"sample(s), first at t = {float(arrays[schema.TIME][k]):.3f} s")
-    t = arrays[schema.TIME]
-    if not np.all(t[1:] > t[:-1]):
-        raise RecordingError(f"{source}: {schema.TIME!r} is not strictly increasing")
+                                 f"sample(s), {where}")
+    _check_time_base(arrays[schema.TIME], source)
+    _check_metadata_version(df.attrs.get("metadata") or {}, source)
     _check_plausible(arrays, source)
+    _check_optional_sensors(df, source)
+    _check_one_operating_point(arrays, source)
+    _check_frozen(arrays, source)
     return arrays
+
+
+#: a step of the time base this many times the typical one is a gap, not jitter
+MAX_STEP_RATIO = 5.0
+
+
+def _check_time_base(t: np.ndarray, source: str) -> None:
+    """Strictly increasing, and no gap: the observer integrates with one sample time."""
+    d = np.diff(t)
+    back = np.flatnonzero(d <= 0)
+    if back.size:
+        k = int(back[0])
+        what = (f"repeats t = {t[k]:.4f} s" if d[k] == 0
+                else f"goes back by {-d[k]:.4g} s at t = {t[k]:.4f} s")
+        raise RecordingError(f"{source}: {schema.TIME!r} {what} (sample {k + 1}; {back.size} such "
+                             "step(s)): time must be strictly increasing, one sample per time stamp")
+    step = float(np.median(d))
+    k = int(np.argmax(d))
+    if d[k] > MAX_STEP_RATIO * step:
+        raise RecordingError(f"{source}: {schema.TIME!r} jumps by {d[k]:.4g} s at t = {t[k]:.3f} s, "
+                             f"{d[k] / step:.0f} x the {step:.4g} s sample step: samples are missing; the "
+                             "observer needs an unbroken record (cut the recording at the gap)")
+
+
+def _check_metadata_version(meta: dict, source: str) -> None:
+    version = meta.get("schema_version")
+    if version is None:
+        return
+    if isinstance(version, bool) or not isinstance(version, (int, float)) or version != int(version):
+        raise RecordingError(f"{source}: metadata schema_version={version!r} is not an integer")
+    if int(version) > schema.SCHEMA_VERSION:
+        raise RecordingError(f"{source}: metadata schema_version={int(version)} is newer than this cellctl "
+                             f"reads ({schema.SCHEMA_VERSION}): update cellctl")
 
 
 #: channels that must move during a sweep: constant throughout means a dead sensor
 _MUST_VARY = ("mdot_maf_kg_s", "p_im_pa")
+#: optional sensor channels the analysis reads when present (checked like required ones)
+_OPTIONAL_READ = ("t_c_out_k",)
+#: a sample this many times the top of a channel's physical range is corrupt, not a reading
+HARD_RANGE_FACTOR = 10.0
+#: below this engine speed no engine runs a sweep (idle is higher): rad/s or rev/s as rpm
+MIN_SWEEP_SPEED_RPM = 300.0
+#: a sweep is at one speed and one cam point: 1st..99th percentile spread allowed
+SPEED_SPREAD_FRACTION = 0.10
+CAM_SPREAD_DEG = 5.0
+#: MAF samples below zero allowed (noise around a small flow), fraction of the sweep
+MAX_NEGATIVE_MAF_FRACTION = 0.005
+
+
+def _range_error(source: str, name: str, med: float, ch) -> RecordingError:
+    return RecordingError(f"{source}: channel {name!r} reads {med:.4g} {ch.unit} (median), outside "
+                          f"the physical range {ch.lo:g} .. {ch.hi:g} {ch.unit}: wrong unit or a "
+                          "broken sensor")
 
 
 def _check_plausible(arrays: dict[str, np.ndarray], source: str) -> None:
     """Refuse a recording no analysis can make sense of: a sensor reading outside its
-    physical range for most of the sweep (the median), a MAF meter that reads nothing, or
-    a channel that must move and is constant (dead or disconnected sensor). Analysing such
-    data produces a confident, absurd result (e.g. a hysteresis of thousands of %)."""
+    physical range for most of the sweep (the median) or far outside it at any sample,
+    a MAF meter that reads nothing or below zero, or a channel that must move and is
+    constant (dead or disconnected sensor). Analysing such data produces a confident,
+    absurd result (e.g. a hysteresis of thousands of %)."""
+    t = arrays.get(schema.TIME)
     for name, values in arrays.items():
         ch = schema.CHANNELS.get(name)
         if ch is None or ch.group is not schema.Group.SENSOR:
             continue
         med = float(np.median(values))
         if (ch.lo is not None and med < ch.lo) or (ch.hi is not None and med > ch.hi):
-            raise RecordingError(f"{source}: channel {name!r} reads {med:.4g} {ch.unit} (median), outside "
-                                 f"the physical range {ch.lo:g} .. {ch.hi:g} {ch.unit}: wrong unit or a "
-                                 "broken sensor")
+            raise _range_error(source, name, med, ch)
+        if ch.hi is not None:
+            limit = HARD_RANGE_FACTOR * ch.hi
+            wild = np.abs(values) > limit
+            if wild.any():
+                k = int(np.argmax(wild))
+                at = f" at t = {float(t[k]):.3f} s" if t is not None else ""
+                raise RecordingError(f"{source}: channel {name!r} has {int(wild.sum())} sample(s) beyond "
+                                     f"+-{limit:g} {ch.unit} ({HARD_RANGE_FACTOR:g} x its physical range), "
+                                     f"the first {float(values[k]):.4g} {ch.unit}{at}: corrupt samples")
     maf = arrays.get("mdot_maf_kg_s")
     if maf is not None and not float(np.median(maf)) > 0.0:
         raise RecordingError(f"{source}: channel 'mdot_maf_kg_s' reads {float(np.median(maf)):.3g} kg/s "
                              "(median): a running engine draws air, the MAF meter is dead or disconnected")
+    if maf is not None:
+        negative = float(np.mean(maf < 0.0))
+        if negative > MAX_NEGATIVE_MAF_FRACTION:
+            raise RecordingError(f"{source}: channel 'mdot_maf_kg_s' is below zero on {100 * negative:.1f} % "
+                                 f"of the samples (min {float(maf.min()):.3g} kg/s): an offset or sign error "
+                                 "of the MAF meter (air flows into the engine)")
+    speed = arrays.get("speed_rpm")
+    if speed is not None and float(np.median(speed)) < MIN_SWEEP_SPEED_RPM:
+        raise RecordingError(f"{source}: channel 'speed_rpm' reads {float(np.median(speed)):.4g} rpm (median), "
+                             f"below {MIN_SWEEP_SPEED_RPM:g} rpm where no engine runs a sweep: rad/s or "
+                             "rev/s recorded as rpm?")
     for name in _MUST_VARY:
         values = arrays.get(name)
         if values is not None and float(np.ptp(values)) == 0.0:
             raise RecordingError(f"{source}: channel {name!r} is constant ({float(values[0]):.4g} "
                                  f"{schema.unit_of(name)}) throughout a sweep: a dead or disconnected sensor")
+
+
+def _check_optional_sensors(df: pd.DataFrame, source: str) -> None:
+    """Optional sensors the analysis reads: in range when present and finite (a broken
+    one, non-finite or <= 0 somewhere, is left out by the analysis, which says so)."""
+    for name in _OPTIONAL_READ:
+        if name not in df.columns:
+            continue
+        values = column_arrays(df, [name])[name]
+        if not (np.all(np.isfinite(values)) and np.all(values > 0)):
+            continue
+        ch = schema.CHANNELS[name]
+        med = float(np.median(values))
+        if not ch.lo <= med <= ch.hi:
+            raise _range_error(source, name, med, ch)
+
+
+def _check_one_operating_point(arrays: dict[str, np.ndarray], source: str) -> None:
+    """One sweep is at one speed and one cam point (the map's axes): a stall, a dyno trip,
+    a cam step or two sweeps in one file give an eta_v of no operating point."""
+    speed = arrays.get("speed_rpm")
+    t = arrays[schema.TIME]
+    if speed is not None:
+        med = float(np.median(speed))
+        lo, hi = (float(v) for v in np.percentile(speed, (1, 99)))
+        if hi - med > SPEED_SPREAD_FRACTION * med or med - lo > SPEED_SPREAD_FRACTION * med:
+            k = int(np.argmax(np.abs(speed - med) > SPEED_SPREAD_FRACTION * med))
+            raise RecordingError(f"{source}: channel 'speed_rpm' ranges {lo:.0f} .. {hi:.0f} rpm (1st..99th "
+                                 f"percentile) around {med:.0f} rpm, off by more than "
+                                 f"{100 * SPEED_SPREAD_FRACTION:g} % from t = {float(t[k]):.3f} s: a sweep is at "
+                                 "one speed (a stall, a dyno trip, or two sweeps in one file?)")
+    for name in ("ivo_deg", "evc_deg"):
+        cam = arrays.get(name)
+        if cam is None:
+            continue
+        lo, hi = (float(v) for v in np.percentile(cam, (1, 99)))
+        if hi - lo > CAM_SPREAD_DEG:
+            raise RecordingError(f"{source}: channel {name!r} ranges {lo:.1f} .. {hi:.1f} degCA (1st..99th "
+                                 f"percentile), more than {CAM_SPREAD_DEG:g} degCA: a sweep is at one cam point")
+
+
+#: a stuck run shorter than this is a quantised hold, not a frozen sensor [s]
+MIN_FROZEN_S = 1.0
+#: ... and counts only if the partner channel moves this share of its range meanwhile
+FROZEN_PARTNER_MOVE = 0.25
+_FROZEN_PARTNERS = (("mdot_maf_kg_s", "p_im_pa"), ("p_im_pa", "mdot_maf_kg_s"))
+
+
+def _check_frozen(arrays: dict[str, np.ndarray], source: str) -> None:
+    """A MAF or manifold pressure that repeats one value exactly while the other moves
+    a lot is frozen (a stuck CAN signal, a hung logger) or saturated at the end of its
+    range: either way its eta_v over that stretch is invented."""
+    t = arrays[schema.TIME]
+    for name, partner in _FROZEN_PARTNERS:
+        v, w = arrays.get(name), arrays.get(partner)
+        if v is None or w is None:
+            continue
+        same = np.concatenate(([0], (v[1:] == v[:-1]).astype(np.int8), [0]))
+        edges = np.diff(same)
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)  # runs v[s..e] equal
+        w_range = float(np.ptp(w))
+        for s, e in zip(starts, ends):
+            duration = float(t[e] - t[s])
+            if duration < MIN_FROZEN_S:
+                continue
+            moved = float(np.ptp(w[s:e + 1])) / w_range if w_range > 0 else 0.0
+            if moved >= FROZEN_PARTNER_MOVE:
+                raise RecordingError(
+                    f"{source}: channel {name!r} reads exactly {float(v[s]):.6g} {schema.unit_of(name)} for "
+                    f"{duration:.1f} s (t = {float(t[s]):.2f} .. {float(t[e]):.2f} s) while {partner!r} moves "
+                    f"{100 * moved:.0f} % of its range: a frozen sensor, or one saturating at the end of "
+                    "its range")
+
+
+#: plausible geometry and gas figures of any engine a cell runs: (lo, hi, unit, what a
+#: value outside most likely is). Volumes are bounded relative to the displacement.
+_GEOMETRY_RANGES = {
+    "displacement_m3": (1e-5, 0.5, "m^3", "litres or cm^3 instead of m^3?"),
+    "volumes_m3": (0.05, 500.0, "x displacement_m3", "litres instead of m^3, or a wrong volume?"),
+    "gas_constant_j_kg_k": (200.0, 400.0, "J/(kg K)", "air is 287; kJ instead of J?"),
+    "sample_rate_hz": (0.1, 1e5, "Hz", "give it in Hz, or leave it out (then the time base decides)"),
+}
+
+
+def geometry_number(name: str, value, source: str = "", displacement_m3: float | None = None) -> float:
+    """One geometry or gas figure as a float, refused when not a number or implausible.
+
+    Parameters
+    ----------
+    name : str
+        ``displacement_m3``, ``volumes_m3[i]``, ``gas_constant_j_kg_k`` or ``sample_rate_hz``.
+    value
+        As given (metadata is JSON: it may be a string, a list, ...).
+    source : str
+        Prefix of the message, e.g. ``"recording metadata "``.
+    displacement_m3 : float, optional
+        For a volume: its plausible range is relative to the displacement.
+
+    Raises
+    ------
+    RecordingError
+        Not a finite number, or outside the plausible range (the message says which).
+    """
+    key = name.split("[")[0]
+    lo, hi, unit, hint = _GEOMETRY_RANGES[key]
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        number = float(value)
+    except (TypeError, ValueError):
+        raise RecordingError(f"{source}{name}={value!r} is not a number") from None
+    scale = displacement_m3 if key == "volumes_m3" and displacement_m3 else 1.0
+    if not (np.isfinite(number) and lo * scale <= number <= hi * scale):
+        shown = f"{lo:g} .. {hi:g} {unit}" if scale == 1.0 else f"{lo * scale:.3g} .. {hi * scale:.3g} m^3 ({lo:g} .. {hi:g} {unit})"
+        raise RecordingError(f"{source}{name}={number:g} is outside the plausible {shown}: {hint}")
+    return number
 
 
 def read_recording(recording, validate: bool = True) -> tuple[pd.DataFrame, dict]:

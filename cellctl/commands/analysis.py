@@ -40,6 +40,15 @@ def is_simulated(meta: dict) -> bool:
     return "simulator" in prod or prod.startswith("sim")
 
 
+def units_note(meta: dict) -> str:
+    """What :func:`sweeps.recording_io.read_recording` converted to the schema's SI units."""
+    converted = meta.get("units_converted") or {}
+    if not converted:
+        return ""
+    return "channels converted to SI units as their MDF unit states: " + ", ".join(
+        f"{name} {how}" for name, how in converted.items())
+
+
 # --------------------------------------------------------------------------- output
 def result_json(result) -> dict:
     """The JSON of ``cellctl analyze --json``: errors, curves, coverage, quality, sweep, and
@@ -286,9 +295,10 @@ def analyze(
 
         cal = CellCalibration.load(calibration)
         cfg = apply_calibration(cfg, cal)
-    note = ""
+    note = units_note(meta)
     if simulated:  # the engine the recording carries is its reference, never its sensors' law
-        eng, note = recording_engine(meta, engine, engine_mismatch_ok)
+        eng, engine_note = recording_engine(meta, engine, engine_mismatch_ok)
+        note = "; ".join(n for n in (note, engine_note) if n)
     result = analyze_sweep(df, cfg)
     if simulated:
         from rich.console import Console
@@ -296,7 +306,7 @@ def analyze(
         with Console(stderr=True).status("steady-state reference from the simulator ..."):
             ref, ref_note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg,
                                                 result.evc_deg, result.p_im_pa, eng)
-        if note:  # recording_engine already said the engine is not the recorded one
+        if engine_note:  # recording_engine already said the engine is not the recorded one
             ref_note = "; ".join(n for n in ref_note.split("; ") if "hash mismatch" not in n)
         note = "; ".join(n for n in (note, ref_note) if n)
         if ref is not None:
