@@ -88,7 +88,7 @@ def _boost_hot_fraction(config: AnalysisConfig, meta: dict, v2_m3: float, has_t_
 def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[float, tuple, float, float]:
     """(V_d, (V1, V2, V3), R, Ts) from the config, else the recording metadata, each
     checked for type and plausibility (:func:`sweeps.recording_io.geometry_number`)."""
-    from sweeps.recording_io import geometry_number
+    from sweeps.recording_io import geometry_number, geometry_volumes
 
     def pick(name):
         v = getattr(config, name)
@@ -101,11 +101,7 @@ def _geometry(config: AnalysisConfig, meta: dict, t_s: np.ndarray) -> tuple[floa
             raise RecordingError(f"recording metadata has no {name!r}; set it in AnalysisConfig "
                                  f"(cellctl analyze: --{name.replace('_', '-')})")
     vd = geometry_number("displacement_m3", vd, vd_src)
-    if isinstance(vols, (str, bytes, dict)) or not hasattr(vols, "__len__") or len(vols) != 3:
-        raise RecordingError(f"{vols_src}volumes_m3={vols!r} must be a list of three volumes "
-                             "[V1, V2, V3] in m^3")
-    vols = tuple(geometry_number(f"volumes_m3[{i}]", v, vols_src, displacement_m3=vd)
-                 for i, v in enumerate(vols))
+    vols = geometry_volumes(vols, vols_src, displacement_m3=vd)
     gas_r = 287.05 if gas_r is None else geometry_number("gas_constant_j_kg_k", gas_r, r_src)
     # the mean step, not the median: a producer whose clock is quantised finer than the
     # sample period (a simulator's internal step) alternates short and long steps

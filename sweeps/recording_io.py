@@ -134,11 +134,32 @@ def _open_mdf(mdf_class, path: Path):
         sys.unraisablehook = hook
 
 
+def _refuse_non_mdf(path: Path) -> None:
+    """Say what a file is when it is not MDF at all (an MDF file starts with ``MDF``):
+    an empty file, a CSV export, ... rather than asammdf's exception name."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+    except OSError as exc:
+        raise RecordingError(f"recording {path}: cannot read it ({exc.strerror})") from None
+    if head.startswith(b"MDF") or head.startswith(b"UnFinMF"):
+        return
+    if not head:
+        raise RecordingError(f"recording {path} is an empty file (0 bytes), not an MDF4 recording")
+    text = head.decode("utf-8", "replace")
+    if all(c.isprintable() or c in "\r\n\t" for c in text):
+        first = text.splitlines()[0][:40] if text.splitlines() else ""
+        raise RecordingError(f"recording {path} is a text file (starts {first!r}), not an MDF4 recording: "
+                             "cellctl reads MDF4 (.mf4), as `cellctl sweep` or an MDF-writing logger writes it")
+    raise RecordingError(f"recording {path} is not an MDF4 file (no MDF identification block)")
+
+
 def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
     if not path.exists():
         raise RecordingError(f"recording not found: {path}")
     if path.is_dir():
         raise RecordingError(f"recording is a directory, not an MDF4 file: {path}")
+    _refuse_non_mdf(path)
     from asammdf import MDF  # heavy import, only for files
 
     log = logging.getLogger("asammdf")  # it logs an unparsable header comment; we say it ourselves
@@ -170,14 +191,12 @@ def _read_open_mdf(mdf_class, path: Path) -> tuple[pd.DataFrame, dict]:
         if not wanted:
             raise RecordingError(f"recording {path} has no channels")
         signals = mdf.select([(None, gi, ci) for _, gi, ci in wanted])  # one pass: much faster than get()
-        time = np.asarray(signals[0].timestamps, dtype=float)
+        raster = _raster_of(wanted, signals)
+        time = np.asarray(raster, dtype=float)
         converted: dict[str, str] = {}
-        time, converted[schema.TIME] = to_schema_unit(schema.TIME, time, time_unit, str(path))
+        resampled: dict[str, str] = {}
         columns: dict[str, np.ndarray] = {}
         for (name, _, _), sig in zip(wanted, signals):
-            if len(sig.timestamps) != len(time):
-                raise RecordingError(f"recording {path}: channel {name!r} has {len(sig.timestamps)} "
-                                     f"samples, expected {len(time)} (one raster per recording)")
             try:
                 values = np.asarray(sig.samples, dtype=float)
             except (TypeError, ValueError):
@@ -185,15 +204,51 @@ def _read_open_mdf(mdf_class, path: Path) -> tuple[pd.DataFrame, dict]:
                     raise RecordingError(f"recording {path}: channel {name!r} is not numeric "
                                          f"({sig.samples.dtype}); expected {schema.unit_of(name)}") from None
                 continue  # a foreign text / byte channel the analysis never reads
+            if values.ndim != 1:
+                if name in schema.CHANNELS:
+                    raise RecordingError(f"recording {path}: channel {name!r} has {values.ndim}-D samples; "
+                                         "expected one value per time stamp")
+                continue
+            stamps = np.asarray(sig.timestamps, dtype=float)
+            if stamps.shape != time.shape or not np.array_equal(stamps, time):
+                values, resampled[name] = _onto_raster(name, stamps, values, time, str(path))
             columns[name], converted[name] = to_schema_unit(name, values, sig.unit, str(path))
+        time, converted[schema.TIME] = to_schema_unit(schema.TIME, time, time_unit, str(path))
     finally:
         mdf.close()
     df = pd.DataFrame({schema.TIME: time, **columns})
     converted = {k: v for k, v in converted.items() if v}
     if converted:  # said to the user (cellctl analyze's note), never silent
         meta = {**meta, "units_converted": {k: f"{v} -> {schema.unit_of(k)}" for k, v in converted.items()}}
+    if resampled:
+        meta = {**meta, "channels_resampled": resampled}
     df.attrs["metadata"] = meta
     return df, meta
+
+
+def _raster_of(wanted, signals) -> np.ndarray:
+    """The time base of a recording: that of ``p_im_pa`` (the sweep's own signal), else
+    the raster with the most samples. Channels logged at other rates are put onto it."""
+    for (name, _, _), sig in zip(wanted, signals):
+        if name == "p_im_pa":
+            return sig.timestamps
+    return max((sig.timestamps for sig in signals), key=len)
+
+
+def _onto_raster(name: str, stamps: np.ndarray, values: np.ndarray, time: np.ndarray,
+                 source: str) -> tuple[np.ndarray, str]:
+    """A channel logged on another raster (a slow group of a multi-rate logger),
+    linearly interpolated onto the recording's time base; refused when it does not
+    cover that time base (no extrapolation) or its own time stamps are not increasing."""
+    if stamps.size < 2 or time.size < 2 or not np.all(np.diff(stamps) > 0):
+        raise RecordingError(f"recording {source}: channel {name!r} has {stamps.size} samples on a time base of "
+                             f"its own that is not strictly increasing, the recording has {time.size}")
+    own_step = float(np.median(np.diff(stamps)))
+    if stamps[0] > time[0] + own_step or stamps[-1] < time[-1] - own_step:
+        raise RecordingError(f"recording {source}: channel {name!r} covers t = {stamps[0]:.3f} .. {stamps[-1]:.3f} s, "
+                             f"the recording {time[0]:.3f} .. {time[-1]:.3f} s: it cannot be put on one time base")
+    rate = f"{1.0 / own_step:.4g} Hz" if own_step > 0 else "?"
+    return np.interp(time, stamps, values), f"{rate} -> {1.0 / float(np.median(np.diff(time))):.4g} Hz"
 
 
 def column_arrays(df: pd.DataFrame, names) -> dict[str, np.ndarray]:
@@ -231,7 +286,8 @@ def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQU
                                  f"sample(s), {where}")
     _check_time_base(arrays[schema.TIME], source)
     _check_metadata_version(df.attrs.get("metadata") or {}, source)
-    _check_plausible(arrays, source)
+    converted = (df.attrs.get("metadata") or {}).get("units_converted")
+    _check_plausible(arrays, source, converted if isinstance(converted, dict) else None)
     _check_optional_sensors(df, source)
     _check_one_operating_point(arrays, source)
     _check_frozen(arrays, source)
@@ -286,13 +342,15 @@ CAM_SPREAD_DEG = 5.0
 MAX_NEGATIVE_MAF_FRACTION = 0.005
 
 
-def _range_error(source: str, name: str, med: float, ch) -> RecordingError:
-    return RecordingError(f"{source}: channel {name!r} reads {med:.4g} {ch.unit} (median), outside "
+def _range_error(source: str, name: str, med: float, ch, converted: dict | None = None) -> RecordingError:
+    how = (converted or {}).get(name)
+    after = f" after converting {how} as the file states," if how else ""
+    return RecordingError(f"{source}: channel {name!r} reads {med:.4g} {ch.unit} (median),{after} outside "
                           f"the physical range {ch.lo:g} .. {ch.hi:g} {ch.unit}: wrong unit or a "
                           "broken sensor")
 
 
-def _check_plausible(arrays: dict[str, np.ndarray], source: str) -> None:
+def _check_plausible(arrays: dict[str, np.ndarray], source: str, converted: dict | None = None) -> None:
     """Refuse a recording no analysis can make sense of: a sensor reading outside its
     physical range for most of the sweep (the median) or far outside it at any sample,
     a MAF meter that reads nothing or below zero, or a channel that must move and is
@@ -305,7 +363,7 @@ def _check_plausible(arrays: dict[str, np.ndarray], source: str) -> None:
             continue
         med = float(np.median(values))
         if (ch.lo is not None and med < ch.lo) or (ch.hi is not None and med > ch.hi):
-            raise _range_error(source, name, med, ch)
+            raise _range_error(source, name, med, ch, converted)
         if ch.hi is not None:
             limit = HARD_RANGE_FACTOR * ch.hi
             wild = np.abs(values) > limit
@@ -419,6 +477,9 @@ _GEOMETRY_RANGES = {
 }
 
 
+_VOLUME_ABSOLUTE_M3 = (1e-6, 10.0)
+
+
 def geometry_number(name: str, value, source: str = "", displacement_m3: float | None = None) -> float:
     """One geometry or gas figure as a float, refused when not a number or implausible.
 
@@ -446,11 +507,41 @@ def geometry_number(name: str, value, source: str = "", displacement_m3: float |
         number = float(value)
     except (TypeError, ValueError):
         raise RecordingError(f"{source}{name}={value!r} is not a number") from None
-    scale = displacement_m3 if key == "volumes_m3" and displacement_m3 else 1.0
+    scale = 1.0
+    if key == "volumes_m3":
+        if displacement_m3:
+            scale = displacement_m3
+        else:  # no displacement to compare with: any intake volume of any engine
+            lo, hi, unit = _VOLUME_ABSOLUTE_M3 + ("m^3",)
     if not (np.isfinite(number) and lo * scale <= number <= hi * scale):
-        shown = f"{lo:g} .. {hi:g} {unit}" if scale == 1.0 else f"{lo * scale:.3g} .. {hi * scale:.3g} m^3 ({lo:g} .. {hi:g} {unit})"
+        shown = (f"{lo:g} .. {hi:g} {unit}" if scale == 1.0
+                 else f"{lo * scale:.3g} .. {hi * scale:.3g} m^3 ({lo:g} .. {hi:g} {unit})")
         raise RecordingError(f"{source}{name}={number:g} is outside the plausible {shown}: {hint}")
     return number
+
+
+def geometry_volumes(value, source: str = "", displacement_m3: float | None = None) -> tuple[float, float, float]:
+    """``[V1, V2, V3]`` as given (metadata JSON, a config) as three checked floats [m^3].
+
+    Parameters
+    ----------
+    value
+        A sequence of three numbers.
+    source : str
+        Prefix of the message, e.g. ``"recording metadata "``.
+    displacement_m3 : float, optional
+        The volumes' plausible range is relative to it when given.
+
+    Raises
+    ------
+    RecordingError
+        Not three numbers, or one implausible (:func:`geometry_number`).
+    """
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__") or len(value) != 3:
+        raise RecordingError(f"{source}volumes_m3={value!r} must be a list of three volumes "
+                             "[V1, V2, V3] in m^3")
+    return tuple(geometry_number(f"volumes_m3[{i}]", v, source, displacement_m3=displacement_m3)
+                 for i, v in enumerate(value))
 
 
 def read_recording(recording, validate: bool = True) -> tuple[pd.DataFrame, dict]:

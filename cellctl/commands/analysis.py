@@ -41,12 +41,17 @@ def is_simulated(meta: dict) -> bool:
 
 
 def units_note(meta: dict) -> str:
-    """What :func:`sweeps.recording_io.read_recording` converted to the schema's SI units."""
+    """What :func:`sweeps.recording_io.read_recording` converted (units) or resampled (rates)."""
+    notes = []
     converted = meta.get("units_converted") or {}
-    if not converted:
-        return ""
-    return "channels converted to SI units as their MDF unit states: " + ", ".join(
-        f"{name} {how}" for name, how in converted.items())
+    if converted:
+        notes.append("channels converted to SI units as their MDF unit states: " + ", ".join(
+            f"{name} {how}" for name, how in converted.items()))
+    resampled = meta.get("channels_resampled") or {}
+    if resampled:
+        notes.append("channels logged at another rate, interpolated onto the p_im time base: " + ", ".join(
+            f"{name} {how}" for name, how in resampled.items()))
+    return "; ".join(notes)
 
 
 # --------------------------------------------------------------------------- output
@@ -345,6 +350,17 @@ def calibrate(
         raise UserError(f"--boost-hot-volume-m3: {boost_hot_volume_m3:g} must be >= 0")
     df, meta = read_recording(recording)
     vols, hot = meta.get("volumes_m3"), meta.get("boost_hot_volume_m3") or 0.0
+    if vols is not None and engine is None and volumes_m3 is None and not is_simulated(meta):
+        from sweeps.recording_io import geometry_number, geometry_volumes
+
+        vd = meta.get("displacement_m3")
+        vd = None if vd is None else geometry_number("displacement_m3", vd, "recording metadata ")
+        vols = geometry_volumes(vols, "recording metadata ", displacement_m3=vd)
+    if boost_hot_volume_m3 is None and engine is None and not is_simulated(meta):
+        try:
+            hot = float(hot)
+        except (TypeError, ValueError):
+            raise UserError(f"recording metadata boost_hot_volume_m3={hot!r} is not a number [m^3]") from None
     if engine is not None or is_simulated(meta):  # a simulator's metadata split is not the user's
         from cellctl.calibration import measured_geometry
         from simulator import load_engine
