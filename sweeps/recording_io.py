@@ -291,6 +291,7 @@ def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQU
     _check_optional_sensors(df, source)
     _check_one_operating_point(arrays, source)
     _check_frozen(arrays, source)
+    _check_one_dual_ramp(arrays, source)
     return arrays
 
 
@@ -434,6 +435,38 @@ def _check_one_operating_point(arrays: dict[str, np.ndarray], source: str) -> No
                                  f"percentile), more than {CAM_SPREAD_DEG:g} degCA: a sweep is at one cam point")
 
 
+#: p_im below this share of its range is "low", above 1 - it "high"; a level must be held
+#: this long to count (a spike is no ramp)
+_RAMP_LEVEL = 0.25
+_RAMP_LEVEL_MIN_S = 0.5
+
+
+def _check_one_dual_ramp(arrays: dict[str, np.ndarray], source: str) -> None:
+    """One recording, one dual ramp: p_im goes from low to high and back at most once
+    each way. Two sweeps in one file were averaged as one (up = up, down and up again)."""
+    p, t = arrays.get("p_im_pa"), arrays[schema.TIME]
+    if p is None:
+        return
+    lo, hi = np.percentile(p, (1, 99))
+    if not hi > lo:
+        return
+    level = np.where(p < lo + _RAMP_LEVEL * (hi - lo), -1, np.where(p > hi - _RAMP_LEVEL * (hi - lo), 1, 0))
+    k = np.flatnonzero(level)
+    if k.size < 2:
+        return
+    lv = level[k]
+    edges = np.flatnonzero(np.diff(lv)) + 1  # runs of one level among the low/high samples
+    starts = np.concatenate(([0], edges))
+    ends = np.concatenate((edges, [lv.size])) - 1
+    runs = [(int(lv[a]), float(t[k[a]])) for a, b in zip(starts, ends) if t[k[b]] - t[k[a]] >= _RAMP_LEVEL_MIN_S]
+    merged = [r for i, r in enumerate(runs) if i == 0 or r[0] != runs[i - 1][0]]
+    if len(merged) > 3:
+        times = ", ".join(f"{tt:.1f}" for level_, tt in merged if level_ == 1)
+        raise RecordingError(f"{source}: 'p_im_pa' rises to its high level {sum(1 for m in merged if m[0] == 1)} "
+                             f"times (from t = {times} s): one recording holds one dual-ramp sweep; "
+                             "cut it into one file per sweep")
+
+
 #: a stuck run shorter than this is a quantised hold, not a frozen sensor [s]
 MIN_FROZEN_S = 1.0
 #: ... and counts only if the partner channel moves this share of its range meanwhile
@@ -569,6 +602,39 @@ def read_recording(recording, validate: bool = True) -> tuple[pd.DataFrame, dict
         source = str(path)
     else:
         raise RecordingError(f"recording must be an MDF4 path or a DataFrame, not {type(recording).__name__}")
+    if "live_eta_v" in meta:
+        live = clean_live_eta_v(meta["live_eta_v"])
+        meta = {k: v for k, v in meta.items() if k != "live_eta_v"} if live is None else {**meta, "live_eta_v": live}
+        if not isinstance(recording, pd.DataFrame):  # never change the caller's frame
+            df.attrs["metadata"] = meta
     if validate:
         validate_recording(df, source=source)
     return df, meta
+
+
+def clean_live_eta_v(live) -> dict | None:
+    """The ``live_eta_v`` metadata reduced to what can be drawn and compared: per ramp,
+    finite (p_im_pa, eta_v) pairs of equal-length number lists, two at least; None when
+    no ramp is left. It is a preliminary curve shown beside the result, never an input
+    of the analysis, so a malformed one (another tool's, a hand-edited file) is dropped
+    rather than failing the analysis or the report."""
+    if not isinstance(live, dict):
+        return None
+    out: dict = {"preliminary": bool(live.get("preliminary", True))}
+    for ramp in ("up", "down"):
+        pts = live.get(ramp)
+        if not isinstance(pts, dict):
+            continue
+        p, e = pts.get("p_im_pa"), pts.get("eta_v")
+        if not isinstance(p, (list, tuple)) or not isinstance(e, (list, tuple)) or len(p) != len(e):
+            continue
+        try:
+            p_arr, e_arr = np.asarray(p, dtype=float), np.asarray(e, dtype=float)
+        except (TypeError, ValueError):
+            continue
+        if p_arr.ndim != 1:
+            continue
+        ok = np.isfinite(p_arr) & np.isfinite(e_arr)
+        if ok.sum() >= 2:
+            out[ramp] = {"p_im_pa": p_arr[ok].tolist(), "eta_v": e_arr[ok].tolist()}
+    return out if ("up" in out or "down" in out) else None

@@ -203,3 +203,29 @@ def test_a_file_that_is_not_mdf_says_what_it_is(tmp_path, capsys, content, needl
         main(["analyze", str(path)])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_two_sweeps_in_one_file_are_refused(real_df):
+    second = real_df.copy()
+    second[schema.TIME] = second[schema.TIME] + real_df[schema.TIME].iloc[-1] + 0.005
+    import pandas as pd
+
+    both = pd.concat([real_df, second], ignore_index=True)  # was averaged as one sweep
+    both.attrs["metadata"] = real_df.attrs["metadata"]
+    with pytest.raises(RecordingError, match=r"'p_im_pa' rises to its high level 2 times"):
+        analyze_sweep(both)
+
+
+@pytest.mark.parametrize("live", [
+    {"up": {"p_im_pa": [1e5, 2e5], "eta_v": [0.9]}, "down": "x"},  # AttributeError in the table
+    {"up": "x", "down": 5},
+    [1, 2],
+])
+def test_a_malformed_live_eta_v_is_dropped_not_a_traceback(real_df, tmp_path, capsys, live):
+    path = write_recording(_with_meta(real_df, live_eta_v=live), tmp_path / "live.mf4")
+    try:
+        main(["analyze", str(path)])  # the table, with no live rows
+    except SystemExit as exc:
+        assert exc.code in (0, None)
+    out = capsys.readouterr().out
+    assert "quality" in out and "live eta_v" not in out
