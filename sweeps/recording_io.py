@@ -69,6 +69,11 @@ _UNIT_CONVERSIONS: dict[str, dict[str, tuple[float, float]]] = {
 }
 
 
+#: channels the analysis reads: a unit with no certain conversion refuses the recording;
+#: any other schema channel in such a unit (a throttle in %) is left out with a note
+_ANALYSED = frozenset((schema.TIME, *schema.REQUIRED, "t_c_out_k", *schema.TRUTH))
+
+
 def _normalised_unit(unit: str) -> str:
     return "".join(str(unit).split()).lower().replace("deg.", "deg")
 
@@ -159,6 +164,8 @@ def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
         raise RecordingError(f"recording not found: {path}")
     if path.is_dir():
         raise RecordingError(f"recording is a directory, not an MDF4 file: {path}")
+    if not path.is_file():  # a FIFO or a device: reading it would block or never end
+        raise RecordingError(f"recording is not a regular file (a pipe or a device?): {path}")
     _refuse_non_mdf(path)
     from asammdf import MDF  # heavy import, only for files
 
@@ -195,6 +202,7 @@ def _read_open_mdf(mdf_class, path: Path) -> tuple[pd.DataFrame, dict]:
         time = np.asarray(raster, dtype=float)
         converted: dict[str, str] = {}
         resampled: dict[str, str] = {}
+        dropped: dict[str, str] = {}
         columns: dict[str, np.ndarray] = {}
         for (name, _, _), sig in zip(wanted, signals):
             try:
@@ -212,7 +220,13 @@ def _read_open_mdf(mdf_class, path: Path) -> tuple[pd.DataFrame, dict]:
             stamps = np.asarray(sig.timestamps, dtype=float)
             if stamps.shape != time.shape or not np.array_equal(stamps, time):
                 values, resampled[name] = _onto_raster(name, stamps, values, time, str(path))
-            columns[name], converted[name] = to_schema_unit(name, values, sig.unit, str(path))
+            try:
+                columns[name], converted[name] = to_schema_unit(name, values, sig.unit, str(path))
+            except RecordingError:
+                if name in _ANALYSED:
+                    raise
+                columns.pop(name, None)  # a channel the analysis never reads: left out, and said so
+                dropped[name] = f"recorded in {sig.unit!r}, expected {schema.unit_of(name)}"
         time, converted[schema.TIME] = to_schema_unit(schema.TIME, time, time_unit, str(path))
     finally:
         mdf.close()
@@ -222,6 +236,8 @@ def _read_open_mdf(mdf_class, path: Path) -> tuple[pd.DataFrame, dict]:
         meta = {**meta, "units_converted": {k: f"{v} -> {schema.unit_of(k)}" for k, v in converted.items()}}
     if resampled:
         meta = {**meta, "channels_resampled": resampled}
+    if dropped:
+        meta = {**meta, "channels_dropped": dropped}
     df.attrs["metadata"] = meta
     return df, meta
 

@@ -51,6 +51,10 @@ def units_note(meta: dict) -> str:
     if resampled:
         notes.append("channels logged at another rate, interpolated onto the p_im time base: " + ", ".join(
             f"{name} {how}" for name, how in resampled.items()))
+    dropped = meta.get("channels_dropped") or {}
+    if dropped:
+        notes.append("channels left out (not used by the analysis): " + ", ".join(
+            f"{name} {why}" for name, why in dropped.items()))
     return "; ".join(notes)
 
 

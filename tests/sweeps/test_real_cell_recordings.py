@@ -229,3 +229,26 @@ def test_a_malformed_live_eta_v_is_dropped_not_a_traceback(real_df, tmp_path, ca
         assert exc.code in (0, None)
     out = capsys.readouterr().out
     assert "quality" in out and "live eta_v" not in out
+
+
+def test_an_unused_channel_in_a_foreign_unit_is_left_out_with_a_note(real_df, tmp_path, capsys):
+    df = _with(real_df, throttle_deg=40.0)
+    path = _mdf(df, tmp_path / "throttle_pct.mf4", units={"throttle_deg": "%"})
+    _, meta = read_recording(path)
+    assert "throttle_deg" in meta["channels_dropped"]
+    with pytest.raises(SystemExit) as exc:
+        main(["analyze", str(path), "--json"])
+    assert exc.value.code in (0, None)
+    assert "throttle_deg recorded in '%'" in json.loads(capsys.readouterr().out)["note"]
+
+
+def test_a_named_pipe_is_refused_not_waited_on(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    fifo = tmp_path / "live.mf4"
+    os.mkfifo(fifo)
+    res = subprocess.run([sys.executable, "-m", "cellctl.cli", "analyze", str(fifo)], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2 and "not a regular file" in res.stderr
