@@ -278,10 +278,26 @@ def column_arrays(df: pd.DataFrame, names) -> dict[str, np.ndarray]:
 
 def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQUIRED,
                        source: str = "recording") -> dict[str, np.ndarray]:
-    """Raise RecordingError if a required channel is missing or has a non-finite sample.
+    """Raise RecordingError if the recording cannot be analysed (docs/recordings.md):
+    a required channel missing or with a non-finite sample, a time base that repeats,
+    goes back or has a gap, a newer schema, a sensor outside its physical range (a wrong
+    unit), a corrupt sample, a dead, frozen or saturated MAF / p_im, a speed or cam that
+    changes, or more than one dual ramp.
 
-    Returns the time base and the required channels as contiguous float arrays
-    (:func:`column_arrays`), so the caller need not extract them again.
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        ``time_s`` and the channels, ``attrs["metadata"]`` (schema_version, units_converted).
+    required : tuple of str
+        The channels that must be present.
+    source : str
+        Names the recording in the messages.
+
+    Returns
+    -------
+    dict
+        The time base and the required channels as contiguous float arrays
+        (:func:`column_arrays`), so the caller need not extract them again.
     """
     if schema.TIME not in df.columns:
         raise RecordingError(f"{source}: missing time channel {schema.TIME!r}")
