@@ -252,3 +252,18 @@ def test_a_named_pipe_is_refused_not_waited_on(tmp_path):
     res = subprocess.run([sys.executable, "-m", "cellctl.cli", "analyze", str(fifo)], capture_output=True,
                          text=True, timeout=120)
     assert res.returncode == 2 and "not a regular file" in res.stderr
+
+
+def test_a_text_channel_of_another_logger_is_ignored(real_df, tmp_path):
+    t = real_df[schema.TIME].to_numpy(float)
+    mdf = MDF(version="4.10")
+    signals = [Signal(real_df[c].to_numpy(float), t, name=c, unit=schema.unit_of(c))
+               for c in real_df.columns if c != schema.TIME]
+    signals.append(Signal(np.array([b"cell 4"] * t.size), t, name="operator_note", encoding="utf-8"))
+    mdf.append(signals, common_timebase=True)  # a float() of the bytes was a ValueError traceback
+    mdf.header.comment = json.dumps(real_df.attrs["metadata"])
+    path = tmp_path / "with_note.mf4"
+    mdf.save(str(path), overwrite=True)
+    mdf.close()
+    df, _ = read_recording(path)
+    assert "operator_note" not in df.columns and "p_im_pa" in df.columns
