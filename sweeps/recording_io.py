@@ -218,7 +218,7 @@ def _read_open_mdf(mdf_class, path: Path) -> tuple[pd.DataFrame, dict]:
                                          "expected one value per time stamp")
                 continue
             stamps = np.asarray(sig.timestamps, dtype=float)
-            if stamps.shape != time.shape or not np.array_equal(stamps, time):
+            if stamps.shape != time.shape or not np.array_equal(stamps, time, equal_nan=True):
                 values, resampled[name] = _onto_raster(name, stamps, values, time, str(path))
             try:
                 columns[name], converted[name] = to_schema_unit(name, values, sig.unit, str(path))

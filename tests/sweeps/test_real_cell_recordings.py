@@ -267,3 +267,13 @@ def test_a_text_channel_of_another_logger_is_ignored(real_df, tmp_path):
     mdf.close()
     df, _ = read_recording(path)
     assert "operator_note" not in df.columns and "p_im_pa" in df.columns
+
+
+def test_a_nan_time_stamp_in_an_mdf_is_named_as_such(real_df, tmp_path):
+    df = real_df.copy()
+    df.attrs["metadata"] = real_df.attrs["metadata"]
+    t = df[schema.TIME].to_numpy().copy()
+    t[1200] = np.nan
+    df[schema.TIME] = t
+    with pytest.raises(RecordingError, match=r"channel 'time_s' has 1 non-finite sample"):
+        read_recording(_mdf(df, tmp_path / "nan_time.mf4"))
