@@ -119,7 +119,10 @@ class CellCalibration:
             if not all(v > 0 for v in kw["volumes_m3"]) or not kw["boost_hot_volume_m3"] < kw["volumes_m3"][1]:
                 raise ValueError("volumes must be > 0 and the hot part smaller than V2")
             return cls(**kw)
-        except (KeyError, TypeError, ValueError) as exc:
+        except KeyError as exc:
+            raise RecordingError(f"calibration: missing field {exc} (a file `cellctl calibrate` "
+                                 "writes has it)") from None
+        except (TypeError, ValueError) as exc:
             raise RecordingError(f"calibration: {exc}") from None
 
     def save(self, path) -> Path:

@@ -277,3 +277,12 @@ def test_a_nan_time_stamp_in_an_mdf_is_named_as_such(real_df, tmp_path):
     df[schema.TIME] = t
     with pytest.raises(RecordingError, match=r"channel 'time_s' has 1 non-finite sample"):
         read_recording(_mdf(df, tmp_path / "nan_time.mf4"))
+
+
+def test_a_calibration_file_missing_a_field_names_it(tmp_path):
+    from sweeps.calibration import CellCalibration
+
+    path = tmp_path / "cal.json"
+    path.write_text('{"x": 1}')
+    with pytest.raises(RecordingError, match=r"missing field 'thermocouple_tau_s'"):  # was "calibration: 'thermo..'"
+        CellCalibration.load(path)
