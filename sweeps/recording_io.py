@@ -327,8 +327,11 @@ def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQU
     return arrays
 
 
-#: a step of the time base this many times the typical one is a gap, not jitter
+#: a step of the time base this many times the typical one, and longer than MAX_GAP_S,
+#: is a gap; shorter ones (a few CAN frames lost) shift the time axis by less than the
+#: thermocouple and filter time constants
 MAX_STEP_RATIO = 5.0
+MAX_GAP_S = 0.25
 
 
 def _check_time_base(t: np.ndarray, source: str) -> None:
@@ -343,7 +346,7 @@ def _check_time_base(t: np.ndarray, source: str) -> None:
                              "step(s)): time must be strictly increasing, one sample per time stamp")
     step = float(np.median(d))
     k = int(np.argmax(d))
-    if d[k] > MAX_STEP_RATIO * step:
+    if d[k] > MAX_STEP_RATIO * step and d[k] > MAX_GAP_S:
         raise RecordingError(f"{source}: {schema.TIME!r} jumps by {d[k]:.4g} s at t = {t[k]:.3f} s, "
                              f"{d[k] / step:.0f} x the {step:.4g} s sample step: samples are missing; the "
                              "observer needs an unbroken record (cut the recording at the gap)")
@@ -536,7 +539,7 @@ def _check_frozen(arrays: dict[str, np.ndarray], source: str) -> None:
 #: value outside most likely is). Volumes are bounded relative to the displacement.
 _GEOMETRY_RANGES = {
     "displacement_m3": (1e-5, 0.5, "m^3", "litres or cm^3 instead of m^3?"),
-    "volumes_m3": (0.05, 500.0, "x displacement_m3", "litres instead of m^3, or a wrong volume?"),
+    "volumes_m3": (0.02, 500.0, "x displacement_m3", "litres instead of m^3, or a wrong volume?"),
     "gas_constant_j_kg_k": (200.0, 400.0, "J/(kg K)", "air is 287; kJ instead of J?"),
     "sample_rate_hz": (0.1, 1e5, "Hz", "give it in Hz, or leave it out (then the time base decides)"),
 }

@@ -286,3 +286,9 @@ def test_a_calibration_file_missing_a_field_names_it(tmp_path):
     path.write_text('{"x": 1}')
     with pytest.raises(RecordingError, match=r"missing field 'thermocouple_tau_s'"):  # was "calibration: 'thermo..'"
         CellCalibration.load(path)
+
+
+def test_a_few_lost_frames_are_not_a_gap(real_df):
+    df = real_df.drop(index=range(1500, 1508)).reset_index(drop=True)  # 45 ms step at 200 Hz
+    df.attrs["metadata"] = {k: v for k, v in real_df.attrs["metadata"].items() if k != "sample_rate_hz"}
+    assert np.isfinite(analyze_sweep(df).curves["observer"]["dra"]).sum() >= 10
