@@ -307,7 +307,16 @@ def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQU
         if name not in df.columns:
             raise RecordingError(f"{source}: missing required channel {name!r} "
                                  f"[{schema.unit_of(name)}]")
-    arrays = column_arrays(df, (schema.TIME, *required))
+    try:
+        arrays = column_arrays(df, (schema.TIME, *required))
+    except (TypeError, ValueError):  # locate the culprit only when there is one
+        for name in (schema.TIME, *required):
+            try:
+                df[name].to_numpy(dtype=float)
+            except (TypeError, ValueError):
+                raise RecordingError(f"{source}: channel {name!r} is not numeric ({df[name].dtype}); "
+                                     f"expected numbers in {schema.unit_of(name)}") from None
+        raise
     for name, values in arrays.items():
         if not np.isfinite(values.sum()):  # one pass; locate the culprit only if needed
             bad = ~np.isfinite(values)

@@ -292,3 +292,12 @@ def test_a_few_lost_frames_are_not_a_gap(real_df):
     df = real_df.drop(index=range(1500, 1508)).reset_index(drop=True)  # 45 ms step at 200 Hz
     df.attrs["metadata"] = {k: v for k, v in real_df.attrs["metadata"].items() if k != "sample_rate_hz"}
     assert np.isfinite(analyze_sweep(df).curves["observer"]["dra"]).sum() >= 10
+
+
+def test_a_dataframe_with_text_in_a_channel_names_the_channel(real_df):
+    df = real_df.copy()
+    df.attrs["metadata"] = real_df.attrs["metadata"]
+    df["p_im_pa"] = df["p_im_pa"].astype(object)
+    df.loc[5, "p_im_pa"] = "n/a"  # an export that wrote a placeholder: float() ValueError before
+    with pytest.raises(RecordingError, match=r"channel 'p_im_pa' is not numeric"):
+        analyze_sweep(df)
