@@ -341,6 +341,8 @@ def validate_recording(df: pd.DataFrame, required: tuple[str, ...] = schema.REQU
 #: thermocouple and filter time constants
 MAX_STEP_RATIO = 5.0
 MAX_GAP_S = 0.25
+#: the slowest raster a dual-ramp sweep can be analysed at (the filter is 2 Hz) [s]
+MAX_SAMPLE_STEP_S = 0.2
 
 
 def _check_time_base(t: np.ndarray, source: str) -> None:
@@ -354,6 +356,10 @@ def _check_time_base(t: np.ndarray, source: str) -> None:
         raise RecordingError(f"{source}: {schema.TIME!r} {what} (sample {k + 1}; {back.size} such "
                              "step(s)): time must be strictly increasing, one sample per time stamp")
     step = float(np.median(d))
+    if step > MAX_SAMPLE_STEP_S:
+        raise RecordingError(f"{source}: {schema.TIME!r} steps by {step:.4g} s between samples "
+                             f"({1.0 / step:.3g} Hz): time in ms or us instead of s? cellctl needs seconds "
+                             f"and at least {1.0 / MAX_SAMPLE_STEP_S:g} Hz")
     k = int(np.argmax(d))
     if d[k] > MAX_STEP_RATIO * step and d[k] > MAX_GAP_S:
         raise RecordingError(f"{source}: {schema.TIME!r} jumps by {d[k]:.4g} s at t = {t[k]:.3f} s, "

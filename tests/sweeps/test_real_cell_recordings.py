@@ -301,3 +301,11 @@ def test_a_dataframe_with_text_in_a_channel_names_the_channel(real_df):
     df.loc[5, "p_im_pa"] = "n/a"  # an export that wrote a placeholder: float() ValueError before
     with pytest.raises(RecordingError, match=r"channel 'p_im_pa' is not numeric"):
         analyze_sweep(df)
+
+
+def test_a_time_base_in_milliseconds_is_refused(real_df):
+    df = real_df.copy()
+    df.attrs["metadata"] = {k: v for k, v in real_df.attrs["metadata"].items() if k != "sample_rate_hz"}
+    df[schema.TIME] = df[schema.TIME] * 1000.0  # was analysed as a 5 h sweep at 0.2 Hz
+    with pytest.raises(RecordingError, match=r"'time_s' steps by 5 s.*ms or us"):
+        analyze_sweep(df)
