@@ -47,21 +47,21 @@ def parse_metadata_comment(comment: str | None) -> dict:
     return meta if isinstance(meta, dict) else {"comment": meta}
 
 
-#: units a cell may record a schema channel in, per schema unit: normalised spelling ->
-#: (scale, offset) so that value_in_schema_unit = value * scale + offset. Only
+#: units a cell may record a schema channel in, per schema unit: spelling (matched
+#: without case or spaces) -> (scale, offset) so that value_in_schema_unit = value * scale + offset. Only
 #: conversions that are certain; anything else is refused with the accepted list.
 _UNIT_CONVERSIONS: dict[str, dict[str, tuple[float, float]]] = {
-    "Pa": {"pa": (1.0, 0.0), "hpa": (1e2, 0.0), "mbar": (1e2, 0.0), "kpa": (1e3, 0.0),
-           "bar": (1e5, 0.0), "mpa": (1e6, 0.0), "psi": (6894.757293168, 0.0)},
-    "K": {"k": (1.0, 0.0), "degc": (1.0, 273.15), "°c": (1.0, 273.15), "c": (1.0, 273.15),
-          "celsius": (1.0, 273.15), "degreec": (1.0, 273.15)},
+    "Pa": {"Pa": (1.0, 0.0), "hPa": (1e2, 0.0), "mbar": (1e2, 0.0), "kPa": (1e3, 0.0),
+           "bar": (1e5, 0.0), "psi": (6894.757293168, 0.0)},  # no MPa: case-blind, it is mPa
+    "K": {"K": (1.0, 0.0), "degC": (1.0, 273.15), "°C": (1.0, 273.15), "C": (1.0, 273.15),
+          "celsius": (1.0, 273.15)},
     "kg/s": {"kg/s": (1.0, 0.0), "g/s": (1e-3, 0.0), "kg/min": (1.0 / 60.0, 0.0),
              "kg/h": (1.0 / 3600.0, 0.0), "g/min": (1e-3 / 60.0, 0.0)},
     "rpm": {"rpm": (1.0, 0.0), "1/min": (1.0, 0.0), "min-1": (1.0, 0.0), "min^-1": (1.0, 0.0),
-            "r/min": (1.0, 0.0), "rev/min": (1.0, 0.0), "u/min": (1.0, 0.0),
+            "r/min": (1.0, 0.0), "rev/min": (1.0, 0.0), "U/min": (1.0, 0.0),
             "rev/s": (60.0, 0.0), "rps": (60.0, 0.0), "rad/s": (30.0 / np.pi, 0.0)},
-    "degCA": {"degca": (1.0, 0.0), "deg": (1.0, 0.0), "°": (1.0, 0.0), "°ca": (1.0, 0.0),
-              "degcrk": (1.0, 0.0), "°crk": (1.0, 0.0), "°kw": (1.0, 0.0)},
+    "degCA": {"degCA": (1.0, 0.0), "deg": (1.0, 0.0), "°": (1.0, 0.0), "°CA": (1.0, 0.0),
+              "degCrk": (1.0, 0.0), "°Crk": (1.0, 0.0), "°KW": (1.0, 0.0)},
     "deg": {"deg": (1.0, 0.0), "°": (1.0, 0.0)},
     "1": {"1": (1.0, 0.0), "-": (1.0, 0.0), "%": (1e-2, 0.0)},
     "s": {"s": (1.0, 0.0), "ms": (1e-3, 0.0), "us": (1e-6, 0.0), "µs": (1e-6, 0.0)},
@@ -109,11 +109,12 @@ def to_schema_unit(name: str, values: np.ndarray, unit: str | None, source: str)
     if not key or key == _normalised_unit(want):
         return values, ""
     table = _UNIT_CONVERSIONS.get(want, {})
-    if key not in table:
-        accepted = ", ".join(dict.fromkeys([want, *(u for u in table if u != _normalised_unit(want))]))
+    lookup = {_normalised_unit(u): factors for u, factors in table.items()}
+    if key not in lookup:
+        accepted = ", ".join(dict.fromkeys([want, *table]))
         raise RecordingError(f"{source}: channel {name!r} is recorded in {unit!r}; expected {want} "
                              f"(accepted: {accepted})")
-    scale, offset = table[key]
+    scale, offset = lookup[key]
     if scale == 1.0 and offset == 0.0:
         return values, ""
     return values * scale + offset, str(unit)
