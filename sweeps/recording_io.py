@@ -151,13 +151,13 @@ def _refuse_non_mdf(path: Path) -> None:
     if head.startswith(b"MDF") or head.startswith(b"UnFinMF"):
         return
     if not head:
-        raise RecordingError(f"recording {path} is an empty file (0 bytes), not an MDF4 recording")
+        raise RecordingError(f"not a readable MDF4 recording: {path} is an empty file (0 bytes)")
     text = head.decode("utf-8", "replace")
     if all(c.isprintable() or c in "\r\n\t" for c in text):
         first = text.splitlines()[0][:40] if text.splitlines() else ""
-        raise RecordingError(f"recording {path} is a text file (starts {first!r}), not an MDF4 recording: "
+        raise RecordingError(f"not a readable MDF4 recording: {path} is a text file (starts {first!r}); "
                              "cellctl reads MDF4 (.mf4), as `cellctl sweep` or an MDF-writing logger writes it")
-    raise RecordingError(f"recording {path} is not an MDF4 file (no MDF identification block)")
+    raise RecordingError(f"not a readable MDF4 recording: {path} (no MDF identification block)")
 
 
 def _read_mdf(path: Path) -> tuple[pd.DataFrame, dict]:
