@@ -309,3 +309,16 @@ def test_a_time_base_in_milliseconds_is_refused(real_df):
     df[schema.TIME] = df[schema.TIME] * 1000.0  # was analysed as a 5 h sweep at 0.2 Hz
     with pytest.raises(RecordingError, match=r"'time_s' steps by 5 s.*ms or us"):
         analyze_sweep(df)
+
+
+def test_one_grid_point_outside_any_engine_is_refused_though_the_median_is_fine():
+    from types import SimpleNamespace
+
+    from sweeps.analysis import _check_result
+
+    grid = np.arange(30e3, 200e3, 5e3)
+    dra = np.full(grid.size, 0.85)
+    _check_result(SimpleNamespace(p_im_pa=grid, dra=dra))  # a plausible curve passes
+    dra[0] = -0.6  # the low-load end of a MAF offset: the median alone let it through
+    with pytest.raises(RecordingError, match=r"eta_v -0.6 at p_im = 30 kPa .* outside the plausible"):
+        _check_result(SimpleNamespace(p_im_pa=grid, dra=dra))
