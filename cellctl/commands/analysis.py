@@ -40,6 +40,24 @@ def is_simulated(meta: dict) -> bool:
     return "simulator" in prod or prod.startswith("sim")
 
 
+def units_note(meta: dict) -> str:
+    """What :func:`sweeps.recording_io.read_recording` converted (units) or resampled (rates)."""
+    notes = []
+    converted = meta.get("units_converted") or {}
+    if converted:
+        notes.append("channels converted to SI units as their MDF unit states: " + ", ".join(
+            f"{name} {how}" for name, how in converted.items()))
+    resampled = meta.get("channels_resampled") or {}
+    if resampled:
+        notes.append("channels logged at another rate, interpolated onto the p_im time base: " + ", ".join(
+            f"{name} {how}" for name, how in resampled.items()))
+    dropped = meta.get("channels_dropped") or {}
+    if dropped:
+        notes.append("channels left out (not used by the analysis): " + ", ".join(
+            f"{name} {why}" for name, why in dropped.items()))
+    return "; ".join(notes)
+
+
 # --------------------------------------------------------------------------- output
 def result_json(result) -> dict:
     """The JSON of ``cellctl analyze --json``: errors, curves, coverage, quality, sweep, and
@@ -286,9 +304,10 @@ def analyze(
 
         cal = CellCalibration.load(calibration)
         cfg = apply_calibration(cfg, cal)
-    note = ""
+    note = units_note(meta)
     if simulated:  # the engine the recording carries is its reference, never its sensors' law
-        eng, note = recording_engine(meta, engine, engine_mismatch_ok)
+        eng, engine_note = recording_engine(meta, engine, engine_mismatch_ok)
+        note = "; ".join(n for n in (note, engine_note) if n)
     result = analyze_sweep(df, cfg)
     if simulated:
         from rich.console import Console
@@ -296,7 +315,7 @@ def analyze(
         with Console(stderr=True).status("steady-state reference from the simulator ..."):
             ref, ref_note = simulator_reference(result.metadata, result.speed_rpm, result.ivo_deg,
                                                 result.evc_deg, result.p_im_pa, eng)
-        if note:  # recording_engine already said the engine is not the recorded one
+        if engine_note:  # recording_engine already said the engine is not the recorded one
             ref_note = "; ".join(n for n in ref_note.split("; ") if "hash mismatch" not in n)
         note = "; ".join(n for n in (note, ref_note) if n)
         if ref is not None:
@@ -335,6 +354,17 @@ def calibrate(
         raise UserError(f"--boost-hot-volume-m3: {boost_hot_volume_m3:g} must be >= 0")
     df, meta = read_recording(recording)
     vols, hot = meta.get("volumes_m3"), meta.get("boost_hot_volume_m3") or 0.0
+    if vols is not None and engine is None and volumes_m3 is None and not is_simulated(meta):
+        from sweeps.recording_io import geometry_number, geometry_volumes
+
+        vd = meta.get("displacement_m3")
+        vd = None if vd is None else geometry_number("displacement_m3", vd, "recording metadata ")
+        vols = geometry_volumes(vols, "recording metadata ", displacement_m3=vd)
+    if boost_hot_volume_m3 is None and engine is None and not is_simulated(meta):
+        try:
+            hot = float(hot)
+        except (TypeError, ValueError):
+            raise UserError(f"recording metadata boost_hot_volume_m3={hot!r} is not a number [m^3]") from None
     if engine is not None or is_simulated(meta):  # a simulator's metadata split is not the user's
         from cellctl.calibration import measured_geometry
         from simulator import load_engine
