@@ -228,7 +228,11 @@ class Executor:
         while True:
             if self._req.abort is not None:
                 return self._finish("aborted", State.DONE, f"aborted ({self._req.abort})")
-            if not self._checkpoint():
+            # while holding for an analysis the cell is looked at once per hold, not once per
+            # poll: a simulated cell's probe advances its clock, and a clock that ran as long
+            # as the analysis took on this machine made pace-max campaigns irreproducible
+            # (the next sweep met other noise). A pause or abort is still seen at every poll.
+            if not self._checkpoint(observe=self.holding is None):
                 continue
             row = self.next_sweep()
             if row is None:
@@ -266,9 +270,11 @@ class Executor:
             self._probe_failing = True
         return self.suspenders.update(obs)
 
-    def _checkpoint(self) -> bool:
-        """At a sweep boundary: True to go on, False after a pause (loop re-checks)."""
-        suspended = self._observe()
+    def _checkpoint(self, observe: bool = True) -> bool:
+        """At a sweep boundary: True to go on, False after a pause (loop re-checks).
+
+        ``observe=False``: judge the suspenders on the last observation (a hold's polls)."""
+        suspended = self._observe() if observe else self.suspenders.suspended
         if self._req.pause is None and not suspended:
             if self._state is not State.RUNNING:
                 self._set_state(State.RUNNING, "campaign running")

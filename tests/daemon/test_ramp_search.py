@@ -400,3 +400,27 @@ def test_ramps_table_counts_the_measured_lead_in_of_each_sweep(tmp_path):
     # the bounds: the decided 20 s ramp alone, and with its half (10 s) before it
     assert r["known_ramp_cell_s"] == pytest.approx(sweep_time_s(1, 1, 20) + 80.0)
     assert r["pair_only_cell_s"] == pytest.approx(r["known_ramp_cell_s"] + sweep_time_s(1, 1, 10) + 80.0)
+
+
+def _cell_clock_after_auto_campaign(tmp_path, port, analysis_s: float) -> float:
+    import time as _time
+
+    def slow_analyze(request):
+        _time.sleep(analysis_s)
+        return converging_analyze(request)
+
+    camp = auto_campaign(tmp_path, port, cams=((10, 10),))
+    cell = FakeCell(sweep_s=0.02)
+    d = Daemon(camp, run_attempt=cell.run_attempt, probe=cell.probe, analyze=slow_analyze)
+    d.prepare()
+    assert d.run() == "completed"
+    return cell.t
+
+
+def test_the_cell_clock_does_not_run_while_a_search_waits_for_its_analysis(tmp_path, free_port):
+    """A simulated cell's probe advances its clock. Probed at every poll of a hold, the cell
+    idled as long as the analysis took on the machine, and the next sweep met other noise:
+    one pace-max campaign decided 40, 160 and 80 s at 3000 rpm in three runs."""
+    fast = _cell_clock_after_auto_campaign(tmp_path / "fast", free_port, 0.0)
+    slow = _cell_clock_after_auto_campaign(tmp_path / "slow", free_port, 0.4)
+    assert slow == pytest.approx(fast)
