@@ -60,29 +60,17 @@ def test_a_bad_check_points_value_is_one_line_naming_the_field(line, message):
 
 
 def test_the_runner_holds_two_check_points_whose_eta_v_is_the_steady_state(tmp_path):
-    from cellctl.cell import make_run_attempt, open_adapter
-    from cellctl.executor import SweepTask
-    from cellctl.preflight import limit_config_for, load_engine_for
     from cellctl.sim_reference import reference_curve
     from sweeps.analysis import analyze_sweep
     from sweeps.check_points import check_point_eta_v
-    from sweeps.recording_io import read_recording
     from sweeps.schedule import DualRampSweep
+    from tests.daemon.sim_attempt import run_sim_attempt
 
     camp = parse_campaign(CAMPAIGN.format(settle=""), "c.toml")
-    engine = load_engine_for(camp)
-    limits = limit_config_for(camp, engine)
     sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=80e3, t_ramp_s=2.0, speed_rpm=3000.0, t_low_s=1.0,
                           t_high_s=1.0, sample_time_s=0.01)
-    adapter = open_adapter(camp, "sim", "max", False, 3000.0)
-    try:
-        run = make_run_attempt(adapter, camp, engine, limits, lambda *a: None, engine_file=engine)
-        task = SweepTask("s", 1, {**sweep.to_dict(), "check_points_pa": [45e3, 65e3]}, str(tmp_path / "s.mf4"))
-        out = run(task, lambda: None, lambda *a: None)
-    finally:
-        adapter.close()
+    out, meta, engine = run_sim_attempt(tmp_path, camp, {**sweep.to_dict(), "check_points_pa": [45e3, 65e3]})
     assert out.status == "recorded", out.reason
-    _, meta = read_recording(tmp_path / "s.mf4", validate=False)
     points = meta["check_points"]
     assert [p["level_pa"] for p in points] == [45e3, 65e3]
     assert all(p["steady"] and p["stable"] and p["hold_s"] >= 20.0 for p in points)  # a full drift window

@@ -14,6 +14,7 @@ from cellctl.campaign import parse_campaign
 from cellctl.cell import make_run_attempt, open_adapter
 from cellctl.executor import SweepTask
 from cellctl.preflight import limit_config_for, load_engine_for
+from tests.daemon.sim_attempt import run_sim_attempt
 
 CAMPAIGN = '''name = "settle"
 cell_id = "settle"
@@ -38,22 +39,13 @@ endpoints = ["tcp/127.0.0.1:7447"]
 
 
 def _sweep_started_after_s(tmp_path, settle_line: str) -> float:
-    from sweeps.recording_io import read_recording
     from sweeps.schedule import DualRampSweep
 
     camp = parse_campaign(CAMPAIGN.format(settle=settle_line), "settle.toml")
-    engine = load_engine_for(camp)
-    limits = limit_config_for(camp, engine)
     sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=80e3, t_ramp_s=2.0, speed_rpm=3000.0, t_low_s=1.0,
                           t_high_s=1.0, sample_time_s=0.01)
-    adapter = open_adapter(camp, "sim", "max", False, 3000.0)
-    try:
-        run = make_run_attempt(adapter, camp, engine, limits, lambda *a: None, engine_file=engine)
-        out = run(SweepTask("s", 1, sweep.to_dict(), str(tmp_path / "s.mf4")), lambda: None, lambda *a: None)
-    finally:
-        adapter.close()
+    out, meta, _ = run_sim_attempt(tmp_path, camp, sweep.to_dict())
     assert out.status == "recorded", out.reason
-    _, meta = read_recording(tmp_path / "s.mf4", validate=False)
     return float(meta["stability"]["after_s"])
 
 
@@ -106,25 +98,17 @@ def test_an_unknown_settle_rule_is_one_line_naming_the_key():
 
 
 def test_a_cell_that_never_settles_starts_the_ramp_at_settle_max_s_and_says_so(tmp_path):
-    from sweeps.recording_io import read_recording
     from sweeps.schedule import DualRampSweep
 
     # a drift limit no real sensor meets: the hold must end at settle_max_s, not hang
     camp = parse_campaign(CAMPAIGN.format(
         settle='settle = "steady"\nsettle_s = 0.0\nsettle_max_s = 25.0\nsettle_drift_pct_per_min = 1e-6'), "s.toml")
-    engine = load_engine_for(camp)
-    limits = limit_config_for(camp, engine)
     sweep = DualRampSweep(p_min_pa=30e3, p_max_pa=80e3, t_ramp_s=2.0, speed_rpm=3000.0, t_low_s=1.0,
                           t_high_s=1.0, sample_time_s=0.01)
     events = []
-    adapter = open_adapter(camp, "sim", "max", False, 3000.0)
-    try:
-        run = make_run_attempt(adapter, camp, engine, limits, lambda *a: events.append(a), engine_file=engine)
-        out = run(SweepTask("s", 1, sweep.to_dict(), str(tmp_path / "s.mf4")), lambda: None, lambda *a: None)
-    finally:
-        adapter.close()
+    out, meta, _ = run_sim_attempt(tmp_path, camp, sweep.to_dict(), publish=lambda *a: events.append(a))
     assert out.status == "recorded", out.reason
-    st = read_recording(tmp_path / "s.mf4", validate=False)[1]["stability"]
+    st = meta["stability"]
     assert st["steady"] is False and 25.0 - 0.02 <= st["settle_s"] < 26.0
     (ev,) = [e for e in events if e[0] == "settle_not_steady"]
     assert "still drifting" in ev[1] and "ramp started anyway" in ev[1]
