@@ -39,12 +39,12 @@ def _sweep_cell_s(definition: dict, settle_s: float, ramp_s: float | None = None
     return _schedule_s(definition, ramp_s) + settle_s + MOVE_TIME_S
 
 
-def _lead_in_s(row, with_check_points: bool = True) -> float | None:
-    """Measured cell time before a sweep's ramp: the move to p_min, the operating point's
-    stability and the settle (``metadata.stability.after_s``), plus any steady-state check
-    points held first (``metadata.check_points[*].hold_s``; left out with
-    ``with_check_points=False``). None when the result does not say (an older result, a
-    failed sweep)."""
+def _lead_in_s(row) -> tuple[float, float] | None:
+    """Measured cell time before a sweep's ramp, as ``(settle, check points)`` [s]: the move
+    to p_min, the operating point's stability and the settle
+    (``metadata.stability.after_s``), and any steady-state check points held first
+    (``metadata.check_points[*].hold_s``). None when the result does not say (an older
+    result, a failed sweep)."""
     try:
         res = json.loads(Path(row.result_path).read_text()).get("result") or {}
     except (OSError, ValueError, TypeError):
@@ -54,7 +54,7 @@ def _lead_in_s(row, with_check_points: bool = True) -> float | None:
     if not isinstance(after, (int, float)):
         return None
     holds = sum(float(c.get("hold_s") or 0.0) for c in md.get("check_points") or [] if isinstance(c, dict))
-    return float(after) + (holds if with_check_points else 0.0)
+    return float(after), holds
 
 
 def ramp_rows(journal, settle_s: float, estimate: str = "observer_tlc") -> list[dict]:
@@ -74,7 +74,8 @@ def ramp_rows(journal, settle_s: float, estimate: str = "observer_tlc") -> list[
         ran = [r for r in at if r.status in ("recorded", "analysed", "failed")]
         search = [r for r in at if r.ramp_search == "search"]
         map_rows = [r for r in at if r.status == "analysed" and r.superseded_by is None]
-        lead = {r.sweep_id: _lead_in_s(r) for r in ran}
+        parts = {r.sweep_id: _lead_in_s(r) for r in ran}
+        lead = {sid: None if x is None else sum(x) for sid, x in parts.items()}
         measured = [lead[r.sweep_id] is not None for r in ran]
 
         def cell_s(r, ramp_s=None, lead_in=None):
@@ -82,8 +83,8 @@ def ramp_rows(journal, settle_s: float, estimate: str = "observer_tlc") -> list[
             return _schedule_s(r.definition, ramp_s) + (li if li is not None else settle_s + MOVE_TIME_S)
 
         # the thesis plan has no check points: its lead-in is the settle alone
-        first_lead = next((x for x in (_lead_in_s(r, with_check_points=False)
-                                       for r in sorted(ran, key=lambda r: r.seq)) if x is not None), None)
+        first_lead = next((parts[r.sweep_id][0] for r in sorted(ran, key=lambda r: r.seq)
+                           if parts[r.sweep_id] is not None), None)
         thesis = sum(cell_s(r, thesis_ramp_s(n), first_lead) for r in at if r.ramp_search != "search") + \
             (cell_s(search[0], thesis_ramp_s(n), first_lead) if search else 0.0)
         # what the same speed would cost if the search were cheaper than it can be: the
