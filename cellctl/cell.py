@@ -104,23 +104,20 @@ def make_run_attempt(adapter, campaign: Campaign, engine, limits,
     base_stability = StabilityCriteria()
     stability = StabilityCriteria(min_time_s=max(settle_s, base_stability.min_time_s),
                                   timeout_s=base_stability.timeout_s + settle_s)
-    steady = None
-    if campaign.control.settle == "steady":
-        from cellctl.control.steady_state import SteadyStateCriteria
+    # one thermal steady-state test, two holds: `[control] settle = "steady"` before the ramp,
+    # and `[sweeps.auto_ramp] check_points` before a speed's first search sweep
+    from dataclasses import replace
 
-        steady = SteadyStateCriteria(max_charge_drift_pct_per_min=campaign.control.settle_drift_pct_per_min,
-                                     max_s=campaign.control.settle_max_s)
-    known = adapter.metadata()
-    base = {k: v for k, v in engine_metadata(engine_file).items() if k not in known} \
-        if engine_file is not None else {}
-
-    # `[sweeps.auto_ramp] check_points`: the steady holds before a speed's first search sweep
     from cellctl.control.steady_state import SteadyStateCriteria
     from cellctl.ramp_search_hook import sweep_definition
 
-    auto = campaign.sweeps.auto_ramp
     check_steady = SteadyStateCriteria(max_charge_drift_pct_per_min=campaign.control.settle_drift_pct_per_min,
-                                       max_s=auto.check_hold_max_s)
+                                       max_s=campaign.sweeps.auto_ramp.check_hold_max_s)
+    steady = replace(check_steady, max_s=campaign.control.settle_max_s) \
+        if campaign.control.settle == "steady" else None
+    known = adapter.metadata()
+    base = {k: v for k, v in engine_metadata(engine_file).items() if k not in known} \
+        if engine_file is not None else {}
 
     def run_attempt(task: SweepTask, should_abort, emit) -> SweepStop:
         definition, check_points_pa = sweep_definition(task.definition)

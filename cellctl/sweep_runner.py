@@ -347,6 +347,7 @@ def _approach(adapter, m, sweep, ctrl, stab: StabilityWindow, stability: Stabili
     docs.progress(0.0, "approach", m.time_s)
     thermal = SteadyStateWindow(steady, dt) if steady is not None else None
     t_stable = None  # when the operating point was first stable
+    is_steady = False
     while True:
         guard(m)
         v = m.values
@@ -366,7 +367,8 @@ def _approach(adapter, m, sweep, ctrl, stab: StabilityWindow, stability: Stabili
         if thermal is not None:
             thermal.add(m.time_s, v)
             if t_stable is not None and t_rel - t_stable >= steady.min_s:
-                if thermal.steady() or t_rel - t_stable >= steady.max_s:
+                is_steady = thermal.steady()
+                if is_steady or t_rel - t_stable >= steady.max_s:
                     break
         p_amb = _smoothed_ambient(v, p_amb, t_rel == 0.0, ctrl)
         _apply(adapter, ctrl, sweep, sweep.p_min_pa, p_amb, v, dt, demand=demand_in_force)
@@ -378,7 +380,7 @@ def _approach(adapter, m, sweep, ctrl, stab: StabilityWindow, stability: Stabili
         m = adapter.read()
     info.update({"stable": True, "after_s": m.time_s - t_start, **stab.last})
     if thermal is not None:
-        info.update({"steady": bool(thermal.steady()), "settle_s": m.time_s - t_start - t_stable,
+        info.update({"steady": is_steady, "settle_s": m.time_s - t_start - t_stable,
                      **{f"steady_{k}": val for k, val in thermal.last.items()}})
     return m, p_amb
 
