@@ -17,12 +17,7 @@ from urllib.parse import urlparse
 
 import pytest
 
-
-def expect(condition, message: str) -> None:
-    """Fail with the message only: no traceback to format (pytest parsing source while the
-    console's server thread prints a traceback trips a CPython 3.11 AST bug, INTERNALERROR)."""
-    if not condition:
-        pytest.fail(message, pytrace=False)
+from tests.console.expect import expect
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -18,12 +18,7 @@ from urllib.parse import urlparse
 import pytest
 
 from tests.console.conftest import CREDENTIAL, sweep_documents, wait_for
-
-def expect(condition, message: str) -> None:
-    """Fail with the message only: no traceback to format (pytest parsing source while the
-    console's server thread prints a traceback trips a CPython 3.11 AST bug, INTERNALERROR)."""
-    if not condition:
-        pytest.fail(message, pytrace=False)
+from tests.console.expect import expect
 
 
 # -- fixtures: a fresh cell and console per test (attacks leave traces) -------------------------
